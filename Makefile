@@ -1,0 +1,40 @@
+# Every target installs what it needs into .venv first, so a fresh machine needs only python3.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+NWM := $(VENV)/bin/nwm
+
+.PHONY: install demo test test-fast world checkpoints bench clean
+
+$(VENV)/.installed: pyproject.toml
+	python3 -m venv $(VENV)
+	# torch first, pinned: this version is a CPU build on local disk; an open range may pull CUDA.
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e '.[test]'
+	touch $@
+
+install: $(VENV)/.installed
+
+# The main job (until the explorer lands): a rollout of the shipped embedded model to a PNG.
+demo: install
+	$(NWM) rollout --out docs/rollout.png
+
+test: install
+	$(PY) -m pytest -q
+
+test-fast: install
+	$(PY) -m pytest -q -m "not slow"
+
+# The embedded-world dataset the shipped models are trained on.
+world: install
+	$(NWM) world make --out data/embedded
+
+# Reproduce the shipped checkpoints (hours on a 2-core CPU; resumable: run it again to continue).
+checkpoints: world
+	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
+	$(NWM) train world-model configs/embedded_world_model.yaml
+
+bench: install
+	$(PY) bench/bench_renderer.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache

@@ -1,0 +1,25 @@
+# The tiny autoencoder of the embedded world: 64x64x3 frames -> 4x16x16 latents.
+run_name: embedded-ae
+results_dir: runs
+data:
+  root: data/embedded
+  train_split: data/embedded/splits/train
+  test_split: data/embedded/splits/test
+  data_config: data/embedded/data_config.yaml
+  image_size: 64
+model:
+  channels: [32, 64, 128]
+  latent_channels: 4
+train:
+  batch_size: 32
+  lr: 1.0e-3
+  lr_schedule: cosine
+  warmup: 100
+  total_steps: 2500
+  ema_decay: 0.999
+  bf16: true        # measured 2x faster than fp32 for these convs on this CPU (AMX)
+  threads: 1
+  log_every: 50
+  val_every: 250
+  ckpt_every: 250
+  seed: 0

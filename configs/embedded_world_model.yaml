@@ -1,0 +1,44 @@
+# The embedded world's CDiT: CDiT-Ti/2 (d 192, depth 6) on 4x16x16 latents, 64 tokens per frame.
+# Departures from the official recipe, each a named option (official values in comments):
+#   diffusion.predict_v: true          (official: epsilon prediction)
+#   data.min_offset/max_offset: 1..8   (official: -64..64 frames)
+#   train.lr 3e-4, cosine schedule     (official: 8e-5 constant)
+#   train.ema_decay 0.9995             (official: 0.9999, too slow for a 20k-step run)
+run_name: embedded-wm
+results_dir: runs
+autoencoder: runs/embedded-ae/checkpoints/latest.pt
+data:
+  root: data/embedded
+  train_split: data/embedded/splits/train
+  test_split: data/embedded/splits/test
+  data_config: data/embedded/data_config.yaml
+  image_size: 64
+  context_size: 4
+  goals_per_obs: 4
+  min_offset: 1
+  max_offset: 8
+  len_traj_pred: 8
+model:
+  name: CDiT-Ti/2
+  latent_size: 16
+  latent_channels: 4
+diffusion:
+  predict_v: true
+train:
+  batch_size: 8        # context windows per step; x goals_per_obs = 32 denoising examples
+  lr: 3.0e-4
+  lr_schedule: cosine
+  warmup: 500
+  total_steps: 40000
+  weight_decay: 0.0
+  grad_clip: 10.0
+  ema_decay: 0.9995
+  bf16: true
+  threads: 1
+  use_actions: true
+  log_every: 50
+  val_every: 500
+  ckpt_every: 250
+  keep_every: 5000
+  sample_every: 1000
+  seed: 0

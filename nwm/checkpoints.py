@@ -1,0 +1,178 @@
+"""Checkpoints: safe loading and saving in the official layout, and the registry of shipped ones.
+
+Official files (``facebook/nwm``, train.py) are dicts with ``model``, ``ema``, ``opt``, ``args`` (an
+``argparse.Namespace``), ``epoch``, ``train_steps`` and sometimes ``scaler``. They are loaded with
+``torch.load(weights_only=True)`` and an allow-list of exactly what such files need; anything else is
+refused before it can run. Ours add ``config``, a plain dict that says how to rebuild the model.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import io
+import json
+import os
+import pickle
+import re
+import tempfile
+from pathlib import Path
+
+import torch
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+SHIPPED_DIR = REPO_ROOT / "checkpoints"
+MANIFEST = SHIPPED_DIR / "manifest.json"
+_PREFIXES = ("_orig_mod.", "module.")  # torch.compile and DDP wrappers
+SAFE_GLOBALS = [argparse.Namespace]
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be used, with a sentence that says why and what to do."""
+
+
+def load_checkpoint(path, map_location="cpu") -> dict:
+    """Load a checkpoint file safely (weights only, allow-listed globals)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"No checkpoint file at {path}.")
+    try:
+        with torch.serialization.safe_globals(SAFE_GLOBALS):
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        raise CheckpointError(
+            f"Refusing to load {path}: it contains objects outside the allow-list of weights, tensors, "
+            f"plain containers and argparse.Namespace ({str(e).splitlines()[0][:200]}). "
+            "Only load checkpoints from sources you trust, and re-save them as plain state dicts.") from None
+    except (RuntimeError, EOFError, ValueError, OSError) as e:
+        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint (truncated or corrupt?): {e}") from None
+    if not isinstance(ckpt, dict):
+        raise CheckpointError(f"{path} holds a {type(ckpt).__name__}, not a checkpoint dict.")
+    return ckpt
+
+
+def strip_prefixes(state_dict: dict) -> dict:
+    """Remove ``_orig_mod.`` / ``module.`` prefixes left by torch.compile and DDP."""
+    out = {}
+    for key, value in state_dict.items():
+        changed = True
+        while changed:
+            changed = False
+            for prefix in _PREFIXES:
+                if key.startswith(prefix):
+                    key, changed = key[len(prefix):], True
+        out[key] = value
+    return out
+
+
+def model_state_dict(ckpt: dict, use_ema: bool = True) -> dict:
+    """The weights to use: ``ema`` for inference (official), else ``model``; a bare state dict as is."""
+    if "ema" in ckpt or "model" in ckpt:
+        key = "ema" if use_ema and "ema" in ckpt else "model"
+        if key not in ckpt:
+            raise CheckpointError(f"checkpoint has neither 'ema' nor 'model' weights (keys: {sorted(ckpt)})")
+        state = ckpt[key]
+    else:
+        state = ckpt
+    if not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise CheckpointError("the state dict holds values that are not tensors")
+    return strip_prefixes(state)
+
+
+def check_state_dict(model: torch.nn.Module, state_dict: dict, what: str = "model") -> None:
+    """Raise a readable report unless ``state_dict`` matches ``model`` key for key and shape for shape."""
+    expected = model.state_dict()
+    missing = [k for k in expected if k not in state_dict]
+    unexpected = [k for k in state_dict if k not in expected]
+    mis_shaped = [f"{k}: checkpoint {tuple(state_dict[k].shape)} vs model {tuple(v.shape)}"
+                  for k, v in expected.items() if k in state_dict and tuple(state_dict[k].shape) != tuple(v.shape)]
+    if missing or unexpected or mis_shaped:
+        lines = [f"The checkpoint does not fit this {what} ({type(model).__name__}):"]
+        for title, items in (("missing", missing), ("unexpected", unexpected), ("wrong shape", mis_shaped)):
+            if items:
+                shown = "\n    ".join(items[:12]) + (f"\n    ... and {len(items) - 12} more" if len(items) > 12 else "")
+                lines.append(f"  {len(items)} {title}:\n    {shown}")
+        lines.append("Check that the model config (size, context, latent size) matches the checkpoint.")
+        raise CheckpointError("\n".join(lines))
+
+
+def load_into(model: torch.nn.Module, state_dict: dict, what: str = "model") -> torch.nn.Module:
+    check_state_dict(model, state_dict, what)
+    model.load_state_dict(state_dict, strict=True)
+    return model
+
+
+def atomic_torch_save(obj, path) -> None:
+    """torch.save to a temp file in the same folder, then rename: never a torn file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            buffer = io.BytesIO()
+            torch.save(obj, buffer)
+            f.write(buffer.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_checkpoint(path, *, model, ema=None, opt=None, config: dict | None = None, epoch: int = 0,
+                    train_steps: int = 0, args: argparse.Namespace | None = None, **extra) -> None:
+    """Save in the official layout (``model``, ``ema``, ``opt``, ``args``, ``epoch``, ``train_steps``)
+    plus our plain-dict ``config``."""
+    ckpt = {"model": strip_prefixes(model), "epoch": epoch, "train_steps": train_steps}
+    if ema is not None:
+        ckpt["ema"] = strip_prefixes(ema)
+    if opt is not None:
+        ckpt["opt"] = opt
+    if args is not None:
+        ckpt["args"] = args
+    if config is not None:
+        ckpt["config"] = json.loads(json.dumps(config))  # plain types only
+    ckpt.update(extra)
+    atomic_torch_save(ckpt, path)
+
+
+def sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+# ------------------------------------------------------------------------- shipped checkpoints
+
+def validate_name(name: str, what: str = "checkpoint") -> str:
+    """Names are ids, never paths."""
+    if not isinstance(name, str) or not _NAME.match(name) or ".." in name:
+        raise CheckpointError(f"{what} name {name!r} is not valid: use letters, digits, '-', '_' and '.', "
+                              "no slashes (names are ids, not paths).")
+    return name
+
+
+def read_manifest(manifest: Path = MANIFEST) -> dict:
+    if not manifest.is_file():
+        return {"models": {}}
+    return json.loads(manifest.read_text())
+
+
+def shipped_names(manifest: Path = MANIFEST) -> list[str]:
+    return sorted(read_manifest(manifest)["models"])
+
+
+def resolve_shipped(name: str, manifest: Path = MANIFEST) -> dict:
+    """The manifest entry of a shipped model, with its component paths made absolute and checked."""
+    validate_name(name)
+    models = read_manifest(manifest)["models"]
+    if name not in models:
+        raise CheckpointError(f"No shipped model named {name!r}; available: {sorted(models) or 'none'}.")
+    entry = dict(models[name])
+    for component in entry.get("components", {}).values():
+        component["path"] = str((manifest.parent / component["file"]).resolve())
+    return entry

@@ -1,0 +1,32 @@
+"""DiT-style Gaussian diffusion (reference nwm-official §2) and a small sampler interface on top."""
+from . import gaussian_diffusion as gd
+from .respace import SpacedDiffusion, space_timesteps
+from .sampler import Sampler
+
+
+def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, sigma_small=False,
+                     predict_xstart=False, learn_sigma=True, rescale_learned_sigmas=False,
+                     diffusion_steps=1000, predict_v=False):
+    """DiT's factory with its defaults (the official NWM setting). ``predict_v`` is a departure."""
+    betas = gd.get_named_beta_schedule(noise_schedule, diffusion_steps)
+    if use_kl:
+        loss_type = gd.LossType.RESCALED_KL
+    elif rescale_learned_sigmas:
+        loss_type = gd.LossType.RESCALED_MSE
+    else:
+        loss_type = gd.LossType.MSE
+    if timestep_respacing is None or timestep_respacing == "":
+        timestep_respacing = [diffusion_steps]
+    if predict_v:
+        mean_type = gd.ModelMeanType.VELOCITY
+    else:
+        mean_type = gd.ModelMeanType.START_X if predict_xstart else gd.ModelMeanType.EPSILON
+    if learn_sigma:
+        var_type = gd.ModelVarType.LEARNED_RANGE
+    else:
+        var_type = gd.ModelVarType.FIXED_SMALL if sigma_small else gd.ModelVarType.FIXED_LARGE
+    return SpacedDiffusion(use_timesteps=space_timesteps(diffusion_steps, timestep_respacing), betas=betas,
+                           model_mean_type=mean_type, model_var_type=var_type, loss_type=loss_type)
+
+
+__all__ = ["create_diffusion", "space_timesteps", "SpacedDiffusion", "Sampler", "gd"]

@@ -1,0 +1,263 @@
+"""Train a CDiT world model with the official objective (reference nwm-official §2, §4.5-4.6, §5).
+
+Per step: ``batch_size`` context windows, each with ``goals_per_obs`` targets at random time shifts;
+the context latents are repeated per goal (x_cond (B*G, ctx, C, h, w)); loss = MSE + VLB. AdamW, gradient
+clipping, EMA, optional bf16 autocast, resume from ``latest.pt``, a JSONL log, periodic sample PNGs,
+and validation losses with the true and with shuffled actions (the gap says whether the model uses
+the action at all). Launch with ``nwm train world-model CONFIG`` or ``torchrun ... -m nwm.train.world_model``.
+
+Departure (named, measured): frames are encoded once by the autoencoder and training reads latents,
+which equals the official per-step encoding for a deterministic autoencoder.
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from nwm.checkpoints import load_checkpoint, load_into, model_state_dict, save_checkpoint, sha256
+from nwm.data import actions as A
+from nwm.data.datasets import TrainingDataset, TrajectorySplit
+from nwm.data.transforms import images_to_tensor, tensor_to_images
+from nwm.diffusion import create_diffusion
+from nwm.models.autoencoder import build_autoencoder
+from nwm.models.cdit import CDiT_models
+from nwm.train.common import JsonlLog, init_distributed, lr_at, pick_device, set_threads, update_ema
+
+
+def load_config(path) -> dict:
+    config = yaml.safe_load(Path(path).read_text())
+    for section in ("data", "model", "train"):
+        if section not in config:
+            raise ValueError(f"{path}: missing section {section!r}")
+    return config
+
+
+def load_autoencoder(path, device):
+    ckpt = load_checkpoint(path)
+    ae = build_autoencoder(ckpt["config"]["autoencoder"])
+    load_into(ae, model_state_dict(ckpt, use_ema=True), "autoencoder")
+    return ae.to(device).eval(), ckpt["config"]["autoencoder"]
+
+
+def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
+    return TrajectorySplit.open(data["root"], data[f"{split}_split"], dataset_name=data.get("dataset_name"),
+                                data_config=data.get("data_config"), image_size=data["image_size"],
+                                preload=preload, progress=True)
+
+
+@torch.no_grad()
+def encode_split(split: TrajectorySplit, autoencoder, device, batch: int = 256, cache: Path | None = None,
+                 key: str = "") -> dict[str, torch.Tensor]:
+    """Latents (T, C, h, w) per trajectory, in float16 to halve the memory; cached on disk by ``key``."""
+    if cache is not None and cache.is_file():
+        stored = torch.load(cache, weights_only=True)
+        if stored.get("key") == key:
+            return stored["latents"]
+    from tqdm.auto import tqdm
+    latents = {}
+    for name in tqdm(split.names, desc="encoding frames", unit="traj"):
+        frames = split.frames.frames(name, range(split.length(name)))
+        out = [autoencoder.encode(images_to_tensor(frames[i:i + batch]).to(device)).half().cpu()
+               for i in range(0, len(frames), batch)]
+        latents[name] = torch.cat(out)
+    if cache is not None:
+        from nwm.checkpoints import atomic_torch_save
+        atomic_torch_save({"key": key, "latents": latents}, cache)
+    return latents
+
+
+class LatentBatches:
+    """Training batches in latent space with the official windows, offsets and actions."""
+
+    def __init__(self, dataset: TrainingDataset, latents: dict[str, torch.Tensor], generator: torch.Generator):
+        self.dataset, self.latents, self.generator = dataset, latents, generator
+        self.split = dataset.split
+
+    def example(self, index: int):
+        name, curr, offsets = self.dataset.draw(index, self.generator)
+        poses, z = self.split.poses[name], self.latents[name]
+        ctx = self.dataset.context_size
+        target_poses = poses[curr + offsets]
+        act = A.poses_to_action(poses[curr], target_poses, self.split.spacing)  # (G, 3)
+        return z[curr - ctx + 1: curr + 1], z[curr + offsets], act, offsets
+
+    def sample(self, batch_size: int):
+        """x_cond (B*G, ctx, C, h, w), x (B*G, C, h, w), y (B*G, 3), rel_t (B*G,)."""
+        idx = torch.randint(len(self.dataset), (batch_size,), generator=self.generator).tolist()
+        ctx, tgt, act, off = zip(*(self.example(i) for i in idx))
+        g = len(off[0])
+        x_cond = torch.stack(ctx).float().repeat_interleave(g, 0)
+        x = torch.cat(tgt).float()
+        y = torch.from_numpy(np.concatenate(act)).float()
+        rel_t = A.relative_time(torch.from_numpy(np.concatenate(off)).float())
+        return x_cond, x, y, rel_t
+
+
+def build_cdit(config: dict) -> torch.nn.Module:
+    model = config["model"]
+    return CDiT_models[model["name"]](context_size=config["data"]["context_size"],
+                                      input_size=model["latent_size"], in_channels=model.get("latent_channels", 4))
+
+
+def checkpoint_config(config: dict, ae_config: dict, ae_path: str) -> dict:
+    """The plain-dict config stored in our checkpoints: enough to rebuild the model for inference."""
+    return {"model": config["model"]["name"], "latent_size": config["model"]["latent_size"],
+            "latent_channels": config["model"].get("latent_channels", 4),
+            "context_size": config["data"]["context_size"], "image_size": config["data"]["image_size"],
+            "metric_waypoint_spacing": None, "diffusion": config.get("diffusion", {}),
+            "use_actions": config["train"].get("use_actions", True),
+            "autoencoder": {**ae_config, "path": ae_path}, "train_config": config}
+
+
+@torch.no_grad()
+def validation_losses(model, diffusion, batch, seed: int = 0) -> dict:
+    """Loss on a fixed batch with the true actions and with actions shuffled across examples."""
+    x_cond, x, y, rel_t = batch
+    g = torch.Generator().manual_seed(seed)
+    t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), generator=g)
+    noise = torch.randn(x.shape, generator=g)
+    perm = torch.roll(torch.arange(x.shape[0]), 1)  # every example gets another's action
+    out = {}
+    for label, actions in (("val_loss", y), ("val_loss_shuffled", y[perm])):
+        terms = diffusion.training_losses(model, x, t, dict(y=actions, x_cond=x_cond, rel_t=rel_t), noise=noise)
+        out[label] = terms["mse"].mean().item()
+    return out
+
+
+def save_samples(path: Path, ema, autoencoder, sampler_diffusion, batch, n: int = 8, seed: int = 0) -> None:
+    """A PNG of rows (last context frame | ground truth | prediction) from the EMA model."""
+    import cv2
+    x_cond, x, y, rel_t = (b[:n] for b in batch)
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        z = sampler_diffusion.ddim_sample_loop(ema, x.shape, noise=torch.randn(x.shape, generator=g),
+                                              clip_denoised=False, model_kwargs=dict(y=y, x_cond=x_cond, rel_t=rel_t))
+        rows = [autoencoder.decode(x_cond[:, -1]), autoencoder.decode(x), autoencoder.decode(z)]
+    grid = np.concatenate([np.concatenate(list(tensor_to_images(r)), 1) for r in rows], 0)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(cv2.resize(grid, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST),
+                                        cv2.COLOR_RGB2BGR))
+
+
+def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
+    tc, data = config["train"], config["data"]
+    set_threads(tc.get("threads", 1))
+    device = pick_device(tc.get("device"))
+    info = init_distributed(device)
+    if device.type == "cuda":
+        device = torch.device("cuda", info.local_rank)
+        torch.cuda.set_device(device)
+    run_dir = Path(config.get("results_dir", "runs")) / config["run_name"]
+    ckpt_dir = run_dir / "checkpoints"
+    log = JsonlLog(run_dir / "log.jsonl", enabled=info.is_main)
+
+    autoencoder, ae_config = load_autoencoder(config["autoencoder"], device)
+    train_split, val_split = open_split(data, "train"), open_split(data, "test")
+    ae_key = sha256(config["autoencoder"])
+    train_latents = encode_split(train_split, autoencoder, device, cache=run_dir / "latents_train.pt",
+                                 key=f"{ae_key}:{len(train_split.names)}")
+    val_latents = encode_split(val_split, autoencoder, device, cache=run_dir / "latents_test.pt",
+                               key=f"{ae_key}:{len(val_split.names)}")
+    make_ds = lambda split: TrainingDataset(split, context_size=data["context_size"],
+                                            len_traj_pred=data["len_traj_pred"], min_offset=data["min_offset"],
+                                            max_offset=data["max_offset"], goals_per_obs=data["goals_per_obs"])
+    gen = torch.Generator().manual_seed(tc.get("seed", 0) * max(1, info.world_size) + info.rank)
+    batches = LatentBatches(make_ds(train_split), train_latents, gen)
+    val_batch = LatentBatches(make_ds(val_split), val_latents, torch.Generator().manual_seed(1234)).sample(32)
+
+    model = build_cdit(config).to(device)
+    ema = copy.deepcopy(model).requires_grad_(False).eval()
+    opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
+    diffusion = create_diffusion("", **config.get("diffusion", {}))
+    sample_diffusion = create_diffusion("ddim10", **config.get("diffusion", {}))
+    step = 0
+    latest = ckpt_dir / "latest.pt"
+    if latest.is_file():  # resume, as the official train.py does
+        ckpt = load_checkpoint(latest)
+        model.load_state_dict(ckpt["model"])
+        ema.load_state_dict(ckpt["ema"])
+        opt.load_state_dict(ckpt["opt"])
+        step = int(ckpt["train_steps"])
+        if "rng" in ckpt:
+            gen.set_state(ckpt["rng"])
+        if info.is_main:
+            print(f"resumed from {latest} at step {step}")
+    elif config.get("from_checkpoint"):
+        load_into(model, model_state_dict(load_checkpoint(config["from_checkpoint"]), use_ema=True), "CDiT")
+        ema.load_state_dict(model.state_dict())
+    ddp_model = model
+    if info.world_size > 1:
+        ddp_model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    total = tc["total_steps"]
+    stop_at = min(total, step + max_steps) if max_steps else total
+    ckpt_config = checkpoint_config(config, ae_config, str(Path(config["autoencoder"]).resolve()))
+    ckpt_config["metric_waypoint_spacing"] = train_split.spacing
+    use_actions = tc.get("use_actions", True)
+    bf16 = bool(tc.get("bf16", False))
+
+    def model_fn(x, t, **kwargs):  # bf16 inside the network only; the losses stay in fp32
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
+            return ddp_model(x, t, **kwargs).float()
+
+    from tqdm.auto import tqdm
+    bar = tqdm(total=stop_at, initial=step, desc="train world model", disable=not (progress and info.is_main))
+    t_last, losses = time.time(), []
+    while step < stop_at:
+        lr = lr_at(step, base_lr=tc["lr"], total_steps=total, schedule=tc.get("lr_schedule", "constant"),
+                   warmup=tc.get("warmup", 0))
+        for group in opt.param_groups:
+            group["lr"] = lr
+        x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"]))
+        t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), device=device)
+        kwargs = dict(y=y if use_actions else None, x_cond=x_cond, rel_t=rel_t)
+        opt.zero_grad(set_to_none=True)
+        loss = diffusion.training_losses(model_fn, x, t, kwargs)["loss"].mean()
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.get("grad_clip", 10.0))
+        opt.step()
+        update_ema(ema, model, tc.get("ema_decay", 0.9999))
+        step += 1
+        losses.append(loss.item())
+        bar.update(1)
+        if info.is_main and step % tc.get("log_every", 50) == 0:
+            now = time.time()
+            record = dict(step=step, loss=float(np.mean(losses)), lr=lr, grad_norm=float(grad_norm),
+                          sec_per_step=(now - t_last) / len(losses))
+            if step % tc.get("val_every", 500) == 0:
+                record.update(validation_losses(ema, diffusion, [b.to(device) for b in val_batch]))
+            log.write(**record)
+            bar.set_postfix(loss=f"{record['loss']:.4f}")
+            t_last, losses = now, []
+        if info.is_main and (step % tc.get("ckpt_every", 500) == 0 or step == stop_at):
+            save_checkpoint(latest, model=model.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
+                            config=ckpt_config, train_steps=step, rng=gen.get_state())
+            if step % tc.get("keep_every", 5000) == 0:
+                save_checkpoint(ckpt_dir / f"{step:07d}.pt", model=model.state_dict(), ema=ema.state_dict(),
+                                config=ckpt_config, train_steps=step)
+        if info.is_main and step % tc.get("sample_every", 2000) == 0:
+            save_samples(run_dir / "samples" / f"{step:07d}.png", ema, autoencoder, sample_diffusion,
+                         [b.to(device) for b in val_batch])
+    bar.close()
+    if info.world_size > 1:
+        torch.distributed.destroy_process_group()
+    return latest
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description="Train a CDiT world model (torchrun-ready).")
+    parser.add_argument("config", help="YAML config (see configs/)")
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (resumable)")
+    args = parser.parse_args(argv)
+    train(load_config(args.config), max_steps=args.max_steps)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""The world-model facade: what planners, the server and the CLI call; nobody else touches internals.
+
+    wm = WorldModel.from_checkpoint("checkpoints/embedded-64/world_model.pt")
+    latents = wm.encode(images)                             # (N, ctx, C, h, w)
+    out = wm.rollout(latents, steps, sampler=Sampler("ddim", 10), seed=0)   # steps: metric (N, T, 3)
+
+Actions enter here as *metric* relative poses (dx forward, dy left in metres, dyaw in radians) and are
+converted to the official normalised action by ``nwm.data.actions``, so callers never normalise.
+Every candidate of a batch has its own noise generator derived from (seed, candidate index): a
+candidate's frames do not depend on what else is in the batch.
+"""
+from __future__ import annotations
+
+import contextlib
+from dataclasses import dataclass
+
+import torch
+
+from nwm.data import actions as A
+from nwm.diffusion import Sampler
+
+FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
+
+
+@dataclass
+class Rollout:
+    latents: torch.Tensor     # (N, T, C, h, w) predicted latents, one per (composed) step
+    poses: torch.Tensor       # (N, T, 3) metric poses of the predictions relative to the start pose
+    seed: int
+
+    def frames(self, wm: "WorldModel") -> torch.Tensor:
+        """Decoded frames (N, T, 3, H, W) in [-1, 1]."""
+        n, t = self.latents.shape[:2]
+        return wm.decode(self.latents.flatten(0, 1)).unflatten(0, (n, t))
+
+
+class WorldModel:
+    def __init__(self, cdit, autoencoder, *, metric_waypoint_spacing: float = 0.25,
+                 diffusion_kwargs: dict | None = None, device=None, autocast_bf16: bool = False,
+                 use_actions: bool = True, name: str = "model"):
+        self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.cdit = cdit.eval().to(self.device)
+        self.autoencoder = autoencoder.eval().to(self.device)
+        self.context_size = cdit.context_size
+        self.spacing = float(metric_waypoint_spacing)
+        self.diffusion_kwargs = tuple(sorted((diffusion_kwargs or {}).items()))
+        self.autocast_bf16 = autocast_bf16
+        self.use_actions = use_actions  # False for a model trained on unlabeled video (time shift only)
+        self.name = name
+
+    # ------------------------------------------------------------------ construction
+
+    @classmethod
+    def from_checkpoint(cls, path, *, autoencoder=None, device=None, **kwargs) -> "WorldModel":
+        """Load one of our checkpoints (config inside) or an official one (pass ``autoencoder`` and,
+        through kwargs, ``model_name``/``context_size``/``input_size`` when the file has no config)."""
+        from nwm.models.autoencoder import build_autoencoder
+        from nwm.models.cdit import CDiT_models
+        from nwm.checkpoints import CheckpointError, load_checkpoint, load_into, model_state_dict
+        ckpt = load_checkpoint(path)
+        config = dict(ckpt.get("config") or {})
+        model_name = kwargs.pop("model_name", config.get("model", "CDiT-XL/2"))
+        if model_name not in CDiT_models:
+            raise CheckpointError(f"unknown model {model_name!r}; known: {sorted(CDiT_models)}")
+        cdit = CDiT_models[model_name](context_size=kwargs.pop("context_size", config.get("context_size", 4)),
+                                       input_size=kwargs.pop("input_size", config.get("latent_size", 28)),
+                                       in_channels=config.get("latent_channels", 4))
+        load_into(cdit, model_state_dict(ckpt, use_ema=True), "CDiT")
+        if autoencoder is None:
+            if "autoencoder" not in config:
+                raise CheckpointError(f"{path} names no autoencoder; pass one (e.g. the SD-VAE for official files).")
+            ae_conf = config["autoencoder"]
+            autoencoder = build_autoencoder(ae_conf)
+            if ae_conf.get("kind", "tiny") == "tiny":
+                ae_ckpt = load_checkpoint(ae_conf["path"] if "path" in ae_conf else path)
+                load_into(autoencoder, model_state_dict(ae_ckpt, use_ema=True), "autoencoder")
+        return cls(cdit, autoencoder, metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25),
+                   diffusion_kwargs=config.get("diffusion", {}), device=device,
+                   use_actions=config.get("use_actions", True), name=kwargs.pop("name", model_name), **kwargs)
+
+    def sampler(self, kind: str = "ddim", steps: int = 10, eta: float = 0.0) -> Sampler:
+        """A sampler that interprets this model's output as it was trained."""
+        return Sampler(kind, steps, eta, self.diffusion_kwargs)
+
+    def _autocast(self):
+        if not self.autocast_bf16:
+            return contextlib.nullcontext()
+        return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    # ------------------------------------------------------------------ latents
+
+    @torch.no_grad()
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """Images (..., 3, H, W) in [-1, 1] -> latents (..., C, h, w)."""
+        lead = images.shape[:-3]
+        with self._autocast():
+            z = self.autoencoder.encode(images.reshape(-1, *images.shape[-3:]).to(self.device))
+        return z.float().reshape(*lead, *z.shape[1:])
+
+    @torch.no_grad()
+    def decode(self, latents: torch.Tensor) -> torch.Tensor:
+        """Latents (..., C, h, w) -> images (..., 3, H, W) in [-1, 1]."""
+        lead = latents.shape[:-3]
+        with self._autocast():
+            x = self.autoencoder.decode(latents.reshape(-1, *latents.shape[-3:]).to(self.device))
+        return x.float().reshape(*lead, *x.shape[1:])
+
+    # ------------------------------------------------------------------ prediction
+
+    def _generators(self, seed: int, n: int) -> list[torch.Generator]:
+        gens = []
+        for i in range(n):
+            g = torch.Generator(device=self.device)
+            g.manual_seed((int(seed) * 1_000_003 + i) % (2 ** 63))
+            gens.append(g)
+        return gens
+
+    @staticmethod
+    def _noise(gens, shape, device):
+        return torch.stack([torch.randn(shape, generator=g, device=device) for g in gens])
+
+    @torch.no_grad()
+    def predict(self, context: torch.Tensor, deltas: torch.Tensor, k, sampler: Sampler | None = None,
+                seed: int = 0, generators=None, callback=None) -> torch.Tensor:
+        """One-shot prediction: context latents (N, ctx, C, h, w), metric relative poses of the targets
+        (N, 3) w.r.t. the last context pose, time shifts k (frames; int or (N,)) -> latents (N, C, h, w)."""
+        sampler = sampler or self.sampler()
+        n = context.shape[0]
+        context = context.to(self.device)
+        gens = generators or self._generators(seed, n)
+        y = A.metric_to_action(deltas.to(self.device, torch.float32), self.spacing) if self.use_actions else None
+        k = torch.as_tensor(k, dtype=torch.float32, device=self.device).expand(n)
+        rel_t = A.relative_time(k)
+        shape = context.shape[2:]
+        with self._autocast():
+            tokens = self.cdit.embed_context(context)  # shared by every denoising step
+        denoise = lambda x, t: self._denoise(x, t, y, tokens, rel_t)
+        x_T = self._noise(gens, shape, self.device)
+        noise = lambda: self._noise(gens, shape, self.device)
+        return sampler.sample(denoise, x_T, noise, callback=callback)
+
+    def _denoise(self, x, t, y, tokens, rel_t):
+        with self._autocast():
+            return self.cdit.forward_with_context(x, t, y, tokens, rel_t).float()
+
+    @torch.no_grad()
+    def rollout(self, context: torch.Tensor, steps: torch.Tensor, sampler: Sampler | None = None, *,
+                seed: int = 0, time_skip: int = 1, feedback: str = "latent", on_step=None) -> Rollout:
+        """Autoregressive rollout. ``context`` latents (N, ctx, C, h, w); ``steps`` metric per-frame relative
+        poses (N, T, 3), each w.r.t. the previous pose. With ``time_skip`` s, every s steps are composed
+        (Eq. 2) into one prediction at k = s. ``on_step(i, latents)`` is called after each prediction."""
+        if feedback not in FEEDBACK_MODES:
+            raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
+        sampler = sampler or self.sampler()
+        steps = steps.to(self.device, torch.float32)
+        if time_skip > 1:
+            steps = A.step_actions_to_time_skip(steps, time_skip)
+        n, t_steps = steps.shape[:2]
+        gens = self._generators(seed, n)
+        window = context.to(self.device)
+        latents = []
+        for i in range(t_steps):
+            z = self.predict(window, steps[:, i], time_skip, sampler, generators=gens)
+            latents.append(z)
+            if on_step is not None:
+                on_step(i, z)
+            nxt = z if feedback == "latent" else self.encode(self.decode(z))
+            window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
+        poses = A.integrate(torch.zeros(n, 3, device=self.device), steps)
+        return Rollout(torch.stack(latents, 1), poses, seed)

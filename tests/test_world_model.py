@@ -1,0 +1,54 @@
+"""The facade: rollouts batch, are deterministic under a seed, time skip composes actions."""
+import pytest
+import torch
+
+from nwm.models.autoencoder import TinyAutoencoder
+from nwm.models.cdit import CDiT_models
+from nwm.world_model import WorldModel
+
+
+@pytest.fixture(scope="module")
+def wm():
+    torch.manual_seed(0)
+    cdit = CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16)
+    for block in cdit.blocks:  # a random model whose output depends on its inputs
+        torch.nn.init.normal_(block.adaLN_modulation[-1].weight, std=0.02)
+    torch.nn.init.normal_(cdit.final_layer.linear.weight, std=0.02)
+    return WorldModel(cdit, TinyAutoencoder(64), device="cpu")
+
+
+def test_eight_step_rollout_batched_and_deterministic(wm):
+    ctx = torch.randn(3, 4, 4, 16, 16)
+    steps = torch.tensor([[0.25, 0.0, 0.1]]).repeat(3, 8, 1)
+    steps[1, :, 2] = -0.2
+    sampler = wm.sampler("ddim", 5)
+    a = wm.rollout(ctx, steps, sampler, seed=7)
+    b = wm.rollout(ctx, steps, sampler, seed=7)
+    assert a.latents.shape == (3, 8, 4, 16, 16)
+    torch.testing.assert_close(a.latents, b.latents, rtol=0, atol=0)
+    first_two = wm.rollout(ctx[:2], steps[:2], sampler, seed=7)  # a candidate ignores the rest of the batch
+    torch.testing.assert_close(first_two.latents, a.latents[:2], rtol=1e-5, atol=1e-5)
+    c = wm.rollout(ctx, steps, sampler, seed=8)
+    assert (a.latents - c.latents).abs().max() > 1e-4  # another seed, other frames
+    frames = a.frames(wm)
+    assert frames.shape == (3, 8, 3, 64, 64) and frames.abs().max() <= 1
+
+
+def test_ddpm_rollout_with_decode_feedback_is_deterministic(wm):
+    ctx = torch.randn(2, 4, 4, 16, 16)
+    steps = torch.tensor([[0.2, 0.05, 0.0]]).repeat(2, 4, 1)
+    sampler = wm.sampler("ddpm", 4)
+    a = wm.rollout(ctx, steps, sampler, seed=1, feedback="decode")
+    b = wm.rollout(ctx, steps, sampler, seed=1, feedback="decode")
+    torch.testing.assert_close(a.latents, b.latents, rtol=0, atol=0)
+    with pytest.raises(ValueError):
+        wm.rollout(ctx, steps, sampler, feedback="pixels")
+
+
+def test_time_skip_composes_steps_and_poses(wm):
+    ctx = torch.randn(1, 4, 4, 16, 16)
+    steps = torch.tensor([[[0.25, 0.0, 0.3]] * 8])
+    plain = wm.rollout(ctx, steps, wm.sampler("ddim", 2))
+    skipped = wm.rollout(ctx, steps, wm.sampler("ddim", 2), time_skip=2)
+    assert skipped.latents.shape[1] == 4
+    torch.testing.assert_close(skipped.poses[:, -1], plain.poses[:, -1], atol=1e-5, rtol=1e-5)
