@@ -312,10 +312,17 @@ class TrainingDataset(_WindowDataset):
         state = np.random.SeedSequence([self.seed, self.epoch, index]).generate_state(1, np.uint64)[0]
         return torch.Generator().manual_seed(int(state))
 
-    def __getitem__(self, index: int) -> dict:
+    def draw(self, index: int, generator: torch.Generator | None = None) -> tuple[str, int, np.ndarray]:
+        """Item ``index``'s trajectory, curr_time and freshly drawn goal offsets (G,), without images:
+        what a trainer that reads pre-encoded latents needs."""
         name, curr = self.split.names[self._traj[index]], int(self._curr[index])
         low, high = self.offset_range(index)
-        offsets = torch.randint(low, high + 1, (self.goals_per_obs,), generator=self._generator(index))
+        offsets = torch.randint(low, high + 1, (self.goals_per_obs,), generator=generator)
+        return name, curr, offsets.numpy()
+
+    def __getitem__(self, index: int) -> dict:
+        name, curr, offsets = self.draw(index, self._generator(index))
+        offsets = torch.from_numpy(offsets)
         poses, times = self.split.poses[name], curr + offsets.numpy()
         target_poses = poses[times]  # (G, 3)
         item = self._window(name, curr)

@@ -1,0 +1,24 @@
+"""The embedded procedural world (DESIGN §3): maps, a batched renderer, exploration trajectories and
+datasets in the NWM trajectory-folder format, with the ground truth at any pose (the oracle).
+
+Oracle: ``render(world_map, poses)`` -> uint8 (B, 64, 64, 3) frames from poses (x, y, yaw) [m, rad].
+Camera: level pinhole, horizontal field of view ``FOV_DEG`` = 90 deg, eye ``EYE_HEIGHT`` = 0.5 m
+above the floor; walls and pillars ``WALL_HEIGHT`` = 2 m; ``Camera`` describes a frame's camera.
+Time: ``FPS`` = 4 frames per second, ``METRIC_WAYPOINT_SPACING`` = 0.25 m per frame (RECON's).
+Maps: ``make_map(family, seed)``; train and held-out maps are disjoint by seed (``split_of``).
+"""
+from nwm.worlds.dataset import make_dataset, map_for_trajectory
+from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, explore
+from nwm.worlds.maps import (FAMILIES, HELDOUT_SEEDS, PALETTE, TRAIN_SEEDS, WorldMap, make_map,
+                             split_of)
+from nwm.worlds.render import (EYE_HEIGHT, FOV_DEG, IMAGE_SIZE, WALL_HEIGHT, Camera, cast_columns,
+                               render, render_depth)
+
+CAMERA = Camera()  # the default 64x64 camera of the embedded world's datasets
+
+__all__ = [
+    "CAMERA", "Camera", "EYE_HEIGHT", "FAMILIES", "FOV_DEG", "FPS", "HELDOUT_SEEDS", "IMAGE_SIZE",
+    "METRIC_WAYPOINT_SPACING", "PALETTE", "ROBOT_RADIUS", "TRAIN_SEEDS", "WALL_HEIGHT", "WorldMap",
+    "cast_columns", "explore", "make_dataset", "make_map", "map_for_trajectory", "render",
+    "render_depth", "split_of",
+]

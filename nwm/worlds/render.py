@@ -24,7 +24,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from nwm.worlds.maps import PALETTE, WorldMap
+from nwm.worlds.maps import WorldMap
 
 FOV_DEG = 90.0
 EYE_HEIGHT = 0.5
