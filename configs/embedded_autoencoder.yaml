@@ -15,7 +15,7 @@ train:
   lr: 1.0e-3
   lr_schedule: cosine
   warmup: 100
-  total_steps: 2500
+  total_steps: 1500
   ema_decay: 0.999
   bf16: true        # measured 2x faster than fp32 for these convs on this CPU (AMX)
   threads: 1

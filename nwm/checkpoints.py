@@ -166,13 +166,21 @@ def shipped_names(manifest: Path = MANIFEST) -> list[str]:
     return sorted(read_manifest(manifest)["models"])
 
 
+def default_shipped(manifest: Path = MANIFEST) -> str:
+    data = read_manifest(manifest)
+    if not data.get("default"):
+        raise CheckpointError("No shipped model yet: train one with `make checkpoints`, or pass a checkpoint path.")
+    return data["default"]
+
+
 def resolve_shipped(name: str, manifest: Path = MANIFEST) -> dict:
     """The manifest entry of a shipped model, with its component paths made absolute and checked."""
     validate_name(name)
     models = read_manifest(manifest)["models"]
     if name not in models:
         raise CheckpointError(f"No shipped model named {name!r}; available: {sorted(models) or 'none'}.")
-    entry = dict(models[name])
+    entry = json.loads(json.dumps(models[name]))
+    entry["name"] = name
     for component in entry.get("components", {}).values():
         component["path"] = str((manifest.parent / component["file"]).resolve())
     return entry

@@ -1,4 +1,4 @@
-"""The ``nwm`` command: doctor, world, train, rollout."""
+"""The ``nwm`` command: doctor, world, train, eval, rollout."""
 from __future__ import annotations
 
 import argparse
@@ -61,6 +61,75 @@ def cmd_train(args) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- rollout
+
+def cmd_rollout(args) -> int:
+    """Roll the model out along exploration paths of held-out maps; write truth vs imagination rows."""
+    import numpy as np
+    import torch
+    from nwm.data import actions as A
+    from nwm.data.transforms import images_to_tensor
+    from nwm.train.common import set_threads
+    from nwm.worlds import explore, make_map, render
+    set_threads(args.threads)
+    wm = _load_world_model(args)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    ctx = wm.context_size
+    for i in range(args.paths):
+        world_map = make_map(args.families[i % len(args.families)], 1_000_000 + args.seed * 100 + i)  # held-out seeds
+        path = explore(world_map, 1, ctx + args.steps, rng)[0]  # (ctx + T, 3) world poses
+        frames = render(world_map, path, size=wm.autoencoder.image_size, supersample=2)
+        context = wm.encode(images_to_tensor(frames[:ctx])[None])
+        steps = torch.from_numpy(A.relative_pose(path[ctx - 1:-1], path[ctx:])).float()[None]
+        out = wm.rollout(context, steps, wm.sampler(args.sampler, args.sampler_steps), seed=args.seed + i,
+                         time_skip=args.time_skip, feedback=args.feedback)
+        pred = out.frames(wm)[0]
+        truth = frames[ctx - 1 + args.time_skip::args.time_skip]
+        rows.append((frames[ctx - 1], truth, pred))
+    from nwm.evaluate import rollout_grid_png
+    last = torch.stack([images_to_tensor(r[0][None])[0] for r in rows])
+    truth = torch.stack([images_to_tensor(r[1]) for r in rows])
+    pred = torch.stack([r[2] for r in rows])
+    print(f"wrote {rollout_grid_png(args.out, {'_examples': (last, truth, pred)})} "
+          f"(rows: truth, imagination; model {wm.name})")
+    return 0
+
+
+def _load_world_model(args):
+    from nwm.world_model import WorldModel
+    if getattr(args, "checkpoint", None):
+        return WorldModel.from_checkpoint(args.checkpoint, device=args.device)
+    return WorldModel.from_shipped(getattr(args, "model", None), device=args.device)
+
+
+def cmd_eval(args) -> int:
+    from nwm.evaluate import EvalSettings, evaluate, format_table
+    from nwm.train.common import set_threads
+    set_threads(args.threads)
+    wm = _load_world_model(args)
+    root = Path(args.data)
+    settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
+                            steps=args.sampler_steps, horizons=tuple(args.horizons),
+                            rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
+                            feedback_modes=tuple(args.feedback))
+    results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test", train_split=root / "splits" / "train",
+                       data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
+                       settings=settings, out_dir=args.out)
+    print(format_table(results))
+    print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
+    return 0
+
+
+def _add_model_args(p):
+    p.add_argument("--model", default=None, help="shipped model name (default: the manifest's default)")
+    p.add_argument("--checkpoint", default=None, help="path to one of our world-model checkpoints instead")
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
+    p.add_argument("--sampler", choices=["ddim", "ddpm"], default="ddim")
+    p.add_argument("--sampler-steps", type=int, default=10, help="denoising steps")
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="nwm", description="Navigation World Models: model, world, explorer.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -74,6 +143,29 @@ def main(argv=None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps (resumable)")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("rollout", help="roll the world model out along held-out paths; write a PNG")
+    _add_model_args(p)
+    p.add_argument("--out", default="docs/rollout.png")
+    p.add_argument("--paths", type=int, default=4, help="number of held-out paths (rows)")
+    p.add_argument("--steps", type=int, default=8, help="frames per path")
+    p.add_argument("--time-skip", type=int, default=1, help="compose this many steps per prediction (Eq. 2)")
+    p.add_argument("--feedback", choices=["latent", "decode"], default="latent")
+    p.add_argument("--families", nargs="+", default=["rooms", "yard", "maze"])
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_rollout)
+
+    p = sub.add_parser("eval", help="one-shot, pose-retrieval, shuffled-action and rollout protocols (table + JSON)")
+    _add_model_args(p)
+    p.add_argument("--data", default="data/embedded", help="an NWM-format dataset folder with splits/{train,test}")
+    p.add_argument("--out", default="runs/eval", help="folder for eval.json and rollouts.png")
+    p.add_argument("--n", type=int, default=500, help="one-shot examples")
+    p.add_argument("--n-rollouts", type=int, default=150)
+    p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 4, 8], help="one-shot horizons in frames")
+    p.add_argument("--rollout-steps", type=int, default=16)
+    p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])
+    p.add_argument("--feedback", nargs="+", default=["latent", "decode"], choices=["latent", "decode"])
+    p.set_defaults(func=cmd_eval)
 
     try:
         from nwm.worlds_cli import add_world_commands

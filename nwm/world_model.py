@@ -78,6 +78,16 @@ class WorldModel:
                    diffusion_kwargs=config.get("diffusion", {}), device=device,
                    use_actions=config.get("use_actions", True), name=kwargs.pop("name", model_name), **kwargs)
 
+    @classmethod
+    def from_shipped(cls, name: str | None = None, *, device=None, **kwargs) -> "WorldModel":
+        """A model shipped under ``checkpoints/`` by its manifest name (default: the manifest's default)."""
+        from nwm.checkpoints import default_shipped, resolve_shipped
+        from nwm.train.world_model import load_autoencoder
+        entry = resolve_shipped(name or default_shipped())
+        autoencoder, _ = load_autoencoder(entry["components"]["autoencoder"]["path"], device or "cpu")
+        return cls.from_checkpoint(entry["components"]["world_model"]["path"], autoencoder=autoencoder,
+                                   device=device, name=entry["name"], **kwargs)
+
     def sampler(self, kind: str = "ddim", steps: int = 10, eta: float = 0.0) -> Sampler:
         """A sampler that interprets this model's output as it was trained."""
         return Sampler(kind, steps, eta, self.diffusion_kwargs)

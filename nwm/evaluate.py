@@ -1,0 +1,302 @@
+"""``nwm eval``: the world model's quality on held-out data, against baselines (DESIGN §4).
+
+Protocols, on any NWM-format split (the embedded world adds what real data lacks, the truth at any pose):
+- one-shot prediction at horizons k (frames) from 4 ground-truth context frames: PSNR / SSIM vs the
+  ground truth, beside copy-last-frame, the mean frame of the training set, and the autoencoder's
+  reconstruction (the ceiling);
+- pose retrieval (embedded world only): the prediction must be nearest (SSIM) to the truth's view among
+  9 rendered views (the target pose; +-0.5 m forward; +-0.5 m sideways; +-20 deg yaw; the context pose;
+  the pose another example's action reaches). Chance is 1/9;
+- shuffled actions at one horizon: the prediction with the true action must be nearer the truth than the
+  prediction (same noise) with another example's action;
+- autoregressive rollouts following ground-truth actions, error per step, with latent feedback and with
+  the official decode -> re-encode.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nwm.data import actions as A
+from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit
+from nwm.data.transforms import images_to_tensor, tensor_to_images
+from nwm.metrics import psnr, ssim
+
+RETRIEVAL_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
+    (0.5, 0.0, 0.0), (-0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, -0.5, 0.0),
+    (0.0, 0.0, math.radians(20)), (0.0, 0.0, -math.radians(20)),
+)
+
+
+@dataclass
+class EvalSettings:
+    horizons: tuple = (1, 2, 4, 8)
+    shuffle_horizon: int = 4
+    n_one_shot: int = 500
+    n_rollouts: int = 150
+    rollout_steps: int = 16
+    rollout_fps: int = 4
+    sampler: str = "ddim"
+    steps: int = 10
+    batch_size: int = 64
+    seed: int = 0
+    feedback_modes: tuple = ("latent", "decode")
+    extra: dict = field(default_factory=dict)
+
+
+def _batches(n: int, size: int):
+    for start in range(0, n, size):
+        yield slice(start, min(n, start + size))
+
+
+def _collate(dataset, idx: range) -> dict:
+    items = [dataset[i] for i in idx]
+    out = {}
+    for key in items[0]:
+        values = [it[key] for it in items]
+        out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else values
+    return out
+
+
+def mean_frame(split: TrajectorySplit, max_frames: int = 4000, seed: int = 0) -> torch.Tensor:
+    """The mean image (3, H, W) in [-1, 1] of a split's frames (a strong blur baseline)."""
+    rng = np.random.default_rng(seed)
+    frames = []
+    for name in split.names:
+        t = split.length(name)
+        frames.append(split.frames.frames(name, rng.choice(t, min(t, 8), replace=False)))
+    frames = np.concatenate(frames)[:max_frames]
+    return images_to_tensor(frames).mean(0)
+
+
+def _scores(pred, target) -> dict:
+    return {"psnr": psnr(pred, target), "ssim": ssim(pred, target)}
+
+
+class Retrieval:
+    """Pose retrieval against the oracle's renders (embedded world)."""
+
+    def __init__(self, dataset_dir, image_size: int):
+        from nwm.worlds.dataset import map_for_trajectory
+        self.dataset_dir, self.image_size, self._maps = Path(dataset_dir), image_size, {}
+        self._map_for = map_for_trajectory
+        config_camera = None
+        self.supersample = 2
+        try:
+            from nwm.data.trajectory_folder import read_data_config
+            config = read_data_config(self.dataset_dir / "data_config.yaml")
+            self.supersample = int(config.get("supersample", 2))
+            config_camera = config.get("camera")
+        except (FileNotFoundError, ValueError, KeyError):
+            pass
+        self.camera = config_camera or {}
+
+    @staticmethod
+    def available(dataset_dir) -> bool:
+        return (Path(dataset_dir) / "trajectories.json").is_file()
+
+    def world_map(self, traj_name):
+        name = traj_name
+        if name not in self._maps:
+            self._maps[name] = self._map_for(self.dataset_dir, traj_name)
+        return self._maps[name]
+
+    def candidate_poses(self, target_pose, context_pose, other_target_pose) -> np.ndarray:
+        """(9, 3) world poses; index 0 is the truth."""
+        offsets = np.asarray(RETRIEVAL_OFFSETS)
+        shifted = A.compose(np.repeat(target_pose[None], len(offsets), 0), offsets)
+        return np.concatenate([target_pose[None], shifted, context_pose[None], other_target_pose[None]])
+
+    def views(self, traj_name, poses) -> torch.Tensor:
+        from nwm.worlds.render import render
+        frames = render(self.world_map(traj_name), poses, size=self.image_size,
+                        fov_deg=self.camera.get("fov_deg", 90.0), eye_height=self.camera.get("eye_height", 0.5),
+                        supersample=self.supersample)
+        return images_to_tensor(frames)
+
+    def hits(self, preds: torch.Tensor, traj_names, candidate_poses: np.ndarray) -> np.ndarray:
+        """(N,) bool: prediction i is nearest (SSIM) to the truth among its 9 views."""
+        out = []
+        for i, name in enumerate(traj_names):
+            views = self.views(name, candidate_poses[i])
+            sims = ssim(preds[i:i + 1].expand_as(views), views)
+            out.append(int(torch.argmax(sims)) == 0)
+        return np.asarray(out)
+
+
+def _other_index(n: int) -> np.ndarray:
+    return np.roll(np.arange(n), 1)  # every example paired with another one, deterministically
+
+
+def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
+                      retrieval: Retrieval | None = None, progress: bool = True) -> dict:
+    ds = TimeEvalDataset(split, horizons=settings.horizons, n=settings.n_one_shot, seed=settings.seed)
+    sampler = wm.sampler(settings.sampler, settings.steps)
+    per = {k: {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim",
+                               "ae_psnr", "ae_ssim", "model_hit", "copy_hit", "ae_hit")} for k in settings.horizons}
+    shuffled = {"true_err": [], "shuffled_err": []}
+    examples = []
+    from tqdm.auto import tqdm
+    bar = tqdm(total=len(ds), desc="one-shot", disable=not progress)
+    for sl in _batches(len(ds), settings.batch_size):
+        batch = _collate(ds, range(sl.start, sl.stop))
+        n = batch["context"].shape[0]
+        context = wm.encode(batch["context"])  # (n, ctx, C, h, w)
+        last_pose = batch["context_poses"][:, -1].numpy()
+        for j, k in enumerate(settings.horizons):
+            target = batch["targets"][:, j]
+            target_pose = batch["target_poses"][:, j].numpy()
+            deltas = torch.from_numpy(A.relative_pose(last_pose, target_pose)).float()
+            pred = wm.decode(wm.predict(context, deltas, k, sampler, seed=settings.seed + sl.start))
+            copy = batch["context"][:, -1]
+            recon = wm.decode(wm.encode(target))
+            for name, img in (("model", pred), ("copy", copy), ("mean", mean_img.expand_as(target)), ("ae", recon)):
+                s = _scores(img, target)
+                per[k][f"{name}_psnr"] += s["psnr"].tolist()
+                per[k][f"{name}_ssim"] += s["ssim"].tolist()
+            if retrieval is not None:
+                other = _other_index(n)
+                other_reach = A.compose(last_pose, A.relative_pose(last_pose[other], target_pose[other]))
+                cands = np.stack([retrieval.candidate_poses(target_pose[i], last_pose[i], other_reach[i])
+                                  for i in range(n)])
+                for name, img in (("model", pred), ("copy", copy), ("ae", recon)):
+                    per[k][f"{name}_hit"] += retrieval.hits(img, batch["traj_name"], cands).tolist()
+            if k == settings.shuffle_horizon:
+                other = _other_index(n)
+                pred_other = wm.decode(wm.predict(context, deltas[other], k, sampler, seed=settings.seed + sl.start))
+                shuffled["true_err"] += ((pred - target) ** 2).mean((1, 2, 3)).tolist()
+                shuffled["shuffled_err"] += ((pred_other - target) ** 2).mean((1, 2, 3)).tolist()
+                if len(examples) < 8:
+                    examples.append((batch["context"][:4, -1], target[:4], pred[:4], pred_other[:4]))
+        bar.update(n)
+    bar.close()
+    result = {}
+    for k, values in per.items():
+        result[f"k{k}"] = {m: float(np.mean(v)) for m, v in values.items() if v}
+        result[f"k{k}"]["n"] = len(values["model_psnr"])
+    true_err, shuf_err = np.asarray(shuffled["true_err"]), np.asarray(shuffled["shuffled_err"])
+    if len(true_err):
+        result["shuffled_actions"] = {
+            "k": settings.shuffle_horizon, "n": int(len(true_err)),
+            # Ties (a model that ignores the action predicts the same frame) count half: chance is 50 %.
+            "true_nearer_fraction": float(np.mean((true_err < shuf_err) + 0.5 * (true_err == shuf_err))),
+            "error_ratio": float(shuf_err.mean() / max(true_err.mean(), 1e-12)),
+        }
+    result["_examples"] = examples
+    return result
+
+
+def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
+                      feedback: str, progress: bool = True) -> dict:
+    ds = RolloutEvalDataset(split, fps=settings.rollout_fps, steps=settings.rollout_steps,
+                            n=settings.n_rollouts, seed=settings.seed)
+    sampler = wm.sampler(settings.sampler, settings.steps)
+    rows = {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim")}
+    examples = None
+    from tqdm.auto import tqdm
+    bar = tqdm(total=len(ds), desc=f"rollouts ({feedback})", disable=not progress)
+    for sl in _batches(len(ds), settings.batch_size):
+        batch = _collate(ds, range(sl.start, sl.stop))
+        n = batch["context"].shape[0]
+        # Per-frame steps of the true path; the rollout composes them per stride (time skip, Eq. 2).
+        span = ds.stride * ds.steps
+        path = np.stack([split.poses[name][c:c + span + 1] for name, c in zip(batch["traj_name"], batch["curr_time"])])
+        steps = torch.from_numpy(A.relative_pose(path[:, :-1], path[:, 1:])).float()  # (n, span, 3)
+        out = wm.rollout(wm.encode(batch["context"]), steps, sampler, seed=settings.seed + sl.start,
+                         time_skip=ds.stride, feedback=feedback)
+        frames = out.frames(wm)  # (n, T, 3, H, W)
+        targets = batch["targets"]
+        flat = lambda x: x.flatten(0, 1)
+        t = targets.shape[1]
+        copy = batch["context"][:, -1:].expand_as(targets)
+        for name, img in (("model", frames), ("copy", copy), ("mean", mean_img.expand_as(targets))):
+            s = _scores(flat(img), flat(targets))
+            rows[f"{name}_psnr"].append(s["psnr"].view(n, t))
+            rows[f"{name}_ssim"].append(s["ssim"].view(n, t))
+        if examples is None:
+            examples = (batch["context"][:4, -1], targets[:4], frames[:4])
+        bar.update(n)
+    bar.close()
+    per_step = {m: torch.cat(v).mean(0).tolist() for m, v in rows.items()}
+    return {"feedback": feedback, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
+            "n": len(ds), "per_step": per_step, "_examples": examples}
+
+
+def rollout_grid_png(path, rollout_result, one_shot_result=None) -> Path:
+    """Rows of ground truth and prediction for several held-out rollouts (what the README shows)."""
+    import cv2
+    last, targets, frames = rollout_result["_examples"]
+    rows = []
+    for i in range(targets.shape[0]):
+        gt = np.concatenate([tensor_to_images(last[i:i + 1])[0]] + list(tensor_to_images(targets[i])), 1)
+        pr = np.concatenate([tensor_to_images(last[i:i + 1])[0]] + list(tensor_to_images(frames[i])), 1)
+        rows += [gt, pr, np.full((4, gt.shape[1], 3), 255, np.uint8)]
+    grid = np.concatenate(rows, 0)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), cv2.cvtColor(cv2.resize(grid, None, fx=2, fy=2, interpolation=cv2.INTER_NEAREST),
+                                        cv2.COLOR_RGB2BGR))
+    return path
+
+
+def format_table(results: dict) -> str:
+    lines = ["one-shot            PSNR model/copy/mean/AE        SSIM model/copy/mean/AE        retrieval model/copy/AE"]
+    for key, r in results["one_shot"].items():
+        if not key.startswith("k"):
+            continue
+        hit = lambda m: f"{100 * r[m]:5.1f}%" if m in r else "  n/a"
+        lines.append(f"  {key:<5} (n={r['n']:3d})  {r['model_psnr']:5.2f} {r['copy_psnr']:5.2f} {r['mean_psnr']:5.2f} "
+                     f"{r['ae_psnr']:5.2f}     {r['model_ssim']:.3f} {r['copy_ssim']:.3f} {r['mean_ssim']:.3f} "
+                     f"{r['ae_ssim']:.3f}     {hit('model_hit')} {hit('copy_hit')} {hit('ae_hit')}")
+    sh = results["one_shot"].get("shuffled_actions")
+    if sh:
+        lines.append(f"  shuffled actions at k={sh['k']}: true nearer {100 * sh['true_nearer_fraction']:.1f}%, "
+                     f"error ratio {sh['error_ratio']:.2f}x")
+    for ro in results.get("rollouts", []):
+        ps = ro["per_step"]
+        lines.append(f"rollout {ro['steps']} steps at {ro['fps']} fps, {ro['feedback']} feedback (n={ro['n']}): "
+                     f"PSNR per step model / copy / mean")
+        for i in range(ro["steps"]):
+            lines.append(f"  step {i + 1:2d}: {ps['model_psnr'][i]:5.2f} / {ps['copy_psnr'][i]:5.2f} / "
+                         f"{ps['mean_psnr'][i]:5.2f}   SSIM {ps['model_ssim'][i]:.3f} / {ps['copy_ssim'][i]:.3f} / "
+                         f"{ps['mean_ssim'][i]:.3f}")
+    return "\n".join(lines)
+
+
+def _public(d):
+    if isinstance(d, dict):
+        return {k: _public(v) for k, v in d.items() if not k.startswith("_")}
+    if isinstance(d, list):
+        return [_public(v) for v in d]
+    return d
+
+
+def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, image_size=64,
+             settings: EvalSettings | None = None, out_dir=None, progress: bool = True) -> dict:
+    """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` into ``out_dir``."""
+    settings = settings or EvalSettings()
+    open_split = lambda d: TrajectorySplit.open(dataset_dir, d, data_config=data_config, image_size=image_size,
+                                                preload=True, progress=progress)
+    test, train = open_split(test_split), open_split(train_split)
+    mean_img = mean_frame(train)
+    retrieval = Retrieval(dataset_dir, image_size) if Retrieval.available(dataset_dir) else None
+    start = time.time()
+    results = {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}", "dataset": str(dataset_dir),
+               "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
+    results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress)
+    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, progress)
+                           for fb in settings.feedback_modes]
+    results["seconds"] = time.time() - start
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        from nwm.data.trajectory_folder import atomic_write_bytes
+        atomic_write_bytes(out_dir / "eval.json", json.dumps(_public(results), indent=1).encode())
+        rollout_grid_png(out_dir / "rollouts.png", results["rollouts"][0])
+    return results
