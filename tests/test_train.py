@@ -1,0 +1,82 @@
+"""Training loops on a tiny embedded-world dataset: they run, log, checkpoint, resume, and run under DDP."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from nwm.checkpoints import load_checkpoint
+from nwm.train.common import read_jsonl
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory):
+    from nwm.worlds.dataset import make_dataset
+    out = tmp_path_factory.mktemp("world")
+    make_dataset(out, n_maps=2, n_test_maps=1, trajectories_per_map=2, steps=24, supersample=1, progress=False)
+    return out
+
+
+def _configs(world: Path, runs: Path, steps: int):
+    data = {"root": str(world), "train_split": str(world / "splits/train"), "test_split": str(world / "splits/test"),
+            "data_config": str(world / "data_config.yaml"), "image_size": 64}
+    ae = {"run_name": "ae", "results_dir": str(runs), "data": data, "model": {"channels": [8, 16, 32]},
+          "train": {"batch_size": 4, "lr": 1e-3, "total_steps": steps, "log_every": 1, "val_every": 2,
+                    "ckpt_every": 2, "threads": 1}}
+    wm = {"run_name": "wm", "results_dir": str(runs), "autoencoder": str(runs / "ae/checkpoints/latest.pt"),
+          "data": {**data, "context_size": 4, "goals_per_obs": 2, "min_offset": 1, "max_offset": 4,
+                   "len_traj_pred": 4},
+          "model": {"name": "CDiT-Ti/2", "latent_size": 16}, "diffusion": {"predict_v": True},
+          "train": {"batch_size": 2, "lr": 1e-4, "lr_schedule": "cosine", "warmup": 1, "total_steps": steps,
+                    "log_every": 1, "val_every": 2, "ckpt_every": 2, "sample_every": 2, "threads": 1,
+                    "bf16": True}}
+    return ae, wm
+
+
+@pytest.mark.slow
+def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
+    from nwm.train import autoencoder, world_model
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=4)
+    ae_path = autoencoder.train(ae_cfg, progress=False)
+    ae_ckpt = load_checkpoint(ae_path)
+    assert ae_ckpt["train_steps"] == 4 and float(ae_ckpt["ema"]["scale"]) > 0
+
+    latest = world_model.train(wm_cfg, max_steps=2, progress=False)  # stop early, then resume
+    assert load_checkpoint(latest)["train_steps"] == 2
+    world_model.train(wm_cfg, progress=False)
+    ckpt = load_checkpoint(latest)
+    assert ckpt["train_steps"] == 4 and set(ckpt) >= {"model", "ema", "opt", "config", "train_steps"}
+    log = read_jsonl(tmp_path / "wm" / "log.jsonl")
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    assert all("val_loss" in r and "val_loss_shuffled" in r for r in log if r["step"] % 2 == 0)
+    assert (tmp_path / "wm" / "samples" / "0000002.png").is_file()
+
+    from nwm.world_model import WorldModel
+    wm = WorldModel.from_checkpoint(latest, device="cpu")  # the inference side reads what training wrote
+    assert wm.context_size == 4 and wm.spacing == pytest.approx(0.25)
+
+    from nwm.train.plot import plot_log
+    assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_two_process_gloo_ddp_run(tiny_world, tmp_path):
+    from nwm.train import autoencoder
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
+    autoencoder.train(ae_cfg, progress=False)
+    wm_cfg["train"]["bf16"] = False
+    config = tmp_path / "wm.yaml"
+    config.write_text(yaml.safe_dump(wm_cfg))
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    result = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node=2", "--master-port=29517",
+                             "-m", "nwm.train.world_model", str(config)], env=env, capture_output=True, text=True,
+                            timeout=240)
+    assert result.returncode == 0, result.stderr[-2000:]
+    ckpt = load_checkpoint(tmp_path / "wm" / "checkpoints" / "latest.pt")
+    assert ckpt["train_steps"] == 2
