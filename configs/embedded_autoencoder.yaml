@@ -17,6 +17,7 @@ train:
   warmup: 100
   total_steps: 1500
   ema_decay: 0.999
+  ema_warmup: true  # (1+s)/(10+s) ramp: a 1.5k-step run must not keep the random init in its average
   bf16: true        # measured 2x faster than fp32 for these convs on this CPU (AMX)
   threads: 1
   log_every: 50

@@ -33,6 +33,7 @@ train:
   weight_decay: 0.0
   grad_clip: 10.0
   ema_decay: 0.9995
+  ema_warmup: true     # official: constant decay from step 0
   bf16: true
   threads: 1
   use_actions: true

@@ -11,13 +11,13 @@ import argparse
 import hashlib
 import io
 import json
-import os
 import pickle
 import re
-import tempfile
 from pathlib import Path
 
 import torch
+
+from nwm.fileio import atomic_write_bytes
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SHIPPED_DIR = REPO_ROOT / "checkpoints"
@@ -103,22 +103,10 @@ def load_into(model: torch.nn.Module, state_dict: dict, what: str = "model") -> 
 
 
 def atomic_torch_save(obj, path) -> None:
-    """torch.save to a temp file in the same folder, then rename: never a torn file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            buffer = io.BytesIO()
-            torch.save(obj, buffer)
-            f.write(buffer.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """torch.save through an atomic write: never a torn checkpoint."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def save_checkpoint(path, *, model, ema=None, opt=None, config: dict | None = None, epoch: int = 0,

@@ -296,7 +296,7 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
-        from nwm.data.trajectory_folder import atomic_write_bytes
+        from nwm.fileio import atomic_write_bytes
         atomic_write_bytes(out_dir / "eval.json", json.dumps(_public(results), indent=1).encode())
         rollout_grid_png(out_dir / "rollouts.png", results["rollouts"][0])
     return results

@@ -26,9 +26,10 @@ from torch.utils.data import Dataset
 from tqdm.auto import tqdm
 
 from nwm.data import actions
-from nwm.data.trajectory_folder import (atomic_write_bytes, read_data_config, read_frame, read_poses,
+from nwm.data.trajectory_folder import (read_data_config, read_frame, read_poses,
                                         read_traj_names, safe_load_pickle)
 from nwm.data.transforms import frame_transform, images_to_tensor, to_tensor
+from nwm.fileio import atomic_write_bytes
 
 # metric_waypoint_spacing (metres between consecutive 4 Hz frames) of the official data_config.yaml.
 OFFICIAL_WAYPOINT_SPACING = {

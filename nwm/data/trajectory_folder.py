@@ -12,14 +12,14 @@ arrays and scalars and plain Python containers, never arbitrary objects (DESIGN 
 from __future__ import annotations
 
 import io
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import cv2
 import numpy as np
 import yaml
+
+from nwm.fileio import atomic_write_bytes
 
 JPEG_QUALITY = 95
 
@@ -51,23 +51,6 @@ def safe_load_pickle(path_or_bytes):
         return _RestrictedUnpickler(io.BytesIO(path_or_bytes)).load()
     with open(path_or_bytes, "rb") as f:
         return _RestrictedUnpickler(f).load()
-
-
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write to a temp file beside ``path`` then rename, so readers never see a torn file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def write_trajectory(root, name: str, frames: np.ndarray, poses: np.ndarray) -> Path:

@@ -16,7 +16,7 @@ import torch
 from nwm.checkpoints import load_checkpoint, save_checkpoint
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
-from nwm.train.common import JsonlLog, lr_at, pick_device, set_threads, update_ema
+from nwm.train.common import JsonlLog, ema_decay_at, lr_at, pick_device, set_threads, update_ema
 from nwm.train.world_model import load_config, open_split
 
 
@@ -85,7 +85,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-        update_ema(ema, ae, tc.get("ema_decay", 0.999))
+        update_ema(ema, ae, ema_decay_at(step, tc.get("ema_decay", 0.999), tc.get("ema_warmup", True)))
         step += 1
         losses.append(loss.item())
         bar.update(1)

@@ -39,6 +39,12 @@ def pick_device(name: str | None) -> torch.device:
     return torch.device(name)
 
 
+def ema_decay_at(step: int, decay: float, warmup: bool) -> float:
+    """The official EMA uses a constant decay; with ``warmup`` the decay ramps as (1 + s) / (10 + s), so a
+    short run's average does not keep a large share of the random initialisation (0.9999^2000 = 82 %)."""
+    return min(decay, (1 + step) / (10 + step)) if warmup else decay
+
+
 @torch.no_grad()
 def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float) -> None:
     ema_params = dict(ema_model.named_parameters())

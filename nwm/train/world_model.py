@@ -27,7 +27,7 @@ from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import create_diffusion
 from nwm.models.autoencoder import build_autoencoder
 from nwm.models.cdit import CDiT_models
-from nwm.train.common import JsonlLog, init_distributed, lr_at, pick_device, set_threads, update_ema
+from nwm.train.common import JsonlLog, ema_decay_at, init_distributed, lr_at, pick_device, set_threads, update_ema
 
 
 def load_config(path) -> dict:
@@ -223,7 +223,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         loss.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.get("grad_clip", 10.0))
         opt.step()
-        update_ema(ema, model, tc.get("ema_decay", 0.9999))
+        update_ema(ema, model, ema_decay_at(step, tc.get("ema_decay", 0.9999), tc.get("ema_warmup", False)))
         step += 1
         losses.append(loss.item())
         bar.update(1)

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from nwm.data.trajectory_folder import (atomic_write_bytes, write_data_config, write_traj_names,
+from nwm.data.trajectory_folder import (write_data_config, write_traj_names,
                                         write_trajectory)
+from nwm.fileio import atomic_write_bytes
 from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, explore
 from nwm.worlds.maps import FAMILIES, HELDOUT_SEEDS, TRAIN_SEEDS, WorldMap, make_map
 from nwm.worlds.render import WALL_HEIGHT, Camera, render

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nwm.data.trajectory_folder import atomic_write_bytes
+from nwm.fileio import atomic_write_bytes
 
 FAMILIES = ("rooms", "yard", "maze")
 TRAIN_SEEDS = range(0, 1_000_000)

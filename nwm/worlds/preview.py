@@ -8,7 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from nwm.data.trajectory_folder import atomic_write_bytes, read_frame, read_poses, read_traj_names
+from nwm.data.trajectory_folder import read_frame, read_poses, read_traj_names
+from nwm.fileio import atomic_write_bytes
 from nwm.worlds.maps import WorldMap
 
 _TRAJ_COLOURS = [(255, 255, 255), (20, 20, 20), (255, 240, 120), (120, 255, 255), (255, 140, 255)]

@@ -1,0 +1,265 @@
+"""The planning energy, the paper's Eq. 3, and its expectation over rollouts (Eq. 4).
+
+    E(s_0, a_0..a_{T-1}, s_T) = -S(s_T, s*) + sum_t 1(a_t not in A_valid) + sum_t 1(s_t not in S_safe)
+
+- S is a similarity of the last predicted state and the goal, pluggable by name (``SIMILARITIES``):
+  "latent" (negative MSE in the autoencoder's latent space; no decoding, the cheapest), "ssim" and
+  "psnr" (on decoded pixels, via ``nwm.metrics.image``), "lpips" (negative LPIPS-Alex, the official
+  planning cost, when its weights file is present). Higher S = more similar.
+- The constraint sums come from :mod:`nwm.planning.constraints`: soft constraints add weight x
+  violating steps, hard ones +inf (hard action rules are projected before a rollout, so they only
+  ever add 0 to a planner's candidates).
+- Optionally a predicate on the predicted frames: ``frame_predicate(frames (B, T, 3, H, W) in [-1, 1])
+  -> (B, T) bool``, True where a frame is unsafe (e.g. "a wall fills the view"); hard (+inf) or soft
+  (``predicate_weight`` per flagged frame). It needs every frame decoded, so it costs a decode per step.
+- Instead of -S, a ``goal_term(rollout, steps, world_poses) -> (B,)`` may be given: any analytic
+  objective, e.g. :meth:`Energy.pose_target` (distance of the final pose to a target pose), which
+  plans with the embedded world's ground truth and tests a planner independently of image quality.
+
+The goal is an image (3, H, W) in [-1, 1] or a latent (C, h, w); the other form is made with the
+world model when the similarity needs it.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from nwm.data import actions as A
+from nwm.planning import constraints as C
+
+PSNR_CAP_DB = 100.0  # identical images have infinite PSNR; the energy must stay finite
+
+
+# ----------------------------------------------------------------------------------- similarities
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """``fn(pred, goal) -> (N,)``, higher = more similar; ``space`` says what it compares:
+    "latent" (N, C, h, w) latents or "pixels" (N, 3, H, W) images in [-1, 1]. ``goal`` has batch 1."""
+
+    name: str
+    space: str
+    fn: Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+    def __call__(self, pred: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return self.fn(pred, goal)
+
+
+def _latent_similarity() -> Similarity:
+    return Similarity("latent", "latent", lambda p, g: -(p.float() - g.float()).pow(2).flatten(1).mean(1))
+
+
+def _ssim_similarity() -> Similarity:
+    from nwm.metrics.image import ssim
+    return Similarity("ssim", "pixels", lambda p, g: ssim(p, g.expand_as(p)))
+
+
+def _psnr_similarity() -> Similarity:
+    from nwm.metrics.image import psnr
+    return Similarity("psnr", "pixels", lambda p, g: psnr(p, g.expand_as(p)).clamp(max=PSNR_CAP_DB))
+
+
+def _lpips_similarity(weights=None) -> Similarity:
+    from nwm.metrics.lpips import DEFAULT_WEIGHTS, LPIPS, lpips_available
+    path = weights or DEFAULT_WEIGHTS
+    if not lpips_available(path):
+        raise FileNotFoundError(f"the 'lpips' similarity needs the LPIPS-Alex weights at {path}; see "
+                                "nwm/metrics/lpips.py for how to build that file, or use 'ssim' or 'latent'.")
+    net = LPIPS(path)
+    return Similarity("lpips", "pixels", lambda p, g: -net(p, g.to(p.device)))
+
+
+SIMILARITIES: dict[str, Callable[..., Similarity]] = {
+    "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
+}
+
+
+def make_similarity(name: str | Similarity, **kwargs) -> Similarity:
+    """A similarity by name (``SIMILARITIES``), or a :class:`Similarity` passed through."""
+    if isinstance(name, Similarity):
+        return name
+    if name not in SIMILARITIES:
+        raise ValueError(f"unknown similarity {name!r}; choose one of {sorted(SIMILARITIES)}")
+    return SIMILARITIES[name](**kwargs)
+
+
+# ----------------------------------------------------------------------------------------- energy
+
+
+@dataclass
+class EnergyTerms:
+    """The parts of Eq. 3 for a batch (all (B,)); ``total`` = goal + action + state + predicate."""
+
+    total: torch.Tensor
+    goal: torch.Tensor                # -S (or the analytic goal term)
+    action_penalty: torch.Tensor
+    state_penalty: torch.Tensor
+    predicate_penalty: torch.Tensor
+    report: C.ConstraintReport        # all constraints, for display and least-violating ranking
+
+    @property
+    def soft_total(self) -> torch.Tensor:
+        """The energy without the +inf of hard violations: what ranks candidates that all violate."""
+        finite = lambda x: torch.where(torch.isinf(x), torch.zeros_like(x), x)
+        return self.goal + finite(self.action_penalty) + finite(self.state_penalty) + finite(self.predicate_penalty)
+
+
+class Energy:
+    """Eq. 3 for a goal: call it as ``energy(rollout, steps, world_poses) -> EnergyTerms``.
+
+    ``rollout`` is the world model's :class:`~nwm.world_model.Rollout` (latents (B, T', C, h, w));
+    ``steps`` (B, T, 3) the metric per-step actions that produced it; ``world_poses`` (B, T, 3) the
+    poses they reach in the map's frame (for the zones).
+    """
+
+    def __init__(self, world_model=None, *, goal_image: torch.Tensor | None = None,
+                 goal_latent: torch.Tensor | None = None, similarity: str | Similarity = "latent",
+                 constraints: Sequence[C.Constraint] = (), frame_predicate=None, predicate_hard: bool = True,
+                 predicate_weight: float = 1.0, goal_term=None):
+        self.world_model = world_model
+        self.constraints = list(constraints)
+        self.frame_predicate = frame_predicate
+        self.predicate_hard, self.predicate_weight = predicate_hard, float(predicate_weight)
+        self.goal_term = goal_term
+        self.similarity = None
+        if goal_term is None:
+            if goal_image is None and goal_latent is None:
+                raise ValueError("an Energy needs a goal: goal_image (3, H, W), goal_latent (C, h, w) or goal_term")
+            self.similarity = make_similarity(similarity)
+            needs_model = (self.similarity.space == "latent" and goal_latent is None) or \
+                          (self.similarity.space == "pixels" and goal_image is None)
+            if (needs_model or frame_predicate is not None) and world_model is None:
+                raise ValueError(f"the {self.similarity.name!r} similarity with this goal (or a frame predicate) "
+                                 "needs the world model to encode/decode; pass world_model")
+            if self.similarity.space == "latent":
+                self.goal = goal_latent[None] if goal_latent is not None else world_model.encode(goal_image[None])
+            else:
+                self.goal = goal_image[None] if goal_image is not None else world_model.decode(goal_latent[None])
+        elif frame_predicate is not None and world_model is None:
+            raise ValueError("a frame predicate needs the world model to decode frames; pass world_model")
+
+    @classmethod
+    def pose_target(cls, target_pose, *, yaw_weight: float = 0.0, constraints: Sequence[C.Constraint] = (),
+                    **kwargs) -> "Energy":
+        """An energy whose goal term is the distance (m) of the final world pose to ``target_pose``
+        (x, y, yaw) in the map's frame, plus ``yaw_weight`` x |wrapped yaw error| (rad)."""
+        target = torch.as_tensor(target_pose, dtype=torch.float64)
+
+        def term(rollout, steps, world_poses):
+            final = world_poses[:, -1].double()
+            t = target.to(final.device)
+            return (final[:, :2] - t[:2]).norm(dim=-1) + yaw_weight * A.wrap_angle(final[:, 2] - t[2]).abs()
+
+        return cls(goal_term=term, constraints=constraints, **kwargs)
+
+    def __call__(self, rollout, steps: torch.Tensor, world_poses: torch.Tensor) -> EnergyTerms:
+        if self.goal_term is not None:
+            goal = self.goal_term(rollout, steps, world_poses).double()
+        else:
+            last = rollout.latents[:, -1]
+            pred = last if self.similarity.space == "latent" else self.world_model.decode(last)
+            goal = -self.similarity(pred, self.goal.to(pred.device)).double()
+        goal = goal.to(steps.device)
+        action_rules = [c for c in self.constraints if c.is_action_rule]
+        state_rules = [c for c in self.constraints if not c.is_action_rule]
+        report = C.evaluate(steps, world_poses, self.constraints)
+        action_penalty = C.evaluate(steps, world_poses, action_rules).penalty
+        state_penalty = C.evaluate(steps, world_poses, state_rules).penalty
+        predicate_penalty = torch.zeros_like(goal)
+        if self.frame_predicate is not None:
+            frames = rollout.frames(self.world_model)
+            flagged = torch.as_tensor(self.frame_predicate(frames), device=goal.device).bool().sum(-1).double()
+            predicate_penalty = torch.where(flagged > 0, torch.full_like(goal, math.inf), goal * 0) \
+                if self.predicate_hard else self.predicate_weight * flagged
+        total = goal + action_penalty + state_penalty + predicate_penalty
+        return EnergyTerms(total, goal, action_penalty, state_penalty, predicate_penalty, report)
+
+
+# ------------------------------------------------------------------ Eq. 4: expectation over rollouts
+
+
+@dataclass
+class Scores:
+    """Energies of B candidates averaged over R stochastic rollouts (Eq. 4)."""
+
+    energies: torch.Tensor     # (B,) mean total energy over the repeats (+inf if any repeat is +inf)
+    per_repeat: torch.Tensor   # (B, R)
+    soft: torch.Tensor         # (B,) mean energy without hard +inf terms
+    feasible: torch.Tensor     # (B,) bool: finite energy in every repeat (no hard constraint or predicate hit)
+    hard_counts: torch.Tensor  # (B,) hard violations (max over repeats)
+    hard_excess: torch.Tensor  # (B,) summed excess of the hard constraints (max over repeats)
+    counts: torch.Tensor       # (B,) all violations (max over repeats)
+    steps: torch.Tensor        # (B, T, 3) metric per-step actions (after projection)
+    poses: torch.Tensor        # (B, T, 3) poses relative to the start
+    world_poses: torch.Tensor  # (B, T, 3)
+    rollout: object            # the first repeat's Rollout (B candidates)
+    terms: EnergyTerms         # of every rollout row (R*B,), repeat-major: row r*B + i is repeat r of i
+
+    def order(self) -> torch.Tensor:
+        """(B,) candidate indices best first: feasible ones by energy, then the others by fewest hard
+        violations, smallest hard excess, lowest soft energy."""
+        key = sorted(range(len(self.energies)), key=lambda i: (
+            not bool(self.feasible[i]), int(self.hard_counts[i]), float(self.hard_excess[i]),
+            _finite_or_inf(float(self.energies[i] if self.feasible[i] else self.soft[i]))))
+        return torch.tensor(key, dtype=torch.long)
+
+
+def _finite_or_inf(x: float) -> float:
+    return x if math.isfinite(x) or x == -math.inf else math.inf
+
+
+def derive_seed(*parts: int) -> int:
+    """A 63-bit seed from integers (request seed, iteration, ...): independent streams per part."""
+    return int(np.random.SeedSequence([int(p) % (2 ** 63) for p in parts]).generate_state(1, np.uint64)[0] >> 1)
+
+
+def poses_of(steps: torch.Tensor, start_pose=(0.0, 0.0, 0.0)) -> tuple[torch.Tensor, torch.Tensor]:
+    """Metric steps (B, T, 3) -> (poses relative to the start, world poses), both (B, T, 3)."""
+    rel = A.integrate(torch.zeros_like(steps[..., 0, :]), steps)
+    return rel, C.to_world(start_pose, rel)
+
+
+def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, energy, *, start_pose=(0.0, 0.0, 0.0),
+                     sampler=None, seed: int = 0, repeats: int = 1, time_skip: int = 1, feedback: str = "latent",
+                     on_step=None) -> Scores:
+    """Roll out B candidates x R repeats as ONE batch and average their energies over the repeats.
+
+    ``context`` latents (ctx, C, h, w) or (1, ctx, C, h, w), shared by all candidates; ``steps`` (B, T, 3)
+    metric per-step actions (already projected). Repeat r of candidate i is batch row r*B + i, so it
+    has its own noise (the world model derives a generator per row from ``seed``).
+    ``on_step(i, total)`` reports rollout progress.
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    b = steps.shape[0]
+    context = context if context.dim() == 5 else context[None]
+    if context.shape[0] != 1:
+        raise ValueError(f"planners take one shared context (1, ctx, C, h, w), got {tuple(context.shape)}")
+    rows = b * repeats
+    batch_steps = steps.repeat(repeats, 1, 1)
+    rel, world = poses_of(steps, start_pose)
+    total_steps = steps.shape[1] // time_skip
+    hook = None if on_step is None else (lambda i, z: on_step(i + 1, total_steps))
+    rollout = world_model.rollout(context.expand(rows, *context.shape[1:]), batch_steps, sampler, seed=seed,
+                                  time_skip=time_skip, feedback=feedback, on_step=hook)
+    terms = energy(rollout, batch_steps, world.repeat(repeats, 1, 1))
+    if isinstance(terms, torch.Tensor):  # a bare energy function: no constraint terms
+        t = terms.double()
+        z = torch.zeros_like(t)
+        terms = EnergyTerms(t, t, z, z, z, C.evaluate(batch_steps, world.repeat(repeats, 1, 1), ()))
+    per_repeat = torch.nan_to_num(terms.total.reshape(repeats, b), nan=math.inf).T  # (B, R)
+    grouped = lambda x: x.reshape(repeats, b)
+    first = type(rollout)(rollout.latents[:b], rollout.poses[:b], rollout.seed)
+    return Scores(
+        energies=per_repeat.mean(1), per_repeat=per_repeat,
+        soft=torch.nan_to_num(grouped(terms.soft_total), nan=math.inf).mean(0),
+        feasible=torch.isfinite(per_repeat).all(1),
+        hard_counts=grouped(terms.report.hard_counts).max(0).values,
+        hard_excess=grouped(terms.report.hard_excess).max(0).values,
+        counts=grouped(terms.report.counts).max(0).values,
+        steps=steps, poses=rel, world_poses=world, rollout=first, terms=terms)

@@ -1,0 +1,59 @@
+"""`nwm eval` protocols on a tiny embedded-world dataset."""
+import numpy as np
+import pytest
+import torch
+
+from nwm.data.datasets import TrajectorySplit
+from nwm.data.transforms import images_to_tensor
+from nwm.evaluate import EvalSettings, Retrieval, evaluate, format_table
+from nwm.metrics import psnr
+from nwm.models.autoencoder import TinyAutoencoder
+from nwm.models.cdit import CDiT_models
+from nwm.world_model import WorldModel
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory):
+    from nwm.worlds.dataset import make_dataset
+    out = tmp_path_factory.mktemp("world")
+    make_dataset(out, n_maps=1, n_test_maps=1, trajectories_per_map=2, steps=40, supersample=2, progress=False)
+    return out
+
+
+def test_retrieval_finds_the_truth_and_rejects_the_context_view(tiny_world):
+    split = TrajectorySplit.open(tiny_world, tiny_world / "splits/test", data_config=tiny_world / "data_config.yaml")
+    retrieval = Retrieval(tiny_world, 64)
+    name = split.names[0]
+    poses = split.poses[name]
+    target, context, other = poses[20], poses[12], poses[30]
+    cands = retrieval.candidate_poses(target, context, other)
+    assert cands.shape == (9, 3) and np.allclose(cands[0], target) and np.allclose(cands[7], context)
+    truth = retrieval.views(name, target[None])
+    assert retrieval.hits(truth, [name], cands[None]).tolist() == [True]
+    wrong = retrieval.views(name, context[None])
+    assert retrieval.hits(wrong, [name], cands[None]).tolist() == [False]
+    # the stored frame (JPEG) of a pose is nearest to the render of that pose
+    stored = images_to_tensor(split.frames.frames(name, [20]))
+    assert retrieval.hits(stored, [name], cands[None]).tolist() == [True]
+
+
+def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_path):
+    torch.manual_seed(0)
+    wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
+    settings = EvalSettings(horizons=(1, 4), shuffle_horizon=4, n_one_shot=6, n_rollouts=3, rollout_steps=4,
+                            steps=2, batch_size=4, feedback_modes=("latent", "decode"))
+    results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
+                       train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
+                       settings=settings, out_dir=tmp_path, progress=False)
+    one = results["one_shot"]
+    assert set(one) >= {"k1", "k4", "shuffled_actions"}
+    for k in ("k1", "k4"):
+        assert one[k]["n"] == 6
+        assert 0 <= one[k]["model_hit"] <= 1 and 0 <= one[k]["ae_hit"] <= 1
+    # copy-last is scored against the true target: nearer frames are more alike than farther ones
+    assert one["k1"]["copy_psnr"] > one["k4"]["copy_psnr"]
+    assert 0.0 <= one["shuffled_actions"]["true_nearer_fraction"] <= 1.0
+    assert [r["feedback"] for r in results["rollouts"]] == ["latent", "decode"]
+    assert len(results["rollouts"][0]["per_step"]["model_psnr"]) == 4
+    assert (tmp_path / "eval.json").is_file() and (tmp_path / "rollouts.png").is_file()
+    assert "retrieval" in format_table(results)
