@@ -29,7 +29,7 @@ train:
   lr: 3.0e-4
   lr_schedule: cosine
   warmup: 500
-  total_steps: 40000
+  total_steps: 16000   # ~0.6-1 s per step on one busy core: resumable across sessions
   weight_decay: 0.0
   grad_clip: 10.0
   ema_decay: 0.9995

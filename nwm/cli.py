@@ -96,6 +96,15 @@ def cmd_rollout(args) -> int:
     return 0
 
 
+def cmd_ship(args) -> int:
+    from nwm.train.ship import ship
+    entry = ship(args.name, autoencoder=Path(args.autoencoder), world_model=Path(args.world_model),
+                 eval_json=Path(args.eval) if args.eval else None, description=args.description)
+    for component, info in entry["components"].items():
+        print(f"{component}: {info['file']} ({info['bytes'] / 1e6:.1f} MB, sha256 {info['sha256'][:12]}...)")
+    return 0
+
+
 def _load_world_model(args):
     from nwm.world_model import WorldModel
     if getattr(args, "checkpoint", None):
@@ -143,6 +152,14 @@ def main(argv=None) -> int:
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps (resumable)")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("ship", help="package trained models into checkpoints/<name> with a manifest entry")
+    p.add_argument("name", help="model name (an id: letters, digits, '-', '_', '.')")
+    p.add_argument("--autoencoder", default="runs/embedded-ae/checkpoints/latest.pt")
+    p.add_argument("--world-model", default="runs/embedded-wm/checkpoints/latest.pt")
+    p.add_argument("--eval", default=None, help="eval.json from `nwm eval` to ship as metrics.json")
+    p.add_argument("--description", default="")
+    p.set_defaults(func=cmd_ship)
 
     p = sub.add_parser("rollout", help="roll the world model out along held-out paths; write a PNG")
     _add_model_args(p)

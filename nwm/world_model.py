@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 
@@ -72,18 +73,22 @@ class WorldModel:
             ae_conf = config["autoencoder"]
             autoencoder = build_autoencoder(ae_conf)
             if ae_conf.get("kind", "tiny") == "tiny":
-                ae_ckpt = load_checkpoint(ae_conf["path"] if "path" in ae_conf else path)
+                ae_path = Path(ae_conf["path"]) if "path" in ae_conf else Path(path)
+                if not ae_path.is_absolute():  # shipped files name their autoencoder beside them
+                    ae_path = Path(path).parent / ae_path
+                ae_ckpt = load_checkpoint(ae_path)
                 load_into(autoencoder, model_state_dict(ae_ckpt, use_ema=True), "autoencoder")
         return cls(cdit, autoencoder, metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25),
                    diffusion_kwargs=config.get("diffusion", {}), device=device,
                    use_actions=config.get("use_actions", True), name=kwargs.pop("name", model_name), **kwargs)
 
     @classmethod
-    def from_shipped(cls, name: str | None = None, *, device=None, **kwargs) -> "WorldModel":
+    def from_shipped(cls, name: str | None = None, *, device=None, manifest=None, **kwargs) -> "WorldModel":
         """A model shipped under ``checkpoints/`` by its manifest name (default: the manifest's default)."""
-        from nwm.checkpoints import default_shipped, resolve_shipped
+        from nwm.checkpoints import MANIFEST, default_shipped, resolve_shipped
         from nwm.train.world_model import load_autoencoder
-        entry = resolve_shipped(name or default_shipped())
+        manifest = Path(manifest or MANIFEST)
+        entry = resolve_shipped(name or default_shipped(manifest), manifest)
         autoencoder, _ = load_autoencoder(entry["components"]["autoencoder"]["path"], device or "cpu")
         return cls.from_checkpoint(entry["components"]["world_model"]["path"], autoencoder=autoencoder,
                                    device=device, name=entry["name"], **kwargs)

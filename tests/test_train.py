@@ -61,6 +61,14 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     wm = WorldModel.from_checkpoint(latest, device="cpu")  # the inference side reads what training wrote
     assert wm.context_size == 4 and wm.spacing == pytest.approx(0.25)
 
+    from nwm.train.ship import ship
+    manifest = tmp_path / "shipped" / "manifest.json"
+    entry = ship("tiny", autoencoder=ae_path, world_model=latest, manifest=manifest)
+    shipped = WorldModel.from_shipped(manifest=manifest, device="cpu")  # the manifest's default
+    assert entry["components"]["world_model"]["train_steps"] == 4
+    for k, v in shipped.cdit.state_dict().items():  # the shipped weights are the EMA
+        assert torch.equal(v, ckpt["ema"][k])
+
     from nwm.train.plot import plot_log
     assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000
 

@@ -1,0 +1,54 @@
+"""Package trained models into ``checkpoints/<name>/`` with a manifest entry (``nwm train ship``).
+
+Only inference weights travel (the EMA, no optimiser state), so the files stay small. The manifest names
+each component, its config, the data it was trained on, its sha256 and the held-out metrics measured by
+``nwm eval``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from nwm.checkpoints import (MANIFEST, load_checkpoint, model_state_dict, read_manifest, save_checkpoint, sha256,
+                             validate_name)
+from nwm.fileio import atomic_write_bytes
+
+
+def _inference_copy(src: Path, dst: Path, config: dict) -> dict:
+    ckpt = load_checkpoint(src)
+    ema = model_state_dict(ckpt, use_ema=True)
+    save_checkpoint(dst, model=ema, config=config, train_steps=int(ckpt.get("train_steps", 0)))  # EMA weights as "model"
+    return {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst),
+            "train_steps": int(ckpt.get("train_steps", 0)), "bytes": dst.stat().st_size}
+
+
+def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | None = None,
+         description: str = "", make_default: bool = True, manifest: Path = MANIFEST) -> dict:
+    validate_name(name)
+    out = manifest.parent / name
+    out.mkdir(parents=True, exist_ok=True)
+    ae_config = load_checkpoint(autoencoder)["config"]
+    wm_config = dict(load_checkpoint(world_model)["config"])
+    train_config = wm_config.get("train_config", {})
+    ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config)
+    # The shipped world model names its autoencoder by the shipped file, not the training path.
+    wm_config["autoencoder"] = {**ae_config["autoencoder"], "path": "autoencoder.pt"}
+    wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config)
+    entry = {
+        "description": description,
+        "components": {"autoencoder": {**ae_component, "config": ae_config["autoencoder"]},
+                       "world_model": {**wm_component, "config": {k: v for k, v in wm_config.items()
+                                                                  if k != "train_config"}}},
+        "trained_on": train_config.get("data", {}),
+        "train_config": train_config,
+    }
+    if eval_json is not None:
+        metrics = json.loads(Path(eval_json).read_text())
+        atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=1).encode())
+        entry["metrics"] = f"{name}/metrics.json"
+    data = read_manifest(manifest)
+    data.setdefault("models", {})[name] = entry
+    if make_default or not data.get("default"):
+        data["default"] = name
+    atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
+    return entry
