@@ -102,6 +102,18 @@ def load_into(model: torch.nn.Module, state_dict: dict, what: str = "model") -> 
     return model
 
 
+def load_autoencoder(path, device="cpu"):
+    """One of our autoencoder checkpoints (EMA weights, config inside) -> (module in eval mode, its config)."""
+    from nwm.models.autoencoder import build_autoencoder
+    ckpt = load_checkpoint(path)
+    if "autoencoder" not in (ckpt.get("config") or {}):
+        raise CheckpointError(f"{path} is not an autoencoder checkpoint (its config names no autoencoder).")
+    config = ckpt["config"]["autoencoder"]
+    autoencoder = build_autoencoder(config)
+    load_into(autoencoder, model_state_dict(ckpt, use_ema=True), "autoencoder")
+    return autoencoder.to(device).eval(), config
+
+
 def atomic_torch_save(obj, path) -> None:
     """torch.save through an atomic write: never a torn checkpoint."""
     buffer = io.BytesIO()

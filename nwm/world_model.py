@@ -55,9 +55,9 @@ class WorldModel:
     def from_checkpoint(cls, path, *, autoencoder=None, device=None, **kwargs) -> "WorldModel":
         """Load one of our checkpoints (config inside) or an official one (pass ``autoencoder`` and,
         through kwargs, ``model_name``/``context_size``/``input_size`` when the file has no config)."""
+        from nwm.checkpoints import CheckpointError, load_autoencoder, load_checkpoint, load_into, model_state_dict
         from nwm.models.autoencoder import build_autoencoder
         from nwm.models.cdit import CDiT_models
-        from nwm.checkpoints import CheckpointError, load_checkpoint, load_into, model_state_dict
         ckpt = load_checkpoint(path)
         config = dict(ckpt.get("config") or {})
         model_name = kwargs.pop("model_name", config.get("model", "CDiT-XL/2"))
@@ -68,16 +68,16 @@ class WorldModel:
                                        in_channels=config.get("latent_channels", 4))
         load_into(cdit, model_state_dict(ckpt, use_ema=True), "CDiT")
         if autoencoder is None:
-            if "autoencoder" not in config:
+            ae_conf = config.get("autoencoder")
+            if ae_conf is None:
                 raise CheckpointError(f"{path} names no autoencoder; pass one (e.g. the SD-VAE for official files).")
-            ae_conf = config["autoencoder"]
-            autoencoder = build_autoencoder(ae_conf)
-            if ae_conf.get("kind", "tiny") == "tiny":
-                ae_path = Path(ae_conf["path"]) if "path" in ae_conf else Path(path)
+            if ae_conf.get("kind", "tiny") != "tiny":
+                autoencoder = build_autoencoder(ae_conf)
+            else:
+                ae_path = Path(ae_conf.get("path", path))
                 if not ae_path.is_absolute():  # shipped files name their autoencoder beside them
                     ae_path = Path(path).parent / ae_path
-                ae_ckpt = load_checkpoint(ae_path)
-                load_into(autoencoder, model_state_dict(ae_ckpt, use_ema=True), "autoencoder")
+                autoencoder, _ = load_autoencoder(ae_path)
         return cls(cdit, autoencoder, metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25),
                    diffusion_kwargs=config.get("diffusion", {}), device=device,
                    use_actions=config.get("use_actions", True), name=kwargs.pop("name", model_name), **kwargs)
@@ -86,12 +86,11 @@ class WorldModel:
     def from_shipped(cls, name: str | None = None, *, device=None, manifest=None, **kwargs) -> "WorldModel":
         """A model shipped under ``checkpoints/`` by its manifest name (default: the manifest's default)."""
         from nwm.checkpoints import MANIFEST, default_shipped, resolve_shipped
-        from nwm.train.world_model import load_autoencoder
         manifest = Path(manifest or MANIFEST)
         entry = resolve_shipped(name or default_shipped(manifest), manifest)
-        autoencoder, _ = load_autoencoder(entry["components"]["autoencoder"]["path"], device or "cpu")
-        return cls.from_checkpoint(entry["components"]["world_model"]["path"], autoencoder=autoencoder,
-                                   device=device, name=entry["name"], **kwargs)
+        # The shipped world model names its autoencoder file beside it.
+        return cls.from_checkpoint(entry["components"]["world_model"]["path"], device=device, name=entry["name"],
+                                   **kwargs)
 
     def sampler(self, kind: str = "ddim", steps: int = 10, eta: float = 0.0) -> Sampler:
         """A sampler that interprets this model's output as it was trained."""

@@ -25,8 +25,8 @@ class Sampler:
     def __post_init__(self):
         if self.kind not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.kind!r}; choose one of {SAMPLERS}")
-        if not 1 <= self.steps <= 1000:
-            raise ValueError(f"steps must be in 1..1000, got {self.steps}")
+        if not 2 <= self.steps <= 1000:  # one respaced step would be t = 0 only: no denoising from noise
+            raise ValueError(f"steps must be in 2..1000, got {self.steps}")
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"eta must be in [0, 1], got {self.eta}")
 

@@ -183,7 +183,7 @@ class CEMIteration:
     def to_dict(self) -> dict:
         """Plain lists (JSON) for streaming partial results; +inf energies become None."""
         energies = [e if math.isfinite(e) else None for e in self.energies.tolist()]
-        return {"index": self.index, "steps": self.steps.tolist(), "poses": self.poses.tolist(),
+        return {"index": self.index, "params": self.params.tolist(), "steps": self.steps.tolist(), "poses": self.poses.tolist(),
                 "world_poses": self.world_poses.tolist(), "energies": energies,
                 "feasible": self.feasible.tolist(), "violations": self.violations.tolist(),
                 "hard_violations": self.hard_counts.tolist(),

@@ -38,7 +38,7 @@ each of them satisfied: the result of :func:`project` satisfies every hard actio
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import KW_ONLY, asdict, dataclass, fields
 from typing import ClassVar, Sequence
 
 import torch
@@ -52,8 +52,10 @@ TOLERANCE = 1e-6  # metres / radians of excess below which a step counts as sati
 
 @dataclass(frozen=True)
 class Constraint:
-    """Base of every constraint: ``hard`` (project / reject) or soft with penalty ``weight`` per step."""
+    """Base of every constraint: ``hard`` (project / reject) or soft with penalty ``weight`` per step
+    (both keyword-only, so a rule's own parameters come first: ``MaxSpeed(0.3, hard=False)``)."""
 
+    _: KW_ONLY
     hard: bool = True
     weight: float = 1.0
     kind: ClassVar[str] = ""
@@ -283,7 +285,8 @@ class ForbiddenCircle(StateRule):
 
     def __post_init__(self):
         super().__post_init__()
-        if len(self.center) != 2 or not all(_finite(c) for c in self.center):
+        if not isinstance(self.center, (tuple, list)) or len(self.center) != 2 or \
+                not all(_finite(c) for c in self.center):
             raise ValueError(f"{self.kind}: 'center' must be two finite numbers (x, y), got {self.center!r}")
         object.__setattr__(self, "center", tuple(float(c) for c in self.center))
         _check_positive(self.kind, "radius", self.radius)
@@ -304,7 +307,9 @@ class ForbiddenPolygon(StateRule):
 
     def __post_init__(self):
         super().__post_init__()
-        pts = tuple(tuple(p) for p in self.points) if isinstance(self.points, (list, tuple)) else ()
+        pts = ()
+        if isinstance(self.points, (list, tuple)) and all(isinstance(p, (list, tuple)) for p in self.points):
+            pts = tuple(tuple(p) for p in self.points)
         if len(pts) < 3 or not all(len(p) == 2 and all(_finite(c) for c in p) for p in pts):
             raise ValueError(f"{self.kind}: 'points' must be at least 3 finite (x, y) pairs, got {self.points!r}")
         area2 = sum(x0 * y1 - x1 * y0 for (x0, y0), (x1, y1) in zip(pts, pts[1:] + pts[:1]))

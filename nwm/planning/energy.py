@@ -16,7 +16,7 @@
   objective, e.g. :meth:`Energy.pose_target` (distance of the final pose to a target pose), which
   plans with the embedded world's ground truth and tests a planner independently of image quality.
 
-The goal is an image (3, H, W) in [-1, 1] or a latent (C, h, w); the other form is made with the
+The goal is an image (3, H, W) in [-1, 1] or a latent (C, h, w) (or either with a batch of 1); the other form is made with the
 world model when the similarity needs it.
 """
 from __future__ import annotations
@@ -136,10 +136,12 @@ class Energy:
             if (needs_model or frame_predicate is not None) and world_model is None:
                 raise ValueError(f"the {self.similarity.name!r} similarity with this goal (or a frame predicate) "
                                  "needs the world model to encode/decode; pass world_model")
+            goal_image, goal_latent = (None if x is None else (x if x.dim() == 4 else x[None])
+                                       for x in (goal_image, goal_latent))  # batch of 1
             if self.similarity.space == "latent":
-                self.goal = goal_latent[None] if goal_latent is not None else world_model.encode(goal_image[None])
+                self.goal = goal_latent if goal_latent is not None else world_model.encode(goal_image)
             else:
-                self.goal = goal_image[None] if goal_image is not None else world_model.decode(goal_latent[None])
+                self.goal = goal_image if goal_image is not None else world_model.decode(goal_latent)
         elif frame_predicate is not None and world_model is None:
             raise ValueError("a frame predicate needs the world model to decode frames; pass world_model")
 
@@ -252,12 +254,12 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
         t = terms.double()
         z = torch.zeros_like(t)
         terms = EnergyTerms(t, t, z, z, z, C.evaluate(batch_steps, world.repeat(repeats, 1, 1), ()))
-    per_repeat = torch.nan_to_num(terms.total.reshape(repeats, b), nan=math.inf).T  # (B, R)
+    per_repeat = torch.nan_to_num(terms.total.reshape(repeats, b), nan=math.inf, posinf=math.inf).T  # (B, R)
     grouped = lambda x: x.reshape(repeats, b)
     first = type(rollout)(rollout.latents[:b], rollout.poses[:b], rollout.seed)
     return Scores(
         energies=per_repeat.mean(1), per_repeat=per_repeat,
-        soft=torch.nan_to_num(grouped(terms.soft_total), nan=math.inf).mean(0),
+        soft=torch.nan_to_num(grouped(terms.soft_total), nan=math.inf, posinf=math.inf).mean(0),
         feasible=torch.isfinite(per_repeat).all(1),
         hard_counts=grouped(terms.report.hard_counts).max(0).values,
         hard_excess=grouped(terms.report.hard_excess).max(0).values,

@@ -20,12 +20,11 @@ import numpy as np
 import torch
 import yaml
 
-from nwm.checkpoints import load_checkpoint, load_into, model_state_dict, save_checkpoint, sha256
+from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_state_dict, save_checkpoint, sha256
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import create_diffusion
-from nwm.models.autoencoder import build_autoencoder
 from nwm.models.cdit import CDiT_models
 from nwm.train.common import JsonlLog, ema_decay_at, init_distributed, lr_at, pick_device, set_threads, update_ema
 
@@ -36,13 +35,6 @@ def load_config(path) -> dict:
         if section not in config:
             raise ValueError(f"{path}: missing section {section!r}")
     return config
-
-
-def load_autoencoder(path, device):
-    ckpt = load_checkpoint(path)
-    ae = build_autoencoder(ckpt["config"]["autoencoder"])
-    load_into(ae, model_state_dict(ckpt, use_ema=True), "autoencoder")
-    return ae.to(device).eval(), ckpt["config"]["autoencoder"]
 
 
 def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:

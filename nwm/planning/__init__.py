@@ -1,0 +1,25 @@
+"""Planning with the world model: constraints as data, the energy (Eq. 3), CEM and policy-sample ranking.
+
+    from nwm.planning import CEMConfig, Energy, ForbiddenCircle, ForwardFirst, plan_cem
+    energy = Energy(wm, goal_image=goal, similarity="latent",
+                    constraints=[ForwardFirst(), ForbiddenCircle(center=(2, 0), radius=0.5)])
+    result = plan_cem(wm, context_latents, energy, CEMConfig(), start_pose=start, seed=0)
+    result.steps, result.feasible, result.message, result.iterations[-1].elites
+"""
+from nwm.planning.cem import CEMConfig, CEMIteration, CEMResult, OFFICIAL_INIT, official_params_to_steps, plan_cem
+from nwm.planning.constraints import (CONSTRAINTS, Constraint, ConstraintReport, ForbiddenCircle, ForbiddenPolygon,
+                                      ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
+                                      StraightThenForward, constraint_from_dict, constraints_from_list,
+                                      constraints_to_list, evaluate, project, satisfied, to_world, violations,
+                                      waypoints_to_steps)
+from nwm.planning.energy import SIMILARITIES, Energy, EnergyTerms, Similarity, make_similarity, score_candidates
+from nwm.planning.ranking import RankingResult, rank_policy_samples
+
+__all__ = [
+    "CEMConfig", "CEMIteration", "CEMResult", "OFFICIAL_INIT", "official_params_to_steps", "plan_cem",
+    "CONSTRAINTS", "Constraint", "ConstraintReport", "ForbiddenCircle", "ForbiddenPolygon", "ForwardFirst",
+    "LeftRightFirst", "MaxSpeed", "MaxTurnRate", "NoLeftTurns", "StraightThenForward", "constraint_from_dict",
+    "constraints_from_list", "constraints_to_list", "evaluate", "project", "satisfied", "to_world", "violations",
+    "waypoints_to_steps", "SIMILARITIES", "Energy", "EnergyTerms", "Similarity", "make_similarity",
+    "score_candidates", "RankingResult", "rank_policy_samples",
+]
