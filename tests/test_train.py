@@ -88,3 +88,19 @@ def test_two_process_gloo_ddp_run(tiny_world, tmp_path):
     assert result.returncode == 0, result.stderr[-2000:]
     ckpt = load_checkpoint(tmp_path / "wm" / "checkpoints" / "latest.pt")
     assert ckpt["train_steps"] == 2
+
+
+@pytest.mark.slow
+def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_path):
+    from nwm.train import autoencoder, world_model
+    from nwm.world_model import WorldModel
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
+    autoencoder.train(ae_cfg, progress=False)
+    wm_cfg["train"]["use_actions"] = False
+    latest = world_model.train(wm_cfg, progress=False)
+    wm = WorldModel.from_checkpoint(latest, device="cpu")
+    assert wm.use_actions is False
+    context = torch.randn(2, 4, 4, 16, 16)
+    a = wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]] * 2), 1, wm.sampler("ddim", 2), seed=3)
+    b = wm.predict(context, torch.tensor([[-0.5, 0.3, 1.0]] * 2), 1, wm.sampler("ddim", 2), seed=3)
+    torch.testing.assert_close(a, b)  # time shift only: the action cannot change the prediction
