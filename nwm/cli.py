@@ -1,4 +1,4 @@
-"""The ``nwm`` command: doctor, world, train, eval, rollout."""
+"""The ``nwm`` command: doctor, world, train, eval, rollout, plan, rank."""
 from __future__ import annotations
 
 import argparse
@@ -51,6 +51,8 @@ def cmd_train(args) -> int:
         from nwm.train.autoencoder import train
     elif args.what == "world-model":
         from nwm.train.world_model import train
+    elif args.what == "policy":
+        from nwm.train.policy import train
     else:
         from nwm.train.plot import plot_log
         plot_log(args.config, args.out)
@@ -118,6 +120,8 @@ def cmd_eval(args) -> int:
     set_threads(args.threads)
     wm = _load_world_model(args)
     root = Path(args.data)
+    if args.planning:
+        return _eval_planning(args, wm, root)
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
                             steps=args.sampler_steps, horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
@@ -130,6 +134,124 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def _eval_planning(args, wm, root: Path) -> int:
+    """`nwm eval --planning`: the paper's Table 2 / Table 3 protocol (nwm.planning.navigation_eval)."""
+    from nwm.planning.navigation_eval import NavigationSettings, format_navigation_table, run_navigation_eval
+    settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
+                                  sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
+                                  similarity=args.similarity, cem=_cem_overrides(args), seed=args.plan_seed,
+                                  constraint_parameterisation=args.constraint_parameterisation)
+    results = run_navigation_eval(wm, root, policy=args.policy, settings=settings, out_dir=args.out)
+    print(format_navigation_table(results))
+    print(f"wrote {results['path']}")
+    return 0
+
+
+# ----------------------------------------------------------------------------- plan, rank
+
+def _cem_overrides(args) -> dict:
+    return {"n_candidates": args.n_candidates, "topk": args.topk, "iterations": args.iterations,
+            "repeats": args.repeats, "parameterisation": args.parameterisation, "final": args.final,
+            "dataset": args.cem_init}
+
+
+def _constraints(args) -> list:
+    """--constraint KIND (default parameters) or a JSON object, e.g. '{"kind": "max_speed", "metres_per_step": 0.2}'."""
+    import json
+    from nwm.planning import constraint_from_dict
+    return [constraint_from_dict(json.loads(c) if c.lstrip().startswith("{") else {"kind": c})
+            for c in args.constraint]
+
+
+def _planning_problem(args, wm):
+    from nwm.planning.problem import problem_from_dataset, problem_on_map
+    if args.example is not None:
+        return problem_from_dataset(args.data, args.example, context_size=wm.context_size,
+                                    image_size=wm.autoencoder.image_size)
+    return problem_on_map(args.family, args.seed, start=args.start, goal=args.goal, context_size=wm.context_size,
+                          image_size=wm.autoencoder.image_size, spacing=wm.spacing, rng_seed=args.plan_seed)
+
+
+def _goal_distance(pose, goal) -> str:
+    import numpy as np
+    from nwm.data import actions as A
+    pose, goal = np.asarray(pose, np.float64), np.asarray(goal, np.float64)
+    return (f"{np.linalg.norm(pose[:2] - goal[:2]):.2f} m, "
+            f"{np.degrees(abs(A.wrap_angle(pose[2] - goal[2]))):.0f} deg")
+
+
+def cmd_plan(args) -> int:
+    """CEM toward a goal image on an embedded map; print the plan; write a PNG."""
+    from tqdm.auto import tqdm
+    from nwm.planning import CEMConfig, Energy, plan_cem
+    from nwm.planning.problem import plan_figure, write_png
+    from nwm.train.common import set_threads
+    set_threads(args.threads)
+    wm = _load_world_model(args)
+    problem = _planning_problem(args, wm)
+    energy = Energy(wm, goal_image=problem.goal_image, similarity=args.similarity, constraints=_constraints(args))
+    config = CEMConfig(**_cem_overrides(args))
+    bar = tqdm(total=config.iterations * config.horizon // config.time_skip, desc="CEM rollouts")
+    result = plan_cem(wm, wm.encode(problem.context_images), energy, config, start_pose=problem.start_pose,
+                      sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed,
+                      on_step=lambda it, i, total: bar.update(1))
+    bar.close()
+    print(f"{problem.label}; goal seen from {[round(float(v), 2) for v in problem.goal_pose]}")
+    print(f"CEM ({config.parameterisation}, N={config.n_candidates}, top-{config.topk}, {config.iterations} "
+          f"iteration(s), {config.repeats} repeat(s)); model {wm.name}")
+    print(" step   dx[m]   dy[m] dyaw[rad]     x[m]     y[m] yaw[rad]")
+    for i, (step, pose) in enumerate(zip(result.steps.tolist(), result.world_poses.tolist())):
+        print(f" {i + 1:4d} {step[0]:7.3f} {step[1]:7.3f} {step[2]:9.3f} {pose[0]:8.2f} {pose[1]:8.2f} {pose[2]:8.2f}")
+    print(f"energy {result.energy:.4f} ({energy.similarity.name} similarity); feasible: "
+          f"{'yes' if result.feasible else 'NO'}; plan from the {result.source}" +
+          (f"; {result.message}" if result.message else ""))
+    print(f"the plan ends {_goal_distance(result.world_poses[-1], problem.goal_pose)} from the goal pose "
+          "(the oracle's truth; the planner saw only the goal image)")
+    imagined = wm.decode(result.rollout.latents[0, -1])
+    path = write_png(args.out, plan_figure(problem, result.world_poses.numpy(), imagined, wm.autoencoder.image_size))
+    print(f"wrote {path}")
+    return 0
+
+
+def cmd_rank(args) -> int:
+    """Sample policy trajectories, rank them by energy with the world model; print a table; write a PNG."""
+    from tqdm.auto import tqdm
+    from nwm.planning import Energy, rank_policy_samples
+    from nwm.planning.policy import load_policy
+    from nwm.planning.problem import rank_figure, write_png
+    from nwm.train.common import set_threads
+    set_threads(args.threads)
+    wm = _load_world_model(args)
+    problem = _planning_problem(args, wm)
+    source = load_policy(args.policy, spacing=wm.spacing)
+    energy = Energy(wm, goal_image=problem.goal_image, similarity=args.similarity, constraints=_constraints(args))
+    bar = tqdm(desc="rollout")
+
+    def progress(stage, done, total):
+        if stage == "rollout":
+            bar.total, bar.n = total, done
+            bar.refresh()
+
+    policy = source(problem.context_images[None], problem.goal_image[None])
+    result = rank_policy_samples(wm, wm.encode(problem.context_images), policy, energy, n=args.n,
+                                 start_pose=problem.start_pose, sampler=wm.sampler(args.sampler, args.sampler_steps),
+                                 seed=args.plan_seed, repeats=args.repeats, on_progress=progress)
+    bar.close()
+    print(f"{problem.label}; goal seen from {[round(float(v), 2) for v in problem.goal_pose]}")
+    print(f"policy: {source.name}" + ("  [FALLBACK: it never sees the goal]" if source.fallback else ""))
+    print(" rank sample     energy  final x  final y final yaw  to the goal pose")
+    for rank, i in enumerate(result.order.tolist()):
+        pose = result.world_poses[i].tolist()[-1]
+        print(f" {rank + 1:4d} {i:6d} {result.energies[i]:10.4f} {pose[0]:8.2f} {pose[1]:8.2f} {pose[2]:9.2f}  "
+              f"{_goal_distance(pose, problem.goal_pose)}")
+    if result.message:
+        print(result.message)
+    finals = wm.decode(result.rollout.latents[:, -1])
+    path = write_png(args.out, rank_figure(problem, result.world_poses, result.energies, finals))
+    print(f"wrote {path}")
+    return 0
+
+
 def _add_model_args(p):
     p.add_argument("--model", default=None, help="shipped model name (default: the manifest's default)")
     p.add_argument("--checkpoint", default=None, help="path to one of our world-model checkpoints instead")
@@ -139,6 +261,42 @@ def _add_model_args(p):
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
 
 
+# The names of nwm.planning.energy.SIMILARITIES, not imported here so that `nwm --help` stays fast.
+SIMILARITY_CHOICES = ["latent", "ssim", "psnr", "lpips"]
+
+
+def _add_problem_args(p):
+    p.add_argument("--data", default="data/embedded", help="world dataset for --example")
+    p.add_argument("--example", type=int, default=None,
+                   help="use navigation-eval example I of --data's test split (else a map: --family/--seed)")
+    p.add_argument("--family", default="rooms", help="map family: rooms, yard or maze")
+    p.add_argument("--seed", type=int, default=1_000_000, help="map seed (held-out maps from 1000000)")
+    p.add_argument("--start", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
+                   help="start pose in metres / radians (default: a random free pose)")
+    p.add_argument("--goal", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
+                   help="goal pose whose view is the goal image (default: 8 exploration frames ahead)")
+    _add_energy_args(p)
+
+
+def _add_energy_args(p):
+    p.add_argument("--similarity", default="latent", choices=SIMILARITY_CHOICES)
+    p.add_argument("--constraint", action="append", default=[],
+                   help="constraint kind (e.g. forward_first) or JSON object; repeatable")
+    p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's samples and rollouts")
+
+
+def _add_cem_args(p, prefix: str = ""):
+    p.add_argument(f"--{prefix}n-candidates", dest="n_candidates", type=int, default=120, help="CEM N (official 120)")
+    p.add_argument(f"--{prefix}topk", dest="topk", type=int, default=5)
+    p.add_argument(f"--{prefix}iterations", dest="iterations", type=int, default=1)
+    p.add_argument(f"--{prefix}repeats", dest="repeats", type=int, default=3, help="rollouts per candidate")
+    p.add_argument(f"--{prefix}parameterisation", dest="parameterisation", choices=["official", "per_step"],
+                   default="official")
+    p.add_argument(f"--{prefix}final", dest="final", choices=["mean", "best"], default="mean")
+    p.add_argument(f"--{prefix}init", dest="cem_init", default="embedded",
+                   help="CEM init preset (embedded, recon, scand, sacson, tartan_drive)")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="nwm", description="Navigation World Models: model, world, explorer.")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -146,8 +304,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("doctor", help="what is installed and present, and what each absence disables")
     p.set_defaults(func=cmd_doctor)
 
-    p = sub.add_parser("train", help="train the autoencoder or the world model, or plot a training log")
-    p.add_argument("what", choices=["autoencoder", "world-model", "plot"])
+    p = sub.add_parser("train", help="train the autoencoder, the world model or the NoMaD policy, or plot a log")
+    p.add_argument("what", choices=["autoencoder", "world-model", "policy", "plot"])
     p.add_argument("config", help="YAML config, or for `plot` the run's log.jsonl")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps (resumable)")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
@@ -182,13 +340,43 @@ def main(argv=None) -> int:
     p.add_argument("--rollout-steps", type=int, default=16)
     p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])
     p.add_argument("--feedback", nargs="+", default=["latent", "decode"], choices=["latent", "decode"])
+    p.add_argument("--planning", action="store_true",
+                   help="run the planning protocol instead (paper Table 2 + constraints); writes navigation.json")
+    p.add_argument("--planning-n", type=int, default=100, help="--planning: examples (least forward-predictable)")
+    p.add_argument("--sample-counts", type=int, nargs="+", default=[16, 32], help="--planning: ranking pools")
+    p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
+    p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
+    p.add_argument("--similarity", default="latent", choices=SIMILARITY_CHOICES, help="--planning: energy similarity")
+    p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
+    p.add_argument("--constraint-parameterisation", choices=["official", "per_step"], default=None,
+                   help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
+    _add_cem_args(p, prefix="cem-")
     p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("plan", help="CEM toward a goal image on an embedded map; print the plan; write a PNG")
+    _add_model_args(p)
+    _add_problem_args(p)
+    _add_cem_args(p)
+    p.add_argument("--out", default="plan.png")
+    p.set_defaults(func=cmd_plan)
+
+    p = sub.add_parser("rank", help="rank policy samples by energy with the world model; table + PNG fan")
+    _add_model_args(p)
+    _add_problem_args(p)
+    p.add_argument("--n", type=int, default=16, help="samples (the paper: 16 or 32)")
+    p.add_argument("--repeats", type=int, default=1, help="rollouts per sample, energies averaged")
+    p.add_argument("--policy", default=None, help="NoMaD checkpoint (default: shipped, else the goal-blind fallback)")
+    p.add_argument("--out", default="rank.png")
+    p.set_defaults(func=cmd_rank)
 
     try:
         from nwm.worlds_cli import add_world_commands
         add_world_commands(sub)
     except ImportError:  # the worlds package is optional only while it is being built
         pass
+
+    from server.cli import add_serve_command  # the web explorer (package `server`)
+    add_serve_command(sub)
 
     args = parser.parse_args(argv)
     return args.func(args) or 0

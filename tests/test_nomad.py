@@ -1,12 +1,15 @@
-"""NoMaD: the official layout key for key, strict loading, the DDPM schedule, tiny-preset sampling and training."""
+"""NoMaD: the official layout key for key, strict loading, the DDPM schedule, tiny-preset sampling and training.
+(The CLI training run, `nwm train policy`, is tested in test_navigation_eval.py.)"""
 import numpy as np
 import pytest
 import torch
 
 from nwm.checkpoints import CheckpointError, save_checkpoint
 from nwm.data.trajectory_folder import write_trajectory
-from nwm.models.nomad import (DDPMSchedule, NoMaD, NoMaDDataset, as_policy, deltas_to_waypoints, load_nomad,
-                              load_nomad_state_dict, train_tiny, waypoints_to_deltas)
+from nwm.models.nomad import DDPMSchedule, NoMaD
+from nwm.planning.policy import (as_policy, deltas_to_waypoints, load_nomad, load_nomad_state_dict, sample_waypoints,
+                                 waypoints_to_deltas)
+from nwm.train.policy import NoMaDDataset
 
 # reference nomad-official §1.4 (diffusers squaredcos_cap_v2, K = 10)
 REFERENCE_BETAS = [0.0279, 0.0755, 0.1244, 0.1772, 0.2373, 0.3099, 0.4040, 0.5370, 0.7438, 0.9990]
@@ -100,9 +103,9 @@ def test_tiny_samples_have_the_right_shape_and_are_deterministic():
     torch.manual_seed(0)
     model = NoMaD("tiny").eval()
     ctx, goal = torch.rand(2, 4, 3, 64, 64) * 2 - 1, torch.rand(2, 3, 64, 64) * 2 - 1
-    a = model.sample(ctx, goal, 3, torch.Generator().manual_seed(4))
-    b = model.sample(ctx, goal, 3, torch.Generator().manual_seed(4))
-    c = model.sample(ctx, None, 3, torch.Generator().manual_seed(5))
+    a = sample_waypoints(model, ctx, goal, 3, torch.Generator().manual_seed(4))
+    b = sample_waypoints(model, ctx, goal, 3, torch.Generator().manual_seed(4))
+    c = sample_waypoints(model, ctx, None, 3, torch.Generator().manual_seed(5))
     assert a.shape == (2, 3, 8, 2) and c.shape == (2, 3, 8, 2)
     assert torch.equal(a, b) and not torch.equal(a, c)
     steps = torch.diff(a, dim=-2, prepend=torch.zeros_like(a[..., :1, :]))  # within the action_stats box
@@ -111,7 +114,7 @@ def test_tiny_samples_have_the_right_shape_and_are_deterministic():
     metric = policy(5, torch.Generator().manual_seed(0))
     assert metric.shape == (5, 8, 2)
     with pytest.raises(ValueError, match="context frames"):
-        model.sample(ctx[:, :2])
+        model.sample_deltas(ctx[:, :2])
 
 
 def _tiny_split(tmp_path):
@@ -124,19 +127,20 @@ def _tiny_split(tmp_path):
     return TrajectorySplit(tmp_path, ["a", "b"], 0.25, image_size=64, transform="resize", preload=True, progress=False)
 
 
-def test_train_tiny_runs_and_resumes(tmp_path):
+def test_dataset_items_and_loading_a_checkpoint(tmp_path):
     split = _tiny_split(tmp_path / "data")
     data = NoMaDDataset(split)
     item = data[0]
     assert item["context"].shape == (4, 3, 64, 64) and item["actions"].shape == (8, 2)
     assert torch.equal(data[0]["actions"], item["actions"])  # seeded offsets
-    ckpt = tmp_path / "nomad.pt"
-    out = train_tiny(split, ckpt, steps=2, batch_size=4, save_every=1, progress=False)
-    assert out["train_steps"] == 2 and np.isfinite(out["loss"])
-    out = train_tiny(split, ckpt, steps=3, batch_size=4, progress=False)
-    assert out["train_steps"] == 3
-    model = load_nomad(ckpt)
-    assert model.config["preset"] == "tiny" and not model.training
+    torch.manual_seed(0)
+    model = NoMaD("tiny")
+    config = {**model.config, "down_dims": list(model.config["down_dims"]), "conv_channels":
+              list(model.config["conv_channels"]), "metric_waypoint_spacing": 0.25, "train_config": {"x": 1}}
+    save_checkpoint(tmp_path / "nomad.pt", model=model.state_dict(), ema=model.state_dict(), config=config)
+    loaded = load_nomad(tmp_path / "nomad.pt")  # extra config keys (spacing, train config) are ignored
+    assert loaded.config["preset"] == "tiny" and not loaded.training
+    assert all(torch.equal(v, model.state_dict()[k]) for k, v in loaded.state_dict().items())
     save_checkpoint(tmp_path / "wrong.pt", model={"x": torch.zeros(1)}, config={"preset": "tiny"})
     with pytest.raises(CheckpointError, match="missing"):
         load_nomad(tmp_path / "wrong.pt")

@@ -25,18 +25,15 @@ and for any even input (96 -> 48 -> 24 -> 12 -> 6 -> 3).
 Images enter as float tensors in [-1, 1] (the project's convention) and are resized to the preset's
 size and ImageNet-normalised inside (:meth:`NoMaD.preprocess`), as the official pipeline feeds them.
 
-Training the tiny preset: :func:`train_tiny` (resumable), e.g. on the embedded world::
-
-    python -m nwm.models.nomad --data data/embedded --steps 4000 --out checkpoints/nomad-tiny/nomad.pt
-
-This module's model code imports only torch; the loader, the unit helpers (which use the project's one
-owner of the action convention, ``nwm.data.actions``) and the trainer import the rest of ``nwm`` lazily.
+This module is pure torch (DESIGN §1: ``nwm/models`` imports nothing else of ``nwm``). Its sampler returns
+the diffusion's raw output, normalised per-step deltas; what uses the project's action convention lives
+elsewhere: unit conversions, the policy interface and checkpoint loading in :mod:`nwm.planning.policy`,
+the dataset, loss and training loop in :mod:`nwm.train.policy` (``nwm train policy CONFIG``).
 """
 from __future__ import annotations
 
 import math
 import re
-from pathlib import Path
 
 import torch
 import torch.nn as nn
@@ -44,8 +41,9 @@ import torch.nn.functional as F
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-MAX_DIST = 20          # distance label of negatives (official max_dist_cat)
-ACTION_MIN_DIST = 3    # action_mask: MIN < distance < MAX_DIST (official action min/max_dist_cat)
+# Keys of the official state dict that the model never uses; a loader may accept their absence.
+IGNORABLE_KEYS = (re.compile(r"\._fc\."), re.compile(r"^vision_encoder\.sa_layer\."),
+                  re.compile(r"^vision_encoder\.positional_encoding\.pos_enc$"))
 
 PRESETS = {
     "official": dict(encoder="efficientnet-b0", encoding_size=256, context_size=3, len_traj_pred=8, image_size=96,
@@ -443,225 +441,15 @@ class NoMaD(nn.Module):
         return self.dist_pred_net(self.encode(context_images, goal_image))[:, 0]
 
     @torch.no_grad()
-    def sample(self, context_images, goal_image=None, n_samples: int = 8, generator: torch.Generator | None = None):
-        """n trajectories per context: waypoints (B, n, T, 2) in spacing units (NoMaD's ``get_action``:
-        unnormalised per-step deltas, cumulatively summed), in the frame of the current observation."""
+    def sample_deltas(self, context_images, goal_image=None, n_samples: int = 8,
+                      generator: torch.Generator | None = None):
+        """n action samples per context: (B, n, T, 2) normalised per-step deltas (dx, dy) in [-1, 1], the
+        diffusion's output before NoMaD's ``get_action`` unnormalises and sums it (that step lives in
+        :func:`nwm.planning.policy.deltas_to_waypoints`). Goal None: explore (goal masked)."""
         cond = self.encode(context_images, goal_image).repeat_interleave(n_samples, 0)  # (B n, d)
         x = torch.randn(cond.shape[0], self.len_traj_pred, 2, generator=generator, dtype=cond.dtype,
                         device=cond.device)
         for t in reversed(range(self.schedule.num_train_timesteps)):
             eps = self.noise_pred_net(x, t, cond)
             x = self.schedule.step(eps, t, x, generator)
-        return deltas_to_waypoints(x).reshape(context_images.shape[0], n_samples, self.len_traj_pred, 2)
-
-
-# ------------------------------------------------------------------------------- actions / units
-
-def deltas_to_waypoints(normalised_deltas: torch.Tensor) -> torch.Tensor:
-    """Normalised per-step deltas (..., T, 2) in [-1, 1] -> waypoints (..., T, 2) in spacing units."""
-    from nwm.data.actions import unnormalize_xy
-    return unnormalize_xy(normalised_deltas).cumsum(-2)
-
-
-def waypoints_to_deltas(waypoints: torch.Tensor) -> torch.Tensor:
-    """Waypoints (..., T, 2) in spacing units -> normalised per-step deltas (the training target)."""
-    from nwm.data.actions import normalize_xy
-    return normalize_xy(torch.diff(waypoints, dim=-2, prepend=torch.zeros_like(waypoints[..., :1, :])))
-
-
-def waypoints_to_metric(waypoints: torch.Tensor, spacing: float) -> torch.Tensor:
-    """Waypoints in spacing units -> metres, with the dataset's metric_waypoint_spacing (0.25 m: RECON and
-    the embedded world). The official deploy scales by max_v / rate instead (0.05 m on the LoCoBot)."""
-    return waypoints * spacing
-
-
-def as_policy(model: NoMaD, context_images, goal_image=None, spacing: float = 0.25):
-    """A policy for :func:`nwm.planning.ranking.rank_policy_samples`: ``policy(n, generator)`` -> metric
-    waypoints (n, T, 2) for ONE context (1, C+1, 3, H, W) and goal (1, 3, H, W) or None (explore)."""
-    def policy(n, generator=None):
-        return waypoints_to_metric(model.sample(context_images, goal_image, n, generator)[0], spacing)
-    return policy
-
-
-# ------------------------------------------------------------------------------------- loading
-
-IGNORABLE_KEYS = (re.compile(r"\._fc\."), re.compile(r"^vision_encoder\.sa_layer\."),
-                  re.compile(r"^vision_encoder\.positional_encoding\.pos_enc$"))
-
-
-def load_nomad_state_dict(model: NoMaD, state_dict: dict) -> NoMaD:
-    """Strict load after stripping ``module.``/``_orig_mod.``; only the never-used keys (``*._fc.*``,
-    ``sa_layer``, the recomputable ``pos_enc``) may be absent. Anything else raises CheckpointError."""
-    from nwm.checkpoints import check_state_dict, strip_prefixes
-    state = strip_prefixes(state_dict)
-    for key, value in model.state_dict().items():
-        if key not in state and any(p.search(key) for p in IGNORABLE_KEYS):
-            state[key] = value
-    check_state_dict(model, state, f"NoMaD ({model.config['preset']} preset)")
-    model.load_state_dict(state, strict=True)
-    return model
-
-
-def load_nomad(path, preset: str | None = None, use_ema: bool = True, **overrides) -> NoMaD:
-    """An official ``nomad.pth`` (a plain state dict: preset 'official' by default) or one of ours
-    (``model``/``ema`` + ``config``), loaded safely (weights only) and strictly."""
-    from nwm.checkpoints import load_checkpoint, model_state_dict
-    ckpt = load_checkpoint(path)
-    config = dict(ckpt.get("config") or {})
-    preset = preset or config.pop("preset", "official")
-    config.pop("preset", None)
-    config = {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}
-    model = NoMaD(preset, **{**config, **overrides})
-    return load_nomad_state_dict(model, model_state_dict(ckpt, use_ema=use_ema)).eval()
-
-
-# ------------------------------------------------------------------------------------ training
-
-class NoMaDDataset(torch.utils.data.Dataset):
-    """NoMaD training samples over a :class:`~nwm.data.datasets.TrajectorySplit` (reference §5).
-
-    For each trajectory, curr runs from C to len - end_slack - T (exclusive). A goal offset is drawn
-    uniformly in [0, min(20, len - curr - 1)]; 0 gives a negative (a random frame of a random
-    trajectory, distance label 20, no action loss). ``action_mask`` = 3 < distance < 20 and not negative.
-    Item: context (C+1, 3, S, S) and goal (3, S, S) in [-1, 1], actions (T, 2) normalised deltas,
-    distance (), action_mask (). Offsets depend only on (seed, epoch, index).
-    """
-
-    def __init__(self, split, context_size: int = 3, len_traj_pred: int = 8, end_slack: int = 0, seed: int = 0):
-        self.split, self.context_size, self.len_traj_pred, self.seed, self.epoch = \
-            split, context_size, len_traj_pred, seed, 0
-        self.index = [(name, curr) for name in split.names
-                      for curr in range(context_size, split.length(name) - end_slack - len_traj_pred)]
-        if not self.index:
-            raise ValueError(f"no trajectory has more than {context_size + len_traj_pred + end_slack} frames")
-
-    def __len__(self):
-        return len(self.index)
-
-    def set_epoch(self, epoch: int):
-        self.epoch = int(epoch)
-
-    def _images(self, name, times):
-        from nwm.data.transforms import images_to_tensor
-        return images_to_tensor(self.split.frames.frames(name, times))
-
-    def __getitem__(self, i):
-        g = torch.Generator().manual_seed((self.seed * 1_000_003 + self.epoch) * 10_000_019 + i)
-        name, curr = self.index[i]
-        poses = self.split.poses[name]
-        max_goal = min(MAX_DIST, len(poses) - curr - 1)
-        offset = int(torch.randint(0, max_goal + 1, (1,), generator=g))
-        if offset == 0:  # negative: a frame from anywhere
-            other = self.split.names[int(torch.randint(len(self.split.names), (1,), generator=g))]
-            goal_name, goal_t, distance = other, int(torch.randint(self.split.length(other), (1,), generator=g)), MAX_DIST
-        else:
-            goal_name, goal_t, distance = name, curr + offset, offset
-        from nwm.data.actions import to_local
-        future = poses[curr + 1:curr + 1 + self.len_traj_pred]
-        waypoints = torch.from_numpy(to_local(future[:, :2], poses[curr, :2], poses[curr, 2]) / self.split.spacing)
-        return {
-            "context": self._images(name, range(curr - self.context_size, curr + 1)),
-            "goal": self._images(goal_name, [goal_t])[0],
-            "actions": waypoints_to_deltas(waypoints.float()),
-            "distance": torch.tensor(float(distance)),
-            "action_mask": torch.tensor(float(ACTION_MIN_DIST < distance < MAX_DIST and offset > 0)),
-        }
-
-
-def nomad_loss(model: NoMaD, batch: dict, goal_mask_prob: float = 0.5, alpha: float = 1e-4, generator=None):
-    """NoMaD's objective: alpha * distance MSE + (1 - alpha) * action-masked eps MSE, with the goal masked
-    for a Bernoulli(goal_mask_prob) share of samples. The distance term is masked per sample to the
-    goal-conditioned ones (what the official code intends; its scalar mask is a no-op, reference §1.7)."""
-    ctx, goal, actions = batch["context"], batch["goal"], batch["actions"]
-    b = ctx.shape[0]
-    goal_mask = (torch.rand(b, generator=generator) < goal_mask_prob).long()
-    cond = model.encode(ctx, goal, goal_mask)
-    dist = model.dist_pred_net(cond)[:, 0]
-    visible = (1 - goal_mask).float()
-    dist_loss = ((dist - batch["distance"]) ** 2 * visible).sum() / visible.sum().clamp(min=1)
-    noise = torch.randn(actions.shape, generator=generator)
-    t = torch.randint(0, model.schedule.num_train_timesteps, (b,), generator=generator)
-    eps = model.noise_pred_net(model.schedule.add_noise(actions, noise, t), t, cond)
-    per_sample = ((eps - noise) ** 2).mean(dim=(1, 2))
-    mask = batch["action_mask"]
-    diffusion_loss = (per_sample * mask).mean() / (mask.mean() + 1e-2)
-    return alpha * dist_loss + (1 - alpha) * diffusion_loss, {"dist": dist_loss.item(), "diffusion": diffusion_loss.item()}
-
-
-def train_tiny(split, checkpoint_path, *, steps: int = 4000, batch_size: int = 32, lr: float = 3e-4,
-               goal_mask_prob: float = 0.5, seed: int = 0, save_every: int = 500, progress: bool = True,
-               **overrides) -> dict:
-    """Train (or resume) the tiny preset on a trajectory split; writes ``checkpoint_path`` (model, EMA
-    with power 0.75, optimizer, train_steps, config) every ``save_every`` steps and at the end.
-    Returns {"train_steps", "loss"} (mean of the last logged window)."""
-    from tqdm.auto import tqdm
-    from nwm.checkpoints import load_checkpoint, save_checkpoint
-    checkpoint_path = Path(checkpoint_path)
-    torch.manual_seed(seed)
-    model = NoMaD("tiny", **overrides)
-    ema = NoMaD("tiny", **overrides).requires_grad_(False)
-    opt = torch.optim.AdamW(model.parameters(), lr=lr)
-    step = 0
-    if checkpoint_path.is_file():
-        ckpt = load_checkpoint(checkpoint_path)
-        load_nomad_state_dict(model, ckpt["model"])
-        load_nomad_state_dict(ema, ckpt["ema"])
-        opt.load_state_dict(ckpt["opt"])
-        step = int(ckpt["train_steps"])
-    else:
-        ema.load_state_dict(model.state_dict())
-    data = NoMaDDataset(split, model.context_size, model.len_traj_pred, seed=seed)
-    gen = torch.Generator().manual_seed(seed * 7919 + step)
-    config = {k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()}
-
-    def save():
-        save_checkpoint(checkpoint_path, model=model.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
-                        config=config, train_steps=step)
-
-    losses = []
-    model.train()
-    with tqdm(total=steps, initial=step, desc="nomad-tiny", disable=not progress) as bar:
-        while step < steps:
-            data.set_epoch(step // max(1, len(data) // batch_size))
-            idx = torch.randint(len(data), (batch_size,), generator=gen).tolist()
-            batch = torch.utils.data.default_collate([data[i] for i in idx])
-            loss, parts = nomad_loss(model, batch, goal_mask_prob, generator=gen)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            decay = min(1 - (1 + step) ** -0.75, 0.9999)
-            with torch.no_grad():
-                for e, p in zip(ema.parameters(), model.parameters()):
-                    e.lerp_(p, 1 - decay)
-            losses = (losses + [loss.item()])[-50:]
-            bar.update(1)
-            bar.set_postfix(loss=f"{sum(losses) / len(losses):.4f}")
-            if step % save_every == 0 or step == steps:
-                save()
-    return {"train_steps": step, "loss": sum(losses) / max(1, len(losses))}
-
-
-def main(argv=None):
-    import argparse
-    from nwm.data.datasets import TrajectorySplit
-    parser = argparse.ArgumentParser(description="Train the tiny NoMaD preset on a trajectory-folder dataset.")
-    parser.add_argument("--data", required=True, help="dataset root (with data_config.yaml and splits/train)")
-    parser.add_argument("--dataset-name", default="nwm_world", help="its entry in data_config.yaml")
-    parser.add_argument("--out", required=True, help="checkpoint file (resumed when it exists)")
-    parser.add_argument("--steps", type=int, default=4000)
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--lr", type=float, default=3e-4)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    root = Path(args.data)
-    split = TrajectorySplit.open(root, root / "splits" / "train", dataset_name=args.dataset_name,
-                                 data_config=root / "data_config.yaml", image_size=PRESETS["tiny"]["image_size"],
-                                 transform="resize", preload=True)
-    print(train_tiny(split, args.out, steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed))
-
-
-if __name__ == "__main__":
-    main()
+        return x.reshape(context_images.shape[0], n_samples, self.len_traj_pred, 2)

@@ -5,6 +5,9 @@
                     constraints=[ForwardFirst(), ForbiddenCircle(center=(2, 0), radius=0.5)])
     result = plan_cem(wm, context_latents, energy, CEMConfig(), start_pose=start, seed=0)
     result.steps, result.feasible, result.message, result.iterations[-1].elites
+
+Policies to rank (NoMaD, or the goal-blind fallback) come from ``nwm.planning.policy.load_policy``; the
+paper's navigation protocol (Table 2, constraints of Table 3) is ``nwm.planning.navigation_eval``.
 """
 from nwm.planning.cem import CEMConfig, CEMIteration, CEMResult, OFFICIAL_INIT, official_params_to_steps, plan_cem
 from nwm.planning.constraints import (CONSTRAINTS, Constraint, ConstraintReport, ForbiddenCircle, ForbiddenPolygon,

@@ -15,9 +15,10 @@ from nwm.worlds.maps import WorldMap
 _TRAJ_COLOURS = [(255, 255, 255), (20, 20, 20), (255, 240, 120), (120, 255, 255), (255, 140, 255)]
 
 
-def draw_map(world_map: WorldMap, size: int = 256, trajectories=(), marks=()) -> np.ndarray:
+def draw_map(world_map: WorldMap, size: int = 256, trajectories=(), marks=(), colours=None) -> np.ndarray:
     """uint8 (size, size, 3) RGB top-down plot: floor, coloured wall faces, pillars, trajectories
-    ((T, 3) poses each, as polylines from a dot) and ``marks`` (poses drawn as small arrows); +y up."""
+    ((T, 3) poses each, as polylines from a dot; ``colours``: one RGB each, default a fixed palette) and
+    ``marks`` (poses drawn as small arrows); +y up."""
     xmin, ymin, xmax, ymax = world_map.bounds
     margin = 8
     scale = (size - 2 * margin) / max(xmax - xmin, ymax - ymin)
@@ -39,7 +40,7 @@ def draw_map(world_map: WorldMap, size: int = 256, trajectories=(), marks=()) ->
         cv2.circle(image, centre, radius, tuple(int(c) for c in lower), -1)
         cv2.circle(image, centre, radius, tuple(int(c) for c in upper), 2)
     for k, poses in enumerate(trajectories):
-        colour = _TRAJ_COLOURS[k % len(_TRAJ_COLOURS)]
+        colour = tuple(int(c) for c in colours[k]) if colours is not None else _TRAJ_COLOURS[k % len(_TRAJ_COLOURS)]
         points = px(np.asarray(poses)[:, :2])
         cv2.polylines(image, [points.reshape(-1, 1, 2)], False, colour, 1, cv2.LINE_AA)
         cv2.circle(image, tuple(points[0]), 3, colour, -1)

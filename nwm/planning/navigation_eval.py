@@ -1,0 +1,248 @@
+"""``nwm eval --planning``: the paper's goal-conditioned navigation protocol (Table 2) and its constraint
+table (Table 3), on the test split of any NWM-format dataset (the embedded world's held-out maps).
+
+Examples: :class:`~nwm.data.datasets.PlanningEvalDataset` — 4 context frames, the goal is the frame 8
+ahead (2 s), and the ``n`` (default 100) examples that moving straight forward predicts worst are kept.
+Every method returns 8 poses relative to the last context frame; they are scored against the true
+poses of frames curr+1..curr+8 in waypoint-spacing units (the official units: divided by the dataset's
+``metric_waypoint_spacing``) with :mod:`nwm.metrics.trajectory` (evo's ATE and RPE, no alignment).
+Each row reports mean ± standard error over the examples.
+
+Methods:
+- ``forward`` — the Forward baseline, "always forward-only motion": 8 steps straight ahead along the
+  start heading at ``forward_step`` spacing units per frame (default 1.0 = ``metric_waypoint_spacing``,
+  which is the dataset's mean step per frame by its definition), yaw 0: poses (k, 0, 0), k = 1..8.
+  The test split's measured mean step is reported beside it.
+- ``policy`` — the policy alone: ONE sample (the paper's NoMaD row), the first sample of the smallest
+  ranking pool before ranking, so that the ranked rows differ from it only by the ranking.
+- ``nwm_policy_x16`` / ``x32`` — :func:`~nwm.planning.ranking.rank_policy_samples`: n samples rolled
+  out by the world model and scored by the energy to the goal image; the argmin is taken.
+- ``nwm_cem`` — :func:`~nwm.planning.cem.plan_cem`, by default with the official settings (N 120,
+  top-k 5, 1 iteration, 3 repeats, straight-line parameterisation); configurable for CPU runs.
+
+Constraints: for each of the paper's three (forward_first, left_right_first, straight_then_forward, hard,
+enforced by projection), CEM plans again with the same seed (so the same candidate draws) and the
+constraint in its energy. By default these plans use the CEM row's settings, so the reference is the
+``nwm_cem`` plan; with the official straight-line parameterisation a projection can only remove motion
+(e.g. forward_first zeroes the last 3 steps' forward motion and there is no sideways motion to optimise),
+so ``constraint_parameterisation="per_step"`` plans the reference and the constrained plans per step
+instead (one more CEM run per example). Rel. δu = ‖final position − the unconstrained plan's final position‖
+(spacing units), Rel. δφ = |wrap(final yaw − the unconstrained plan's final yaw)| (rad), and whether the
+plan satisfies the constraint at every step, in every example.
+
+Policies: a NoMaD (the shipped tiny one or ``policy=PATH``) or, when none is present, the goal-blind
+:class:`~nwm.planning.policy.RandomSmoothPolicy`; the output names it and flags the fallback.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from nwm.data import actions as A
+from nwm.data.datasets import PlanningEvalDataset, TrajectorySplit
+from nwm.metrics import ate, pos_diff_norm, rpe, yaw_diff_norm
+from nwm.planning import constraints as C
+from nwm.planning.cem import CEMConfig, plan_cem
+from nwm.planning.energy import Energy, derive_seed
+from nwm.planning.ranking import rank_policy_samples
+
+PAPER_CONSTRAINTS = ("forward_first", "left_right_first", "straight_then_forward")
+METRICS = ("ate", "rpe", "pos_diff", "yaw_diff")
+
+
+@dataclass
+class NavigationSettings:
+    n: int = 100                        # examples kept (least forward-predictable)
+    goal_offset: int = 8                # frames ahead (2 s at 4 Hz)
+    sampler: str = "ddim"
+    steps: int = 10                     # denoising steps per prediction
+    sample_counts: tuple = (16, 32)     # ranking pools
+    rank_repeats: int = 1               # rollouts per policy sample, energies averaged
+    similarity: str = "latent"          # energy similarity (nwm.planning.energy.SIMILARITIES)
+    cem: dict = field(default_factory=dict)  # CEMConfig overrides (n_candidates, topk, iterations, repeats, ...)
+    constraints: tuple = PAPER_CONSTRAINTS
+    constraint_parameterisation: str | None = None  # None: as the CEM row; "per_step": free per-step actions
+    forward_step: float = 1.0           # Forward baseline speed, spacing units per frame
+    seed: int = 0
+
+    def __post_init__(self):
+        if not self.sample_counts or min(self.sample_counts) < 1:
+            raise ValueError("sample_counts must list pool sizes >= 1 (the paper's are 16 and 32), "
+                             f"got {self.sample_counts}")
+        self.sample_counts = tuple(sorted(set(int(n) for n in self.sample_counts)))
+        self.constraints = tuple(self.constraints)
+        self.cem_config(self.constraint_parameterisation)  # fail now, not after the first example
+
+    def cem_config(self, parameterisation: str | None = None) -> CEMConfig:
+        extra = {"parameterisation": parameterisation} if parameterisation else {}
+        return CEMConfig(**{**self.cem, **extra, "horizon": self.goal_offset})
+
+
+def forward_baseline(horizon: int = 8, step: float = 1.0) -> np.ndarray:
+    """The Forward baseline's poses (T, 3) in spacing units: (k * step, 0, 0), k = 1..T."""
+    k = np.arange(1, horizon + 1, dtype=np.float64)
+    return np.stack([k * step, np.zeros_like(k), np.zeros_like(k)], 1)
+
+
+def mean_step(split: TrajectorySplit) -> float:
+    """The split's mean distance between consecutive frames, in spacing units."""
+    steps = [np.linalg.norm(np.diff(p[:, :2], axis=0), axis=1) for p in split.poses.values()]
+    return float(np.concatenate(steps).mean() / split.spacing)
+
+
+def mean_se(values) -> dict:
+    """{"mean", "se"}: the standard error is std (ddof 1) / sqrt(n); 0 for a single value."""
+    v = np.asarray(values, dtype=np.float64)
+    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else 0.0
+    return {"mean": float(v.mean()), "se": se}
+
+
+def trajectory_errors(pred, gt) -> dict[str, np.ndarray]:
+    """Per-example errors of predicted vs true poses (N, T, 3) in spacing units: ATE, RPE (official,
+    translation, delta 1 frame), final position and final yaw error to the last true pose."""
+    pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
+    return {"ate": ate(pred, gt), "rpe": rpe(pred, gt), "pos_diff": pos_diff_norm(pred, gt[:, -1]),
+            "yaw_diff": yaw_diff_norm(pred, gt[:, -1])}
+
+
+def method_labels(policy_name: str, settings: NavigationSettings) -> dict[str, str]:
+    cem = settings.cem_config()
+    labels = {"forward": "Forward", "policy": policy_name}
+    labels.update({f"nwm_policy_x{n}": f"NWM + {policy_name} x{n}" for n in settings.sample_counts})
+    labels["nwm_cem"] = (f"NWM CEM (N={cem.n_candidates}, k={cem.topk}, it={cem.iterations}, "
+                         f"R={cem.repeats}, {cem.parameterisation})")
+    return labels
+
+
+def _units(poses: torch.Tensor, spacing: float) -> np.ndarray:
+    return A.to_spacing_units(poses.detach().double().cpu().numpy(), spacing)
+
+
+def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: NavigationSettings | None = None,
+                        progress: bool = True) -> dict:
+    """Run the protocol (module docstring) and return the results dict (see :func:`format_navigation_table`)."""
+    from tqdm.auto import tqdm
+    settings = settings or NavigationSettings()
+    dataset = PlanningEvalDataset(split, goal_offset=settings.goal_offset, context_size=wm.context_size, n=settings.n)
+    sampler = wm.sampler(settings.sampler, settings.steps)
+    cem_config = settings.cem_config()
+    constraint_config = settings.cem_config(settings.constraint_parameterisation)
+    constraints = {kind: C.constraint_from_dict({"kind": kind}) for kind in settings.constraints}
+    labels = method_labels(policy_source.name, settings)
+    spacing = split.spacing  # the dataset's units (the truth is in them)
+    forward = forward_baseline(settings.goal_offset, settings.forward_step)
+    preds = {m: [] for m in labels}
+    gts, examples = [], []
+    constrained = {k: {"du": [], "dphi": [], "satisfied": []} for k in constraints}
+    start = time.time()
+    for i in tqdm(range(len(dataset)), desc="navigation eval", disable=not progress):
+        item = dataset[i]
+        context_images, goal_image = item["context"][None], item["goal"][None]
+        context = wm.encode(context_images)
+        goal_latent = wm.encode(goal_image)[0]
+        energy_for = lambda cs=(): Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent,
+                                          similarity=settings.similarity, constraints=cs)
+        energy = energy_for()
+        policy = policy_source(context_images, goal_image)
+        preds["forward"].append(forward)
+        for n in settings.sample_counts:
+            pool = rank_policy_samples(wm, context, policy, energy, n=n, sampler=sampler,
+                                       seed=derive_seed(settings.seed, i, n), repeats=settings.rank_repeats)
+            if n == settings.sample_counts[0]:
+                preds["policy"].append(_units(pool.poses[0], spacing))  # one unranked sample
+            preds[f"nwm_policy_x{n}"].append(_units(pool.poses[pool.best], spacing))
+        cem_seed = derive_seed(settings.seed, i, 0)
+        plan = plan_cem(wm, context, energy, cem_config, sampler=sampler, seed=cem_seed)
+        preds["nwm_cem"].append(_units(plan.poses, spacing))
+        reference = plan
+        if constraints and constraint_config != cem_config:
+            reference = plan_cem(wm, context, energy, constraint_config, sampler=sampler, seed=cem_seed)
+        free = _units(reference.poses[-1], spacing)  # the unconstrained plan's final pose
+        for kind, constraint in constraints.items():
+            c_plan = plan_cem(wm, context, energy_for([constraint]), constraint_config, sampler=sampler,
+                              seed=cem_seed)
+            final = _units(c_plan.poses[-1], spacing)
+            constrained[kind]["du"].append(float(np.linalg.norm(final[:2] - free[:2])))
+            constrained[kind]["dphi"].append(float(abs(A.wrap_angle(final[2] - free[2]))))
+            constrained[kind]["satisfied"].append(
+                bool(C.satisfied(c_plan.steps[None], c_plan.world_poses[None], [constraint])[0]))
+        gts.append(item["gt_waypoints"].numpy())
+        examples.append({"traj_name": item["traj_name"], "curr_time": int(item["curr_time"]),
+                         "forward_error": float(item["forward_error"]), "gt": gts[-1].tolist(),
+                         "preds": {m: preds[m][-1].tolist() for m in labels}})
+    gt = np.stack(gts)
+    methods = {}
+    for m, label in labels.items():
+        errors = trajectory_errors(np.stack(preds[m]), gt)
+        for k, ex in enumerate(examples):
+            ex.setdefault("errors", {})[m] = {name: float(v[k]) for name, v in errors.items()}
+        methods[m] = {"label": label, **{name: mean_se(v) for name, v in errors.items()}}
+    constraint_rows = {kind: {"label": kind, "constraint": c.to_dict(), "rel_du": mean_se(constrained[kind]["du"]),
+                              "rel_dphi": mean_se(constrained[kind]["dphi"]),
+                              "satisfied": all(constrained[kind]["satisfied"]),
+                              "satisfied_fraction": float(np.mean(constrained[kind]["satisfied"]))}
+                       for kind, c in constraints.items()}
+    warnings = []
+    if policy_source.fallback:
+        warnings.append(f"no NoMaD checkpoint: the policy rows use '{policy_source.name}', which never sees the "
+                        "goal; train one with `nwm train policy configs/embedded_nomad.yaml`")
+    return {
+        "protocol": "goal-conditioned navigation, paper Table 2 (+ Table 3 constraints)",
+        "model": wm.name, "n": len(dataset), "goal_offset": settings.goal_offset,
+        "units": f"waypoint spacing ({spacing:g} m); yaw in rad",
+        "policy": {"name": policy_source.name, "uses_goal": policy_source.uses_goal,
+                   "fallback": policy_source.fallback},
+        "forward_baseline": {"step": settings.forward_step, "measured_mean_step": mean_step(split)},
+        "settings": {**asdict(settings), "cem": cem_config.to_dict(), "constraint_cem": constraint_config.to_dict()},
+        "methods": methods, "constraints": constraint_rows, "warnings": warnings,
+        "examples": examples, "seconds": time.time() - start,
+    }
+
+
+def format_navigation_table(results: dict) -> str:
+    pm = lambda r: f"{r['mean']:6.3f} ± {r['se']:.3f}"
+    lines = [f"Goal-conditioned navigation ({results['goal_offset']} frames ahead), n={results['n']} least "
+             f"forward-predictable examples; model {results['model']}; units: {results['units']}"]
+    lines += [f"WARNING: {w}" for w in results["warnings"]]
+    lines.append(f"  {'method':<48} {'ATE':>15} {'RPE':>15} {'final pos':>15} {'final yaw':>15}")
+    for r in results["methods"].values():
+        lines.append(f"  {r['label']:<48} " + " ".join(f"{pm(r[m]):>15}" for m in METRICS))
+    fb = results["forward_baseline"]
+    lines.append(f"  (Forward: {fb['step']:g} spacing/frame; the split's measured mean step is "
+                 f"{fb['measured_mean_step']:.3f})")
+    if results["constraints"]:
+        cem = results["settings"]["constraint_cem"]
+        lines.append(f"Constraints (hard), relative to the unconstrained CEM plan ({cem['parameterisation']} "
+                     "parameterisation; paper Table 3)")
+        lines.append(f"  {'constraint':<48} {'Rel. du':>15} {'Rel. dphi':>15} {'satisfied':>15}")
+        for r in results["constraints"].values():
+            sat = f"{'yes' if r['satisfied'] else 'NO'} ({100 * r['satisfied_fraction']:.0f}%)"
+            lines.append(f"  {r['label']:<48} {pm(r['rel_du']):>15} {pm(r['rel_dphi']):>15} {sat:>15}")
+    return "\n".join(lines)
+
+
+def run_navigation_eval(wm, dataset_dir, *, test_split=None, data_config=None, policy=None,
+                        settings: NavigationSettings | None = None, out_dir=None, progress: bool = True) -> dict:
+    """Open the test split, pick the policy (:func:`~nwm.planning.policy.load_policy`: ``policy`` path,
+    else the shipped NoMaD, else the fallback), run :func:`evaluate_navigation`, write ``navigation.json``."""
+    from nwm.fileio import atomic_write_bytes
+    from nwm.planning.policy import load_policy
+    settings = settings or NavigationSettings()
+    root = Path(dataset_dir)
+    split = TrajectorySplit.open(root, test_split or root / "splits" / "test",
+                                 data_config=data_config or root / "data_config.yaml",
+                                 image_size=wm.autoencoder.image_size, preload=True, progress=progress)
+    source = load_policy(policy, spacing=split.spacing, horizon=settings.goal_offset)  # small: on the CPU
+    results = evaluate_navigation(wm, split, source, settings, progress)
+    results["dataset"] = str(root)
+    if out_dir is not None:
+        out = Path(out_dir) / "navigation.json"
+        atomic_write_bytes(out, json.dumps(results, indent=1).encode())
+        results["path"] = str(out)
+    return results

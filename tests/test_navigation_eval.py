@@ -1,0 +1,162 @@
+"""The planning protocol (paper Table 2 + Table 3) on a tiny world, and `nwm plan` / `nwm rank` /
+`nwm eval --planning` / `nwm train policy` end to end, with a random tiny world model."""
+import json
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from nwm.checkpoints import load_checkpoint, save_checkpoint
+from nwm.cli import main
+from nwm.data.datasets import TrajectorySplit
+from nwm.models.autoencoder import TinyAutoencoder
+from nwm.models.cdit import CDiT_models
+from nwm.planning.navigation_eval import (NavigationSettings, evaluate_navigation, forward_baseline,
+                                          format_navigation_table, trajectory_errors)
+from nwm.planning.policy import NoMaDPolicy, RandomSmoothPolicy, load_policy
+from nwm.train.common import read_jsonl
+from nwm.train.world_model import checkpoint_config
+from nwm.world_model import WorldModel
+
+REPO_CONFIG = "configs/embedded_nomad.yaml"
+FAST = ["--device", "cpu", "--sampler-steps", "2"]
+
+
+@pytest.fixture(scope="module")
+def tiny_world(tmp_path_factory):
+    from nwm.worlds.dataset import make_dataset
+    out = tmp_path_factory.mktemp("world")
+    make_dataset(out, n_maps=1, n_test_maps=1, trajectories_per_map=2, steps=30, supersample=1, progress=False)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    """A random CDiT-Ti/2 on 16x16 latents + TinyAutoencoder(64), saved as the trainer saves them."""
+    out = tmp_path_factory.mktemp("ckpt")
+    torch.manual_seed(0)
+    ae = TinyAutoencoder(64)
+    save_checkpoint(out / "ae.pt", model=ae.state_dict(), config={"autoencoder": ae.config()})
+    cdit = CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16)
+    for block in cdit.blocks:  # non-zero adaLN so that actions change the prediction
+        torch.nn.init.normal_(block.adaLN_modulation[-1].weight, std=0.02)
+    torch.nn.init.normal_(cdit.final_layer.linear.weight, std=0.02)
+    config = checkpoint_config({"model": {"name": "CDiT-Ti/2", "latent_size": 16},
+                                "data": {"context_size": 4, "image_size": 64}, "train": {}},
+                               ae.config(), str(out / "ae.pt"))
+    config["metric_waypoint_spacing"] = 0.25
+    save_checkpoint(out / "wm.pt", model=cdit.state_dict(), ema=cdit.state_dict(), config=config)
+    return out / "wm.pt"
+
+
+@pytest.fixture(scope="module")
+def results(tiny_world, tiny_checkpoint):
+    wm = WorldModel.from_checkpoint(tiny_checkpoint, device="cpu")
+    split = TrajectorySplit.open(tiny_world, tiny_world / "splits" / "test", data_config=tiny_world / "data_config.yaml",
+                                 image_size=64, preload=True, progress=False)
+    settings = NavigationSettings(n=2, steps=2, sample_counts=(2, 3), cem=dict(n_candidates=2, topk=1, repeats=1))
+    return evaluate_navigation(wm, split, RandomSmoothPolicy(split.spacing), settings, progress=False)
+
+
+def test_table_has_every_method_row_and_metric(results):
+    assert list(results["methods"]) == ["forward", "policy", "nwm_policy_x2", "nwm_policy_x3", "nwm_cem"]
+    for row in results["methods"].values():
+        for metric in ("ate", "rpe", "pos_diff", "yaw_diff"):
+            assert np.isfinite(row[metric]["mean"]) and row[metric]["se"] >= 0
+    assert results["n"] == 2 and len(results["examples"]) == 2
+    assert results["policy"]["fallback"] and results["warnings"]  # the goal-blind fallback is flagged
+    table = format_navigation_table(results)
+    for label in ("Forward", "x2", "x3", "NWM CEM (N=2", "WARNING", "forward_first", "Rel. du"):
+        assert label in table
+    json.dumps(results)  # all plain
+
+
+def test_ground_truth_scored_against_itself_is_zero(results):
+    gt = np.stack([ex["gt"] for ex in results["examples"]])
+    for name, values in trajectory_errors(gt, gt).items():
+        assert np.allclose(values, 0.0), name
+
+
+def test_forward_baseline_matches_a_hand_computation(results):
+    for ex in results["examples"]:
+        xy = np.asarray(ex["gt"])[:, :2]
+        ahead = np.stack([np.arange(1, 9), np.zeros(8)], 1)  # 1 spacing unit per frame, straight on
+        by_hand = np.sqrt(np.mean(np.sum((ahead - xy) ** 2, axis=1)))
+        assert ex["errors"]["forward"]["ate"] == pytest.approx(by_hand, abs=1e-9)
+        np.testing.assert_allclose(ex["preds"]["forward"], forward_baseline(8, 1.0))
+    mean = np.mean([ex["errors"]["forward"]["ate"] for ex in results["examples"]])
+    assert results["methods"]["forward"]["ate"]["mean"] == pytest.approx(mean)
+
+
+def test_hard_constraints_are_satisfied_in_every_example(results):
+    assert list(results["constraints"]) == ["forward_first", "left_right_first", "straight_then_forward"]
+    for row in results["constraints"].values():
+        assert row["satisfied"] and row["satisfied_fraction"] == 1.0
+        assert np.isfinite(row["rel_du"]["mean"]) and np.isfinite(row["rel_dphi"]["mean"])
+
+
+def test_cli_plan_and_rank_end_to_end(tiny_world, tiny_checkpoint, tmp_path, capsys):
+    plan_png, rank_png = tmp_path / "plan.png", tmp_path / "rank.png"
+    assert main(["plan", "--checkpoint", str(tiny_checkpoint), *FAST, "--family", "rooms", "--seed", "1000000",
+                 "--n-candidates", "3", "--topk", "2", "--repeats", "1", "--constraint", "forward_first",
+                 "--out", str(plan_png)]) == 0
+    out = capsys.readouterr().out
+    assert "energy" in out and "feasible: yes" in out and "from the goal pose" in out
+    assert plan_png.stat().st_size > 1000
+    assert main(["rank", "--checkpoint", str(tiny_checkpoint), *FAST, "--data", str(tiny_world), "--example", "0",
+                 "--n", "4", "--out", str(rank_png)]) == 0
+    out = capsys.readouterr().out
+    assert "FALLBACK" in out and out.count(" m, ") == 4  # one row per sample, with its distance to the goal
+    assert rank_png.stat().st_size > 1000
+
+
+@pytest.fixture(scope="module")
+def trained_policy(tiny_world, tmp_path_factory):
+    """`nwm train policy` on the tiny world: 3 steps, then a resumed 4th."""
+    runs = tmp_path_factory.mktemp("runs")
+    config = yaml.safe_load(open(REPO_CONFIG))
+    config["results_dir"] = str(runs)
+    config["data"].update(root=str(tiny_world), train_split=str(tiny_world / "splits/train"),
+                          test_split=str(tiny_world / "splits/test"), data_config=str(tiny_world / "data_config.yaml"))
+    config["train"].update(batch_size=4, total_steps=4, log_every=1, val_every=3, ckpt_every=2)
+    path = runs / "nomad.yaml"
+    path.write_text(yaml.safe_dump(config))
+    assert main(["train", "policy", str(path), "--max-steps", "3"]) == 0
+    latest = runs / config["run_name"] / "checkpoints" / "latest.pt"
+    assert load_checkpoint(latest)["train_steps"] == 3
+    assert main(["train", "policy", str(path)]) == 0  # resumes to total_steps
+    return latest
+
+
+def test_train_policy_logs_resumes_and_loads_as_a_policy(trained_policy):
+    ckpt = load_checkpoint(trained_policy)
+    assert ckpt["train_steps"] == 4 and set(ckpt) >= {"model", "ema", "opt", "config", "rng"}
+    log = read_jsonl(trained_policy.parent.parent / "log.jsonl")
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    assert all(np.isfinite(r["loss"]) for r in log) and "val_loss" in log[2]
+    source = load_policy(trained_policy, spacing=0.25)
+    assert isinstance(source, NoMaDPolicy) and not source.fallback
+    policy = source(torch.rand(1, 4, 3, 64, 64) * 2 - 1, torch.rand(1, 3, 64, 64) * 2 - 1)
+    assert policy(5, torch.Generator().manual_seed(0)).shape == (5, 8, 2)
+    with pytest.raises(FileNotFoundError, match="nwm train policy"):
+        load_policy(trained_policy.parent / "missing.pt", spacing=0.25)
+
+
+def test_cli_eval_planning_with_the_trained_policy(tiny_world, tiny_checkpoint, trained_policy, tmp_path, capsys):
+    assert main(["eval", "--planning", "--checkpoint", str(tiny_checkpoint), *FAST, "--data", str(tiny_world),
+                 "--out", str(tmp_path), "--planning-n", "1", "--sample-counts", "2", "--policy", str(trained_policy),
+                 "--cem-n-candidates", "2", "--cem-topk", "1", "--cem-repeats", "1",
+                 "--constraint-parameterisation", "per_step"]) == 0
+    out = capsys.readouterr().out
+    assert "NWM + NoMaD (tiny, latest.pt) x2" in out and "WARNING" not in out
+    saved = json.loads((tmp_path / "navigation.json").read_text())
+    assert saved["n"] == 1 and not saved["policy"]["fallback"]
+    assert saved["settings"]["constraint_cem"]["parameterisation"] == "per_step"
+    assert all(row["satisfied"] for row in saved["constraints"].values())
+
+
+def test_cli_similarity_choices_are_the_energy_similarities():
+    from nwm.cli import SIMILARITY_CHOICES
+    from nwm.planning.energy import SIMILARITIES
+    assert sorted(SIMILARITY_CHOICES) == sorted(SIMILARITIES)
