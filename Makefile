@@ -3,18 +3,22 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 NWM := $(VENV)/bin/nwm
 
-.PHONY: install demo test test-fast world checkpoints bench clean
+.PHONY: install serve demo test test-fast world checkpoints bench clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	# torch first, pinned: this version is a CPU build on local disk; an open range may pull CUDA.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,browser]'
 	touch $@
 
 install: $(VENV)/.installed
 
-# The main job (until the explorer lands): a rollout of the shipped embedded model to a PNG.
+# The main job: the explorer on the shipped embedded checkpoint, at http://127.0.0.1:8000/
+serve: install
+	$(NWM) serve
+
+# A rollout of the shipped model along held-out paths, truth above imagination, to a PNG.
 demo: install
 	$(NWM) rollout --out docs/rollout.png
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import importlib.util
 import sys
+from importlib.metadata import entry_points
 from pathlib import Path
 
 
@@ -369,14 +370,12 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="rank.png")
     p.set_defaults(func=cmd_rank)
 
-    try:
-        from nwm.worlds_cli import add_world_commands
-        add_world_commands(sub)
-    except ImportError:  # the worlds package is optional only while it is being built
-        pass
-
-    from server.cli import add_serve_command  # the web explorer (package `server`)
-    add_serve_command(sub)
+    from nwm.worlds_cli import add_world_commands
+    add_world_commands(sub)
+    # Commands of packages built on nwm (`nwm serve` from `server`) register through an entry point, so
+    # nwm never imports them (dependencies point one way: server -> nwm).
+    for command in entry_points(group="nwm.commands"):
+        command.load()(sub)
 
     args = parser.parse_args(argv)
     return args.func(args) or 0

@@ -1,0 +1,149 @@
+"""The app factory: ``create_app(settings)`` builds the FastAPI app with its routers, the model worker,
+the viser scene behind the reverse proxy and the static page.
+
+    uvicorn "server.app:create_app" --factory      # or: nwm serve
+"""
+from __future__ import annotations
+
+import logging
+import logging.handlers
+import math
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from server.explorer import Explorer, RequestError
+from server.jobs import QueueFull
+from server.middleware import AccessMiddleware
+from server.sessions import SessionError
+from server.settings import Settings
+
+WEB = Path(__file__).resolve().parent.parent / "web"
+log = logging.getLogger("nwm.server")
+
+DESCRIPTION = """NWM Explorer: a CDiT world model (Navigation World Models, Bar et al. CVPR 2025) made
+interactive. Draw a path on a map, roll the model out along it, compare the imagined frames with the
+ground truth, drive live, rank policy samples and plan with CEM. Long work is a job: `POST` answers 202
+with a job (queue position, ETA, an SSE stream of progress), or waits with `wait: true`. A full queue
+answers 503 with Retry-After. Conventions: poses (x, y, yaw) in metres/radians, z up; per-step actions
+are metric relative poses (dx forward, dy left, dyaw), converted to the official normalised action by
+`nwm.data.actions`."""
+
+
+def _setup_logging(settings: Settings) -> None:
+    path = settings.log_path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    root = logging.getLogger("nwm")
+    if not any(getattr(h, "_nwm_log", None) == str(path) for h in root.handlers):
+        handler = logging.handlers.RotatingFileHandler(path, maxBytes=5 << 20, backupCount=2)
+        handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        handler._nwm_log = str(path)
+        root.addHandler(handler)
+    root.setLevel(logging.INFO)
+
+
+def _clean(value):
+    """JSON-safe copy of a validation error's context (no NaN/inf, no raw inputs)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    if isinstance(value, (str, int, float, bool)) or value is None:
+        return value
+    return str(value)[:200]
+
+
+def create_app(settings: Settings | None = None, *, start_worker: bool = True) -> FastAPI:
+    settings = settings or Settings()
+    settings.check_access()
+    _setup_logging(settings)
+    explorer = Explorer(settings)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        import httpx
+        app.state.http = httpx.AsyncClient(timeout=30.0)
+        if start_worker:
+            explorer.start()
+        if settings.viser:
+            from server.scene import ExplorerScene
+            app.state.scene = explorer.scene = ExplorerScene(explorer)
+        try:
+            from server.planning_host import PlanningHost
+            explorer.planner = PlanningHost(explorer)
+        except ImportError as e:
+            log.info("planning unavailable: %s", e)
+        log.info("explorer started (model loading in the worker; viser %s)",
+                 explorer.scene.port if explorer.scene else "off")
+        try:
+            yield
+        finally:
+            explorer.stop()
+            if explorer.scene is not None:
+                explorer.scene.stop()
+            await app.state.http.aclose()
+
+    app = FastAPI(title="NWM Explorer", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
+                  openapi_tags=[{"name": t} for t in ("health", "models", "worlds", "rollouts", "jobs", "drive",
+                                                       "workspaces", "planning", "sessions", "export", "auth")])
+    app.state.settings = settings
+    app.state.explorer = explorer
+    app.state.scene = None
+
+    # ------------------------------------------------------------------ errors: clear 4xx, never 500
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        errors = [{"loc": [_clean(p) for p in e.get("loc", ())], "msg": _clean(e.get("msg")), "type": e.get("type")}
+                  for e in exc.errors()[:20]]
+        text = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors[:5])
+        return JSONResponse({"detail": f"Invalid request: {text}", "errors": errors}, status_code=422)
+
+    @app.exception_handler(RequestError)
+    async def _request_error(request: Request, exc: RequestError):
+        headers = {"Retry-After": str(settings.retry_after_s)} if exc.status == 503 else None
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status, headers=headers)
+
+    @app.exception_handler(SessionError)
+    async def _session_error(request: Request, exc: SessionError):
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
+
+    @app.exception_handler(QueueFull)
+    async def _full(request: Request, exc: QueueFull):
+        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after)})
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        status = exc.status_code if exc.status_code < 500 or exc.status_code == 503 else 422
+        return JSONResponse({"detail": exc.detail}, status_code=status, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        log.exception("unexpected error on %s %s", request.method, request.url.path)
+        return JSONResponse({"detail": f"The request could not be processed ({type(exc).__name__}: {exc}); "
+                                       "check its values. The server log has details."}, status_code=422)
+
+    # ------------------------------------------------------------------ routers
+    from server import proxy
+    from server.routers import (auth, drive, export, health, jobs, models, planning, rollouts, sessions,
+                                workspaces, worlds)
+    for r in (health, auth, models, worlds, rollouts, jobs, drive, workspaces, planning, sessions, export):
+        app.include_router(r.router)
+    app.include_router(proxy.router)
+
+    @app.get("/", include_in_schema=False)
+    async def index():
+        return FileResponse(WEB / "index.html", headers={"cache-control": "no-store"})
+
+    if WEB.is_dir():
+        app.mount("/static", StaticFiles(directory=WEB), name="static")
+
+    if settings.cors_origins:
+        from fastapi.middleware.cors import CORSMiddleware
+        app.add_middleware(CORSMiddleware, allow_origins=settings.cors_origins, allow_credentials=True,
+                           allow_methods=["GET", "POST", "PUT", "PATCH", "DELETE"], allow_headers=["*"])
+    app.add_middleware(AccessMiddleware, token=settings.token,
+                       max_body=max(settings.max_upload_bytes, 1 << 20))
+    return app

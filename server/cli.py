@@ -1,0 +1,72 @@
+"""``nwm serve``: start the explorer (FastAPI + viser behind one port) and print its URL."""
+from __future__ import annotations
+
+import sys
+
+
+def add_serve_command(subparsers) -> None:
+    p = subparsers.add_parser("serve", help="start the web explorer (FastAPI + viser on one port) and print its URL")
+    p.add_argument("--host", default=None, help="bind address (default 127.0.0.1; anything else needs --token)")
+    p.add_argument("--port", type=int, default=None, help="port (default 8000; 0 = any free port)")
+    p.add_argument("--checkpoint", default=None, help="a world-model checkpoint file (ours, with its config)")
+    p.add_argument("--shipped", default=None, metavar="NAME", help="a shipped model by its manifest name")
+    p.add_argument("--untrained", action="store_true", help="random-weights tiny model (development and tests)")
+    p.add_argument("--config", default=None, metavar="FILE", help="server settings (YAML); flags override it")
+    p.add_argument("--token", default=None, help="access token (required for a non-loopback --host)")
+    p.add_argument("--threads", type=int, default=None, help="torch threads in the model worker (default 1)")
+    p.add_argument("--data-dir", default=None, help="where sessions, exports and the log go")
+    p.add_argument("--no-viser", action="store_true", help="do not start the 3D scene")
+    p.set_defaults(func=cmd_serve)
+
+
+def build_settings(args):
+    from server.settings import Settings
+    overrides = {"host": args.host, "port": args.port, "checkpoint": args.checkpoint, "shipped": args.shipped,
+                 "token": args.token, "torch_threads": args.threads, "data_dir": args.data_dir}
+    if args.untrained:
+        overrides["untrained"] = True
+    if args.no_viser:
+        overrides["viser"] = False
+    if args.config:
+        return Settings.from_yaml(args.config, **overrides)
+    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+
+
+def cmd_serve(args) -> int:
+    import socket
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from server.app import create_app
+    from server.model_host import ModelUnavailable
+    from server.settings import SettingsError
+    try:
+        settings = build_settings(args)
+        settings.check_access()
+        if not (settings.checkpoint or settings.shipped or settings.untrained):
+            from nwm.checkpoints import shipped_names
+            if not shipped_names():
+                raise ModelUnavailable("No shipped model yet (checkpoints/manifest.json is absent): pass "
+                                       "--checkpoint PATH, --shipped NAME, or --untrained for a random-weights "
+                                       "development model.")
+        app = create_app(settings)
+    except (SettingsError, ModelUnavailable, ValidationError, ValueError) as e:
+        print(f"nwm serve: {e}", file=sys.stderr)
+        return 2
+    sock = socket.socket(socket.AF_INET6 if ":" in settings.host else socket.AF_INET)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    try:
+        sock.bind((settings.host, settings.port))
+    except OSError as e:
+        print(f"nwm serve: cannot bind {settings.host}:{settings.port}: {e}", file=sys.stderr)
+        return 2
+    port = sock.getsockname()[1]
+    shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
+    print(f"NWM Explorer: http://{shown}:{port}/   (API docs: http://{shown}:{port}/docs; log: {settings.log_path})",
+          flush=True)
+    if settings.token:
+        print("An access token is required: enter it on the page.", flush=True)
+    config = uvicorn.Config(app, log_level="warning", ws="websockets-sansio")
+    uvicorn.Server(config).run(sockets=[sock])
+    return 0

@@ -1,0 +1,63 @@
+"""Shared state for the routers (FastAPI dependencies) and small helpers."""
+from __future__ import annotations
+
+import asyncio
+import json
+import re
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Path, Request
+from fastapi.responses import JSONResponse
+
+from server.explorer import Explorer
+from server.jobs import Job
+
+ID_RE = r"^[A-Za-z0-9_-]{1,64}$"
+IdPath = Annotated[str, Path(pattern=ID_RE, max_length=64)]
+
+
+def get_explorer(request: Request) -> Explorer:
+    return request.app.state.explorer
+
+
+ExplorerDep = Annotated[Explorer, Depends(get_explorer)]
+
+
+def job_json(ex: Explorer, job: Job) -> dict:
+    out = job.summary()
+    out["position"] = ex.queue.position(job)
+    out["eta_s"] = ex.queue.eta_s(job)
+    out["events"] = f"/api/jobs/{job.id}/events"
+    result = job.result
+    if job.status == "done" and result is not None:
+        out["result"] = result.to_json() if hasattr(result, "to_json") else result
+    return out
+
+
+async def wait_job(job: Job, timeout: float) -> bool:
+    return await asyncio.to_thread(job.wait, timeout)
+
+
+def job_response(ex: Explorer, job: Job, *, waited: bool):
+    body = job_json(ex, job)
+    if job.status == "done":
+        if body.get("result") is not None and isinstance(body["result"], dict):
+            body["result"]["cached"] = job.cached
+        return JSONResponse(body, status_code=200)
+    if job.done:   # error, cancelled, timeout: the request's fault or the client's choice
+        code = job.error_status if job.status == "error" else (408 if job.status == "timeout" else 409)
+        return JSONResponse({**body, "detail": f"job {job.status}: {job.error}"}, status_code=code)
+    return JSONResponse(body, status_code=202, headers={"location": f"/api/jobs/{job.id}"})
+
+
+def sse(data: dict, event: str | None = None) -> str:
+    head = f"event: {event}\n" if event else ""
+    return f"{head}data: {json.dumps(data, allow_nan=False, default=str)}\n\n"
+
+
+def not_found(what: str) -> HTTPException:
+    return HTTPException(404, what)
+
+
+def valid_id(value: str) -> bool:
+    return bool(re.match(ID_RE, value))

@@ -1,0 +1,334 @@
+"""What the model worker computes: rollouts (with truth and the hallucination meter) and live-drive
+steps. Everything here runs inside the worker thread that owns the model (``server.jobs``)."""
+from __future__ import annotations
+
+import hashlib
+import json
+import secrets
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Optional
+
+import cv2
+import numpy as np
+import torch
+
+from nwm.data import actions as A
+from nwm.data import transforms as T
+from server import paths
+from server.jobs import JobError
+
+OOD_WARNING = ("Unknown environment: this image is out of the training distribution (the model was trained "
+               "on the embedded world), so expect the imagined frames to drift. The context is this image "
+               "repeated 4 times; there is no ground truth.")
+
+
+@lru_cache(maxsize=32)
+def get_map(family: str, seed: int):
+    from nwm.worlds import make_map
+    try:
+        return make_map(family, int(seed))
+    except ValueError as e:
+        raise JobError(str(e), 404) from None
+
+
+def render_truth(family: str, seed: int, poses, size: int = 64) -> np.ndarray:
+    from nwm.worlds import render
+    return render(get_map(family, seed), np.asarray(poses, np.float64).reshape(-1, 3), size=size)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def diff_image(pred: np.ndarray, truth: np.ndarray, gain: float = 2.0) -> np.ndarray:
+    d = np.abs(pred.astype(np.int16) - truth.astype(np.int16)).astype(np.float32) * gain
+    return np.clip(d, 0, 255).astype(np.uint8)
+
+
+def image_metrics(pred: np.ndarray, truth: np.ndarray) -> tuple[list[float], list[float]]:
+    """PSNR [dB] and SSIM per frame of uint8 (T, H, W, 3) pairs (nwm.metrics.image)."""
+    from nwm.metrics.image import psnr, ssim
+    p, t = T.images_to_tensor(pred), T.images_to_tensor(truth)
+    ps = psnr(p, t).clamp(max=99.0)
+    return [round(float(v), 3) for v in ps], [round(float(v), 4) for v in ssim(p, t)]
+
+
+@dataclass
+class RolloutSpec:
+    """Everything that decides a rollout's frames (its cache key)."""
+    model: str
+    source: dict                 # {"world": {"family", "seed"}} or {"upload_id": id}
+    start: list                  # (3,)
+    steps: list                  # (T, 3) metric per-step relative poses
+    sampler: str = "ddim"
+    sampler_steps: int = 10
+    time_skip: int = 1
+    feedback: str = "latent"
+    samples: int = 1
+    seed: int = 0
+
+    def key(self) -> str:
+        canon = json.dumps(self.__dict__, sort_keys=True, separators=(",", ":"),
+                           default=lambda o: round(float(o), 9))
+        return hashlib.sha256(canon.encode()).hexdigest()[:32]
+
+
+@dataclass
+class RolloutResult:
+    id: str
+    spec: RolloutSpec
+    pred: np.ndarray             # (N, P, H, W, 3) uint8
+    truth: Optional[np.ndarray]  # (P, H, W, 3) or None
+    context: np.ndarray          # (ctx, H, W, 3)
+    poses: np.ndarray            # (P, 3) world poses of the predictions
+    step_poses: np.ndarray       # (T, 3) world poses after every step
+    pred_steps: np.ndarray       # (P, 3) metric relative pose of each prediction (composed over time skip)
+    psnr: list = field(default_factory=list)
+    ssim: list = field(default_factory=list)
+    spread: list = field(default_factory=list)
+    timing: dict = field(default_factory=dict)
+    warning: Optional[str] = None
+    png: dict = field(default_factory=dict)   # (kind, sample, i) -> bytes, cached encodings
+    created: float = field(default_factory=time.time)
+
+    @property
+    def n_pred(self) -> int:
+        return int(self.pred.shape[1])
+
+    def image(self, kind: str, i: int, sample: int = 0) -> np.ndarray:
+        if kind == "pred":
+            return self.pred[sample, i]
+        if kind == "context":
+            return self.context[i]
+        if self.truth is None:
+            raise KeyError(kind)
+        if kind == "truth":
+            return self.truth[i]
+        if kind == "diff":
+            return diff_image(self.pred[sample, i], self.truth[i])
+        raise KeyError(kind)
+
+    def image_png(self, kind: str, i: int, sample: int = 0) -> bytes:
+        key = (kind, sample, i)
+        if key not in self.png:
+            self.png[key] = png_bytes(self.image(kind, i, sample))
+        return self.png[key]
+
+    def frames_digest(self) -> str:
+        return hashlib.sha256(np.ascontiguousarray(self.pred).tobytes()).hexdigest()
+
+    def to_json(self, base: str = "/api/rollouts") -> dict:
+        spacing = 0.25
+        n, p = self.pred.shape[:2]
+        url = lambda kind, i, s=0: f"{base}/{self.id}/images/{kind}/{i}.png" + (f"?sample={s}" if s else "")
+        images = {"pred": [url("pred", i) for i in range(p)],
+                  "context": [url("context", i) for i in range(len(self.context))]}
+        if n > 1:
+            images["samples"] = [[url("pred", i, s) for i in range(p)] for s in range(n)]
+        if self.truth is not None:
+            images["truth"] = [url("truth", i) for i in range(p)]
+            images["diff"] = [url("diff", i) for i in range(p)]
+        spacing = self.timing.get("spacing", spacing)
+        return {
+            "id": self.id, "seed": self.spec.seed, "model": self.spec.model, "source": self.spec.source,
+            "start": list(map(float, self.spec.start)), "n_steps": len(self.spec.steps), "n_predictions": p,
+            "samples": n, "time_skip": self.spec.time_skip,
+            "settings": {"sampler": self.spec.sampler, "steps": self.spec.sampler_steps,
+                         "time_skip": self.spec.time_skip, "feedback": self.spec.feedback,
+                         "samples": self.spec.samples, "seed": self.spec.seed},
+            "poses": np.round(self.poses, 5).tolist(), "step_poses": np.round(self.step_poses, 5).tolist(),
+            "actions": [{"metric": np.round(d, 5).tolist(),
+                         "action": np.round(paths.model_actions(d, spacing), 5).tolist(),
+                         "dyaw_deg": round(float(np.degrees(d[2])), 3)} for d in self.pred_steps],
+            "step_actions": np.round(np.asarray(self.spec.steps), 5).tolist(),
+            "metrics": {"psnr": self.psnr, "ssim": self.ssim, "spread": self.spread},
+            "images": images, "timing": self.timing, "warning": self.warning,
+            "frames_sha256": self.frames_digest(),
+        }
+
+
+class ResultStore:
+    """Recent rollout results by id (bounded, LRU)."""
+
+    def __init__(self, capacity: int = 64):
+        self.capacity = capacity
+        self._items: OrderedDict[str, object] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def put(self, result) -> None:
+        with self._lock:
+            self._items[result.id] = result
+            self._items.move_to_end(result.id)
+            while len(self._items) > self.capacity:
+                self._items.popitem(last=False)
+
+    def get(self, rid: str):
+        with self._lock:
+            item = self._items.get(rid)
+            if item is not None:
+                self._items.move_to_end(rid)
+            return item
+
+
+class Engine:
+    """Owns the model (loaded in the worker thread), the uploads and the results."""
+
+    def __init__(self, settings):
+        self.settings = settings
+        self.wm = None
+        self.card: dict = {}
+        self.results = ResultStore(settings.result_cache)
+        self.uploads: OrderedDict[str, np.ndarray] = OrderedDict()
+        self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
+
+    # ------------------------------------------------------------------ model
+    def load(self, name: str | None = None) -> None:
+        from server.model_host import load_named, load_world_model
+        wm, card = load_named(name) if name else load_world_model(self.settings)
+        self.wm, self.card = wm, card
+        self.forward_ms = self._measure_forward()
+        self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+
+    def _measure_forward(self) -> float:
+        wm = self.wm
+        c, h = wm.cdit.in_channels, wm.cdit.input_size
+        ctx = torch.zeros(1, wm.context_size, c, h, h, device=wm.device)
+        with torch.inference_mode():
+            wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 2), seed=0)
+            t0 = time.perf_counter()
+            wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)
+        return (time.perf_counter() - t0) * 1000 / 4
+
+    @property
+    def image_size(self) -> int:
+        from server.model_host import image_size_of
+        return image_size_of(self.wm) if self.wm is not None else 64
+
+    @property
+    def spacing(self) -> float:
+        return self.wm.spacing if self.wm is not None else 0.25
+
+    @property
+    def context_size(self) -> int:
+        return self.wm.context_size if self.wm is not None else 4
+
+    def cost_s(self, predictions: int, sampler_steps: int, samples: int) -> float:
+        """Estimated seconds: forward passes x measured ms per forward (batching helps a little)."""
+        per = max(self.forward_ms, 0.5) / 1000
+        batch_factor = samples ** 0.85
+        return round(predictions * sampler_steps * per * batch_factor + 0.01 * predictions, 3)
+
+    # ------------------------------------------------------------------ uploads
+    def add_upload(self, image: np.ndarray) -> str:
+        uid = "up-" + secrets.token_hex(6)
+        self.uploads[uid] = image
+        while len(self.uploads) > 32:
+            self.uploads.popitem(last=False)
+        return uid
+
+    def context_images(self, source: dict, start) -> np.ndarray:
+        size, ctx = self.image_size, self.context_size
+        if "upload_id" in source:
+            image = self.uploads.get(source["upload_id"])
+            if image is None:
+                raise JobError(f"No uploaded image {source['upload_id']!r}: upload it again (uploads are kept "
+                               "in memory, the 32 most recent).", 404)
+            return np.repeat(T.resize(image, size)[None], ctx, 0)
+        w = source["world"]
+        return render_truth(w["family"], w["seed"], paths.context_poses(start, ctx, self.spacing), size)
+
+    # ------------------------------------------------------------------ rollout
+    def rollout(self, ctx, spec: RolloutSpec) -> RolloutResult:
+        wm = self.wm
+        t_start = time.perf_counter()
+        steps = np.asarray(spec.steps, np.float64).reshape(-1, 3)
+        if len(steps) % spec.time_skip:
+            raise JobError(f"time skip {spec.time_skip} must divide the number of steps {len(steps)}")
+        start = np.asarray(spec.start, np.float64)
+        context = self.context_images(spec.source, start)
+        n = spec.samples
+        lat = wm.encode(T.images_to_tensor(context))[None].expand(n, -1, -1, -1, -1).contiguous()
+        steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
+        sampler = wm.sampler(spec.sampler, spec.sampler_steps)
+        n_pred = len(steps) // spec.time_skip
+        frames: list[np.ndarray] = [None] * n_pred
+        step_ms: list[float] = []
+        last = [time.perf_counter()]
+
+        def on_step(i, z):
+            frames[i] = T.tensor_to_images(wm.decode(z))          # (N, H, W, 3)
+            now = time.perf_counter()
+            step_ms.append(round((now - last[0]) * 1000, 2))
+            last[0] = now
+            ctx.progress(i + 1, n_pred, f"step {i + 1}/{n_pred}", step=i)
+
+        ctx.check()
+        out = wm.rollout(lat, steps_t, sampler, seed=spec.seed, time_skip=spec.time_skip,
+                         feedback=spec.feedback, on_step=on_step)
+        pred = np.stack(frames, 1)                                 # (N, P, H, W, 3)
+        step_poses = paths.steps_to_poses(start, steps)
+        rel = out.poses[0].double().cpu().numpy()                  # (P, 3) relative to the start
+        poses = A.compose(np.broadcast_to(start, rel.shape), rel)
+        prev = np.concatenate([start[None], poses[:-1]], 0)
+        pred_steps = A.relative_pose(prev, poses)
+        truth = None
+        warning = None if self.card.get("trained", True) else self.card.get("warning")
+        if "world" in spec.source:
+            w = spec.source["world"]
+            truth = render_truth(w["family"], w["seed"], poses, self.image_size)
+        else:
+            warning = OOD_WARNING
+        result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
+                               poses=poses, step_poses=step_poses, pred_steps=pred_steps, warning=warning)
+        if truth is not None:
+            result.psnr, result.ssim = image_metrics(pred[0], truth)
+        if n > 1:
+            result.spread = [round(float(v), 3) for v in pred.astype(np.float32).std(0).mean((1, 2, 3))]
+        for i in range(n_pred):                                   # encode everything the page will ask for
+            result.image_png("pred", i)
+            if truth is not None:
+                result.image_png("truth", i)
+        total = (time.perf_counter() - t_start) * 1000
+        result.timing = {"compute_ms": round(total, 2), "per_prediction_ms": step_ms,
+                         "spacing": self.spacing, "forward_ms_batch1": round(self.forward_ms, 3)}
+        self.results.put(result)
+        return result
+
+    # ------------------------------------------------------------------ live drive
+    def drive_reset(self, source: dict, start) -> dict:
+        context = self.context_images(source, start)
+        latents = self.wm.encode(T.images_to_tensor(context))[None]
+        return {"latents": latents, "pose": np.asarray(start, np.float64), "source": source, "t": 0,
+                "context": context}
+
+    def drive_step(self, state: dict, delta: np.ndarray, k: int, sampler: str, sampler_steps: int,
+                   seed: int) -> dict:
+        t0 = time.perf_counter()
+        wm = self.wm
+        z = wm.predict(state["latents"], torch.as_tensor(delta, dtype=torch.float32)[None], k,
+                       wm.sampler(sampler, sampler_steps), seed=seed + state["t"])
+        frame = T.tensor_to_images(wm.decode(z))[0]
+        state["latents"] = torch.cat([state["latents"][:, 1:], z[:, None]], 1)
+        state["pose"] = A.compose(state["pose"], np.asarray(delta, np.float64))
+        state["t"] += 1
+        truth = None
+        metrics = {}
+        if "world" in state["source"]:
+            w = state["source"]["world"]
+            truth = render_truth(w["family"], w["seed"], state["pose"][None], self.image_size)[0]
+            ps, ss = image_metrics(frame[None], truth[None])
+            metrics = {"psnr": ps[0], "ssim": ss[0]}
+        frame_png = png_bytes(frame)
+        truth_png = png_bytes(truth) if truth is not None else None
+        latency = (time.perf_counter() - t0) * 1000
+        return {"frame": frame, "truth": truth, "frame_png": frame_png, "truth_png": truth_png,
+                "pose": state["pose"].tolist(), "t": state["t"], "metrics": metrics,
+                "action": paths.model_actions(np.asarray(delta), self.spacing).tolist(),
+                "metric": np.asarray(delta).tolist(), "compute_ms": round(latency, 2)}

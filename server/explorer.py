@@ -1,0 +1,346 @@
+"""The explorer's operations, shared by the HTTP routers and the viser scene (so every feature is
+reachable from both): building rollout specs, submitting them to the model worker, workspace edits,
+live drive, sessions and export."""
+from __future__ import annotations
+
+import logging
+import secrets
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+
+from nwm.data import actions as A
+from server import paths
+from server.engine import Engine, RolloutSpec
+from server.jobs import Job, JobError, JobQueue
+from server.schemas import SessionDoc
+from server.sessions import SessionStore
+from server.workspace import Workspace, Workspaces
+
+log = logging.getLogger("nwm.server")
+
+
+class RequestError(ValueError):
+    """The request cannot be served as given (-> 4xx with this message)."""
+
+    def __init__(self, message: str, status: int = 422):
+        super().__init__(message)
+        self.status = status
+
+
+def fresh_seed() -> int:
+    return secrets.randbelow(2**31 - 1)
+
+
+class Explorer:
+    def __init__(self, settings):
+        self.settings = settings
+        self.engine = Engine(settings)
+        self.queue = JobQueue(settings.queue_size, settings.job_timeout_s, settings.torch_threads,
+                              settings.retry_after_s, cache_size=settings.result_cache)
+        self.workspaces = Workspaces(factory=self._new_workspace)
+        self.sessions = SessionStore(settings.data_path / "sessions")
+        self.exports_dir = settings.data_path / "exports"
+        self.scene = None            # server.scene.ExplorerScene when viser runs
+        self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
+        self.started = time.time()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        self.queue.start(init=self.engine.load)
+
+    def stop(self) -> None:
+        self.queue.stop()
+
+    @property
+    def ready(self) -> bool:
+        return self.queue.ready.is_set() and self.engine.wm is not None and self.queue.alive
+
+    def _new_workspace(self, wid: str) -> Workspace:
+        ws = Workspace(wid)
+        ws.settings["sampler"] = self.settings.default_sampler
+        ws.settings["steps"] = self.settings.default_sampler_steps
+        self._place_start(ws, seed=0)
+        return ws
+
+    @staticmethod
+    def _place_start(ws: Workspace, seed: int) -> None:
+        from server.engine import get_map
+        m = get_map(ws.family, ws.seed)
+        ws.start = m.sample_free_poses(1, np.random.default_rng([ws.seed, seed]), clearance=0.6)[0]
+
+    # ------------------------------------------------------------------ specs
+    def model_name(self) -> str:
+        return self.engine.card.get("name", "model")
+
+    def spec_from(self, *, source: dict, start, waypoints=None, actions=None, speed: float = 1.0,
+                  settings: dict) -> RolloutSpec:
+        time_skip = int(settings.get("time_skip", 1))
+        samples = int(settings.get("samples", 1))
+        if samples > self.settings.max_samples:
+            raise RequestError(f"samples = {samples} is more than this server allows "
+                               f"({self.settings.max_samples}).")
+        start = np.asarray(start, np.float64)
+        start[2] = A.wrap_angle(start[2])
+        if "world" in source:
+            from server.engine import get_map
+            w = source["world"]
+            try:
+                get_map(w["family"], int(w["seed"]))
+            except JobError as e:
+                raise RequestError(str(e), 404) from None
+        if waypoints is not None:
+            steps, _ = paths.polyline_to_steps(start, waypoints, self.engine.spacing, speed,
+                                               self.settings.max_rollout_steps * time_skip, multiple_of=time_skip)
+            if len(steps) == 0:
+                raise RequestError(f"The drawn path is shorter than one step ({self.engine.spacing * speed:.2f} m"
+                                   f"{' x time skip ' + str(time_skip) if time_skip > 1 else ''}): add waypoints "
+                                   "further away.")
+        else:
+            steps = np.asarray(actions, np.float64).reshape(-1, 3)
+            if len(steps) % time_skip:
+                raise RequestError(f"time skip {time_skip} must divide the number of actions ({len(steps)}).")
+        if len(steps) // time_skip > self.settings.max_rollout_steps:
+            raise RequestError(f"{len(steps) // time_skip} predictions is more than this server allows "
+                               f"({self.settings.max_rollout_steps}); shorten the path.")
+        seed = settings.get("seed")
+        return RolloutSpec(model=self.model_name(), source=source, start=[float(v) for v in start],
+                           steps=np.round(steps, 9).tolist(), sampler=settings.get("sampler", "ddim"),
+                           sampler_steps=int(settings.get("steps", 10)), time_skip=time_skip,
+                           feedback=settings.get("feedback", "latent"), samples=samples,
+                           seed=int(seed) if seed is not None else fresh_seed())
+
+    def estimate(self, spec: RolloutSpec) -> float:
+        return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples)
+
+    def submit_rollout(self, spec: RolloutSpec, *, seeded: bool, owner: Optional[str] = None,
+                       on_frame=None, on_done=None) -> Job:
+        """Queue a rollout. Only seeded requests are cached (an unseeded one got a fresh seed)."""
+        if not self.ready:
+            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+
+        def fn(ctx):
+            if on_frame is not None:
+                orig = ctx.progress
+
+                def progress(done, total, message="", **data):
+                    orig(done, total, message, **data)
+                    on_frame(int(data.get("step", done - 1)))
+                ctx.progress = progress
+            return self.engine.rollout(ctx, spec)
+        return self.queue.submit("rollout", fn, owner=owner, cache_key=("rollout:" + spec.key()) if seeded else None,
+                                 estimate_s=self.estimate(spec), on_done=on_done)
+
+    def result_of(self, job: Job):
+        result = job.result
+        if result is not None and hasattr(result, "id"):
+            self.engine.results.put(result)   # a cache hit re-registers an evicted result
+        return result
+
+    # ------------------------------------------------------------------ workspaces
+    def ws(self, wid: str) -> Workspace:
+        try:
+            return self.workspaces.get(wid)
+        except ValueError as e:
+            raise RequestError(str(e), 400) from None
+
+    def set_world(self, ws: Workspace, family: str, seed: int) -> None:
+        from server.engine import get_map
+        try:
+            get_map(family, int(seed))
+        except JobError as e:
+            raise RequestError(str(e), 404) from None
+        with ws.lock:
+            ws.family, ws.seed = family, int(seed)
+            ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
+            ws.forbidden, ws.use_upload = [], False
+            self._place_start(ws, seed=0)
+        ws.emit("world", family=family, seed=int(seed))
+
+    def random_start(self, ws: Workspace) -> None:
+        with ws.lock:
+            self._place_start(ws, seed=secrets.randbelow(1 << 30))
+        ws.emit("start", start=ws.start.tolist())
+
+    def set_start(self, ws: Workspace, pose) -> None:
+        pose = np.asarray(pose, np.float64)
+        pose[2] = A.wrap_angle(pose[2])
+        with ws.lock:
+            ws.start = pose
+        ws.emit("start", start=pose.tolist())
+
+    def add_waypoint(self, ws: Workspace, xy) -> None:
+        from server.schemas import MAX_WAYPOINTS
+        with ws.lock:
+            if len(ws.waypoints) >= MAX_WAYPOINTS:
+                raise RequestError(f"at most {MAX_WAYPOINTS} waypoints")
+            ws.waypoints.append([float(xy[0]), float(xy[1])])
+        ws.emit("waypoints", reason="add", count=len(ws.waypoints))
+
+    def move_waypoint(self, ws: Workspace, i: int, xy) -> None:
+        with ws.lock:
+            if not 0 <= i < len(ws.waypoints):
+                raise RequestError(f"no waypoint #{i} (there are {len(ws.waypoints)})", 404)
+            ws.waypoints[i] = [float(xy[0]), float(xy[1])]
+        ws.emit("waypoints", reason="move", index=i, count=len(ws.waypoints))
+
+    def delete_waypoint(self, ws: Workspace, i: int | None = None) -> None:
+        with ws.lock:
+            if not ws.waypoints:
+                raise RequestError("there are no waypoints to delete", 404)
+            i = len(ws.waypoints) - 1 if i is None else i
+            if not 0 <= i < len(ws.waypoints):
+                raise RequestError(f"no waypoint #{i} (there are {len(ws.waypoints)})", 404)
+            ws.waypoints.pop(i)
+        ws.emit("waypoints", reason="delete", index=i, count=len(ws.waypoints))
+
+    def set_waypoints(self, ws: Workspace, waypoints) -> None:
+        with ws.lock:
+            ws.waypoints = [[float(x), float(y)] for x, y in waypoints]
+        ws.emit("waypoints", reason="set", count=len(ws.waypoints))
+
+    def update_settings(self, ws: Workspace, **changes) -> None:
+        with ws.lock:
+            changed = {k: v for k, v in changes.items() if ws.settings.get(k) != v}
+            ws.settings.update(changed)
+        if changed:
+            ws.emit("settings", settings=dict(ws.settings))
+
+    def set_frame(self, ws: Workspace, frame: int) -> None:
+        with ws.lock:
+            result = self.engine.results.get(ws.rollout_id) if ws.rollout_id else None
+            n = result.n_pred if result is not None else 0
+            frame = int(max(0, min(frame, max(n - 1, 0))))
+            if frame == ws.frame:
+                return
+            ws.frame = frame
+        ws.emit("frame", frame=frame)
+
+    def path_preview(self, ws: Workspace) -> dict:
+        with ws.lock:
+            if not ws.waypoints:
+                return {"steps": [], "poses": [], "actions": []}
+            ts = int(ws.settings.get("time_skip", 1))
+            steps, poses = paths.polyline_to_steps(ws.start, ws.waypoints, self.engine.spacing, ws.speed,
+                                                   self.settings.max_rollout_steps * ts, multiple_of=ts)
+        return {"steps": steps.tolist(), "poses": poses.tolist(),
+                "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else []}
+
+    def workspace_rollout(self, ws: Workspace) -> Job:
+        with ws.lock:
+            if not ws.waypoints:
+                raise RequestError("Draw a path first: click at least one waypoint on the ground.")
+            settings = dict(ws.settings)
+            spec = self.spec_from(source=ws.source, start=ws.start.copy(), waypoints=list(ws.waypoints),
+                                  speed=ws.speed, settings=settings)
+        return self._run_for_workspace(ws, spec, seeded=settings.get("seed") is not None)
+
+    def _run_for_workspace(self, ws: Workspace, spec: RolloutSpec, seeded: bool, frame: int = 0) -> Job:
+        submitted = time.perf_counter()
+        ws.emit("rollout_started", seed=spec.seed, n=len(spec.steps) // spec.time_skip)
+
+        def on_done(job: Job):
+            if job.status == "done":
+                result = self.result_of(job)
+                result.timing["request_to_last_frame_ms"] = round((time.perf_counter() - submitted) * 1000, 2)
+                with ws.lock:
+                    ws.rollout_id, ws.frame, ws.job_id = result.id, min(frame, result.n_pred - 1), None
+                ws.emit("rollout_done", rollout_id=result.id, job_id=job.id, cached=job.cached, seed=spec.seed)
+            else:
+                with ws.lock:
+                    ws.job_id = None
+                ws.emit("rollout_failed", job_id=job.id, status=job.status, error=job.error)
+
+        def on_frame(i: int):
+            ws.emit("rollout_frame", step=i)
+        job = self.submit_rollout(spec, seeded=seeded, owner=ws.id, on_frame=on_frame, on_done=on_done)
+        with ws.lock:
+            if not job.done:
+                ws.job_id = job.id
+        return job
+
+    # ------------------------------------------------------------------ live drive
+    def drive_reset(self, ws: Workspace, wait_s: float = 60.0) -> dict:
+        source, start = ws.source, ws.start.copy()
+
+        def fn(ctx):
+            state = self.engine.drive_reset(source, start)
+            return state
+        job = self.queue.submit("drive_reset", fn, owner=ws.id, estimate_s=0.05)
+        if not job.wait(wait_s) or job.status != "done":
+            raise RequestError(job.error or "drive reset did not finish in time", job.error_status or 422)
+        with ws.lock:
+            ws.drive = job.result
+        ws.emit("drive", t=0, pose=start.tolist())
+        return {"pose": start.tolist(), "t": 0}
+
+    def drive_step(self, ws: Workspace, dx: float, dy: float, dyaw_deg: float, k: int,
+                   wait_s: float = 60.0) -> dict:
+        t0 = time.perf_counter()
+        if ws.drive is None:
+            self.drive_reset(ws, wait_s)
+        state = ws.drive
+        settings = dict(ws.settings)
+        seed = settings.get("seed")
+        if seed is None:
+            seed = state.setdefault("seed", fresh_seed())
+        delta = np.array([dx, dy, np.radians(dyaw_deg)], np.float64)
+
+        def fn(ctx):
+            return self.engine.drive_step(state, delta, k, settings.get("sampler", "ddim"),
+                                          int(settings.get("steps", 10)), int(seed))
+        job = self.queue.submit("drive", fn, owner=ws.id,
+                                estimate_s=self.engine.cost_s(1, int(settings.get("steps", 10)), 1))
+        if not job.wait(wait_s) or job.status != "done":
+            raise RequestError(job.error or "drive step did not finish in time", job.error_status or 422)
+        out = dict(job.result)
+        out["latency_ms"] = round((time.perf_counter() - t0) * 1000, 2)
+        out["seed"] = int(seed)
+        state["last"] = out
+        ws.emit("drive", t=out["t"], pose=out["pose"], latency_ms=out["latency_ms"], metrics=out["metrics"],
+                action=out["action"], metric=out["metric"])
+        return out
+
+    # ------------------------------------------------------------------ sessions
+    def session_of(self, rollout_id: str, name: str = "session", frame: int = 0,
+                   ws: Optional[Workspace] = None) -> SessionDoc:
+        result = self.engine.results.get(rollout_id)
+        if result is None:
+            raise RequestError(f"No rollout {rollout_id!r} (results are kept in memory, the most recent "
+                               f"{self.settings.result_cache}); run it again.", 404)
+        spec = result.spec
+        src = spec.source
+        return SessionDoc(name=name, model=spec.model, world=src.get("world"), upload_id=src.get("upload_id"),
+                          start={"x": spec.start[0], "y": spec.start[1], "yaw": spec.start[2]},
+                          actions=[tuple(s) for s in spec.steps],
+                          waypoints=[tuple(w) for w in ws.waypoints] if ws is not None and ws.waypoints else None,
+                          settings={"sampler": spec.sampler, "steps": spec.sampler_steps,
+                                    "time_skip": spec.time_skip, "feedback": spec.feedback,
+                                    "samples": spec.samples, "seed": spec.seed},
+                          frame=min(frame, result.n_pred - 1), created=time.time(),
+                          frames_sha256=result.frames_digest())
+
+    def spec_of_session(self, doc: SessionDoc) -> RolloutSpec:
+        if doc.model != self.model_name():
+            raise RequestError(f"session was made with model {doc.model!r} but this server hosts "
+                               f"{self.model_name()!r}; select that model first (POST /api/models/select).", 409)
+        source = {"world": doc.world.model_dump()} if doc.world else {"upload_id": doc.upload_id}
+        return self.spec_from(source=source, start=doc.start.as_list(), actions=[list(a) for a in doc.actions],
+                              settings=doc.settings.model_dump())
+
+    def open_session(self, ws: Workspace, doc: SessionDoc) -> Job:
+        spec = self.spec_of_session(doc)
+        with ws.lock:
+            if doc.world:
+                ws.family, ws.seed, ws.use_upload = doc.world.family, doc.world.seed, False
+            else:
+                ws.upload_id, ws.use_upload = doc.upload_id, True
+            ws.start = np.asarray(spec.start, np.float64)
+            ws.waypoints = [list(w) for w in doc.waypoints] if doc.waypoints else \
+                [list(p[:2]) for p in paths.steps_to_poses(spec.start, spec.steps)]
+            ws.speed = doc.speed
+            ws.settings.update(doc.settings.model_dump())
+        ws.emit("world", family=ws.family, seed=ws.seed)
+        return self._run_for_workspace(ws, spec, seeded=True, frame=doc.frame)

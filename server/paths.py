@@ -1,0 +1,68 @@
+"""A drawn polyline -> per-step metric actions (DESIGN §5 "Details").
+
+The polyline (start position, then the waypoints) is resampled at one step length per frame
+(``metric_waypoint_spacing`` x ``speed``); each resampled pose heads along the polyline's tangent there.
+Every pose conversion goes through ``nwm.data.actions``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from nwm.data import actions as A
+
+
+def resample_polyline(points: np.ndarray, step: float, max_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Points (M, 2) -> positions (T, 2) every ``step`` metres along it (the first point excluded) and
+    the tangent heading (T,) at each; T = floor(length / step), at most ``max_steps``."""
+    points = np.asarray(points, np.float64).reshape(-1, 2)
+    if step <= 0:
+        raise ValueError("step length must be positive")
+    seg = np.diff(points, axis=0)
+    lengths = np.hypot(seg[:, 0], seg[:, 1])
+    keep = lengths > 1e-9
+    seg, lengths, starts = seg[keep], lengths[keep], points[:-1][keep]
+    if len(seg) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    n = min(int(np.floor(cum[-1] / step + 1e-9)), max_steps)
+    s = step * np.arange(1, n + 1)
+    idx = np.clip(np.searchsorted(cum, s, side="left") - 1, 0, len(seg) - 1)
+    frac = (s - cum[idx]) / lengths[idx]
+    xy = starts[idx] + frac[:, None] * seg[idx]
+    heading = np.arctan2(seg[idx, 1], seg[idx, 0])
+    return xy, heading
+
+
+def polyline_to_steps(start, waypoints, spacing: float, speed: float = 1.0, max_steps: int = 64,
+                      multiple_of: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Start pose (3,) and waypoints (M, 2) [m] -> (steps (T, 3) metric per-step relative poses, each
+    w.r.t. the previous pose; poses (T, 3) world poses). T is cut to a multiple of ``multiple_of``."""
+    start = np.asarray(start, np.float64).reshape(3)
+    waypoints = np.asarray(waypoints, np.float64).reshape(-1, 2)
+    pts = np.concatenate([start[None, :2], waypoints], 0)
+    xy, heading = resample_polyline(pts, spacing * speed, max_steps)
+    t = (len(xy) // multiple_of) * multiple_of
+    xy, heading = xy[:t], heading[:t]
+    poses = np.concatenate([xy, A.wrap_angle(heading)[:, None]], 1)
+    prev = np.concatenate([start[None], poses[:-1]], 0)
+    steps = A.relative_pose(prev, poses)
+    return steps, poses
+
+
+def steps_to_poses(start, steps) -> np.ndarray:
+    """World poses (T, 3) reached by applying metric per-step relative poses (T, 3) from ``start``."""
+    return A.integrate(np.asarray(start, np.float64), np.asarray(steps, np.float64))
+
+
+def context_poses(start, context_size: int, spacing: float) -> np.ndarray:
+    """Poses (ctx, 3) of the context frames behind a start pose: the robot came straight towards it
+    at one step per frame, oldest first, the last one the start itself."""
+    start = np.asarray(start, np.float64)
+    back = np.zeros((context_size, 3))
+    back[:, 0] = -spacing * np.arange(context_size - 1, -1, -1)
+    return A.compose(np.broadcast_to(start, back.shape), back)
+
+
+def model_actions(steps, spacing: float) -> np.ndarray:
+    """The official normalised action of each metric step (what the model is given per step)."""
+    return A.metric_to_action(np.asarray(steps, np.float64), spacing)

@@ -1,0 +1,281 @@
+"""Planning in the explorer (DESIGN §5 items 5-7) on top of ``nwm.planning``: rank policy samples toward
+a goal (a fan coloured by energy, the best highlighted, click one to roll it out), plan with CEM (each
+iteration's population and elites, the energy curve), constraints (forbidden zones drawn on the map,
+action-rule presets). Importing this module fails cleanly when ``nwm.planning`` is absent.
+"""
+from __future__ import annotations
+
+import math
+import secrets
+import threading
+import time
+from collections import OrderedDict
+
+import numpy as np
+import torch
+
+from nwm.data import actions as A
+from nwm.data import transforms as T
+from nwm.planning import (CEMConfig, Energy, ForbiddenPolygon, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate,
+                          NoLeftTurns, StraightThenForward, plan_cem, rank_policy_samples)
+from server.engine import render_truth
+from server.explorer import RequestError, fresh_seed
+
+PRESETS = {
+    "forward_first": ("Forward first, then sideways (Table 3)", lambda: [ForwardFirst()]),
+    "left_right_first": ("Left-right first (Table 3)", lambda: [LeftRightFirst()]),
+    "straight_then_forward": ("Straight, then forward (Table 3)", lambda: [StraightThenForward()]),
+    "no_left_turns": ("No left turns", lambda: [NoLeftTurns()]),
+    "speed_limit": ("Speed limit 0.2 m/step", lambda: [MaxSpeed(0.2)]),
+    "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
+}
+POLICY_NOTE = ("policy: goal-directed random trajectories (no trained NoMaD checkpoint is shipped yet); "
+               "each step's yaw is the heading of its displacement")
+
+
+def heuristic_policy(goal_local, horizon: int, spacing: float):
+    """policy(n, generator) -> metric waypoints (n, T, 2) in the start frame: smooth random arcs biased
+    toward the goal (a stand-in for NoMaD while no trained policy is shipped)."""
+    gx, gy = float(goal_local[0]), float(goal_local[1])
+    bearing = math.atan2(gy, gx)
+    dist = math.hypot(gx, gy)
+
+    def policy(n, generator=None):
+        g = generator or torch.Generator().manual_seed(0)
+        heading0 = bearing + 0.7 * torch.randn(n, 1, generator=g, dtype=torch.float64)
+        curvature = 0.12 * torch.randn(n, 1, generator=g, dtype=torch.float64)
+        speed = min(dist / horizon, 2 * spacing) * (0.6 + 0.8 * torch.rand(n, 1, generator=g, dtype=torch.float64))
+        t = torch.arange(horizon, dtype=torch.float64)[None]
+        heading = heading0 + curvature * t
+        step = torch.stack([speed * torch.cos(heading), speed * torch.sin(heading)], -1)
+        return step.cumsum(1).float()
+    return policy
+
+
+class PlanningHost:
+    def __init__(self, explorer):
+        self.explorer = explorer
+        self.results: OrderedDict[str, dict] = OrderedDict()
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ data
+    @staticmethod
+    def presets() -> list[dict]:
+        return [{"name": k, "label": v[0], "constraints": [c.to_dict() for c in v[1]()]} for k, v in PRESETS.items()]
+
+    @staticmethod
+    def constraints(preset, forbidden) -> list:
+        out = []
+        if preset:
+            if preset not in PRESETS:
+                raise RequestError(f"unknown constraint preset {preset!r}; choose one of {sorted(PRESETS)}", 422)
+            out += PRESETS[preset][1]()
+        for x0, y0, x1, y1 in forbidden:
+            out.append(ForbiddenPolygon(points=((x0, y0), (x1, y0), (x1, y1), (x0, y1))))
+        return out
+
+    def get(self, pid: str):
+        with self._lock:
+            return self.results.get(pid)
+
+    def _put(self, result: dict) -> None:
+        with self._lock:
+            self.results[result["id"]] = result
+            while len(self.results) > 32:
+                self.results.popitem(last=False)
+
+    # ------------------------------------------------------------------ jobs
+    def submit(self, kind: str, body, ws=None, on_done=None):
+        """Queue a ranking (``rank``) or CEM plan (``plan``) from a request body (schemas.RankRequest/PlanRequest)."""
+        ex = self.explorer
+        if not ex.ready:
+            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+        world = body.world.model_dump()
+        start = np.array(body.start.as_list(), np.float64)
+        goal = np.array(body.goal.as_list(), np.float64)
+        forbidden = [[r.xmin, r.ymin, r.xmax, r.ymax] for r in body.forbidden]
+        constraints = self.constraints(body.preset, forbidden)
+        settings = body.settings
+        seed = settings.seed if settings.seed is not None else fresh_seed()
+        horizon = body.horizon
+        n = body.n
+        steps_est = ex.engine.cost_s(horizon, settings.steps, n)
+        meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
+                "preset": body.preset, "forbidden": forbidden, "n": n, "horizon": horizon,
+                "settings": settings.model_dump() | {"seed": seed}}
+
+        def fn(ctx):
+            t0 = time.perf_counter()
+            wm = ex.engine.wm
+            context = ex.engine.context_images({"world": world}, start)
+            lat = wm.encode(T.images_to_tensor(context))
+            goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
+            energy = Energy(wm, goal_image=goal_img, similarity="latent", constraints=constraints)
+            sampler = wm.sampler(settings.sampler, settings.steps)
+            if kind == "rank":
+                goal_local = A.relative_pose(start, goal)
+                policy = heuristic_policy(goal_local, horizon, ex.engine.spacing)
+                res = rank_policy_samples(wm, lat, policy, energy, n=n, start_pose=tuple(start), sampler=sampler,
+                                          seed=seed, on_progress=lambda stage, d, t: ctx.progress(
+                                              {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1,
+                                              stage))
+                out = self._rank_json(res, meta)
+            else:
+                cfg = CEMConfig(horizon=horizon, n_candidates=n, topk=min(body.topk, n),
+                                iterations=body.iterations, repeats=body.repeats)
+                def on_iteration(it):
+                    ctx.check()
+                    if ws is not None:
+                        ws.emit("plan_progress", iteration=it.index, best=it.best_energy,
+                                population=np.round(it.world_poses.numpy(), 4).tolist(),
+                                elites=it.elites.tolist())
+                res = plan_cem(wm, lat, energy, cfg, start_pose=tuple(start), sampler=sampler, seed=seed,
+                               on_iteration=on_iteration,
+                               on_step=lambda it, i, total: ctx.progress(it * total + i, body.iterations * total + 1,
+                                                                        f"iteration {it + 1}"))
+                out = self._plan_json(res, meta)
+            out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
+            self._put(out)
+            return out
+        return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=steps_est * (1 if kind == "rank" else
+                               body.iterations * body.repeats), on_done=on_done)
+
+    @staticmethod
+    def _energy(e) -> float | None:
+        e = float(e)
+        return e if math.isfinite(e) else None
+
+    def _rank_json(self, res, meta) -> dict:
+        cands = []
+        for i in range(len(res.energies)):
+            cands.append({"index": i, "energy": self._energy(res.energies[i]), "feasible": bool(res.feasible[i]),
+                          "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
+                          "poses": np.round(res.world_poses[i].numpy(), 5).tolist(),
+                          "steps": np.round(res.steps[i].numpy(), 6).tolist()})
+        return {"id": "p-" + secrets.token_hex(6), **meta, "candidates": cands, "best": int(res.best),
+                "order": res.order.tolist(), "all_rejected": bool(res.all_rejected),
+                "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": POLICY_NOTE}
+
+    def _plan_json(self, res, meta) -> dict:
+        iters = []
+        for it in res.iterations:
+            iters.append({"index": it.index, "best_energy": self._energy(it.best_energy),
+                          "energies": [self._energy(e) for e in it.energies], "elites": it.elites.tolist(),
+                          "feasible": it.feasible.tolist(),
+                          "poses": np.round(it.world_poses.numpy(), 4).tolist()})
+        last = res.iterations[-1]
+        cands = [{"index": i, "energy": self._energy(last.energies[i]), "feasible": bool(last.feasible[i]),
+                  "violations": int(last.violations[i]), "poses": np.round(last.world_poses[i].numpy(), 5).tolist(),
+                  "steps": np.round(last.steps[i].numpy(), 6).tolist()} for i in range(len(last.energies))]
+        plan = {"energy": self._energy(res.energy), "feasible": bool(res.feasible), "source": res.source,
+                "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": np.round(res.steps.numpy(), 6).tolist()}
+        return {"id": "p-" + secrets.token_hex(6), **meta, "iterations": iters, "candidates": cands,
+                "best": int(last.elites[0]), "plan": plan, "energy_curve": [self._energy(e) for e in res.energy_curve],
+                "message": res.message or f"CEM: {len(iters)} iteration(s) x {len(cands)}; plan energy "
+                                          f"{res.energy:.4f} ({res.source})"}
+
+    # ------------------------------------------------------------------ workspace glue
+    def workspace_run(self, ws, kind: str, n: int = 16, preset=None, horizon: int = 8):
+        from server.schemas import PlanRequest, RankRequest
+        if ws.goal is None:
+            raise RequestError("Set a goal first (Click adds: goal, or 'Goal = end of path').", 422)
+        if ws.use_upload:
+            raise RequestError("Planning needs a map (the goal's view is rendered from it), not an uploaded image.")
+        s = ws.settings
+        common = dict(world={"family": ws.family, "seed": ws.seed},
+                      start={"x": ws.start[0], "y": ws.start[1], "yaw": float(A.wrap_angle(ws.start[2]))},
+                      goal={"x": ws.goal[0], "y": ws.goal[1], "yaw": float(A.wrap_angle(ws.goal[2]))},
+                      n=n, horizon=horizon,
+                      settings={"sampler": s.get("sampler", "ddim"), "steps": s.get("steps", 10),
+                                "seed": s.get("seed")},
+                      forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
+                      preset=preset if preset is not None else ws.preset)
+        body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
+        ws.emit("plan_started", kind=kind)
+
+        def on_done(job):
+            if job.status == "done":
+                with ws.lock:
+                    if kind == "rank":
+                        ws.rank_id = job.result["id"]
+                    else:
+                        ws.plan_id = job.result["id"]
+                ws.emit("rank_done" if kind == "rank" else "plan_done", plan_id=job.result["id"])
+            else:
+                ws.emit("plan_failed", status=job.status, error=job.error)
+        return self.submit(kind, body, ws, on_done)
+
+    def rollout_candidate(self, ws, index: int, which: str | None = None):
+        pid = which or ws.rank_id or ws.plan_id
+        res = self.get(pid) if pid else None
+        if res is None:
+            raise RequestError("Rank samples or plan first.", 404)
+        if index == -1 and "plan" in res:
+            steps = res["plan"]["steps"]
+        else:
+            if not 0 <= index < len(res["candidates"]):
+                raise RequestError(f"no candidate #{index} (there are {len(res['candidates'])})", 404)
+            steps = res["candidates"][index]["steps"]
+        ex = self.explorer
+        spec = ex.spec_from(source={"world": res["world"]}, start=res["start"], actions=steps,
+                            settings={**res["settings"], "time_skip": 1, "samples": 1})
+        with ws.lock:
+            ws.waypoints = [list(p[:2]) for p in A.integrate(np.asarray(res["start"]), np.asarray(steps))]
+        ws.emit("waypoints", reason="candidate", count=len(ws.waypoints))
+        return ex._run_for_workspace(ws, spec, seeded=True)
+
+    # ------------------------------------------------------------------ viser drawing
+    def draw(self, view, kind: str, data: dict) -> None:
+        from server.scene import energy_colour, plot_curve
+        sc = view.client.scene
+        if kind == "plan_progress":
+            pop = np.asarray(data["population"])
+            i = data["iteration"]
+            elites = set(data["elites"])
+            segs, cols = [], []
+            for k, poses in enumerate(pop):
+                pts = np.concatenate([np.asarray(view.ws.start)[None, :2], poses[:, :2]], 0)
+                for a, b in zip(pts[:-1], pts[1:]):
+                    segs.append([[*a, 0.08 + 0.02 * i], [*b, 0.08 + 0.02 * i]])
+                    cols.append([[30, 120, 255]] * 2 if k in elites else [[170, 170, 170]] * 2)
+            if segs:
+                sc.add_line_segments(f"/plan/iter{i}", np.asarray(segs, np.float32), np.asarray(cols, np.uint8),
+                                     thickness=0.015)
+            view.md_plan.content = f"CEM iteration {i + 1}: best energy {data['best']:.4f} (elites blue)"
+            return
+        res = self.get(data.get("plan_id"))
+        if res is None:
+            return
+        if kind == "rank_done":
+            sc.remove_by_name("/fan")
+            sc.remove_by_name("/fan_ends")
+        else:
+            sc.remove_by_name("/plan/final")
+        es = [c["energy"] for c in res["candidates"]]
+        fin = [e for e in es if e is not None]
+        lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
+        root = "/fan" if kind == "rank_done" else "/plan/cands"
+        if kind == "plan_done":
+            sc.remove_by_name(root)
+        start = np.asarray(res["start"])
+        for c in res["candidates"]:
+            pts = np.concatenate([start[None, :2], np.asarray(c["poses"])[:, :2]], 0)
+            best = c["index"] == res["best"]
+            colour = (255, 215, 0) if best else energy_colour(c["energy"] if c["energy"] is not None else float("inf"), lo, hi)
+            sc.add_spline_catmull_rom(f"{root}/{c['index']}", np.concatenate([pts, np.full((len(pts), 1), 0.1 if best else 0.07)], 1),
+                                      thickness=0.08 if best else 0.04, color=colour, curve_type="catmullrom", tension=0.0)
+            if kind == "rank_done":   # click the end of a sample to see its rollout
+                knob = sc.add_icosphere(f"/fan_ends/{c['index']}", radius=0.07 if best else 0.05, color=colour,
+                                        position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.1))
+                view.clickable(knob, lambda i=c["index"], ws=view.ws: self.rollout_candidate(ws, i))
+        if kind == "plan_done" and "plan" in res:
+            pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
+            sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),
+                                      thickness=0.07, color=(0, 200, 90), curve_type="catmullrom", tension=0.0)
+        order = sorted(range(len(es)), key=lambda i: np.inf if es[i] is None else es[i])
+        view.img_energy.image = plot_curve({"energy": ([es[i] if es[i] is not None else hi for i in order],
+                                                       (200, 60, 40), lo, hi)},
+                                           title="energy of each candidate, sorted (low = best)")
+        view.md_plan.content = (f"{res['message']}  \nbest #{res['best']} (gold), energy "
+                                f"{es[res['best']] if es[res['best']] is not None else 'inf'}; "
+                                f"green = low, red = high, grey = violates")

@@ -1,0 +1,34 @@
+"""Live drive: one prediction per step from the workspace's current pose (keys I/J/K/L on the page)."""
+import base64
+
+from fastapi import APIRouter
+
+from server.deps import ExplorerDep
+from server.schemas import DriveStart, DriveStep
+
+router = APIRouter(prefix="/api/drive", tags=["drive"])
+
+
+@router.post("/start", summary="Start (or restart) driving in a workspace from its start pose")
+def start(body: DriveStart, ex: ExplorerDep):
+    ws = ex.ws(body.workspace or ex.workspaces.new_id())
+    if body.world is not None:
+        ex.set_world(ws, body.world.family, body.world.seed)
+    if body.upload_id is not None:
+        ws.upload_id, ws.use_upload = body.upload_id, True
+    if body.start is not None:
+        ex.set_start(ws, body.start.as_list())
+    s = body.settings.model_dump()
+    ex.update_settings(ws, **{k: v for k, v in s.items() if k in ("sampler", "steps", "seed")})
+    out = ex.drive_reset(ws)
+    return {"workspace": ws.id, **out}
+
+
+@router.post("/step", summary="One step: (dx, dy [m], dyaw [deg], time shift k) -> the imagined frame")
+def step(body: DriveStep, ex: ExplorerDep):
+    ws = ex.ws(body.workspace)
+    out = ex.drive_step(ws, body.dx, body.dy, body.dyaw_deg, body.time_shift)
+    return {"workspace": ws.id, "t": out["t"], "pose": out["pose"], "action": out["action"], "metric": out["metric"],
+            "metrics": out["metrics"], "latency_ms": out["latency_ms"], "compute_ms": out["compute_ms"],
+            "seed": out["seed"], "frame_png": base64.b64encode(out["frame_png"]).decode(),
+            "truth_png": base64.b64encode(out["truth_png"]).decode() if out["truth_png"] else None}

@@ -1,0 +1,47 @@
+"""Export a rollout as GIF or H.264 mp4 with its action overlay; files are ids in the exports folder."""
+import re
+
+from fastapi import APIRouter, Path
+from fastapi.responses import FileResponse
+
+from server.deps import ExplorerDep, IdPath
+from server.explorer import RequestError
+from server.schemas import ExportRequest
+
+router = APIRouter(prefix="/api", tags=["export"])
+EXPORT_NAME = re.compile(r"^r-[0-9a-f]{12}-[1-8]x-[tp]-[0-9.]{1,5}fps\.(gif|mp4)$")
+MEDIA = {"gif": "image/gif", "mp4": "video/mp4"}
+
+
+def _export(ex, rollout_id, fmt, fps=4.0, scale=4, truth=True):
+    from server.export import export_rollout
+    result = ex.engine.results.get(rollout_id)
+    if result is None:
+        raise RequestError(f"No rollout {rollout_id!r} to export (the {ex.settings.result_cache} most recent "
+                           "are kept); run it again.", 404)
+    return export_rollout(result, fmt, ex.exports_dir, fps, scale, truth)
+
+
+@router.post("/export", summary="Write a GIF/mp4 of a rollout; returns its URL")
+def export(body: ExportRequest, ex: ExplorerDep):
+    path = _export(ex, body.rollout_id, body.format, body.fps, body.scale, body.truth)
+    return {"name": path.name, "url": f"/api/exports/{path.name}", "bytes": path.stat().st_size,
+            "media_type": MEDIA[body.format]}
+
+
+@router.get("/rollouts/{rollout_id}/export.{fmt}", summary="Download a rollout as GIF or mp4 directly")
+def export_direct(rollout_id: IdPath, fmt: str, ex: ExplorerDep):
+    if fmt not in MEDIA:
+        raise RequestError("format must be gif or mp4", 404)
+    path = _export(ex, rollout_id, fmt)
+    return FileResponse(path, media_type=MEDIA[fmt], filename=path.name)
+
+
+@router.get("/exports/{name}", summary="A written export file (by its name, never a path)")
+def get_export(ex: ExplorerDep, name: str = Path(..., max_length=80)):
+    if not EXPORT_NAME.match(name):
+        raise RequestError(f"{name!r} is not an export name.", 404)
+    path = ex.exports_dir / name
+    if not path.is_file():
+        raise RequestError(f"No export {name!r}.", 404)
+    return FileResponse(path, media_type=MEDIA[name.rsplit(".", 1)[1]], filename=name)

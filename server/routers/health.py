@@ -1,0 +1,24 @@
+"""Liveness and readiness."""
+import time
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse
+
+from server.deps import ExplorerDep
+
+router = APIRouter(prefix="/api", tags=["health"])
+
+
+@router.get("/health", summary="Liveness: the process answers")
+def health(ex: ExplorerDep):
+    return {"status": "ok", "uptime_s": round(time.time() - ex.started, 1)}
+
+
+@router.get("/ready", summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
+def ready(ex: ExplorerDep):
+    body = {"ready": ex.ready, "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
+            "queue_depth": ex.queue.depth(), "queue_capacity": ex.queue.capacity, "stats": ex.queue.stats,
+            "viser": ex.scene is not None, "planning": ex.planner is not None, "error": ex.queue.init_error}
+    if ex.ready:
+        return body
+    return JSONResponse(body, status_code=503, headers={"Retry-After": str(ex.settings.retry_after_s)})

@@ -1,0 +1,94 @@
+"""Planning (items 5-7): policy samples ranked by energy, CEM, constraints. Served by
+``server.planning_host`` when ``nwm.planning`` is present; otherwise these answer 409 with the reason."""
+import asyncio
+
+from fastapi import APIRouter
+
+from server.deps import ExplorerDep, IdPath, job_response
+from server.explorer import RequestError
+from server.schemas import PlanRequest, RankRequest
+
+router = APIRouter(prefix="/api/planning", tags=["planning"])
+
+
+def _planner(ex):
+    if ex.planner is None:
+        raise RequestError("Planning is not available in this build (nwm.planning is not installed yet).", 409)
+    return ex.planner
+
+
+@router.get("/presets", summary="Constraint presets (action rules) and their descriptions")
+def presets(ex: ExplorerDep):
+    return {"presets": _planner(ex).presets()}
+
+
+@router.post("/rank", summary="Sample N policy trajectories toward a goal and rank them by energy")
+async def rank(body: RankRequest, ex: ExplorerDep):
+    job = _planner(ex).submit("rank", body)
+    if body.wait:
+        await asyncio.to_thread(job.wait, body.wait_s)
+    return job_response(ex, job, waited=body.wait)
+
+
+@router.post("/cem", summary="Plan with CEM (populations and elites per iteration)")
+async def cem(body: PlanRequest, ex: ExplorerDep):
+    job = _planner(ex).submit("plan", body)
+    if body.wait:
+        await asyncio.to_thread(job.wait, body.wait_s)
+    return job_response(ex, job, waited=body.wait)
+
+
+@router.get("/results/{plan_id}", summary="A ranking or plan result")
+def result(plan_id: IdPath, ex: ExplorerDep):
+    out = _planner(ex).get(plan_id)
+    if out is None:
+        raise RequestError(f"No planning result {plan_id!r}.", 404)
+    return out
+
+
+# --- the same, on a workspace (what the page and the scene use) --------------------------------------------
+from typing import Optional  # noqa: E402
+
+from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
+
+from server.schemas import Rect  # noqa: E402
+
+
+class WorkspacePlan(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    n: int = Field(16, ge=2, le=64)
+    horizon: int = Field(8, ge=1, le=32)
+    preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
+
+
+class ZonesBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    zones: list[Rect] = Field(..., max_length=32)
+
+
+@router.post("/workspaces/{wid}/rank", summary="Rank policy samples toward the workspace's goal")
+def ws_rank(wid: IdPath, body: WorkspacePlan, ex: ExplorerDep):
+    job = _planner(ex).workspace_run(ex.ws(wid), "rank", body.n, body.preset, body.horizon)
+    return job_response(ex, job, waited=False)
+
+
+@router.post("/workspaces/{wid}/plan", summary="Plan with CEM toward the workspace's goal")
+def ws_plan(wid: IdPath, body: WorkspacePlan, ex: ExplorerDep):
+    job = _planner(ex).workspace_run(ex.ws(wid), "plan", body.n, body.preset, body.horizon)
+    return job_response(ex, job, waited=False)
+
+
+@router.post("/workspaces/{wid}/candidates/{index}/rollout", summary="Roll out one candidate (-1: the CEM plan)")
+def ws_candidate(wid: IdPath, index: int, ex: ExplorerDep):
+    if not -1 <= index <= 255:
+        raise RequestError("candidate index out of range", 422)
+    job = _planner(ex).rollout_candidate(ex.ws(wid), index)
+    return job_response(ex, job, waited=False)
+
+
+@router.put("/workspaces/{wid}/forbidden", summary="Set the forbidden zones (S_safe) of a workspace")
+def ws_zones(wid: IdPath, body: ZonesBody, ex: ExplorerDep):
+    ws = ex.ws(wid)
+    ws.forbidden = [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones]
+    ws.emit("forbidden", zones=ws.forbidden)
+    return ws.to_json()

@@ -1,0 +1,89 @@
+"""Rollouts: a path (waypoints or actions) from a start -> imagined frames, truth, the per-step error
+(the hallucination meter). Also the one-image upload ("unknown environment")."""
+import io
+
+import numpy as np
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import Response
+
+from server.deps import ExplorerDep, IdPath, job_response, wait_job
+from server.engine import OOD_WARNING
+from server.explorer import RequestError
+from server.schemas import RolloutRequest
+
+router = APIRouter(prefix="/api", tags=["rollouts"])
+KINDS = ("pred", "truth", "diff", "context")
+
+
+@router.post("/rollouts", summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
+             responses={202: {"description": "queued: follow /api/jobs/{id}/events"},
+                        503: {"description": "queue full (Retry-After)"}})
+async def create_rollout(body: RolloutRequest, ex: ExplorerDep):
+    source = {"world": body.world.model_dump()} if body.world else {"upload_id": body.upload_id}
+    settings = body.settings.model_dump()
+    spec = ex.spec_from(source=source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
+                        speed=body.speed, settings=settings)
+    job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
+    if body.wait:
+        await wait_job(job, body.wait_s)
+        ex.result_of(job) if job.status == "done" else None
+    return job_response(ex, job, waited=body.wait)
+
+
+@router.get("/rollouts/{rollout_id}", summary="A rollout's result (poses, actions, metrics, image URLs)")
+def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
+    result = ex.engine.results.get(rollout_id)
+    if result is None:
+        raise RequestError(f"No rollout {rollout_id!r} (the {ex.settings.result_cache} most recent are kept).", 404)
+    return result.to_json()
+
+
+@router.get("/rollouts/{rollout_id}/images/{kind}/{index}.png", summary="One frame of a rollout as PNG")
+def rollout_image(rollout_id: IdPath, kind: str, index: int, ex: ExplorerDep,
+                  sample: int = Query(0, ge=0, le=255)):
+    if kind not in KINDS:
+        raise RequestError(f"image kind must be one of {KINDS}", 404)
+    result = ex.engine.results.get(rollout_id)
+    if result is None:
+        raise RequestError(f"No rollout {rollout_id!r}.", 404)
+    limit = len(result.context) if kind == "context" else result.n_pred
+    if not 0 <= index < limit or sample >= result.pred.shape[0]:
+        raise RequestError(f"no {kind} frame {index} (sample {sample}) in rollout {rollout_id}", 404)
+    try:
+        data = result.image_png(kind, index, sample)
+    except KeyError:
+        raise RequestError(f"rollout {rollout_id} has no {kind} frames (unknown environment: no truth)", 404) from None
+    return Response(data, media_type="image/png", headers={"cache-control": "max-age=3600"})
+
+
+@router.post("/uploads", summary="Upload one image (PNG/JPEG/WebP body) as an unknown environment",
+             openapi_extra={"requestBody": {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
+                                                        "image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
+                                            "required": True}})
+async def upload(request: Request, ex: ExplorerDep):
+    from PIL import Image
+    limit = ex.settings.max_upload_bytes
+    raw = await request.body()
+    if len(raw) == 0:
+        raise RequestError("The upload is empty: send the image file as the request body.", 400)
+    if len(raw) > limit:
+        raise RequestError(f"The upload is {len(raw)} bytes; the limit is {limit}.", 413)
+    Image.MAX_IMAGE_PIXELS = ex.settings.max_upload_pixels
+    try:
+        img = Image.open(io.BytesIO(raw))
+        if img.format not in ("PNG", "JPEG", "WEBP", "BMP", "GIF"):
+            raise RequestError(f"Unsupported image type {img.format}; send PNG, JPEG or WebP.", 415)
+        w, h = img.size
+        if w * h > ex.settings.max_upload_pixels or w < 8 or h < 8:
+            raise RequestError(f"The image is {w}x{h}; it must have between 64 and "
+                               f"{ex.settings.max_upload_pixels} pixels.", 413)
+        img.draft("RGB", (256, 256))
+        arr = np.asarray(img.convert("RGB"), dtype=np.uint8)
+    except RequestError:
+        raise
+    except Image.DecompressionBombError:
+        raise RequestError("The image decompresses to too many pixels; refusing it.", 413) from None
+    except Exception as e:  # noqa: BLE001 - not an image, truncated, ...
+        raise RequestError(f"The upload is not a readable image ({type(e).__name__}).", 415) from None
+    uid = ex.engine.add_upload(arr)
+    return {"upload_id": uid, "width": int(arr.shape[1]), "height": int(arr.shape[0]), "warning": OOD_WARNING}

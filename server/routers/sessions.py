@@ -1,0 +1,71 @@
+"""Saved sessions: JSON (start, actions, seed, settings) that replays exactly; ids, never paths."""
+import asyncio
+
+from fastapi import APIRouter, Query, Request
+
+from server.deps import ExplorerDep, IdPath, job_response
+from server.explorer import RequestError
+from server.schemas import SaveSession, SessionDoc
+from server.sessions import SessionStore
+
+router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+
+
+@router.get("", summary="Saved sessions, newest first")
+def list_sessions(ex: ExplorerDep):
+    return {"sessions": ex.sessions.list()}
+
+
+@router.post("", summary="Save a rollout as a session (atomic write); returns its id and URL")
+def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")):
+    ws = ex.ws(workspace) if workspace else None
+    doc = ex.session_of(body.rollout_id, body.name, body.frame, ws)
+    sid = ex.sessions.save(doc)
+    if ws is not None:
+        ws.emit("session_saved", session_id=sid)
+    return {"id": sid, "url": f"/?session={sid}&frame={doc.frame}", "session": doc.model_dump()}
+
+
+@router.post("/validate", summary="Validate a session document (as uploaded) without saving it")
+async def validate(request: Request):
+    raw = await request.body()
+    if len(raw) > (1 << 20):
+        raise RequestError("session documents are at most 1 MiB", 413)
+    doc = SessionStore.parse(raw, "the uploaded session")
+    return {"valid": True, "session": doc.model_dump()}
+
+
+@router.post("/import", summary="Validate and save an uploaded session document")
+async def import_session(request: Request, ex: ExplorerDep):
+    raw = await request.body()
+    if len(raw) > (1 << 20):
+        raise RequestError("session documents are at most 1 MiB", 413)
+    doc = SessionStore.parse(raw, "the uploaded session")
+    sid = ex.sessions.save(doc)
+    return {"id": sid, "url": f"/?session={sid}&frame={doc.frame}"}
+
+
+@router.get("/{sid}", summary="A saved session document")
+def get_session(sid: IdPath, ex: ExplorerDep):
+    return ex.sessions.load(sid).model_dump()
+
+
+@router.delete("/{sid}", summary="Delete a saved session")
+def delete_session(sid: IdPath, ex: ExplorerDep):
+    return {"deleted": ex.sessions.delete(sid)}
+
+
+@router.post("/{sid}/replay", summary="Replay a session (same frames); into a workspace if given")
+async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=r"^[A-Za-z0-9_-]{1,64}$"),
+                 wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
+    doc: SessionDoc = ex.sessions.load(sid)
+    if workspace:
+        job = await asyncio.to_thread(ex.open_session, ex.ws(workspace), doc)
+    else:
+        job = ex.submit_rollout(ex.spec_of_session(doc), seeded=True)
+    if wait:
+        await asyncio.to_thread(job.wait, wait_s)
+        if job.status == "done":
+            ex.result_of(job)
+    resp = job_response(ex, job, waited=wait)
+    return resp

@@ -1,0 +1,218 @@
+"""Request and response schemas: every field bounded (finite floats, bounded lists, enums, ids)."""
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+
+ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
+ModelName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, description="metres")]
+Yaw = Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi, allow_inf_nan=False, description="radians")]
+StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, description="metres per step")]
+StepYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians per step")]
+Family = Literal["rooms", "yard", "maze"]
+SamplerKind = Literal["ddim", "ddpm"]
+Feedback = Literal["latent", "decode"]
+Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
+MAX_WAYPOINTS = 256
+MAX_ACTIONS = 512
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Pose(Strict):
+    x: Coord
+    y: Coord
+    yaw: Yaw = 0.0
+
+    def as_list(self) -> list[float]:
+        return [self.x, self.y, self.yaw]
+
+
+class WorldRef(Strict):
+    family: Family = "rooms"
+    seed: int = Field(0, ge=0, lt=2_000_000, description="map seed; held-out maps are >= 1_000_000")
+
+
+class SamplerSettings(Strict):
+    sampler: SamplerKind = "ddim"
+    steps: int = Field(10, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
+    time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
+    feedback: Feedback = "latent"
+    samples: int = Field(1, ge=1, le=64, description="samples per step (their spread is shown)")
+    seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")
+
+
+class RolloutRequest(Strict):
+    """A start (a map pose, or an uploaded image) and a path: waypoints to resample, or per-step actions."""
+    world: Optional[WorldRef] = None
+    upload_id: Optional[Id] = None
+    start: Pose = Pose(x=0.0, y=0.0, yaw=0.0)
+    waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
+    actions: Optional[list[tuple[StepLen, StepLen, StepYaw]]] = Field(
+        None, max_length=MAX_ACTIONS, description="metric per-step relative poses (dx fwd, dy left [m], dyaw [rad])")
+    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False, description="x metric_waypoint_spacing per frame")
+    settings: SamplerSettings = SamplerSettings()
+    wait: bool = Field(False, description="block until done (up to wait_s) and return the result")
+    wait_s: float = Field(60.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _one_of(self):
+        if (self.world is None) == (self.upload_id is None):
+            raise ValueError("give exactly one of 'world' (a map) or 'upload_id' (an uploaded image)")
+        if (self.waypoints is None) == (self.actions is None):
+            raise ValueError("give exactly one of 'waypoints' (a drawn path) or 'actions' (per-step motions)")
+        if self.waypoints is not None and len(self.waypoints) == 0:
+            raise ValueError("'waypoints' is empty: click at least one point on the ground")
+        if self.actions is not None and len(self.actions) == 0:
+            raise ValueError("'actions' is empty: give at least one step")
+        return self
+
+
+class TruthRequest(Strict):
+    world: WorldRef
+    poses: list[tuple[Coord, Coord, Yaw]] = Field(..., min_length=1, max_length=MAX_ACTIONS)
+    size: int = Field(64, ge=16, le=256)
+
+
+class PathRequest(Strict):
+    start: Pose
+    waypoints: list[tuple[Coord, Coord]] = Field(..., min_length=1, max_length=MAX_WAYPOINTS)
+    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    time_skip: int = Field(1, ge=1, le=16)
+
+
+class DriveStart(Strict):
+    workspace: Optional[Id] = None
+    world: Optional[WorldRef] = None
+    upload_id: Optional[Id] = None
+    start: Optional[Pose] = None
+    settings: SamplerSettings = SamplerSettings()
+
+
+class DriveStep(Strict):
+    workspace: Id
+    dx: float = Field(0.25, ge=-2.0, le=2.0, allow_inf_nan=False, description="metres forward")
+    dy: float = Field(0.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="metres left")
+    dyaw_deg: float = Field(0.0, ge=-90.0, le=90.0, allow_inf_nan=False, description="degrees counter-clockwise")
+    time_shift: int = Field(1, ge=1, le=16, description="frames ahead (k)")
+
+
+class WaypointsBody(Strict):
+    waypoints: list[tuple[Coord, Coord]] = Field(..., max_length=MAX_WAYPOINTS)
+
+
+class PointBody(Strict):
+    x: Coord
+    y: Coord
+
+
+class WorkspaceUpdate(Strict):
+    world: Optional[WorldRef] = None
+    start: Optional[Pose] = None
+    waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
+    speed: Optional[float] = Field(None, ge=0.1, le=4.0, allow_inf_nan=False)
+    settings: Optional[SamplerSettings] = None
+    upload_id: Optional[Id] = None
+    use_upload: Optional[bool] = None
+    goal: Optional[Pose] = None
+    frame: Optional[int] = Field(None, ge=0, le=MAX_ACTIONS)
+
+
+class SelectFrame(Strict):
+    frame: int = Field(..., ge=0, le=MAX_ACTIONS)
+
+
+class ExportRequest(Strict):
+    rollout_id: Id
+    format: Literal["gif", "mp4"] = "gif"
+    fps: float = Field(4.0, ge=0.5, le=30.0, allow_inf_nan=False)
+    scale: int = Field(4, ge=1, le=8, description="pixel upscaling of the 64x64 frames")
+    truth: bool = Field(True, description="put the truth beside the prediction")
+
+
+class SessionSettings(SamplerSettings):
+    seed: Seed  # a saved session always has its seed
+
+
+class SessionDoc(Strict):
+    """A saved session: everything a replay needs (start, actions, seed, settings)."""
+    version: Literal[1] = 1
+    name: str = Field("session", max_length=120)
+    model: ModelName
+    world: Optional[WorldRef] = None
+    upload_id: Optional[Id] = None
+    start: Pose
+    actions: list[tuple[StepLen, StepLen, StepYaw]] = Field(..., min_length=1, max_length=MAX_ACTIONS)
+    waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
+    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    settings: SessionSettings
+    frame: int = Field(0, ge=0, le=MAX_ACTIONS)
+    created: float = Field(0.0, ge=0, le=1e11, allow_inf_nan=False)
+    frames_sha256: Optional[Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]] = None
+
+    @model_validator(mode="after")
+    def _one_source(self):
+        if (self.world is None) == (self.upload_id is None):
+            raise ValueError("a session has exactly one of 'world' or 'upload_id'")
+        return self
+
+
+class SaveSession(Strict):
+    rollout_id: Id
+    name: str = Field("session", min_length=1, max_length=120)
+    frame: int = Field(0, ge=0, le=MAX_ACTIONS)
+
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        if not v.isprintable():
+            raise ValueError("name must be printable text")
+        return v
+
+
+class SelectModel(Strict):
+    name: ModelName
+
+
+class AuthBody(Strict):
+    token: str = Field(..., min_length=1, max_length=256)
+
+
+# --- planning (items 5-7) ---------------------------------------------------------------------------
+class Rect(Strict):
+    xmin: Coord
+    ymin: Coord
+    xmax: Coord
+    ymax: Coord
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.xmax <= self.xmin or self.ymax <= self.ymin:
+            raise ValueError("a forbidden zone needs xmax > xmin and ymax > ymin")
+        return self
+
+
+class RankRequest(Strict):
+    world: WorldRef
+    start: Pose
+    goal: Pose
+    n: int = Field(16, ge=1, le=128, description="policy samples")
+    horizon: int = Field(8, ge=1, le=32)
+    settings: SamplerSettings = SamplerSettings()
+    forbidden: list[Rect] = Field(default_factory=list, max_length=32)
+    preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
+    wait: bool = False
+    wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+
+class PlanRequest(RankRequest):
+    n: int = Field(32, ge=2, le=240, description="CEM population")
+    topk: int = Field(5, ge=1, le=64)
+    iterations: int = Field(2, ge=1, le=10)
+    repeats: int = Field(1, ge=1, le=8)

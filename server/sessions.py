@@ -1,0 +1,92 @@
+"""Saved sessions: JSON documents (start, actions, seed, settings) that replay exactly.
+
+Files live in ``<data_dir>/sessions/<id>.json``; ids are generated here and validated on every use
+(never paths); writes go to a temp file that is renamed over the target; documents are validated
+against ``schemas.SessionDoc`` on load.
+"""
+from __future__ import annotations
+
+import json
+import re
+import secrets
+import time
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from nwm.data.trajectory_folder import atomic_write_bytes
+from server.schemas import SessionDoc
+
+SESSION_ID = re.compile(r"^s-[0-9a-f]{12}$")
+MAX_SESSION_BYTES = 1 << 20
+
+
+class SessionError(ValueError):
+    def __init__(self, message: str, status: int = 400):
+        super().__init__(message)
+        self.status = status
+
+
+class SessionStore:
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    def _path(self, sid: str) -> Path:
+        if not isinstance(sid, str) or not SESSION_ID.match(sid):
+            raise SessionError(f"session id {sid!r} is not valid: ids look like 's-' + 12 hex digits "
+                               "(they are ids, never paths).", 400)
+        return self.root / f"{sid}.json"
+
+    def save(self, doc: SessionDoc) -> str:
+        sid = "s-" + secrets.token_hex(6)
+        if not doc.created:
+            doc = doc.model_copy(update={"created": time.time()})
+        atomic_write_bytes(self._path(sid), doc.model_dump_json(indent=1).encode())
+        return sid
+
+    def load(self, sid: str) -> SessionDoc:
+        path = self._path(sid)
+        if not path.is_file():
+            raise SessionError(f"No saved session {sid!r}.", 404)
+        raw = path.read_bytes()
+        if len(raw) > MAX_SESSION_BYTES:
+            raise SessionError(f"session {sid} is larger than {MAX_SESSION_BYTES} bytes; refusing it.", 422)
+        return self.parse(raw, sid)
+
+    @staticmethod
+    def parse(raw: bytes | str, what: str = "session") -> SessionDoc:
+        try:
+            data = json.loads(raw)
+        except (ValueError, UnicodeDecodeError) as e:
+            raise SessionError(f"{what} is not valid JSON: {e}", 422) from None
+        if not isinstance(data, dict):
+            raise SessionError(f"{what} must be a JSON object", 422)
+        try:
+            return SessionDoc(**data)
+        except ValidationError as e:
+            msgs = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors()[:8])
+            raise SessionError(f"{what} is not a valid session: {msgs}", 422) from None
+
+    def list(self, limit: int = 200) -> list[dict]:
+        if not self.root.is_dir():
+            return []
+        rows = []
+        for path in sorted(self.root.glob("s-*.json"), key=lambda p: p.stat().st_mtime, reverse=True)[:limit]:
+            sid = path.stem
+            if not SESSION_ID.match(sid):
+                continue
+            try:
+                doc = self.load(sid)
+            except SessionError:
+                continue
+            rows.append({"id": sid, "name": doc.name, "model": doc.model, "created": doc.created,
+                         "steps": len(doc.actions), "seed": doc.settings.seed,
+                         "world": doc.world.model_dump() if doc.world else None, "frame": doc.frame})
+        return rows
+
+    def delete(self, sid: str) -> bool:
+        path = self._path(sid)
+        if path.is_file():
+            path.unlink()
+            return True
+        return False

@@ -1,0 +1,97 @@
+"""Server settings: one pydantic model, loadable from a YAML file (``nwm serve --config FILE``).
+
+Every field has bounds. Binding anything but a loopback address requires an access token:
+``Settings.check_access()`` refuses to start without one.
+"""
+from __future__ import annotations
+
+import ipaddress
+from pathlib import Path
+from typing import Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from nwm.checkpoints import REPO_ROOT
+
+
+class SettingsError(ValueError):
+    """A server configuration that cannot be used, with what to change."""
+
+
+LOOPBACK_NAMES = {"127.0.0.1", "localhost", "::1"}
+
+
+class Settings(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    host: str = Field("127.0.0.1", max_length=255, description="Bind address; anything but loopback needs a token.")
+    port: int = Field(8000, ge=0, le=65535)
+    token: Optional[str] = Field(None, min_length=16, max_length=256,
+                                 description="Access token (required when binding a non-loopback address).")
+    # Model: at most one of these; none = the shipped default when present, else refuse (or --untrained).
+    checkpoint: Optional[str] = Field(None, max_length=4096, description="A checkpoint file path (operator-given).")
+    shipped: Optional[str] = Field(None, max_length=64, description="A shipped model name (checkpoints/manifest.json).")
+    untrained: bool = Field(False, description="Random-weights tiny model for tests and development.")
+    device: Literal["cpu", "cuda", "auto"] = "cpu"
+    torch_threads: int = Field(1, ge=1, le=64, description="torch intra-op threads in the model worker "
+                               "(1 by default: 2 threads ran 11-50x slower on a busy 2-core CPU).")
+    # Queue and jobs
+    queue_size: int = Field(8, ge=1, le=1024, description="Jobs waiting beyond the running one; more -> 503.")
+    job_timeout_s: float = Field(300.0, gt=0, le=3600)
+    retry_after_s: int = Field(5, ge=1, le=600)
+    result_cache: int = Field(64, ge=1, le=10_000, description="Rollout results kept in memory.")
+    # Defaults for requests
+    default_sampler: Literal["ddim", "ddpm"] = "ddim"
+    default_sampler_steps: int = Field(10, ge=1, le=1000)
+    max_rollout_steps: int = Field(64, ge=1, le=512)
+    max_samples: int = Field(16, ge=1, le=256)
+    # Files
+    data_dir: str = Field(str(REPO_ROOT / "runs" / "explorer"), max_length=4096)
+    log_file: Optional[str] = Field(None, max_length=4096, description="Default: <data_dir>/server.log")
+    max_upload_bytes: int = Field(4 << 20, ge=1024, le=64 << 20)
+    max_upload_pixels: int = Field(4096 * 4096, ge=64 * 64, le=1 << 28)
+    # Web
+    cors_origins: list[str] = Field(default_factory=list, max_length=32, description="Closed by default.")
+    viser: bool = Field(True, description="Start the viser scene (proxied under /viser/).")
+
+    @classmethod
+    def from_yaml(cls, path, **overrides) -> "Settings":
+        path = Path(path)
+        if not path.is_file():
+            raise SettingsError(f"No server config file at {path}.")
+        try:
+            data = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise SettingsError(f"{path} is not valid YAML: {e}") from None
+        if not isinstance(data, dict):
+            raise SettingsError(f"{path} must hold a mapping of settings, not {type(data).__name__}.")
+        data.update({k: v for k, v in overrides.items() if v is not None})
+        try:
+            return cls(**data)
+        except ValidationError as e:
+            raise SettingsError(f"{path}: {e}") from None
+
+    @property
+    def is_loopback(self) -> bool:
+        if self.host in LOOPBACK_NAMES:
+            return True
+        try:
+            return ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            return False
+
+    def check_access(self) -> None:
+        if not self.is_loopback and not self.token:
+            raise SettingsError(
+                f"Refusing to bind {self.host}: any address but 127.0.0.1 exposes the explorer, so it needs an "
+                "access token. Pass --token (at least 16 characters, e.g. `python -c 'import secrets; "
+                "print(secrets.token_urlsafe(24))'`) or bind 127.0.0.1.")
+
+    @property
+    def data_path(self) -> Path:
+        return Path(self.data_dir)
+
+    @property
+    def log_path(self) -> Path:
+        return Path(self.log_file) if self.log_file else self.data_path / "server.log"

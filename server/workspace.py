@@ -1,0 +1,127 @@
+"""Per-client state: one workspace per browser tab (or per bare viser client).
+
+A workspace holds the map, the start pose, the drawn waypoints, the knobs, the last rollout and the
+live-drive state; it keeps an append-only event list that the page follows over SSE
+(``/api/workspaces/{id}/events``) and notifies the viser scene of every change.
+"""
+from __future__ import annotations
+
+import itertools
+import re
+import secrets
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+
+WS_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+MAX_EVENTS = 500
+
+
+@dataclass
+class Workspace:
+    id: str
+    family: str = "rooms"
+    seed: int = 0
+    start: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    waypoints: list = field(default_factory=list)
+    speed: float = 1.0
+    settings: dict = field(default_factory=lambda: {"sampler": "ddim", "steps": 10, "time_skip": 1,
+                                                    "feedback": "latent", "samples": 1, "seed": None})
+    upload_id: Optional[str] = None
+    use_upload: bool = False
+    goal: Optional[np.ndarray] = None
+    forbidden: list = field(default_factory=list)      # [xmin, ymin, xmax, ymax] rects
+    preset: Optional[str] = None
+    rollout_id: Optional[str] = None
+    rank_id: Optional[str] = None
+    plan_id: Optional[str] = None
+    frame: int = 0
+    job_id: Optional[str] = None
+    drive: Optional[dict] = None
+    viser_clients: set = field(default_factory=set)
+    events: list = field(default_factory=list)
+    touched: float = field(default_factory=time.time)
+    _seq: object = field(default_factory=itertools.count)
+    lock: threading.RLock = field(default_factory=threading.RLock)
+    listeners: list = field(default_factory=list)
+
+    def emit(self, kind: str, /, **data) -> None:
+        with self.lock:
+            self.events.append({"seq": next(self._seq), "type": kind, "t": round(time.time(), 3), **data})
+            if len(self.events) > MAX_EVENTS:
+                del self.events[: len(self.events) - MAX_EVENTS]
+            self.touched = time.time()
+        for cb in list(self.listeners):
+            try:
+                cb(self, kind, data)
+            except Exception:  # noqa: BLE001 - a broken view must not break the workspace
+                import logging
+                logging.getLogger("nwm.server").exception("workspace listener failed")
+
+    @property
+    def source(self) -> dict:
+        if self.use_upload and self.upload_id:
+            return {"upload_id": self.upload_id}
+        return {"world": {"family": self.family, "seed": int(self.seed)}}
+
+    def to_json(self) -> dict:
+        with self.lock:
+            return {
+                "id": self.id, "world": {"family": self.family, "seed": int(self.seed)},
+                "start": {"x": float(self.start[0]), "y": float(self.start[1]), "yaw": float(self.start[2])},
+                "waypoints": [list(map(float, w)) for w in self.waypoints], "speed": self.speed,
+                "settings": dict(self.settings), "upload_id": self.upload_id, "use_upload": self.use_upload,
+                "goal": None if self.goal is None else list(map(float, self.goal)),
+                "forbidden": [list(map(float, r)) for r in self.forbidden], "preset": self.preset,
+                "rollout_id": self.rollout_id, "rank_id": self.rank_id, "plan_id": self.plan_id,
+                "frame": self.frame, "job_id": self.job_id, "viser_clients": sorted(self.viser_clients),
+                "drive": None if self.drive is None else {"pose": list(map(float, self.drive["pose"])),
+                                                           "t": self.drive["t"]},
+                "last_event": self.events[-1]["seq"] if self.events else -1,
+            }
+
+
+class Workspaces:
+    """All workspaces (bounded: the least recently touched are dropped)."""
+
+    def __init__(self, capacity: int = 128, factory: Callable[[str], Workspace] | None = None):
+        self.capacity = capacity
+        self._items: OrderedDict[str, Workspace] = OrderedDict()
+        self._lock = threading.Lock()
+        self.factory = factory or (lambda wid: Workspace(wid))
+
+    @staticmethod
+    def valid(wid: str) -> bool:
+        return isinstance(wid, str) and bool(WS_ID.match(wid))
+
+    def get(self, wid: str, create: bool = True) -> Optional[Workspace]:
+        if not self.valid(wid):
+            raise ValueError(f"workspace id {wid!r} is not valid: 1-64 letters, digits, '-' or '_'")
+        with self._lock:
+            ws = self._items.get(wid)
+            if ws is None and create:
+                ws = self.factory(wid)
+                self._items[wid] = ws
+                while len(self._items) > self.capacity:
+                    self._items.popitem(last=False)
+            if ws is not None:
+                self._items.move_to_end(wid)
+            return ws
+
+    def new_id(self) -> str:
+        return "ws-" + secrets.token_hex(6)
+
+    def all(self) -> list[Workspace]:
+        with self._lock:
+            return list(self._items.values())
+
+    def of_viser_client(self, client_id: int) -> Optional[Workspace]:
+        with self._lock:
+            for ws in self._items.values():
+                if client_id in ws.viser_clients:
+                    return ws
+        return None

@@ -1,0 +1,164 @@
+"""One real-browser test: headless Debian Chromium driven by Playwright (never `playwright install`).
+
+Opens `/`, waits for the viser scene, clicks 3 waypoints on the ground, rolls out, checks that frames
+arrive on the frustums and in the film strip with the truth and the error curve, ranks 16 policy samples
+toward a goal (the fan appears coloured by energy), exports a GIF, and saves screenshots under
+docs/screenshots/.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = "/usr/bin/chromium"
+SHOTS = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+if not Path(CHROMIUM).exists():
+    pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium (Debian's package; no browser download)",
+                allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
+pytest.importorskip("viser")
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_for(pred, timeout=60.0, what="condition"):
+    end = time.time() + timeout
+    while time.time() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"{what} not met within {timeout} s")
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory):
+    import uvicorn
+
+    from server.app import create_app
+    from server.settings import Settings
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("browser")),
+                              default_sampler_steps=2))
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                                           ws="websockets-sansio"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    wait_for(lambda: server.started, 30, "uvicorn start")
+    wait_for(lambda: app.state.explorer.ready, 60, "model ready")
+    yield f"http://127.0.0.1:{port}", app
+    server.should_exit = True
+    thread.join(15)
+
+
+def test_explorer_in_chromium(live):
+    base, app = live
+    ex, scene = app.state.explorer, app.state.scene
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
+            "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
+            "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        page = browser.new_page(viewport={"width": 1400, "height": 950})
+        outside = []
+        page.on("request", lambda r: outside.append(r.url) if not r.url.startswith((base, "blob:", "data:", "ws://127.0.0.1"))
+                else None)
+        page.set_default_timeout(60_000)
+        t0 = time.time()
+        page.goto(base + "/")
+        frame = page.frame_locator("#scene")
+        frame.locator("canvas").first.wait_for()
+        frame.get_by_role("button", name="Undo waypoint").wait_for()
+        timings["scene_ready_s"] = round(time.time() - t0, 2)
+        wid = page.locator("#ws-badge").text_content().split()[-1]
+        view = wait_for(lambda: next((v for v in list(scene.views.values()) if v.ws.id == wid), None), 30, "viser client")
+        ws = view.ws
+        # a known camera: looking down at the start from behind, so clicks near the centre hit the floor nearby
+        sx, sy = float(ws.start[0]), float(ws.start[1])
+        view.client.camera.position = (sx, sy - 2.5, 6.0)
+        view.client.camera.look_at = (sx, sy, 0.0)
+        time.sleep(1.5)
+        box = page.locator("#scene").bounding_box()
+        cx, cy = box["x"] + box["width"] * 0.40, box["y"] + box["height"] * 0.55
+        for dx, dy in [(0, -60), (50, -110), (110, -90)]:
+            n = len(ws.waypoints)
+            page.mouse.click(cx + dx, cy + dy)
+            wait_for(lambda: len(ws.waypoints) > n, 30, "a waypoint from a ground click")
+        page.wait_for_function("document.getElementById('path-info').textContent.startsWith('3 waypoints')")
+        assert len(ws.waypoints) == 3
+        page.locator("#steps").fill("2")
+        page.locator("#steps").dispatch_event("change")
+        page.locator("#seed").fill("7")
+        page.locator("#seed").dispatch_event("change")
+        wait_for(lambda: ws.settings["steps"] == 2 and ws.settings["seed"] == 7, 10, "settings pushed")
+
+        t1 = time.time()
+        page.locator("#rollout").click()
+        page.wait_for_function("document.querySelectorAll('#strip-pred img').length > 0 && "
+                               "[...document.querySelectorAll('#strip-pred img, #strip-truth img')].every(i => i.complete && i.naturalWidth == 64)")
+        timings["click_to_film_strip_s"] = round(time.time() - t1, 2)
+        result = ex.engine.results.get(ws.rollout_id)
+        n = result.n_pred
+        assert page.locator("#strip-pred img").count() == n == page.locator("#strip-truth img").count()
+        assert page.locator("#strip-diff img").count() == n
+        # frames on the frustums: the scene's handles carry the imagined and true frames
+        for i in range(n):
+            assert (view.client.scene.get_handle_by_name(f"/rollout/pred/{i}").image == result.pred[0, i]).all()
+            assert (view.client.scene.get_handle_by_name(f"/rollout/truth/{i}").image == result.truth[i]).all()
+        # the error curve is drawn (red PSNR pixels on the canvas)
+        red = page.evaluate("""() => { const c = document.getElementById('error-curve');
+            const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let k = 0;
+            for (let i = 0; i < d.length; i += 4) if (d[i] > 200 && d[i+1] < 80 && d[i+2] < 80) k++; return k; }""")
+        assert red > 20
+        assert page.locator("#actions tbody tr").count() == n
+        time.sleep(2.0)   # let the software renderer draw the frustums
+        page.screenshot(path=str(SHOTS / "explorer-rollout.png"))
+        page.locator("#scene").screenshot(path=str(SHOTS / "scene-frustums.png"))
+
+        # scrub the timeline from the page: the scene highlights that frustum
+        page.locator("#strip-pred img").nth(min(2, n - 1)).click()
+        wait_for(lambda: ws.frame == min(2, n - 1), 10, "timeline scrub")
+
+        # rank 16 policy samples toward a goal (the end of the path): the fan appears coloured by energy
+        if ex.planner is not None:
+            page.locator("#goal-from-path").click()
+            wait_for(lambda: ws.goal is not None, 10, "goal set")
+            page.locator("#rank-n").fill("16")
+            t2 = time.time()
+            page.locator("#rank").click()
+            page.wait_for_function("document.getElementById('plan-info').textContent.includes('ranked')", timeout=120_000)
+            timings["rank16_s"] = round(time.time() - t2, 2)
+            wait_for(lambda: view.client.scene.get_handle_by_name("/fan/15") is not None, 30, "fan in the scene")
+            res = ex.planner.get(ws.rank_id)
+            assert len(res["candidates"]) == 16
+            colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(16)}
+            assert (255, 215, 0) in colours and len(colours) > 3
+            bars = page.evaluate("""() => { const c = document.getElementById('energy-bars');
+                const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let k = 0;
+                for (let i = 3; i < d.length; i += 4) if (d[i] > 0) k++; return k; }""")
+            assert bars > 500
+            time.sleep(2.0)
+            page.screenshot(path=str(SHOTS / "explorer-rank.png"))
+
+        # export a GIF
+        page.locator("#export-gif").click()
+        link = page.locator("#export-info a")
+        link.wait_for()
+        gif = page.request.get(base + link.get_attribute("href"))
+        assert gif.ok and gif.body()[:6] in (b"GIF89a", b"GIF87a")
+        assert not outside, f"the page loaded things from outside: {outside[:5]}"
+        browser.close()
+    print("browser timings:", timings)

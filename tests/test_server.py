@@ -1,0 +1,384 @@
+"""Server tests: every router, bad input -> 4xx (never 500), queue full -> 503 + Retry-After,
+cancellation, cache reuse, seed echo, session replay exactness, export, drive, workspaces, viser proxy."""
+from __future__ import annotations
+
+import io
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from server.app import create_app  # noqa: E402
+from server.settings import Settings  # noqa: E402
+
+FAST = {"sampler": "ddim", "steps": 2}
+
+
+def wait_ready(c, timeout=60):
+    end = time.time() + timeout
+    while time.time() < end:
+        r = c.get("/api/ready")
+        if r.status_code == 200:
+            return r.json()
+        time.sleep(0.05)
+    raise AssertionError(f"server not ready: {r.json()}")
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    data = tmp_path_factory.mktemp("explorer")
+    app = create_app(Settings(untrained=True, data_dir=str(data), queue_size=4, retry_after_s=7,
+                              default_sampler_steps=2))
+    with TestClient(app) as c:
+        wait_ready(c)
+        c.app_state = app.state
+        yield c
+
+
+@pytest.fixture(scope="module")
+def start(client):
+    return client.get("/api/worlds/rooms/3/start").json()
+
+
+def rollout_body(start, **kw):
+    body = {"world": {"family": "rooms", "seed": 3}, "start": start,
+            "actions": [[0.25, 0.0, 0.0], [0.25, 0.0, 0.1], [0.25, 0.05, 0.0]],
+            "settings": {**FAST, "seed": 11}, "wait": True}
+    body.update(kw)
+    return body
+
+
+# ---------------------------------------------------------------------------------------------- health
+def test_health_ready_openapi(client):
+    assert client.get("/api/health").json()["status"] == "ok"
+    ready = client.get("/api/ready").json()
+    assert ready["ready"] and ready["model"] == "untrained-tiny" and ready["viser"]
+    spec = client.get("/openapi.json").json()
+    assert "/api/rollouts" in spec["paths"] and "/api/jobs/{job_id}/events" in spec["paths"]
+    card = client.get("/api/models/current").json()
+    assert card["trained"] is False and "UNTRAINED" in card["warning"]
+    assert any(m["name"] == "untrained-tiny" for m in client.get("/api/models").json()["models"])
+
+
+def test_index_and_static(client):
+    r = client.get("/")
+    assert r.status_code == 200 and "NWM Explorer" in r.text
+    assert client.get("/static/app.js").status_code == 200
+
+
+# ---------------------------------------------------------------------------------------------- worlds
+def test_worlds(client, start):
+    w = client.get("/api/worlds").json()
+    assert w["families"] == ["rooms", "yard", "maze"] and w["metric_waypoint_spacing"] == 0.25
+    m = client.get("/api/worlds/maze/1000001").json()
+    assert m["split"] == "heldout" and len(m["segments"]) > 0
+    png = client.get("/api/worlds/rooms/3/minimap.png")
+    assert png.status_code == 200 and png.content[:4] == b"\x89PNG"
+    v = client.get("/api/worlds/rooms/3/view.png", params={"x": start["x"], "y": start["y"], "yaw": start["yaw"]})
+    assert v.content[:4] == b"\x89PNG"
+    t = client.post("/api/worlds/truth", json={"world": {"family": "rooms", "seed": 3},
+                                               "poses": [[start["x"], start["y"], 0.0]] * 2})
+    assert len(t.json()["frames"]) == 2
+    p = client.post("/api/paths/resample", json={"start": start, "waypoints": [[start["x"] + 1.0, start["y"]]]}).json()
+    assert len(p["steps"]) == 4 and len(p["actions"]) == 4
+    assert np.allclose(np.linalg.norm(np.asarray(p["steps"])[1:, :2], axis=1), 0.25, atol=1e-6)
+
+
+def test_path_resampling_matches_actions_module():
+    from nwm.data import actions as A
+    from server.paths import polyline_to_steps
+    start = np.array([1.0, 2.0, 0.3])
+    steps, poses = polyline_to_steps(start, [[3.0, 2.0], [3.0, 4.0]], 0.25, 1.0, 64)
+    assert len(steps) == 16
+    assert np.allclose(A.integrate(start, steps), poses, atol=1e-9)
+    assert np.allclose(poses[-1, :2], [3.0, 4.0], atol=1e-9) and np.isclose(poses[-1, 2], np.pi / 2)
+    steps2, _ = polyline_to_steps(start, [[3.0, 2.0], [3.0, 4.0]], 0.25, 2.0, 64, multiple_of=3)
+    assert len(steps2) == 6
+
+
+# ---------------------------------------------------------------------------------------------- rollouts
+def test_rollout_seed_echo_cache_images(client, start):
+    r = client.post("/api/rollouts", json=rollout_body(start))
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert res["seed"] == 11 and res["n_predictions"] == 3 and len(res["metrics"]["psnr"]) == 3
+    assert len(res["actions"]) == 3 and len(res["actions"][0]["action"]) == 3
+    assert res["cached"] is False
+    again = client.post("/api/rollouts", json=rollout_body(start)).json()
+    assert again["cached"] is True and again["result"]["frames_sha256"] == res["frames_sha256"]
+    for kind in ("pred", "truth", "diff", "context"):
+        img = client.get(res["images"][kind][0])
+        assert img.status_code == 200 and img.content[:4] == b"\x89PNG"
+    assert client.get(f"/api/rollouts/{res['id']}/images/pred/99.png").status_code == 404
+    assert client.get(f"/api/rollouts/{res['id']}/images/bogus/0.png").status_code == 404
+    assert client.get(f"/api/rollouts/{res['id']}").json()["id"] == res["id"]
+
+    unseeded = rollout_body(start, settings=FAST)
+    a = client.post("/api/rollouts", json=unseeded).json()
+    b = client.post("/api/rollouts", json=unseeded).json()
+    assert isinstance(a["result"]["seed"], int) and a["cached"] is False and b["cached"] is False
+
+
+def test_rollout_waypoints_samples_time_skip(client, start):
+    body = rollout_body(start, actions=None, waypoints=[[start["x"] + 0.6, start["y"] + 0.6]],
+                        settings={**FAST, "seed": 3, "samples": 2, "time_skip": 2})
+    r = client.post("/api/rollouts", json=body)
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert res["samples"] == 2 and len(res["metrics"]["spread"]) == res["n_predictions"] == res["n_steps"] // 2
+
+
+def test_rollout_async_job_and_sse(client, start):
+    body = rollout_body(start, wait=False, settings={**FAST, "seed": 999})
+    r = client.post("/api/rollouts", json=body)
+    assert r.status_code in (200, 202)
+    job_id = r.json()["id"]
+    assert "eta_s" in r.json() and "position" in r.json()
+    types = []
+    with client.stream("GET", f"/api/jobs/{job_id}/events") as s:
+        for line in s.iter_lines():
+            if line.startswith("event: "):
+                types.append(line[7:])
+                if line == "event: result":
+                    break
+    assert "progress" in types and types[-1] == "result"
+    assert client.get(f"/api/jobs/{job_id}").json()["status"] == "done"
+
+
+def test_queue_full_503_and_cancel(client, start):
+    queue = client.app_state.explorer.queue
+    gate = threading.Event()
+    blocker = queue.submit("test-block", lambda ctx: gate.wait(30))
+    try:
+        while blocker.status != "running":
+            time.sleep(0.01)
+        fillers = [queue.submit("test-fill", lambda ctx: None) for _ in range(queue.capacity - 1)]
+        r = client.post("/api/rollouts", json=rollout_body(start, wait=False, settings={**FAST, "seed": 1234}))
+        assert r.status_code == 202   # the last free place
+        queued = r.json()["id"]
+        assert r.json()["position"] == queue.capacity and r.json()["eta_s"] > 0
+        full = client.post("/api/rollouts", json=rollout_body(start, wait=False, settings={**FAST, "seed": 4321}))
+        assert full.status_code == 503 and full.headers["retry-after"] == "7" and "full" in full.json()["detail"]
+        c = client.delete(f"/api/jobs/{queued}").json()
+        assert c["cancelled"] and client.get(f"/api/jobs/{queued}").json()["status"] == "cancelled"
+        for f in fillers:
+            queue.cancel(f.id)
+    finally:
+        gate.set()
+    blocker.wait(10)
+
+    # cancel a running job: it stops at its next progress report
+    def slow(ctx):
+        for i in range(1000):
+            time.sleep(0.01)
+            ctx.progress(i, 1000)
+    job = queue.submit("test-slow", slow)
+    while job.status != "running":
+        time.sleep(0.01)
+    assert client.delete(f"/api/jobs/{job.id}").json()["cancelled"]
+    assert job.wait(5) and job.status == "cancelled"
+
+    # a job that raises leaves the worker healthy; one past its deadline times out
+    bad = queue.submit("test-raise", lambda ctx: 1 / 0)
+    bad.wait(5)
+    assert bad.status == "error" and "ZeroDivisionError" in bad.error
+    late = queue.submit("test-late", lambda ctx: (time.sleep(0.3), ctx.check()), timeout_s=0.1)
+    late.wait(5)
+    assert late.status == "timeout"
+    assert client.get("/api/ready").status_code == 200
+
+
+# ---------------------------------------------------------------------------------------------- bad input
+BAD_JSON = [
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": NaN, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 1e999, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": -Infinity, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[NaN,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 1e6, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "castle", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 99999999}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": "abc"}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": "here", "actions": [[0.25,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[9,0,0]]}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": []}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]], "settings": {"sampler": "euler"}}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]], "settings": {"steps": 100000}}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]], "settings": {"samples": 64}}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0],[0.25,0,0],[0.25,0,0]], "settings": {"time_skip": 2}}',
+    b'{"world": {"family": "rooms", "seed": 3}, "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]], "bogus": 1}',
+    b'{"upload_id": "up-nothere", "start": {"x": 0, "y": 0}, "actions": [[0.25,0,0]], "wait": true}',
+    b'[1, 2, 3]',
+    b'not json at all',
+    b'',
+]
+
+
+@pytest.mark.parametrize("raw", BAD_JSON)
+def test_bad_rollout_bodies_are_4xx(client, raw):
+    r = client.post("/api/rollouts", content=raw, headers={"content-type": "application/json"})
+    assert 400 <= r.status_code < 500, (r.status_code, r.text)
+    assert isinstance(r.json()["detail"], str) and r.json()["detail"]
+
+
+def test_huge_arrays_and_bodies(client, start):
+    body = rollout_body(start, actions=[[0.25, 0, 0]] * 10_000)
+    r = client.post("/api/rollouts", json=body)
+    assert r.status_code == 422
+    r = client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0, 0]] * 200))
+    assert r.status_code == 422 and "allows" in r.json()["detail"]
+    big = b"{" + b" " * (5 << 20) + b"}"
+    assert client.post("/api/rollouts", content=big, headers={"content-type": "application/json"}).status_code == 413
+
+
+def test_bad_paths_and_names(client):
+    cases = [
+        ("GET", "/api/worlds/castle/3"), ("GET", "/api/worlds/rooms/-1"), ("GET", "/api/worlds/rooms/5000000"),
+        ("GET", "/api/worlds/rooms/3/view.png?x=nan&y=0"), ("GET", "/api/worlds/rooms/3/view.png?x=inf&y=0"),
+        ("GET", "/api/worlds/rooms/3/minimap.png?size=100000"),
+        ("GET", "/api/rollouts/..%2F..%2Fetc%2Fpasswd"), ("GET", "/api/rollouts/r-000000000000"),
+        ("GET", "/api/sessions/..%2F..%2Fetc%2Fpasswd"), ("GET", "/api/sessions/s-000000000000"),
+        ("GET", "/api/sessions/passwd"), ("GET", "/api/exports/..%2Fserver.log"), ("GET", "/api/exports/x.gif"),
+        ("GET", "/api/jobs/nope"), ("DELETE", "/api/jobs/nope"), ("GET", "/api/workspaces/bad%20id"),
+        ("GET", "/viser/..%2F..%2Fsecret"), ("GET", "/api/planning/results/nope"),
+    ]
+    for method, url in cases:
+        r = client.request(method, url)
+        assert 400 <= r.status_code < 500, (url, r.status_code, r.text)
+    for name in ("../../etc/passwd", "a/b", "no-such-model", ""):
+        r = client.post("/api/models/select", json={"name": name})
+        assert 400 <= r.status_code < 500, (name, r.status_code)
+
+
+def test_uploads(client, start):
+    from PIL import Image
+    buf = io.BytesIO()
+    Image.fromarray(np.random.default_rng(0).integers(0, 255, (48, 80, 3), dtype=np.uint8)).save(buf, "PNG")
+    r = client.post("/api/uploads", content=buf.getvalue(), headers={"content-type": "image/png"})
+    assert r.status_code == 200 and "out of the training distribution" in r.json()["warning"]
+    uid = r.json()["upload_id"]
+    body = {"upload_id": uid, "start": {"x": 0, "y": 0, "yaw": 0}, "actions": [[0.25, 0, 0]] * 2,
+            "settings": {**FAST, "seed": 1}, "wait": True}
+    res = client.post("/api/rollouts", json=body).json()["result"]
+    assert "truth" not in res["images"] and res["warning"].startswith("Unknown environment")
+    assert client.post("/api/uploads", content=b"hello, not an image").status_code == 415
+    assert client.post("/api/uploads", content=b"").status_code == 400
+    assert client.post("/api/uploads", content=b"\x89PNG" + b"0" * (5 << 20)).status_code == 413
+    bomb = io.BytesIO()
+    Image.new("RGB", (6000, 6000)).save(bomb, "PNG")   # 36 Mpx, small file
+    assert client.post("/api/uploads", content=bomb.getvalue()).status_code == 413
+
+
+# ---------------------------------------------------------------------------------------------- sessions/export
+def test_session_save_replay_exact_and_export(client, start):
+    res = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 77})).json()["result"]
+    saved = client.post("/api/sessions", json={"rollout_id": res["id"], "name": "demo", "frame": 2}).json()
+    sid = saved["id"]
+    assert saved["url"] == f"/?session={sid}&frame=2"
+    doc = client.get(f"/api/sessions/{sid}").json()
+    assert doc["settings"]["seed"] == 77 and len(doc["actions"]) == 3
+    assert any(s["id"] == sid for s in client.get("/api/sessions").json()["sessions"])
+    # replay bypassing the cache: the frames are recomputed and must be identical
+    client.app_state.explorer.queue._cache.clear()
+    rep = client.post(f"/api/sessions/{sid}/replay", params={"wait": True}).json()
+    assert rep["cached"] is False and rep["result"]["frames_sha256"] == res["frames_sha256"] == doc["frames_sha256"]
+    # validation
+    bad = dict(doc, actions=[[float("1e3"), 0, 0]])
+    assert client.post("/api/sessions/validate", content=json.dumps(bad)).status_code == 422
+    assert client.post("/api/sessions/validate", content=b"{oops").status_code == 422
+    assert client.post("/api/sessions/validate", content=json.dumps(doc)).json()["valid"]
+    # the URL /?session=<id>&frame=2 replays into the tab's workspace and opens at that frame
+    opened = client.post(f"/api/sessions/{sid}/replay", params={"workspace": "url-tab", "wait": True})
+    assert opened.status_code == 200
+    ws = client.get("/api/workspaces/url-tab").json()
+    assert ws["rollout_id"] == opened.json()["result"]["id"] and ws["frame"] == 2
+    imported = client.post("/api/sessions/import", content=json.dumps(doc)).json()
+    assert imported["id"] != sid
+    # no temp files left behind
+    folder = client.app_state.explorer.sessions.root
+    assert not list(folder.glob(".*tmp"))
+    # export
+    gif = client.post("/api/export", json={"rollout_id": res["id"], "format": "gif"}).json()
+    data = client.get(gif["url"]).content
+    assert data[:6] in (b"GIF89a", b"GIF87a")
+    mp4 = client.get(f"/api/rollouts/{res['id']}/export.mp4")
+    assert mp4.status_code == 200 and b"ftyp" in mp4.content[:64] and b"avc1" in mp4.content
+    assert client.post("/api/export", json={"rollout_id": "r-000000000000"}).status_code == 404
+
+
+# ---------------------------------------------------------------------------------------------- drive + workspaces
+def test_drive(client):
+    r = client.post("/api/drive/start", json={"workspace": "drive-test", "world": {"family": "yard", "seed": 2},
+                                              "settings": {**FAST, "seed": 5}})
+    assert r.status_code == 200, r.text
+    s = client.post("/api/drive/step", json={"workspace": "drive-test", "dx": 0.25, "dyaw_deg": 10}).json()
+    assert s["t"] == 1 and s["latency_ms"] > 0 and s["frame_png"] and s["truth_png"] and "psnr" in s["metrics"]
+    assert np.isclose(s["metric"][2], np.radians(10))
+    bad = client.post("/api/drive/step", json={"workspace": "drive-test", "dx": float("1e3")})
+    assert bad.status_code == 422
+
+
+def test_workspace_flow_and_events(client):
+    wid = client.post("/api/workspaces").json()["id"]
+    ws = client.get(f"/api/workspaces/{wid}").json()
+    x, y = ws["start"]["x"], ws["start"]["y"]
+    client.post(f"/api/workspaces/{wid}/waypoints", json={"x": x + 0.5, "y": y})
+    client.post(f"/api/workspaces/{wid}/waypoints", json={"x": x + 0.5, "y": y + 0.5})
+    client.post(f"/api/workspaces/{wid}/waypoints", json={"x": x + 3, "y": y + 3})
+    assert len(client.delete(f"/api/workspaces/{wid}/waypoints/last").json()["waypoints"]) == 2
+    client.put(f"/api/workspaces/{wid}/waypoints/1", json={"x": x + 0.6, "y": y + 0.4})
+    client.patch(f"/api/workspaces/{wid}", json={"settings": {**FAST, "seed": 8}})
+    path = client.get(f"/api/workspaces/{wid}/path").json()
+    assert path["predictions"] >= 3 and path["cost_s"] > 0
+    r = client.post(f"/api/workspaces/{wid}/rollout", params={"wait": True})
+    assert r.status_code == 200, r.text
+    ws = client.get(f"/api/workspaces/{wid}").json()
+    assert ws["rollout_id"] == r.json()["result"]["id"]
+    assert client.post(f"/api/workspaces/{wid}/frame", json={"frame": 1}).json()["frame"] == 1
+    types = []
+    with client.stream("GET", f"/api/workspaces/{wid}/events", params={"since": -1}) as s:
+        for line in s.iter_lines():
+            if line.startswith("event: "):
+                types.append(line[7:])
+                if line == "event: frame":
+                    break
+    assert {"waypoints", "rollout_started", "rollout_frame", "rollout_done", "frame"} <= set(types)
+    empty = client.post("/api/workspaces").json()["id"]
+    assert client.post(f"/api/workspaces/{empty}/rollout").status_code == 422
+    assert client.delete(f"/api/workspaces/{empty}/waypoints/last").status_code == 404
+
+
+# ---------------------------------------------------------------------------------------------- client, config, cli
+def test_python_client_over_asgi(client, start):
+    from server.client import ExplorerClient, ExplorerError
+    transport = client._transport
+    with ExplorerClient("http://testserver", transport=transport) as c:
+        assert c.wait_ready()["ready"]
+        r = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=21)
+        assert r["seed"] == 21 and c.image(r["images"]["pred"][0])[:4] == b"\x89PNG"
+        with pytest.raises(ExplorerError) as e:
+            c.rollout(world=("castle", 3), start=start, actions=[[0.25, 0, 0]])
+        assert e.value.status == 422
+
+
+def test_config_file_and_cli(tmp_path):
+    from server.settings import Settings, SettingsError
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("port: 9001\nqueue_size: 3\nuntrained: true\n")
+    s = Settings.from_yaml(cfg, port=None)
+    assert s.port == 9001 and s.queue_size == 3 and s.torch_threads == 1
+    cfg.write_text("queue_size: -1\n")
+    with pytest.raises(SettingsError):
+        Settings.from_yaml(cfg)
+    cfg.write_text("bogus_key: 1\n")
+    with pytest.raises(SettingsError):
+        Settings.from_yaml(cfg)
+    from nwm.cli import main
+    assert main(["serve", "--host", "0.0.0.0", "--untrained", "--data-dir", str(tmp_path)]) == 2
+    Settings.from_yaml(__import__("pathlib").Path(__file__).resolve().parents[1] / "server" / "config.example.yaml")

@@ -1,0 +1,111 @@
+"""Planning through the API and the scene: rank policy samples (fan coloured by energy), CEM populations and
+elites, constraints (presets, forbidden zones), candidate rollouts."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+pytest.importorskip("nwm.planning")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from server.app import create_app  # noqa: E402
+from server.settings import Settings  # noqa: E402
+from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
+
+FAST = {"sampler": "ddim", "steps": 2, "seed": 3}
+
+
+def wait_for(pred, timeout=30.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("pl")), default_sampler_steps=2))
+    with TestClient(app) as c:
+        wait_for(lambda: c.get("/api/ready").status_code == 200, 60)
+        c.app_state = app.state
+        yield c
+
+
+@pytest.fixture(scope="module")
+def start(client):
+    return client.get("/api/worlds/yard/5/start").json()
+
+
+def test_presets(client):
+    names = {p["name"] for p in client.get("/api/planning/presets").json()["presets"]}
+    assert {"forward_first", "left_right_first", "straight_then_forward", "no_left_turns"} <= names
+
+
+def test_rank_16_toward_goal(client, start):
+    goal = {"x": start["x"] + 1.5 * np.cos(start["yaw"]), "y": start["y"] + 1.5 * np.sin(start["yaw"]), "yaw": start["yaw"]}
+    body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 16, "horizon": 4,
+            "settings": FAST, "wait": True}
+    r = client.post("/api/planning/rank", json=body)
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert len(res["candidates"]) == 16 and res["seed"] == 3
+    energies = [c["energy"] for c in res["candidates"]]
+    assert all(e is not None for e in energies)
+    assert res["candidates"][res["best"]]["energy"] == min(energies)
+    assert client.get(f"/api/planning/results/{res['id']}").json()["id"] == res["id"]
+    # a hard forbidden zone over everything: all rejected, the least-violating one shown
+    zone = {"xmin": start["x"] - 50, "ymin": start["y"] - 50, "xmax": start["x"] + 50, "ymax": start["y"] + 50}
+    res2 = client.post("/api/planning/rank", json={**body, "forbidden": [zone]}).json()["result"]
+    assert res2["all_rejected"] and "least-violating" in res2["message"]
+    assert all(c["energy"] is None and not c["feasible"] for c in res2["candidates"])
+    # an action rule: no left turns holds on every sample
+    res3 = client.post("/api/planning/rank", json={**body, "preset": "no_left_turns"}).json()["result"]
+    assert all(s[2] <= 1e-6 for c in res3["candidates"] for s in c["steps"])
+    bad = client.post("/api/planning/rank", json={**body, "preset": "fly"})
+    assert bad.status_code == 422
+    assert client.post("/api/planning/rank", json={**body, "n": 100000}).status_code == 422
+
+
+def test_cem(client, start):
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
+    body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 8, "topk": 2,
+            "iterations": 2, "repeats": 1, "horizon": 4, "settings": FAST, "wait": True}
+    r = client.post("/api/planning/cem", json=body)
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert len(res["iterations"]) == 2 and len(res["iterations"][0]["elites"]) == 2
+    assert len(res["energy_curve"]) == 2 and len(res["plan"]["steps"]) == 4
+
+
+def test_workspace_rank_draws_fan_and_candidate_rollout(client):
+    ex = client.app_state.explorer
+    scene = client.app_state.scene
+    with client.websocket_connect("/viser/ws/plan-tab", subprotocols=[SUBPROTOCOL]) as sock:
+        ProtocolClient(sock).handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == "plan-tab"), None))
+        ws = view.ws
+        ex.update_settings(ws, steps=2, seed=1)
+        g = ws.start.copy()
+        g[0] += 1.0
+        client.patch("/api/workspaces/plan-tab", json={"goal": {"x": g[0], "y": g[1], "yaw": g[2]}})
+        client.put("/api/planning/workspaces/plan-tab/forbidden",
+                   json={"zones": [{"xmin": g[0] - 0.2, "ymin": g[1] - 0.2, "xmax": g[0] + 0.2, "ymax": g[1] + 0.2}]})
+        assert view.client.scene.get_handle_by_name("/zones/0") is not None
+        r = client.post("/api/planning/workspaces/plan-tab/rank", json={"n": 8, "horizon": 4})
+        assert r.status_code in (200, 202), r.text
+        wait_for(lambda: ws.rank_id is not None, 60)
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/7") is not None)
+        res = ex.planner.get(ws.rank_id)
+        best = view.client.scene.get_handle_by_name(f"/fan/{res['best']}")
+        assert tuple(best.color) == (255, 215, 0)
+        colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(8)}
+        assert len(colours) > 2    # coloured by energy
+        r = client.post("/api/planning/workspaces/plan-tab/candidates/2/rollout")
+        assert r.status_code in (200, 202)
+        wait_for(lambda: ws.rollout_id is not None and view.client.scene.get_handle_by_name("/rollout/pred/3"), 60)

@@ -1,0 +1,185 @@
+"""The viser scene behind the reverse proxy (protocol-level client), access tokens on HTTP and on the
+proxied WebSocket, CORS, and SSE disconnect -> job cancelled (live uvicorn)."""
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+from fastapi.testclient import TestClient  # noqa: E402
+from starlette.websockets import WebSocketDisconnect  # noqa: E402
+
+from server.app import create_app  # noqa: E402
+from server.settings import Settings, SettingsError  # noqa: E402
+from server.viser_protocol import SUBPROTOCOL, ProtocolClient, click_message, gui_click_message  # noqa: E402
+
+TOKEN = "test-token-0123456789abcdef"
+
+
+def wait_ready(c, timeout=60, headers=None):
+    end = time.time() + timeout
+    while time.time() < end:
+        if c.get("/api/ready", headers=headers).status_code == 200:
+            return
+        time.sleep(0.05)
+    raise AssertionError("not ready")
+
+
+def wait_for(pred, timeout=10.0):
+    end = time.time() + timeout
+    while time.time() < end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.02)
+    raise AssertionError("condition not met in time")
+
+
+@pytest.fixture(scope="module")
+def client(tmp_path_factory):
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("ex")), default_sampler_steps=2))
+    with TestClient(app) as c:
+        wait_ready(c)
+        c.app_state = app.state
+        yield c
+
+
+def test_proxy_http_serves_the_viser_client(client):
+    r = client.get("/viser/")
+    assert r.status_code == 200 and "text/html" in r.headers["content-type"] and len(r.content) > 100_000
+    assert client.get("/viser", follow_redirects=False).status_code == 307
+
+
+def test_scene_through_proxy_websocket(client):
+    ex = client.app_state.explorer
+    scene = client.app_state.scene
+    wid = "tab-proto"
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        assert sock.accepted_subprotocol == SUBPROTOCOL
+        pc = ProtocolClient(sock)
+        pc.handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == wid), None))
+        ws = ex.workspaces.get(wid)
+        assert view.client.client_id in ws.viser_clients
+        pc.wait_names({"/map/walls", "/map/floor", "/start", "/start_cam"})
+        assert any(m["props"]["label"] == "Roll out" for m in pc.of_type("GuiButtonMessage"))
+        # share button hidden
+        theme = pc.of_type("ThemeConfigurationMessage")
+        assert theme and theme[-1]["show_share_button"] is False
+
+        # click on the ground -> a waypoint at the ray's ground hit
+        x, y = ws.start[0] + 1.0, ws.start[1]
+        pc.send(click_message((x, y - 1.0, 10.0), (0.0, 0.1, -1.0)))
+        wait_for(lambda: len(ws.waypoints) == 1)
+        assert np.allclose(ws.waypoints[0], [x, y], atol=1e-6)
+        ex.add_waypoint(ws, (x, y + 1.0))
+        assert view.client.scene.get_handle_by_name("/waypoints/1") is not None
+
+        # GUI button through the protocol: "Roll out"
+        button = next(m for m in pc.of_type("GuiButtonMessage") if m["props"]["label"] == "Roll out")
+        ex.update_settings(ws, seed=4, steps=2)
+        pc.send(gui_click_message(button["uuid"]))
+        wait_for(lambda: ws.rollout_id is not None, 60)
+        result = ex.engine.results.get(ws.rollout_id)
+        handle = wait_for(lambda: view.client.scene.get_handle_by_name(f"/rollout/pred/{result.n_pred - 1}"))
+        assert np.array_equal(handle.image, result.pred[0, -1])
+        truth = view.client.scene.get_handle_by_name("/rollout/truth/0")
+        assert np.array_equal(truth.image, result.truth[0])
+        pc.wait_names({f"/rollout/pred/{i}" for i in range(result.n_pred)})
+        frustums = [m for m in pc.of_type("CameraFrustumMessage") if m["name"].startswith("/rollout/pred/")]
+        assert len(frustums) >= result.n_pred
+        # timeline scrub from the API shows up on the slider and the highlighted frustum
+        ex.set_frame(ws, 1)
+        wait_for(lambda: view.sl_frame.value == 1)
+        assert view.frustums[1].scale > view.frustums[0].scale
+    wait_for(lambda: view.client.client_id not in ws.viser_clients)
+
+
+def test_two_tabs_have_their_own_state(client):
+    ex = client.app_state.explorer
+    with client.websocket_connect("/viser/ws/tab-a", subprotocols=[SUBPROTOCOL]) as a, \
+            client.websocket_connect("/viser/ws/tab-b", subprotocols=[SUBPROTOCOL]) as b:
+        ProtocolClient(a).handshake()
+        ProtocolClient(b).handshake()
+        scene = client.app_state.scene
+        va = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == "tab-a"), None))
+        vb = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == "tab-b"), None))
+        wa = ex.workspaces.get("tab-a")
+        ex.add_waypoint(wa, (wa.start[0] + 1, wa.start[1]))
+        assert va.client.scene.get_handle_by_name("/waypoints/0") is not None
+        assert vb.client.scene.get_handle_by_name("/waypoints/0") is None
+
+
+def test_token_on_http_and_websocket(tmp_path):
+    with pytest.raises(SettingsError, match="token"):
+        create_app(Settings(host="0.0.0.0", untrained=True, data_dir=str(tmp_path)))
+    app = create_app(Settings(host="0.0.0.0", token=TOKEN, untrained=True, data_dir=str(tmp_path)))
+    with TestClient(app, base_url="http://testserver") as c:
+        assert c.get("/").status_code == 200                      # the page asks for the token
+        assert c.get("/api/health").status_code == 200
+        assert c.get("/api/ready").status_code == 401
+        assert c.get("/viser/").status_code == 401
+        assert c.get("/api/auth").json() == {"token_required": True, "authorised": False}
+        wait_ready(c, headers={"Authorization": f"Bearer {TOKEN}"})
+        with pytest.raises(WebSocketDisconnect) as no:
+            with c.websocket_connect("/viser/ws/t1", subprotocols=[SUBPROTOCOL]) as s:
+                s.receive_bytes()
+        assert no.value.code == 1008
+        assert c.post("/api/auth", json={"token": "wrong"}).status_code == 401
+        r = c.post("/api/auth", json={"token": TOKEN})
+        cookie = r.headers["set-cookie"]
+        assert "nwm_token=" in cookie and "HttpOnly" in cookie and "SameSite=strict" in cookie.replace("Strict", "strict")
+        assert c.get("/api/ready").status_code == 200             # the cookie now travels
+        with c.websocket_connect("/viser/ws/t1", subprotocols=[SUBPROTOCOL]) as s:
+            assert s.accepted_subprotocol == SUBPROTOCOL
+            ProtocolClient(s).handshake()
+        c.cookies.clear()
+        assert c.get("/api/sessions").status_code == 401
+
+
+def test_cors_closed_by_default(client):
+    r = client.options("/api/rollouts", headers={"Origin": "http://evil.example", "Access-Control-Request-Method": "POST"})
+    assert "access-control-allow-origin" not in {k.lower() for k in r.headers}
+    r = client.get("/api/health", headers={"Origin": "http://evil.example"})
+    assert "access-control-allow-origin" not in {k.lower() for k in r.headers}
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sse_disconnect_cancels_job(tmp_path):
+    import httpx
+    import uvicorn
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False))
+    port = _free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        base = f"http://127.0.0.1:{port}"
+        wait_for(lambda: server.started, 20)
+        with httpx.Client(base_url=base, timeout=30) as c:
+            wait_ready(c)
+            ex = app.state.explorer
+
+            def slow(ctx):
+                for i in range(2000):
+                    time.sleep(0.01)
+                    ctx.progress(i, 2000)
+            job = ex.queue.submit("test-slow", slow)
+            with c.stream("GET", f"/api/jobs/{job.id}/events") as s:
+                for line in s.iter_lines():
+                    if line == "event: progress":
+                        break
+            assert job.wait(10), "closing the event stream did not cancel the job"
+            assert job.status == "cancelled"
+    finally:
+        server.should_exit = True
+        thread.join(10)
