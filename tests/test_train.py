@@ -66,8 +66,9 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     entry = ship("tiny", autoencoder=ae_path, world_model=latest, manifest=manifest)
     shipped = WorldModel.from_shipped(manifest=manifest, device="cpu")  # the manifest's default
     assert entry["components"]["world_model"]["train_steps"] == 4
-    for k, v in shipped.cdit.state_dict().items():  # the shipped weights are the EMA
-        assert torch.equal(v, ckpt["ema"][k])
+    for k, v in shipped.cdit.state_dict().items():  # the shipped weights are the EMA, stored in float16
+        assert v.dtype == torch.float32
+        torch.testing.assert_close(v, ckpt["ema"][k].half().float(), rtol=0, atol=0)
 
     from nwm.train.plot import plot_log
     assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000

@@ -14,26 +14,29 @@ from nwm.checkpoints import (MANIFEST, load_checkpoint, model_state_dict, read_m
 from nwm.fileio import atomic_write_bytes
 
 
-def _inference_copy(src: Path, dst: Path, config: dict) -> dict:
+def _inference_copy(src: Path, dst: Path, config: dict, half: bool) -> dict:
     ckpt = load_checkpoint(src)
     ema = model_state_dict(ckpt, use_ema=True)
+    if half:  # halves the file (history counts against the repository); loading casts back to fp32
+        ema = {k: v.half() if v.is_floating_point() else v for k, v in ema.items()}
     save_checkpoint(dst, model=ema, config=config, train_steps=int(ckpt.get("train_steps", 0)))  # EMA weights as "model"
-    return {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst),
+    return {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst), "dtype": "float16" if half else "float32",
             "train_steps": int(ckpt.get("train_steps", 0)), "bytes": dst.stat().st_size}
 
 
 def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | None = None,
-         description: str = "", make_default: bool = True, manifest: Path = MANIFEST) -> dict:
+         description: str = "", make_default: bool = True, half: bool = True, manifest: Path = MANIFEST) -> dict:
+    """``half`` stores the world model's weights in float16 (evaluate the shipped files, not the run's)."""
     validate_name(name)
     out = manifest.parent / name
     out.mkdir(parents=True, exist_ok=True)
     ae_config = load_checkpoint(autoencoder)["config"]
     wm_config = dict(load_checkpoint(world_model)["config"])
     train_config = wm_config.get("train_config", {})
-    ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config)
+    ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
     # The shipped world model names its autoencoder by the shipped file, not the training path.
     wm_config["autoencoder"] = {**ae_config["autoencoder"], "path": "autoencoder.pt"}
-    wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config)
+    wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config, half=half)
     entry = {
         "description": description,
         "components": {"autoencoder": {**ae_component, "config": ae_config["autoencoder"]},
