@@ -40,12 +40,19 @@ def load_checkpoint(path, map_location="cpu") -> dict:
         with torch.serialization.safe_globals(SAFE_GLOBALS):
             ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except pickle.UnpicklingError as e:
+        # torch's message: a boilerplate paragraph, then the reason ("... unsupported GLOBAL posix.system ...")
+        lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+        reason = next((line for line in lines if "GLOBAL" in line or "Unsupported" in line), lines[0] if lines else "")
+        if "GLOBAL" not in reason:  # no refused object: bytes that are not a pickle at all
+            raise CheckpointError(f"{path} is not a readable PyTorch checkpoint (truncated or corrupt?): "
+                                  f"{reason[:200]}") from None
         raise CheckpointError(
             f"Refusing to load {path}: it contains objects outside the allow-list of weights, tensors, "
-            f"plain containers and argparse.Namespace ({str(e).splitlines()[0][:200]}). "
+            f"plain containers and argparse.Namespace ({reason[:200]}). "
             "Only load checkpoints from sources you trust, and re-save them as plain state dicts.") from None
-    except (RuntimeError, EOFError, ValueError, OSError) as e:
-        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint (truncated or corrupt?): {e}") from None
+    except Exception as e:  # torch raises RuntimeError, EOFError, KeyError, ... on truncated or random bytes
+        raise CheckpointError(f"{path} is not a readable PyTorch checkpoint (truncated or corrupt?): "
+                              f"{type(e).__name__}: {e}") from None
     if not isinstance(ckpt, dict):
         raise CheckpointError(f"{path} holds a {type(ckpt).__name__}, not a checkpoint dict.")
     return ckpt

@@ -87,7 +87,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
             await app.state.http.aclose()
 
     app = FastAPI(title="NWM Explorer", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
-                  openapi_tags=[{"name": t} for t in ("health", "models", "worlds", "rollouts", "jobs", "drive",
+                  openapi_tags=[{"name": t} for t in ("health", "models", "worlds", "datasets", "rollouts", "ab", "jobs", "drive",
                                                        "workspaces", "planning", "sessions", "export", "auth")])
     app.state.settings = settings
     app.state.explorer = explorer
@@ -119,6 +119,16 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
         status = exc.status_code if exc.status_code < 500 or exc.status_code == 503 else 422
         return JSONResponse({"detail": exc.detail}, status_code=status, headers=getattr(exc, "headers", None))
 
+    @app.exception_handler(OSError)
+    async def _storage(request: Request, exc: OSError):
+        # A full disk (or any failed write of a session/export) is the server's trouble, not the request's:
+        # 503 + Retry-After (the only 5xx sent on purpose); the atomic writer left the old file as it was.
+        log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
+        reason = exc.strerror or type(exc).__name__
+        return JSONResponse({"detail": f"The server could not read or write its files ({reason}); nothing was "
+                                       "changed. Free space in its data folder and try again."},
+                            status_code=503, headers={"Retry-After": str(settings.retry_after_s)})
+
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
         log.exception("unexpected error on %s %s", request.method, request.url.path)
@@ -127,9 +137,10 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
 
     # ------------------------------------------------------------------ routers
     from server import proxy
-    from server.routers import (auth, drive, export, health, jobs, models, planning, rollouts, sessions,
-                                workspaces, worlds)
-    for r in (health, auth, models, worlds, rollouts, jobs, drive, workspaces, planning, sessions, export):
+    from server.routers import (ab, auth, datasets, drive, export, health, jobs, models, planning, rollouts,
+                                sessions, workspaces, worlds)
+    for r in (health, auth, models, worlds, datasets, rollouts, ab, jobs, drive, workspaces, planning, sessions,
+              export):
         app.include_router(r.router)
     app.include_router(proxy.router)
 

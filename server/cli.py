@@ -11,6 +11,13 @@ def add_serve_command(subparsers) -> None:
     p.add_argument("--checkpoint", default=None, help="a world-model checkpoint file (ours, with its config)")
     p.add_argument("--shipped", default=None, metavar="NAME", help="a shipped model by its manifest name")
     p.add_argument("--untrained", action="store_true", help="random-weights tiny model (development and tests)")
+    p.add_argument("--official", default=None, metavar="PATH",
+                   help="an official facebook/nwm checkpoint (.pth.tar); needs --sd-vae and diffusers")
+    p.add_argument("--sd-vae", default=None, metavar="DIR", help="local copy of stabilityai/sd-vae-ft-ema for --official")
+    p.add_argument("--official-model", default=None, metavar="NAME", help="CDiT size of --official (default CDiT-XL/2)")
+    p.add_argument("--dataset", action="append", default=None, metavar="NAME=DIR",
+                   help="a trajectory-folder dataset for start frames and replays (repeatable; default: "
+                        "embedded=data/embedded when it exists)")
     p.add_argument("--config", default=None, metavar="FILE", help="server settings (YAML); flags override it")
     p.add_argument("--token", default=None, help="access token (required for a non-loopback --host)")
     p.add_argument("--threads", type=int, default=None, help="torch threads in the model worker (default 1)")
@@ -27,9 +34,27 @@ def build_settings(args):
         overrides["untrained"] = True
     if args.no_viser:
         overrides["viser"] = False
+    for key in ("official", "sd_vae", "official_model"):
+        if getattr(args, key, None):
+            overrides[key] = getattr(args, key)
+    if getattr(args, "dataset", None):
+        datasets = {}
+        for item in args.dataset:
+            name, sep, folder = item.partition("=")
+            if not sep or not name or not folder:
+                raise ValueError(f"--dataset {item!r}: give NAME=DIR (a name for the dataset, then its folder)")
+            datasets[name] = folder
+        overrides["datasets"] = datasets
     if args.config:
-        return Settings.from_yaml(args.config, **overrides)
-    return Settings(**{k: v for k, v in overrides.items() if v is not None})
+        settings = Settings.from_yaml(args.config, **overrides)
+    else:
+        settings = Settings(**{k: v for k, v in overrides.items() if v is not None})
+    if not settings.datasets:
+        from nwm.checkpoints import REPO_ROOT
+        embedded = REPO_ROOT / "data" / "embedded"
+        if (embedded / "data_config.yaml").is_file():
+            settings = settings.model_copy(update={"datasets": {"embedded": str(embedded)}})
+    return settings
 
 
 def cmd_serve(args) -> int:
@@ -44,7 +69,10 @@ def cmd_serve(args) -> int:
     try:
         settings = build_settings(args)
         settings.check_access()
-        if not (settings.checkpoint or settings.shipped or settings.untrained):
+        if settings.official:
+            from server.model_host import check_official
+            check_official(settings)       # clear message now, before the server starts
+        if not (settings.checkpoint or settings.shipped or settings.untrained or settings.official):
             from nwm.checkpoints import shipped_names
             if not shipped_names():
                 raise ModelUnavailable("No shipped model yet (checkpoints/manifest.json is absent): pass "

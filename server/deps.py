@@ -34,8 +34,23 @@ def job_json(ex: Explorer, job: Job) -> dict:
     return out
 
 
-async def wait_job(job: Job, timeout: float) -> bool:
-    return await asyncio.to_thread(job.wait, timeout)
+async def wait_job(job: Job, timeout: float, request: Request | None = None, ex: Explorer | None = None) -> bool:
+    """Wait for a job (``wait: true``). Given the request, a client that disconnects while waiting cancels
+    the job, unless another request shares it or it has callbacks (a workspace follows it)."""
+    if request is None:
+        return await asyncio.to_thread(job.wait, timeout)
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout
+    while True:
+        left = end - loop.time()
+        if await asyncio.to_thread(job.wait, max(0.0, min(0.25, left))):
+            return True
+        if left <= 0:
+            return False
+        if await request.is_disconnected():
+            if ex is not None and job.requesters <= 1 and not job.on_done:
+                ex.queue.cancel(job.id)
+            return False
 
 
 def job_response(ex: Explorer, job: Job, *, waited: bool):

@@ -95,6 +95,7 @@ class RolloutResult:
     spread: list = field(default_factory=list)
     timing: dict = field(default_factory=dict)
     warning: Optional[str] = None
+    truth_info: dict = field(default_factory=dict)   # {"kind": "oracle" | "nearest_recorded" | "recorded", ...}
     png: dict = field(default_factory=dict)   # (kind, sample, i) -> bytes, cached encodings
     created: float = field(default_factory=time.time)
 
@@ -150,6 +151,7 @@ class RolloutResult:
             "step_actions": np.round(np.asarray(self.spec.steps), 5).tolist(),
             "metrics": {"psnr": self.psnr, "ssim": self.ssim, "spread": self.spread},
             "images": images, "timing": self.timing, "warning": self.warning,
+            "truth": self.truth_info or ({"kind": "oracle"} if self.truth is not None else {"kind": "none"}),
             "frames_sha256": self.frames_digest(),
         }
 
@@ -187,14 +189,42 @@ class Engine:
         self.results = ResultStore(settings.result_cache)
         self.uploads: OrderedDict[str, np.ndarray] = OrderedDict()
         self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
+        from server.datasets import DatasetHost
+        self.datasets = DatasetHost(getattr(settings, "datasets", None))
+        self.extra: OrderedDict[str, tuple] = OrderedDict()   # other loaded models (A/B, switch back): name -> (wm, card)
 
     # ------------------------------------------------------------------ model
     def load(self, name: str | None = None) -> None:
         from server.model_host import load_named, load_world_model
-        wm, card = load_named(name) if name else load_world_model(self.settings)
+        if self.wm is not None and self.card.get("name"):
+            self._keep(self.card["name"], self.wm, self.card)
+        if name and name in self.extra:
+            wm, card = self.extra.pop(name)
+        else:
+            wm, card = load_named(name) if name else load_world_model(self.settings)
         self.wm, self.card = wm, card
         self.forward_ms = self._measure_forward()
         self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+
+    def _keep(self, name: str, wm, card: dict) -> None:
+        self.extra[name] = (wm, card)
+        self.extra.move_to_end(name)
+        while len(self.extra) > 2:
+            self.extra.popitem(last=False)
+
+    def loaded_names(self) -> list[str]:
+        return [n for n in ([self.card.get("name")] + list(self.extra)) if n]
+
+    def model_for(self, name: str | None):
+        """The model named ``name`` (the hosted one, a kept one, or loaded now and kept): runs in the worker."""
+        if not name or name == self.card.get("name"):
+            return self.wm
+        if name not in self.extra:
+            from server.model_host import load_named
+            wm, card = load_named(name)
+            self._keep(name, wm, card)
+        self.extra.move_to_end(name)
+        return self.extra[name][0]
 
     def _measure_forward(self) -> float:
         wm = self.wm
@@ -233,8 +263,12 @@ class Engine:
             self.uploads.popitem(last=False)
         return uid
 
-    def context_images(self, source: dict, start) -> np.ndarray:
-        size, ctx = self.image_size, self.context_size
+    def context_images(self, source: dict, start, wm=None) -> np.ndarray:
+        from server.model_host import image_size_of
+        wm = wm or self.wm
+        size, ctx = (image_size_of(wm), wm.context_size) if wm is not None else (self.image_size, self.context_size)
+        if "dataset" in source:
+            return self.datasets.context(source["dataset"], ctx, size)
         if "upload_id" in source:
             image = self.uploads.get(source["upload_id"])
             if image is None:
@@ -242,17 +276,29 @@ class Engine:
                                "in memory, the 32 most recent).", 404)
             return np.repeat(T.resize(image, size)[None], ctx, 0)
         w = source["world"]
-        return render_truth(w["family"], w["seed"], paths.context_poses(start, ctx, self.spacing), size)
+        spacing = wm.spacing if wm is not None else self.spacing
+        return render_truth(w["family"], w["seed"], paths.context_poses(start, ctx, spacing), size)
+
+    def truth_for(self, source: dict, poses, size: int, replay_times=None):
+        """(frames (P, S, S, 3) or None, info): the oracle for a map, the dataset's frames for a dataset."""
+        if "world" in source:
+            w = source["world"]
+            return render_truth(w["family"], w["seed"], poses, size), {"kind": "oracle"}
+        if "dataset" in source:
+            return self.datasets.truth(source["dataset"], poses, size, replay_times)
+        return None, {"kind": "none"}
 
     # ------------------------------------------------------------------ rollout
     def rollout(self, ctx, spec: RolloutSpec) -> RolloutResult:
-        wm = self.wm
+        from server.model_host import image_size_of
+        wm = self.model_for(spec.model)
+        size = image_size_of(wm)
         t_start = time.perf_counter()
         steps = np.asarray(spec.steps, np.float64).reshape(-1, 3)
         if len(steps) % spec.time_skip:
             raise JobError(f"time skip {spec.time_skip} must divide the number of steps {len(steps)}")
         start = np.asarray(spec.start, np.float64)
-        context = self.context_images(spec.source, start)
+        context = self.context_images(spec.source, start, wm)
         n = spec.samples
         lat = wm.encode(T.images_to_tensor(context))[None].expand(n, -1, -1, -1, -1).contiguous()
         steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
@@ -278,15 +324,18 @@ class Engine:
         poses = A.compose(np.broadcast_to(start, rel.shape), rel)
         prev = np.concatenate([start[None], poses[:-1]], 0)
         pred_steps = A.relative_pose(prev, poses)
-        truth = None
-        warning = None if self.card.get("trained", True) else self.card.get("warning")
-        if "world" in spec.source:
-            w = spec.source["world"]
-            truth = render_truth(w["family"], w["seed"], poses, self.image_size)
-        else:
+        card = self.card if wm is self.wm else self.extra.get(spec.model, (None, {}))[1]
+        warning = None if card.get("trained", True) else card.get("warning")
+        replay = None
+        if spec.source.get("dataset", {}).get("replay"):
+            t0 = int(spec.source["dataset"]["t"])
+            replay = t0 + spec.time_skip * np.arange(1, n_pred + 1)
+        truth, truth_info = self.truth_for(spec.source, poses, size, replay)
+        if "upload_id" in spec.source:
             warning = OOD_WARNING
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
-                               poses=poses, step_poses=step_poses, pred_steps=pred_steps, warning=warning)
+                               poses=poses, step_poses=step_poses, pred_steps=pred_steps, warning=warning,
+                               truth_info=truth_info)
         if truth is not None:
             result.psnr, result.ssim = image_metrics(pred[0], truth)
         if n > 1:
@@ -297,7 +346,7 @@ class Engine:
                 result.image_png("truth", i)
         total = (time.perf_counter() - t_start) * 1000
         result.timing = {"compute_ms": round(total, 2), "per_prediction_ms": step_ms,
-                         "spacing": self.spacing, "forward_ms_batch1": round(self.forward_ms, 3)}
+                         "spacing": wm.spacing, "forward_ms_batch1": round(self.forward_ms, 3)}
         self.results.put(result)
         return result
 
@@ -320,11 +369,13 @@ class Engine:
         state["t"] += 1
         truth = None
         metrics = {}
-        if "world" in state["source"]:
-            w = state["source"]["world"]
-            truth = render_truth(w["family"], w["seed"], state["pose"][None], self.image_size)[0]
+        frames, info = self.truth_for(state["source"], state["pose"][None], self.image_size)
+        if frames is not None:
+            truth = frames[0]
+            if info.get("kind") == "nearest_recorded":
+                metrics["truth_frame"], metrics["truth_distance"] = info["indices"][0], info["distance"][0]
             ps, ss = image_metrics(frame[None], truth[None])
-            metrics = {"psnr": ps[0], "ssim": ss[0]}
+            metrics.update({"psnr": ps[0], "ssim": ss[0]})
         frame_png = png_bytes(frame)
         truth_png = png_bytes(truth) if truth is not None else None
         latency = (time.perf_counter() - t0) * 1000

@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import logging
 import secrets
+import threading
 import time
+from collections import OrderedDict
 from pathlib import Path
 from typing import Optional
 
@@ -45,6 +47,8 @@ class Explorer:
         self.exports_dir = settings.data_path / "exports"
         self.scene = None            # server.scene.ExplorerScene when viser runs
         self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
+        self.ab_results: "OrderedDict[str, dict]" = OrderedDict()
+        self._ab_lock = threading.Lock()
         self.started = time.time()
 
     # ------------------------------------------------------------------ lifecycle
@@ -83,6 +87,11 @@ class Explorer:
             raise RequestError(f"samples = {samples} is more than this server allows "
                                f"({self.settings.max_samples}).")
         start = np.asarray(start, np.float64)
+        if "dataset" in source:
+            ref = source["dataset"]
+            start = self.dataset_call(self.engine.datasets.start_pose, ref, self.engine.image_size)
+            source = {"dataset": {"name": ref["name"], "traj": ref["traj"], "t": int(ref["t"]),
+                                  **({"replay": True} if ref.get("replay") else {})}}
         start[2] = A.wrap_angle(start[2])
         if "world" in source:
             from server.engine import get_map
@@ -111,6 +120,26 @@ class Explorer:
                            sampler_steps=int(settings.get("steps", 10)), time_skip=time_skip,
                            feedback=settings.get("feedback", "latent"), samples=samples,
                            seed=int(seed) if seed is not None else fresh_seed())
+
+    @staticmethod
+    def dataset_call(fn, *args, **kwargs):
+        """Call a DatasetHost method, turning its lookup errors into clear 4xx answers."""
+        from server.datasets import DatasetError
+        try:
+            return fn(*args, **kwargs)
+        except DatasetError as e:
+            raise RequestError(str(e), e.status) from None
+
+    def dataset_replay_spec(self, ref: dict, n_steps: int, settings: dict, model: str | None = None) -> RolloutSpec:
+        """Replay the recorded motion of a dataset trajectory from frame ``t``: the recorded per-frame
+        relative poses become the actions; the truth is the recorded frames."""
+        ts = int(settings.get("time_skip", 1))
+        steps = self.dataset_call(self.engine.datasets.recorded_steps, ref, n_steps * ts, self.engine.image_size)
+        spec = self.spec_from(source={"dataset": {**ref, "replay": True}}, start=[0.0, 0.0, 0.0],
+                              actions=steps.tolist(), settings=settings)
+        if model:
+            spec.model = model
+        return spec
 
     def estimate(self, spec: RolloutSpec) -> float:
         return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples)
@@ -155,12 +184,52 @@ class Explorer:
         with ws.lock:
             ws.family, ws.seed = family, int(seed)
             ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
-            ws.forbidden, ws.use_upload = [], False
+            ws.forbidden, ws.use_upload, ws.dataset = [], False, None
             self._place_start(ws, seed=0)
         ws.emit("world", family=family, seed=int(seed))
 
+    # ------------------------------------------------------------------ dataset starts and replays
+    def set_dataset_start(self, ws: Workspace, name: str, traj: str, t: int) -> dict:
+        """Start from frame ``t`` of a dataset trajectory: its recorded frames are the context, its pose the
+        start; a dataset that carries its map also switches the workspace to that map (the truth is then
+        the oracle's render), otherwise the truth is the nearest recorded frame."""
+        dh = self.engine.datasets
+        ref = {"name": name, "traj": traj, "t": int(t)}
+        pose = self.dataset_call(dh.start_pose, ref, self.engine.image_size)
+        world = self.dataset_call(dh.world_of, ref)
+        with ws.lock:
+            if world is not None and world.family in ("rooms", "yard", "maze") and 0 <= int(world.seed) < 2_000_000:
+                ws.family, ws.seed = world.family, int(world.seed)
+            ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
+            ws.forbidden, ws.use_upload = [], False
+            ws.dataset = ref
+            ws.start = np.asarray(pose, np.float64)
+        ws.emit("world", family=ws.family, seed=int(ws.seed), dataset=ref)
+        return ref
+
+    def clear_dataset(self, ws: Workspace) -> None:
+        with ws.lock:
+            if ws.dataset is None:
+                return
+            ws.dataset, ws.waypoints, ws.rollout_id, ws.drive = None, [], None, None
+            self._place_start(ws, seed=0)
+        ws.emit("world", family=ws.family, seed=int(ws.seed))
+
+    def workspace_replay(self, ws: Workspace, n_steps: int) -> Job:
+        """Replay the recorded motion of the workspace's dataset trajectory from its start frame."""
+        with ws.lock:
+            if not ws.dataset:
+                raise RequestError("Pick a dataset start frame first (a dataset, a trajectory and a frame).", 409)
+            ref, settings = dict(ws.dataset), dict(ws.settings)
+        spec = self.dataset_replay_spec(ref, n_steps, settings)
+        with ws.lock:
+            ws.waypoints = [list(map(float, p[:2])) for p in paths.steps_to_poses(spec.start, spec.steps)]
+        ws.emit("waypoints", reason="replay", count=len(ws.waypoints))
+        return self._run_for_workspace(ws, spec, seeded=settings.get("seed") is not None)
+
     def random_start(self, ws: Workspace) -> None:
         with ws.lock:
+            ws.dataset = None      # a map pose now, not a dataset frame
             self._place_start(ws, seed=secrets.randbelow(1 << 30))
         ws.emit("start", start=ws.start.tolist())
 
@@ -169,6 +238,7 @@ class Explorer:
         pose[2] = A.wrap_angle(pose[2])
         with ws.lock:
             ws.start = pose
+            ws.dataset = None      # a map pose now, not a dataset frame
         ws.emit("start", start=pose.tolist())
 
     def add_waypoint(self, ws: Workspace, xy) -> None:
@@ -302,6 +372,98 @@ class Explorer:
         ws.emit("drive", t=out["t"], pose=out["pose"], latency_ms=out["latency_ms"], metrics=out["metrics"],
                 action=out["action"], metric=out["metric"])
         return out
+
+    # ------------------------------------------------------------------ A/B
+    def known_models(self) -> set[str]:
+        from server.model_host import available_models
+        return {m["name"] for m in available_models()} | set(self.engine.loaded_names())
+
+    def ab_specs(self, base: dict, a: dict, b: dict) -> tuple[RolloutSpec, RolloutSpec]:
+        """Two specs on one trajectory. ``base``: source, start and waypoints/actions/replay_steps (+ speed);
+        ``a``/``b``: {"model", "settings", "label"}. Without seeds both sides share one fresh seed."""
+        known = self.known_models()
+        seed = fresh_seed()
+        specs = []
+        for arm in (a, b):
+            model = arm.get("model")
+            if model and model not in known:
+                raise RequestError(f"No model named {model!r}; available: {sorted(known)}.", 404)
+            settings = dict(arm.get("settings") or {})
+            if settings.get("seed") is None:
+                settings["seed"] = seed
+            if base.get("replay_steps") is not None:
+                spec = self.dataset_replay_spec(base["source"]["dataset"], int(base["replay_steps"]), settings)
+            else:
+                spec = self.spec_from(source=base["source"], start=base["start"], waypoints=base.get("waypoints"),
+                                      actions=base.get("actions"), speed=base.get("speed", 1.0), settings=settings)
+            if model:
+                spec.model = model
+            specs.append(spec)
+        return specs[0], specs[1]
+
+    def submit_ab(self, base: dict, a: dict, b: dict, owner: Optional[str] = None, on_done=None) -> Job:
+        if not self.ready:
+            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+        spec_a, spec_b = self.ab_specs(base, a, b)
+        labels = [arm.get("label") or self._arm_label(spec) for arm, spec in ((a, spec_a), (b, spec_b))]
+
+        def fn(ctx):
+            t0 = time.perf_counter()
+            results = []
+            for k, spec in enumerate((spec_a, spec_b)):
+                orig = ctx.progress
+
+                def progress(done, total, message="", _k=k, _orig=orig, **data):
+                    _orig(_k * total + done, 2 * total, f"{'AB'[_k]}: {message}", **data)
+                sub = type("Ctx", (), {"progress": staticmethod(progress), "check": staticmethod(ctx.check)})()
+                results.append(self.engine.rollout(sub, spec))
+            out = self._ab_json(results, labels)
+            out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
+            with self._ab_lock:
+                self.ab_results[out["id"]] = out
+                while len(self.ab_results) > 32:
+                    self.ab_results.popitem(last=False)
+            return out
+        return self.queue.submit("ab", fn, owner=owner, estimate_s=self.estimate(spec_a) + self.estimate(spec_b),
+                                 on_done=on_done)
+
+    @staticmethod
+    def _arm_label(spec: RolloutSpec) -> str:
+        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps · skip {spec.time_skip}"
+
+    @staticmethod
+    def _ab_json(results, labels) -> dict:
+        from server.engine import image_metrics
+        ra, rb = results
+        m = min(ra.n_pred, rb.n_pred)
+        psnr_ab = ssim_ab = []
+        if m and ra.pred.shape[2:] == rb.pred.shape[2:]:
+            psnr_ab, ssim_ab = image_metrics(ra.pred[0, :m], rb.pred[0, :m])
+        mean = lambda v: round(float(np.mean(v)), 3) if len(v) else None
+        summary = {"mean_psnr_a": mean(ra.psnr), "mean_psnr_b": mean(rb.psnr), "mean_ssim_a": mean(ra.ssim),
+                   "mean_ssim_b": mean(rb.ssim), "mean_psnr_a_vs_b": mean(psnr_ab)}
+        if ra.psnr and rb.psnr:
+            summary["closer_to_truth"] = "a" if np.mean(ra.psnr) > np.mean(rb.psnr) else "b"
+        return {"id": "ab-" + secrets.token_hex(6),
+                "a": {"label": labels[0], "model": ra.spec.model, "rollout_id": ra.id, "rollout": ra.to_json()},
+                "b": {"label": labels[1], "model": rb.spec.model, "rollout_id": rb.id, "rollout": rb.to_json()},
+                "curves": {"psnr_a": ra.psnr, "psnr_b": rb.psnr, "ssim_a": ra.ssim, "ssim_b": rb.ssim,
+                           "psnr_a_vs_b": psnr_ab, "ssim_a_vs_b": ssim_ab},
+                "truth": ra.truth_info or {"kind": "none"}, "summary": summary}
+
+    def workspace_ab(self, ws: Workspace, a: dict, b: dict) -> Job:
+        with ws.lock:
+            if not ws.waypoints:
+                raise RequestError("Draw a path first: click at least one waypoint on the ground.")
+            base = {"source": ws.source, "start": ws.start.copy(), "waypoints": list(ws.waypoints), "speed": ws.speed}
+        ws.emit("ab_started")
+
+        def on_done(job):
+            if job.status == "done":
+                ws.emit("ab_done", ab_id=job.result["id"], job_id=job.id)
+            else:
+                ws.emit("ab_failed", job_id=job.id, status=job.status, error=job.error)
+        return self.submit_ab(base, a, b, owner=ws.id, on_done=on_done)
 
     # ------------------------------------------------------------------ sessions
     def session_of(self, rollout_id: str, name: str = "session", frame: int = 0,

@@ -54,9 +54,12 @@ def gif_bytes(frames: list[np.ndarray], fps: float) -> bytes:
     return buf.getvalue()
 
 
-def mp4_bytes(frames: list[np.ndarray], fps: float) -> bytes:
+def mp4_bytes(frames: list[np.ndarray], fps: float, tmp_dir=None) -> bytes:
+    """``tmp_dir``: where ffmpeg writes its temporary file (the exports folder: nothing outside it)."""
     import imageio.v2 as imageio
-    fd, tmp = tempfile.mkstemp(suffix=".mp4")
+    if tmp_dir is not None:
+        Path(tmp_dir).mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".mp4-", suffix=".mp4", dir=tmp_dir)
     os.close(fd)
     try:
         writer = imageio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps, codec="libx264",
@@ -74,7 +77,7 @@ def mp4_bytes(frames: list[np.ndarray], fps: float) -> bytes:
 
 def export_rollout(result, fmt: str, root: Path, fps: float = 4.0, scale: int = 4, truth: bool = True) -> Path:
     frames = overlay_frames(result, scale, truth)
-    data = gif_bytes(frames, fps) if fmt == "gif" else mp4_bytes(frames, fps)
+    data = gif_bytes(frames, fps) if fmt == "gif" else mp4_bytes(frames, fps, tmp_dir=root)
     path = Path(root) / f"{result.id}-{scale}x-{'t' if truth else 'p'}-{fps:g}fps.{fmt}"
     atomic_write_bytes(path, data)
     return path

@@ -66,6 +66,7 @@ class Job:
     error: Optional[str] = None
     error_status: int = 422
     cached: bool = False
+    requesters: int = 1          # requests that share this job (identical seeded ones in flight)
     events: list = field(default_factory=list)
     on_done: list = field(default_factory=list)
     _cancel: threading.Event = field(default_factory=threading.Event)
@@ -193,6 +194,7 @@ class JobQueue:
                 return job
             if cache_key is not None and cache_key in self._inflight:
                 shared = self._inflight[cache_key]   # identical request in flight: share it
+                shared.requesters += 1
                 if on_done is not None:
                     shared.on_done.append(on_done)
                 return shared
@@ -292,7 +294,7 @@ class JobQueue:
             self._finish(job, "timeout", error=f"the job ran past its {job.timeout_s:g} s limit", code=408)
         except JobError as e:
             self._finish(job, "error", error=str(e), code=e.status)
-        except Exception as e:  # noqa: BLE001 - a failing job must leave the worker healthy
+        except BaseException as e:  # noqa: BLE001 - a failing job (even sys.exit) must leave the worker healthy
             log.exception("job %s (%s) failed", job.id, job.kind)
             self._finish(job, "error", error=f"{type(e).__name__}: {e}", code=422)
         else:

@@ -1,7 +1,8 @@
 """Which world model the server hosts, and its model card.
 
-``load_world_model(settings)`` picks, in order: ``--checkpoint PATH``, ``--shipped NAME``, ``--untrained``,
-then the shipped default when ``checkpoints/manifest.json`` names one. ``untrained_world_model()`` is the
+``load_world_model(settings)`` picks, in order: ``--official PATH --sd-vae DIR`` (an official facebook/nwm
+checkpoint with the SD-VAE), ``--checkpoint PATH``, ``--shipped NAME``, ``--untrained``, then the shipped
+default when ``checkpoints/manifest.json`` names one. ``untrained_world_model()`` is the
 random-weights tiny model used by tests and development; its card says it is untrained.
 """
 from __future__ import annotations
@@ -76,18 +77,138 @@ def load_named(name: str, device="cpu") -> tuple[WorldModel, dict]:
         wm = WorldModel.from_shipped(name, device=device)
     except (CheckpointError, FileNotFoundError, KeyError) as e:
         raise ModelUnavailable(str(e)) from None
-    entry = read_manifest()["models"].get(name, {})
-    return wm, model_card(wm, "shipped", True, {"manifest": entry})
+    return wm, model_card(wm, "shipped", True, shipped_extra(name))
+
+
+MAX_METRICS_BYTES = 512 << 10
+
+
+def shipped_extra(name: str) -> dict:
+    """What the manifest says of a shipped model, and its metrics (checkpoints/<name>/metrics.json)."""
+    import json
+
+    from nwm.checkpoints import MANIFEST, read_manifest
+    try:
+        entry = read_manifest()["models"].get(name, {})
+    except Exception:  # noqa: BLE001 - a broken manifest must not break the card
+        return {"manifest": {}, "metrics": None}
+    metrics = None
+    rel = entry.get("metrics") or f"{name}/metrics.json"
+    path = (MANIFEST.parent / rel).resolve()
+    if path.is_file() and MANIFEST.parent.resolve() in path.parents and path.stat().st_size <= MAX_METRICS_BYTES:
+        try:
+            metrics = json.loads(path.read_text())
+        except (OSError, ValueError):
+            metrics = None
+    return {"manifest": entry, "metrics": metrics, "metrics_summary": summarise_metrics(metrics)}
+
+
+def summarise_metrics(metrics) -> list[dict]:
+    """Flat (name, value) rows of the numbers in an eval.json, for a model card table (at most 60)."""
+    rows: list[dict] = []
+
+    def walk(prefix, v, depth=0):
+        if len(rows) >= 60 or depth > 4:
+            return
+        if isinstance(v, bool):
+            return
+        if isinstance(v, (int, float)):
+            rows.append({"name": prefix, "value": round(float(v), 4)})
+        elif isinstance(v, dict):
+            for k, x in v.items():
+                walk(f"{prefix}.{k}" if prefix else str(k), x, depth + 1)
+    if isinstance(metrics, dict):
+        walk("", metrics)
+    return rows
+
+
+def card_of(name: str, current: dict | None = None, loaded: dict | None = None) -> dict:
+    """A model card without loading the model: the hosted or a kept one's full card, else the manifest's."""
+    if current and current.get("name") == name:
+        return current
+    if loaded and name in loaded:
+        return loaded[name]
+    if name == UNTRAINED_NAME:
+        return {"name": name, "source": "untrained", "trained": False, "loaded": False,
+                "warning": "UNTRAINED: random weights; the imagined frames are meaningless.",
+                "config": {"model": "CDiT-Ti/2", "context_size": 4, "image_size": 64, "latent_size": 16}}
+    from nwm.checkpoints import shipped_names
+    if name not in shipped_names():
+        raise ModelUnavailable(f"No model named {name!r}.")
+    extra = shipped_extra(name)
+    entry = extra["manifest"]
+    config = {k: comp.get("config") for k, comp in (entry.get("components") or {}).items() if isinstance(comp, dict)}
+    return {"name": name, "source": "shipped", "trained": True, "loaded": False, "config": config, **extra}
+
+
+def _default_make_sd_vae(path):
+    """The SD-VAE from a local folder (nwm.models.autoencoder.SDVAE)."""
+    from nwm.models.autoencoder import SDVAE
+    return SDVAE(path)
+
+
+make_sd_vae = _default_make_sd_vae   # tests replace this with a stand-in of the same interface
+
+
+def check_official(settings, need_diffusers: bool = True) -> None:
+    """Fast checks for ``--official PATH --sd-vae DIR`` (files present, diffusers installed), each failing with
+    a sentence that says what to do."""
+    import importlib.util
+    from pathlib import Path
+    if not settings.sd_vae:
+        raise ModelUnavailable("--official needs --sd-vae DIR: a local copy of stabilityai/sd-vae-ft-ema "
+                               "(the folder with config.json and diffusion_pytorch_model.safetensors).")
+    if not Path(settings.official).is_file():
+        raise ModelUnavailable(f"No official checkpoint at {settings.official}: download facebook/nwm's .pth.tar "
+                               "and pass its path (see checkpoints/README.md).")
+    if not (Path(settings.sd_vae) / "config.json").is_file():
+        raise ModelUnavailable(f"No SD-VAE at {settings.sd_vae}: expected a local copy of stabilityai/sd-vae-ft-ema "
+                               "(config.json and diffusion_pytorch_model.safetensors or .bin).")
+    if need_diffusers and make_sd_vae is _default_make_sd_vae and importlib.util.find_spec("diffusers") is None:
+        raise ModelUnavailable("The official checkpoints decode through the SD-VAE, which needs diffusers: "
+                               "pip install 'nwm-explorer[sdvae]' (or pip install diffusers safetensors).")
+
+
+def load_official(settings, device=None) -> tuple[WorldModel, dict]:
+    """An official ``.pth.tar`` (args Namespace, ``ema``/``model``, ``_orig_mod.`` prefixes) with the SD-VAE."""
+    from pathlib import Path
+
+    from nwm.checkpoints import CheckpointError
+    check_official(settings, need_diffusers=False)
+    path = Path(settings.official)
+    vae_dir = Path(settings.sd_vae)
+    try:
+        vae = make_sd_vae(vae_dir)
+    except (RuntimeError, ImportError) as e:
+        raise ModelUnavailable(f"Cannot load the SD-VAE: {e}") from None
+    except (OSError, ValueError) as e:
+        raise ModelUnavailable(f"Cannot load the SD-VAE from {vae_dir}: {e}") from None
+    name = "official-" + settings.official_model.replace("/", "_")
+    try:
+        wm = WorldModel.from_checkpoint(path, autoencoder=vae, model_name=settings.official_model,
+                                        input_size=settings.official_input_size, device=device, name=name)
+    except (CheckpointError, KeyError, ValueError) as e:
+        raise ModelUnavailable(f"Cannot load --official {path}: {e}") from None
+    return wm, model_card(wm, "official", True, {"path": str(path), "sd_vae": str(vae_dir),
+                                                 "official_model": settings.official_model})
 
 
 def load_world_model(settings) -> tuple[WorldModel, dict]:
     from nwm.checkpoints import CheckpointError, default_shipped, shipped_names
     device = None if settings.device == "auto" else settings.device
+    if getattr(settings, "official", None):
+        return load_official(settings, device)
     if settings.checkpoint:
         try:
             wm = WorldModel.from_checkpoint(settings.checkpoint, device=device)
-        except (CheckpointError, FileNotFoundError, KeyError, ValueError) as e:
+        except (CheckpointError, FileNotFoundError, ValueError) as e:
             raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: {e}") from None
+        except KeyError as e:   # torch.load on a garbage file can raise a bare KeyError (a pickle memo miss)
+            raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: it is not a readable PyTorch "
+                                   f"checkpoint (corrupt, or not a checkpoint at all), or lacks entry {e}.") from None
+        except (TypeError, AttributeError) as e:   # a config of the wrong types (a hand-edited or foreign file)
+            raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: its config does not describe a "
+                                   f"model this code can build ({type(e).__name__}: {e}).") from None
         return wm, model_card(wm, "checkpoint", True, {"path": settings.checkpoint})
     if settings.shipped:
         return load_named(settings.shipped, device or "cpu")

@@ -166,6 +166,18 @@ class ClientView:
             self.btn_start = gui.add_button("Random start")
             self.sl_wall = gui.add_slider("Wall height (view)", 0.2, 2.0, 0.1, 1.0)
             self.md_world = gui.add_markdown("")
+        with tabs.add_tab("Dataset"):
+            names = ex.engine.datasets.names()
+            self.dd_dataset = gui.add_dropdown("Dataset", names or ["(none configured)"],
+                                               initial_value=(names or ["(none configured)"])[0])
+            self.dd_traj = gui.add_dropdown("Trajectory", ["-"], initial_value="-")
+            self.num_t = gui.add_number("Start frame t", 3, min=0, max=1_000_000, step=1)
+            self.btn_dstart = gui.add_button("Start from this frame")
+            self.sl_replay = gui.add_slider("Replay steps", 1, 32, 1, 8)
+            self.btn_replay = gui.add_button("Replay recorded trajectory")
+            self.btn_dclear = gui.add_button("Back to a map start")
+            self.md_dataset = gui.add_markdown("Datasets are configured in the server settings (`datasets:`)."
+                                               if not names else "Pick a trajectory and a frame.")
         with tabs.add_tab("Drive"):
             self.sl_dx = gui.add_slider("dx (m/step)", -0.5, 1.0, 0.05, 0.25)
             self.sl_dy = gui.add_slider("dy (m/step)", -0.5, 0.5, 0.05, 0.0)
@@ -235,6 +247,28 @@ class ClientView:
         self.sl_frame.on_update(g(lambda e: ex.set_frame(self.ws, int(self.sl_frame.value))))
         self.btn_map.on_click(g(lambda e: ex.set_world(self.ws, self.dd_family.value, int(self.num_mapseed.value))))
         self.btn_start.on_click(g(lambda e: ex.random_start(self.ws)))
+
+        def dataset_changed(e=None):
+            name = self.dd_dataset.value
+            if name not in ex.engine.datasets.names():
+                return
+            rows = ex.dataset_call(ex.engine.datasets.trajectories, name, None, 0, 200, ex.engine.image_size)
+            opts = [r["name"] for r in rows["trajectories"]] or ["-"]
+            self.syncing = True
+            try:
+                self.dd_traj.options = opts
+                self.dd_traj.value = opts[0]
+            finally:
+                self.syncing = False
+        self.dd_dataset.on_update(g(dataset_changed))
+        try:
+            dataset_changed()
+        except Exception:  # noqa: BLE001 - a broken dataset is reported when it is used
+            log.debug("dataset listing failed", exc_info=True)
+        self.btn_dstart.on_click(g(lambda e: ex.set_dataset_start(self.ws, self.dd_dataset.value, self.dd_traj.value,
+                                                                  int(self.num_t.value))))
+        self.btn_replay.on_click(g(lambda e: ex.workspace_replay(self.ws, int(self.sl_replay.value))))
+        self.btn_dclear.on_click(g(lambda e: ex.clear_dataset(self.ws)))
         self.sl_wall.on_update(g(lambda e: self.draw_map()))
 
         def drive(dx, dy, dyaw):
@@ -341,6 +375,7 @@ class ClientView:
     def redraw_all(self) -> None:
         self.sync_gui()
         self.draw_map()
+        self.draw_dataset()
         self.draw_start()
         self.draw_waypoints()
         self.draw_path()
@@ -385,6 +420,9 @@ class ClientView:
     def draw_map(self) -> None:
         from server.engine import get_map
         sc, ws = self.client.scene, self.ws
+        if ws.dataset and ws.source.get("dataset") and self.explorer.engine.datasets.world_of(ws.dataset) is None:
+            self.draw_mapless()
+            return
         m = get_map(ws.family, ws.seed)
         xmin, ymin, xmax, ymax = m.bounds
         cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
@@ -402,6 +440,46 @@ class ClientView:
             pass
         self.md_world.content = (f"Map `{m.name}` ({'held-out' if ws.seed >= 1_000_000 else 'train'} seed), "
                                  f"{xmax - xmin:.0f} × {ymax - ymin:.0f} m")
+
+    def draw_mapless(self) -> None:
+        """A dataset without a map: a grid around its recorded trajectory, no walls."""
+        sc, ws, ex = self.client.scene, self.ws, self.explorer
+        sc.remove_by_name("/map")
+        poses = np.asarray(ex.dataset_call(ex.engine.datasets.trajectory, ws.dataset["name"], ws.dataset["traj"],
+                                           ex.engine.image_size)["poses"])
+        lo, hi = poses[:, :2].min(0) - 2.0, poses[:, :2].max(0) + 2.0
+        c, size = (lo + hi) / 2, hi - lo
+        sc.add_grid("/map/grid", width=float(size[0]), height=float(size[1]), cell_size=1.0, section_size=5.0,
+                    position=(float(c[0]), float(c[1]), 0.0))
+        try:
+            self.client.camera.position = (float(c[0]), float(c[1] - 0.35 * size.max()), float(1.1 * size.max()))
+            self.client.camera.look_at = (float(c[0]), float(c[1]), 0.0)
+        except Exception:  # noqa: BLE001
+            pass
+        self.md_world.content = (f"Dataset `{ws.dataset['name']}` has no map: the truth is the nearest recorded "
+                                 "frame (by pose).")
+
+    def draw_dataset(self) -> None:
+        """The recorded trajectory of a dataset start (grey), and its start frame on a frustum."""
+        sc, ws, ex = self.client.scene, self.ws, self.explorer
+        sc.remove_by_name("/dataset")
+        ref = ws.dataset
+        if not ref:
+            return
+        dh = ex.engine.datasets
+        info = ex.dataset_call(dh.trajectory, ref["name"], ref["traj"], ex.engine.image_size)
+        poses = np.asarray(info["poses"])
+        pts = np.concatenate([poses[:, :2], np.full((len(poses), 1), 0.03)], 1).astype(np.float32)
+        sc.add_point_cloud("/dataset/recorded", pts, colors=(120, 120, 140), point_size=0.05)
+        t = int(ref["t"])
+        img = ex.dataset_call(dh.frames, ref, [t], ex.engine.image_size)[0]
+        p = poses[t]
+        sc.add_camera_frustum("/dataset/frame", fov=math.radians(90), aspect=1.0, scale=0.35, color=(120, 60, 160),
+                              image=img, format="png", position=(p[0], p[1], EYE + 0.4), wxyz=yaw_wxyz(float(p[2])))
+        truth = "the oracle's render of its map" if info["map"] else "the nearest recorded frame"
+        self.md_dataset.content = (f"Start: `{ref['name']}` / `{ref['traj']}` frame **{t}** of {info['length']} "
+                                   f"({info['split']}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
+                                   f"{truth}.")
 
     def draw_start(self) -> None:
         sc, s = self.client.scene, self.ws.start

@@ -48,10 +48,30 @@ class SamplerSettings(Strict):
     seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")
 
 
+DatasetName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+TrajName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")]
+
+
+class DatasetRef(Strict):
+    """A start frame of a dataset (configured by name in the server settings; names are ids, never paths)."""
+    name: DatasetName
+    traj: TrajName
+    t: int = Field(3, ge=0, le=1_000_000, description="frame index: the last context frame")
+
+    @field_validator("traj")
+    @classmethod
+    def _no_dots(cls, v: str) -> str:
+        if ".." in v:
+            raise ValueError("a trajectory name is an id, not a path")
+        return v
+
+
 class RolloutRequest(Strict):
-    """A start (a map pose, or an uploaded image) and a path: waypoints to resample, or per-step actions."""
+    """A start (a map pose, a dataset frame, or an uploaded image) and a path: waypoints to resample, or
+    per-step actions. With a dataset the start pose is that frame's recorded pose (``start`` is ignored)."""
     world: Optional[WorldRef] = None
     upload_id: Optional[Id] = None
+    dataset: Optional[DatasetRef] = None
     start: Pose = Pose(x=0.0, y=0.0, yaw=0.0)
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
     actions: Optional[list[tuple[StepLen, StepLen, StepYaw]]] = Field(
@@ -63,8 +83,9 @@ class RolloutRequest(Strict):
 
     @model_validator(mode="after")
     def _one_of(self):
-        if (self.world is None) == (self.upload_id is None):
-            raise ValueError("give exactly one of 'world' (a map) or 'upload_id' (an uploaded image)")
+        if sum(x is not None for x in (self.world, self.upload_id, self.dataset)) != 1:
+            raise ValueError("give exactly one of 'world' (a map), 'dataset' (a dataset start frame) or "
+                             "'upload_id' (an uploaded image)")
         if (self.waypoints is None) == (self.actions is None):
             raise ValueError("give exactly one of 'waypoints' (a drawn path) or 'actions' (per-step motions)")
         if self.waypoints is not None and len(self.waypoints) == 0:
@@ -216,3 +237,60 @@ class PlanRequest(RankRequest):
     topk: int = Field(5, ge=1, le=64)
     iterations: int = Field(2, ge=1, le=10)
     repeats: int = Field(1, ge=1, le=8)
+
+
+# --- datasets (item 1), A/B (DESIGN §5 "Also expected") --------------------------------------------
+class DatasetReplay(Strict):
+    """Replay the recorded motion of a trajectory from frame ``t`` through the model, beside its real frames."""
+    t: int = Field(3, ge=0, le=1_000_000, description="the last context frame")
+    steps: int = Field(8, ge=1, le=MAX_ACTIONS, description="predictions")
+    settings: SamplerSettings = SamplerSettings()
+    model: Optional[ModelName] = None
+    wait: bool = False
+    wait_s: float = Field(60.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+
+class WorkspaceReplay(Strict):
+    steps: int = Field(8, ge=1, le=MAX_ACTIONS)
+
+
+class ABArm(Strict):
+    """One side of an A/B comparison: a model (default: the hosted one) and sampler settings."""
+    model: Optional[ModelName] = None
+    settings: SamplerSettings = SamplerSettings()
+    label: str = Field("", max_length=40)
+
+
+class ABRequest(Strict):
+    """Two checkpoints or two sampler settings on one trajectory: side-by-side strips and error curves."""
+    world: Optional[WorldRef] = None
+    dataset: Optional[DatasetRef] = None
+    upload_id: Optional[Id] = None
+    start: Pose = Pose(x=0.0, y=0.0, yaw=0.0)
+    waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
+    actions: Optional[list[tuple[StepLen, StepLen, StepYaw]]] = Field(None, max_length=MAX_ACTIONS)
+    replay_steps: Optional[int] = Field(None, ge=1, le=MAX_ACTIONS,
+                                        description="with 'dataset': replay this many recorded steps")
+    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    a: ABArm = ABArm()
+    b: ABArm = ABArm()
+    wait: bool = False
+    wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _one_of(self):
+        if sum(x is not None for x in (self.world, self.upload_id, self.dataset)) != 1:
+            raise ValueError("give exactly one of 'world', 'dataset' or 'upload_id'")
+        given = sum(x is not None for x in (self.waypoints, self.actions, self.replay_steps))
+        if given != 1:
+            raise ValueError("give exactly one of 'waypoints', 'actions' or 'replay_steps' (with a dataset)")
+        if self.replay_steps is not None and self.dataset is None:
+            raise ValueError("'replay_steps' replays a dataset trajectory: give 'dataset' too")
+        if (self.waypoints is not None and not self.waypoints) or (self.actions is not None and not self.actions):
+            raise ValueError("the path is empty")
+        return self
+
+
+class WorkspaceAB(Strict):
+    a: ABArm = ABArm()
+    b: ABArm = ABArm()

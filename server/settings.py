@@ -7,10 +7,10 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
 from nwm.checkpoints import REPO_ROOT
 
@@ -33,6 +33,17 @@ class Settings(BaseModel):
     checkpoint: Optional[str] = Field(None, max_length=4096, description="A checkpoint file path (operator-given).")
     shipped: Optional[str] = Field(None, max_length=64, description="A shipped model name (checkpoints/manifest.json).")
     untrained: bool = Field(False, description="Random-weights tiny model for tests and development.")
+    official: Optional[str] = Field(None, max_length=4096, description="An official facebook/nwm checkpoint "
+                                    "(.pth.tar); needs sd_vae.")
+    sd_vae: Optional[str] = Field(None, max_length=4096, description="A local copy of stabilityai/sd-vae-ft-ema "
+                                  "(a folder with config.json) for --official.")
+    official_model: str = Field("CDiT-XL/2", pattern=r"^CDiT-[A-Za-z]{1,4}/[0-9]{1,2}$",
+                                description="The CDiT size of the official checkpoint.")
+    official_input_size: int = Field(28, ge=4, le=128, description="Latent size of the official model (224/8).")
+    # Datasets usable as start frames and replays: name (an id) -> trajectory-folder dataset folder.
+    datasets: dict[Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")],
+                   Annotated[str, StringConstraints(min_length=1, max_length=4096)]] = Field(
+        default_factory=dict, max_length=32, description="name -> trajectory-folder dataset (names are ids).")
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     torch_threads: int = Field(1, ge=1, le=64, description="torch intra-op threads in the model worker "
                                "(1 by default: 2 threads ran 11-50x slower on a busy 2-core CPU).")

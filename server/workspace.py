@@ -33,6 +33,7 @@ class Workspace:
                                                     "feedback": "latent", "samples": 1, "seed": None})
     upload_id: Optional[str] = None
     use_upload: bool = False
+    dataset: Optional[dict] = None                      # {"name", "traj", "t"}: a dataset start frame
     goal: Optional[np.ndarray] = None
     forbidden: list = field(default_factory=list)      # [xmin, ymin, xmax, ymax] rects
     preset: Optional[str] = None
@@ -66,6 +67,8 @@ class Workspace:
     def source(self) -> dict:
         if self.use_upload and self.upload_id:
             return {"upload_id": self.upload_id}
+        if self.dataset:
+            return {"dataset": dict(self.dataset)}
         return {"world": {"family": self.family, "seed": int(self.seed)}}
 
     def to_json(self) -> dict:
@@ -75,6 +78,7 @@ class Workspace:
                 "start": {"x": float(self.start[0]), "y": float(self.start[1]), "yaw": float(self.start[2])},
                 "waypoints": [list(map(float, w)) for w in self.waypoints], "speed": self.speed,
                 "settings": dict(self.settings), "upload_id": self.upload_id, "use_upload": self.use_upload,
+                "dataset": None if self.dataset is None else dict(self.dataset),
                 "goal": None if self.goal is None else list(map(float, self.goal)),
                 "forbidden": [list(map(float, r)) for r in self.forbidden], "preset": self.preset,
                 "rollout_id": self.rollout_id, "rank_id": self.rank_id, "plan_id": self.plan_id,

@@ -66,6 +66,11 @@ def test_corrupt_truncated_and_missing_files_give_clear_errors(tmp_path):
         load_checkpoint(truncated)
     with pytest.raises(CheckpointError, match="No checkpoint file"):
         load_checkpoint(tmp_path / "absent.pt")
+    for i, junk in enumerate([b"", b"not a checkpoint", bytes(range(256)) * 4, b"PK\x03\x04" + b"\x00" * 64]):
+        path = tmp_path / f"junk{i}.pt"
+        path.write_bytes(junk)
+        with pytest.raises(CheckpointError, match="not a readable PyTorch checkpoint"):
+            load_checkpoint(path)
 
 
 def test_mismatched_state_dict_report_names_the_keys():

@@ -60,6 +60,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         ema.load_state_dict(ckpt["ema"])
         opt.load_state_dict(ckpt["opt"])
         step = int(ckpt["train_steps"])
+        log.truncate_after(step)
         print(f"resumed from {latest} at step {step}")
     total = tc["total_steps"]
     stop_at = min(total, step + max_steps) if max_steps else total

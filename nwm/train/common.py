@@ -11,6 +11,8 @@ from pathlib import Path
 import torch
 import torch.distributed as dist
 
+from nwm.fileio import atomic_write_bytes
+
 
 @dataclass
 class DistInfo:
@@ -71,6 +73,12 @@ class JsonlLog:
         self.path, self.enabled = Path(path), enabled
         if enabled:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def truncate_after(self, step: int) -> None:
+        """On resume: drop records past the checkpoint's step, which the resumed run will log again."""
+        if self.enabled and self.path.is_file():
+            kept = [r for r in read_jsonl(self.path) if r.get("step", 0) <= step]
+            atomic_write_bytes(self.path, "".join(json.dumps(r) + "\n" for r in kept).encode())
 
     def write(self, **record) -> None:
         if self.enabled:

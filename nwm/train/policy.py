@@ -136,6 +136,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         load_nomad_state_dict(ema, ckpt["ema"])
         opt.load_state_dict(ckpt["opt"])
         step = int(ckpt["train_steps"])
+        log.truncate_after(step)
         if "rng" in ckpt:
             gen.set_state(ckpt["rng"])
         print(f"resumed from {latest} at step {step}")

@@ -176,6 +176,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         ema.load_state_dict(ckpt["ema"])
         opt.load_state_dict(ckpt["opt"])
         step = int(ckpt["train_steps"])
+        log.truncate_after(step)
         if "rng" in ckpt:
             gen.set_state(ckpt["rng"])
         if info.is_main:

@@ -1,5 +1,5 @@
 """Which model is hosted, its card, and the checkpoint switcher (names are ids, never paths)."""
-from fastapi import APIRouter
+from fastapi import APIRouter, Path
 
 from server.deps import ExplorerDep
 from server.explorer import RequestError
@@ -11,7 +11,16 @@ router = APIRouter(prefix="/api/models", tags=["models"])
 @router.get("", summary="Models this server can host, and the current one")
 def list_models(ex: ExplorerDep):
     from server.model_host import available_models
-    return {"current": ex.engine.card.get("name"), "models": available_models()}
+    rows = available_models()
+    loaded = set(ex.engine.loaded_names())
+    for row in rows:
+        row["loaded"] = row["name"] in loaded
+    known = {r["name"] for r in rows}
+    for name in ex.engine.loaded_names():     # e.g. the --official or --checkpoint model given at start
+        if name not in known:
+            card = ex.engine.card if name == ex.engine.card.get("name") else ex.engine.extra[name][1]
+            rows.append({"name": name, "source": card.get("source", "checkpoint"), "default": False, "loaded": True})
+    return {"current": ex.engine.card.get("name"), "models": rows}
 
 
 @router.get("/current", summary="The model card of the hosted model (config, metrics, warnings)")
@@ -21,10 +30,18 @@ def current(ex: ExplorerDep):
     return ex.engine.card
 
 
+@router.get("/{name}/card", summary="A model card (config, metrics) without switching to it")
+def card(ex: ExplorerDep, name: str = Path(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")):
+    from server.model_host import ModelUnavailable, card_of
+    try:
+        return card_of(name, ex.engine.card, {k: v[1] for k, v in list(ex.engine.extra.items())})
+    except ModelUnavailable as e:
+        raise RequestError(f"{e} Available: {sorted(ex.known_models())}.", 404) from None
+
+
 @router.post("/select", summary="Switch the hosted model (runs in the worker; queued like any job)")
 def select(body: SelectModel, ex: ExplorerDep):
-    from server.model_host import available_models
-    names = {m["name"] for m in available_models()}
+    names = ex.known_models()
     if body.name not in names:
         raise RequestError(f"No model named {body.name!r}; available: {sorted(names)}.", 404)
     job = ex.queue.submit("load_model", lambda ctx: ex.engine.load(body.name), estimate_s=5.0)

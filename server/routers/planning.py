@@ -1,10 +1,8 @@
 """Planning (items 5-7): policy samples ranked by energy, CEM, constraints. Served by
 ``server.planning_host`` when ``nwm.planning`` is present; otherwise these answer 409 with the reason."""
-import asyncio
+from fastapi import APIRouter, Request
 
-from fastapi import APIRouter
-
-from server.deps import ExplorerDep, IdPath, job_response
+from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.explorer import RequestError
 from server.schemas import PlanRequest, RankRequest
 
@@ -23,18 +21,18 @@ def presets(ex: ExplorerDep):
 
 
 @router.post("/rank", summary="Sample N policy trajectories toward a goal and rank them by energy")
-async def rank(body: RankRequest, ex: ExplorerDep):
+async def rank(body: RankRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("rank", body)
     if body.wait:
-        await asyncio.to_thread(job.wait, body.wait_s)
+        await wait_job(job, body.wait_s, request, ex)
     return job_response(ex, job, waited=body.wait)
 
 
 @router.post("/cem", summary="Plan with CEM (populations and elites per iteration)")
-async def cem(body: PlanRequest, ex: ExplorerDep):
+async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("plan", body)
     if body.wait:
-        await asyncio.to_thread(job.wait, body.wait_s)
+        await wait_job(job, body.wait_s, request, ex)
     return job_response(ex, job, waited=body.wait)
 
 

@@ -18,14 +18,15 @@ KINDS = ("pred", "truth", "diff", "context")
 @router.post("/rollouts", summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
              responses={202: {"description": "queued: follow /api/jobs/{id}/events"},
                         503: {"description": "queue full (Retry-After)"}})
-async def create_rollout(body: RolloutRequest, ex: ExplorerDep):
-    source = {"world": body.world.model_dump()} if body.world else {"upload_id": body.upload_id}
+async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request):
+    source = ({"world": body.world.model_dump()} if body.world else
+              {"dataset": body.dataset.model_dump()} if body.dataset else {"upload_id": body.upload_id})
     settings = body.settings.model_dump()
     spec = ex.spec_from(source=source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
                         speed=body.speed, settings=settings)
     job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
     if body.wait:
-        await wait_job(job, body.wait_s)
+        await wait_job(job, body.wait_s, request, ex)
         ex.result_of(job) if job.status == "done" else None
     return job_response(ex, job, waited=body.wait)
 

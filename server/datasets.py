@@ -1,0 +1,223 @@
+"""Datasets as start points and replays (DESIGN §5 item 1): NWM/NoMaD trajectory-folder datasets, named in
+the server settings (``datasets: {name: folder}``); requests name them by id, never by path.
+
+A dataset is opened once per image size as a :class:`nwm.data.datasets.TrajectorySplit` over all its
+trajectories (frames are read lazily from the jpgs). Its splits come from ``splits/<split>/traj_names.txt``
+(or, without a ``splits`` folder, every sub-folder holding a ``traj_data.pkl`` is one split, ``all``).
+When the dataset carries its maps (a world dataset: ``trajectories.json`` + ``maps/``), the truth of a
+pose is the oracle's render (``nwm.worlds.dataset.map_for_trajectory``); otherwise it is the nearest
+recorded frame of the same trajectory, by pose.
+"""
+from __future__ import annotations
+
+import re
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from nwm.data import actions as A
+
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+TRAJ_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+YAW_WEIGHT_M_PER_RAD = 0.5   # nearest recorded frame: distance = |dxy| + 0.5 m per radian of |dyaw|
+
+
+class DatasetError(LookupError):
+    """A dataset, trajectory or frame that does not exist or cannot be used (-> 4xx with this message)."""
+
+    def __init__(self, message: str, status: int = 404):
+        super().__init__(message)
+        self.status = status
+
+
+class _Dataset:
+    def __init__(self, name: str, root: Path):
+        from nwm.data.datasets import waypoint_spacing
+        from nwm.data.trajectory_folder import read_data_config, read_traj_names
+        self.name, self.root = name, root
+        if not root.is_dir():
+            raise DatasetError(f"Dataset {name!r} is configured at {root}, which is not a folder; make it with "
+                               "`nwm world make --out DIR` or fix the server config.", 409)
+        config = {}
+        cfg_path = root / "data_config.yaml"
+        if cfg_path.is_file():
+            try:
+                config = read_data_config(cfg_path)
+            except (ValueError, KeyError):
+                config = {}
+        self.spacing = waypoint_spacing(metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25))
+        self.transform = config.get("image_transform", "official")
+        self.splits: dict[str, list[str]] = {}
+        split_root = root / "splits"
+        if split_root.is_dir():
+            for d in sorted(split_root.iterdir()):
+                if (d / "traj_names.txt").is_file():
+                    names = [n for n in read_traj_names(d) if TRAJ_RE.match(n) and (root / n / "traj_data.pkl").is_file()]
+                    if names:
+                        self.splits[d.name] = names
+        if not self.splits:
+            names = sorted(p.name for p in root.iterdir() if TRAJ_RE.match(p.name) and (p / "traj_data.pkl").is_file())
+            if names:
+                self.splits["all"] = names
+        if not self.splits:
+            raise DatasetError(f"Dataset {name!r} at {root} holds no trajectories (<traj>/traj_data.pkl).", 409)
+        self.names = sorted({n for v in self.splits.values() for n in v})
+        self.split_of = {n: s for s, v in self.splits.items() for n in v}
+        self.has_maps = (root / "trajectories.json").is_file()
+        self._splits: dict[int, object] = {}
+        self._maps: dict[str, object] = {}
+        self._lock = threading.Lock()
+
+    def split(self, image_size: int):
+        """The TrajectorySplit over every trajectory, frames prepared at ``image_size``."""
+        from nwm.data.datasets import TrajectorySplit
+        with self._lock:
+            if image_size not in self._splits:
+                self._splits[image_size] = TrajectorySplit(self.root, self.names, self.spacing,
+                                                           image_size=image_size, transform=self.transform)
+            return self._splits[image_size]
+
+    def world_map(self, traj: str):
+        if not self.has_maps:
+            return None
+        with self._lock:
+            if traj not in self._maps:
+                from nwm.worlds.dataset import map_for_trajectory
+                try:
+                    self._maps[traj] = map_for_trajectory(self.root, traj)
+                except (KeyError, FileNotFoundError, ValueError):
+                    self._maps[traj] = None
+            return self._maps[traj]
+
+
+class DatasetHost:
+    """The configured datasets, opened lazily; every lookup by name (an id), never by path."""
+
+    def __init__(self, folders: dict | None):
+        self.folders = {k: Path(v) for k, v in (folders or {}).items()}
+        self._open: dict[str, _Dataset] = {}
+        self._lock = threading.Lock()
+
+    def names(self) -> list[str]:
+        return sorted(self.folders)
+
+    def get(self, name: str) -> _Dataset:
+        if not isinstance(name, str) or not NAME_RE.match(name) or name not in self.folders:
+            raise DatasetError(f"No dataset named {name!r}; configured: {self.names() or 'none'} "
+                               "(datasets are set in the server config: `datasets: {name: folder}`).")
+        with self._lock:
+            if name not in self._open:
+                self._open[name] = _Dataset(name, self.folders[name])
+            return self._open[name]
+
+    def check_traj(self, ds: _Dataset, traj: str) -> str:
+        if not isinstance(traj, str) or not TRAJ_RE.match(traj) or traj not in ds.split_of:
+            raise DatasetError(f"Dataset {ds.name!r} has no trajectory {traj!r}.")
+        return traj
+
+    # ------------------------------------------------------------------ listings
+    def info(self, name: str) -> dict:
+        ds = self.get(name)
+        return {"name": name, "splits": {s: len(v) for s, v in ds.splits.items()}, "trajectories": len(ds.names),
+                "metric_waypoint_spacing": ds.spacing, "image_transform": ds.transform, "has_maps": ds.has_maps,
+                "truth": "oracle render of the dataset's map" if ds.has_maps else "nearest recorded frame (by pose)"}
+
+    def listing(self) -> list[dict]:
+        out = []
+        for name in self.names():
+            try:
+                out.append(self.info(name))
+            except DatasetError as e:
+                out.append({"name": name, "error": str(e)})
+        return out
+
+    def trajectories(self, name: str, split: str | None, offset: int, limit: int, image_size: int) -> dict:
+        ds = self.get(name)
+        if split is not None and split not in ds.splits:
+            raise DatasetError(f"Dataset {name!r} has no split {split!r}; it has {sorted(ds.splits)}.")
+        names = ds.splits[split] if split else ds.names
+        sp = ds.split(image_size)
+        rows = []
+        for n in names[offset:offset + limit]:
+            m = ds.world_map(n)
+            rows.append({"name": n, "split": ds.split_of[n], "length": sp.length(n),
+                         "map": None if m is None else {"name": m.name, "family": m.family, "seed": int(m.seed)}})
+        return {"dataset": name, "split": split, "total": len(names), "offset": offset, "trajectories": rows}
+
+    def trajectory(self, name: str, traj: str, image_size: int) -> dict:
+        ds = self.get(name)
+        self.check_traj(ds, traj)
+        poses = ds.split(image_size).poses[traj]
+        m = ds.world_map(traj)
+        return {"dataset": name, "name": traj, "split": ds.split_of[traj], "length": len(poses),
+                "poses": np.round(poses, 5).tolist(), "metric_waypoint_spacing": ds.spacing,
+                "map": None if m is None else {"name": m.name, "family": m.family, "seed": int(m.seed)},
+                "truth": "oracle" if m is not None else "nearest_recorded",
+                "frame_url": f"/api/datasets/{name}/trajectories/{traj}/frames/{{t}}.png"}
+
+    # ------------------------------------------------------------------ data
+    def resolve(self, ref: dict, image_size: int):
+        """(dataset, split, traj, t, poses (T, 3)) of a source ref {"name", "traj", "t"}; t checked."""
+        ds = self.get(ref.get("name"))
+        traj = self.check_traj(ds, ref.get("traj"))
+        sp = ds.split(image_size)
+        poses = sp.poses[traj]
+        t = int(ref.get("t", 0))
+        if not 0 <= t < len(poses):
+            raise DatasetError(f"Trajectory {traj!r} has frames 0..{len(poses) - 1}; there is no frame {t}.", 422)
+        return ds, sp, traj, t, poses
+
+    def frames(self, ref: dict, times, image_size: int) -> np.ndarray:
+        _, sp, traj, _, poses = self.resolve(ref, image_size)
+        times = np.clip(np.asarray(times, np.int64), 0, len(poses) - 1)
+        return sp.frames.frames(traj, times)
+
+    def start_pose(self, ref: dict, image_size: int) -> np.ndarray:
+        _, _, _, t, poses = self.resolve(ref, image_size)
+        return poses[t].astype(np.float64)
+
+    def context(self, ref: dict, context_size: int, image_size: int) -> np.ndarray:
+        """The recorded frames t-ctx+1 .. t (the first frame repeated before the trajectory's start)."""
+        t = int(ref.get("t", 0))
+        return self.frames(ref, np.arange(t - context_size + 1, t + 1), image_size)
+
+    def recorded_steps(self, ref: dict, n: int, image_size: int) -> np.ndarray:
+        """The recorded per-frame relative poses (n, 3) from frame t on (nwm.data.actions)."""
+        _, _, traj, t, poses = self.resolve(ref, image_size)
+        if t + n >= len(poses):
+            raise DatasetError(f"Trajectory {traj!r} has {len(poses)} frames: from frame {t} at most "
+                               f"{len(poses) - 1 - t} steps can be replayed, not {n}.", 422)
+        seg = poses[t:t + n + 1]
+        return A.relative_pose(seg[:-1], seg[1:])
+
+    def nearest(self, ref: dict, query_poses, image_size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Index (P,) of the recorded frame of the same trajectory nearest each pose, and its distance [m
+        + 0.5 m/rad of yaw]."""
+        _, _, _, _, poses = self.resolve(ref, image_size)
+        q = np.asarray(query_poses, np.float64).reshape(-1, 3)
+        dxy = np.hypot(q[:, None, 0] - poses[None, :, 0], q[:, None, 1] - poses[None, :, 1])
+        dyaw = np.abs(A.wrap_angle(q[:, None, 2] - poses[None, :, 2]))
+        d = dxy + YAW_WEIGHT_M_PER_RAD * dyaw
+        idx = d.argmin(1)
+        return idx, d[np.arange(len(q)), idx]
+
+    def truth(self, ref: dict, query_poses, image_size: int, replay_times=None) -> tuple[np.ndarray, dict]:
+        """Frames (P, S, S, 3) to compare the predictions at ``query_poses`` with, and what they are."""
+        ds, sp, traj, t, poses = self.resolve(ref, image_size)
+        q = np.asarray(query_poses, np.float64).reshape(-1, 3)
+        if replay_times is not None:
+            times = np.asarray(replay_times, np.int64)
+            return sp.frames.frames(traj, times), {"kind": "recorded", "indices": times.tolist(),
+                                                   "distance": [0.0] * len(times)}
+        m = ds.world_map(traj)
+        if m is not None:
+            from nwm.worlds import render
+            return render(m, q, size=image_size), {"kind": "oracle", "map": m.name}
+        idx, dist = self.nearest(ref, q, image_size)
+        return sp.frames.frames(traj, idx), {"kind": "nearest_recorded", "indices": idx.tolist(),
+                                             "distance": [round(float(v), 4) for v in dist]}
+
+    def world_of(self, ref: dict):
+        ds = self.get(ref.get("name"))
+        return ds.world_map(self.check_traj(ds, ref.get("traj")))

@@ -1,0 +1,42 @@
+"""A/B: two checkpoints or two sampler settings on one trajectory (side-by-side strips, error curves).
+Both sides share the start, the path and (unless given) one seed; a model other than the hosted one is
+loaded in the worker and kept (the two most recent)."""
+import asyncio
+
+from fastapi import APIRouter, Query
+
+from server.deps import ExplorerDep, IdPath, job_response
+from server.explorer import RequestError
+from server.schemas import ABRequest, WorkspaceAB
+
+router = APIRouter(prefix="/api", tags=["ab"])
+
+
+@router.post("/ab", summary="Compare two models or sampler settings on one path (202 + job, or wait)")
+async def ab(body: ABRequest, ex: ExplorerDep):
+    source = ({"world": body.world.model_dump()} if body.world else
+              {"dataset": body.dataset.model_dump()} if body.dataset else {"upload_id": body.upload_id})
+    base = {"source": source, "start": body.start.as_list(), "waypoints": body.waypoints, "actions": body.actions,
+            "replay_steps": body.replay_steps, "speed": body.speed}
+    job = ex.submit_ab(base, body.a.model_dump(), body.b.model_dump())
+    if body.wait:
+        await asyncio.to_thread(job.wait, body.wait_s)
+    return job_response(ex, job, waited=body.wait)
+
+
+@router.get("/ab/{ab_id}", summary="An A/B result")
+def ab_result(ab_id: IdPath, ex: ExplorerDep):
+    out = ex.ab_results.get(ab_id)
+    if out is None:
+        raise RequestError(f"No A/B result {ab_id!r} (the 32 most recent are kept).", 404)
+    return out
+
+
+@router.post("/workspaces/{wid}/ab", summary="A/B on the workspace's drawn path and start")
+async def ws_ab(wid: IdPath, body: WorkspaceAB, ex: ExplorerDep, wait: bool = Query(False),
+                wait_s: float = Query(120, ge=0, le=600)):
+    ws = ex.ws(wid)
+    job = await asyncio.to_thread(ex.workspace_ab, ws, body.a.model_dump(), body.b.model_dump())
+    if wait:
+        await asyncio.to_thread(job.wait, wait_s)
+    return job_response(ex, job, waited=wait)

@@ -1,0 +1,93 @@
+"""Datasets (DESIGN §5 item 1): trajectory-folder datasets configured by name in the server settings.
+Pick a start frame (its recorded frames are the context), roll a drawn path out from it, or replay the
+recorded trajectory through the model next to its real frames. The truth of a dataset path is the
+oracle's render when the dataset carries its map, else the nearest recorded frame (by pose)."""
+import asyncio
+
+from fastapi import APIRouter, Path, Query
+from fastapi.responses import Response
+
+from server.deps import ExplorerDep, IdPath, job_response, wait_job
+from server.engine import png_bytes
+from server.explorer import RequestError
+from server.schemas import DatasetRef, DatasetReplay, WorkspaceReplay
+
+router = APIRouter(prefix="/api", tags=["datasets"])
+NamePath = Path(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", max_length=64)
+TrajPath = Path(..., pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$", max_length=128)
+
+
+def _traj(traj: str) -> str:
+    if ".." in traj:
+        raise RequestError("a trajectory name is an id, not a path", 404)
+    return traj
+
+
+@router.get("/datasets", summary="The configured datasets (names, splits, spacing, what the truth is)")
+def list_datasets(ex: ExplorerDep):
+    return {"datasets": ex.engine.datasets.listing()}
+
+
+@router.get("/datasets/{name}", summary="One dataset")
+def dataset_info(ex: ExplorerDep, name: str = NamePath):
+    return ex.dataset_call(ex.engine.datasets.info, name)
+
+
+@router.get("/datasets/{name}/trajectories", summary="A page of a dataset's trajectories (optionally one split)")
+def trajectories(ex: ExplorerDep, name: str = NamePath,
+                 split: str | None = Query(None, pattern=r"^[A-Za-z0-9_.-]{1,64}$"),
+                 offset: int = Query(0, ge=0, le=1_000_000), limit: int = Query(50, ge=1, le=500)):
+    return ex.dataset_call(ex.engine.datasets.trajectories, name, split, offset, limit, ex.engine.image_size)
+
+
+@router.get("/datasets/{name}/trajectories/{traj}", summary="A trajectory: its recorded poses and frame URLs")
+def trajectory(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
+    return ex.dataset_call(ex.engine.datasets.trajectory, name, _traj(traj), ex.engine.image_size)
+
+
+@router.get("/datasets/{name}/trajectories/{traj}/frames/{t}.png", summary="One recorded frame (model size)")
+def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = Path(..., ge=0, le=1_000_000)):
+    dh = ex.engine.datasets
+    ref = {"name": name, "traj": _traj(traj), "t": t}
+    ex.dataset_call(dh.resolve, ref, ex.engine.image_size)
+    img = ex.dataset_call(dh.frames, ref, [t], ex.engine.image_size)[0]
+    return Response(png_bytes(img), media_type="image/png", headers={"cache-control": "max-age=3600"})
+
+
+@router.post("/datasets/{name}/trajectories/{traj}/replay",
+             summary="Replay the recorded motion from frame t through the model, beside the real frames")
+async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
+    ref = {"name": name, "traj": _traj(traj), "t": body.t}
+    if body.model and body.model not in ex.known_models():
+        raise RequestError(f"No model named {body.model!r}; available: {sorted(ex.known_models())}.", 404)
+    spec = ex.dataset_replay_spec(ref, body.steps, body.settings.model_dump(), model=body.model)
+    job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
+    if body.wait:
+        await wait_job(job, body.wait_s)
+        ex.result_of(job) if job.status == "done" else None
+    return job_response(ex, job, waited=body.wait)
+
+
+# --- on a workspace (what the page and the scene use) ------------------------------------------------
+@router.put("/workspaces/{wid}/dataset-start", summary="Start from a dataset frame (its map when it has one)")
+def ws_dataset_start(wid: IdPath, body: DatasetRef, ex: ExplorerDep):
+    ws = ex.ws(wid)
+    ex.set_dataset_start(ws, body.name, body.traj, body.t)
+    return ws.to_json()
+
+
+@router.delete("/workspaces/{wid}/dataset-start", summary="Back to a map start pose")
+def ws_dataset_clear(wid: IdPath, ex: ExplorerDep):
+    ws = ex.ws(wid)
+    ex.clear_dataset(ws)
+    return ws.to_json()
+
+
+@router.post("/workspaces/{wid}/replay", summary="Replay the workspace's dataset trajectory from its start frame")
+async def ws_replay(wid: IdPath, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
+                    wait_s: float = Query(60, ge=0, le=600)):
+    ws = ex.ws(wid)
+    job = await asyncio.to_thread(ex.workspace_replay, ws, body.steps)
+    if wait:
+        await asyncio.to_thread(job.wait, wait_s)
+    return job_response(ex, job, waited=wait)
