@@ -184,7 +184,7 @@ class Explorer:
         with ws.lock:
             ws.family, ws.seed = family, int(seed)
             ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
-            ws.forbidden, ws.use_upload, ws.dataset = [], False, None
+            ws.forbidden, ws.circles, ws.use_upload, ws.dataset = [], [], False, None
             self._place_start(ws, seed=0)
         ws.emit("world", family=family, seed=int(seed))
 
@@ -201,7 +201,7 @@ class Explorer:
             if world is not None and world.family in ("rooms", "yard", "maze") and 0 <= int(world.seed) < 2_000_000:
                 ws.family, ws.seed = world.family, int(world.seed)
             ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
-            ws.forbidden, ws.use_upload = [], False
+            ws.forbidden, ws.circles, ws.use_upload = [], [], False
             ws.dataset = ref
             ws.start = np.asarray(pose, np.float64)
         ws.emit("world", family=ws.family, seed=int(ws.seed), dataset=ref)
@@ -295,8 +295,10 @@ class Explorer:
             ts = int(ws.settings.get("time_skip", 1))
             steps, poses = paths.polyline_to_steps(ws.start, ws.waypoints, self.engine.spacing, ws.speed,
                                                    self.settings.max_rollout_steps * ts, multiple_of=ts)
+            zones, circles = [list(z) for z in ws.forbidden], [list(c) for c in ws.circles]
         return {"steps": steps.tolist(), "poses": poses.tolist(),
-                "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else []}
+                "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
+                "violations": paths.zone_violations(poses, zones, circles)}
 
     def workspace_rollout(self, ws: Workspace) -> Job:
         with ws.lock:
@@ -475,6 +477,7 @@ class Explorer:
         spec = result.spec
         src = spec.source
         return SessionDoc(name=name, model=spec.model, world=src.get("world"), upload_id=src.get("upload_id"),
+                          dataset=src.get("dataset"),
                           start={"x": spec.start[0], "y": spec.start[1], "yaw": spec.start[2]},
                           actions=[tuple(s) for s in spec.steps],
                           waypoints=[tuple(w) for w in ws.waypoints] if ws is not None and ws.waypoints else None,
@@ -488,7 +491,8 @@ class Explorer:
         if doc.model != self.model_name():
             raise RequestError(f"session was made with model {doc.model!r} but this server hosts "
                                f"{self.model_name()!r}; select that model first (POST /api/models/select).", 409)
-        source = {"world": doc.world.model_dump()} if doc.world else {"upload_id": doc.upload_id}
+        source = ({"world": doc.world.model_dump()} if doc.world else
+                  {"dataset": doc.dataset.model_dump()} if doc.dataset else {"upload_id": doc.upload_id})
         return self.spec_from(source=source, start=doc.start.as_list(), actions=[list(a) for a in doc.actions],
                               settings=doc.settings.model_dump())
 
@@ -496,7 +500,13 @@ class Explorer:
         spec = self.spec_of_session(doc)
         with ws.lock:
             if doc.world:
-                ws.family, ws.seed, ws.use_upload = doc.world.family, doc.world.seed, False
+                ws.family, ws.seed, ws.use_upload, ws.dataset = doc.world.family, doc.world.seed, False, None
+            elif doc.dataset:
+                ws.use_upload = False
+                ws.dataset = {k: v for k, v in doc.dataset.model_dump().items() if k != "replay"}
+                world = self.dataset_call(self.engine.datasets.world_of, ws.dataset)
+                if world is not None and world.family in ("rooms", "yard", "maze"):
+                    ws.family, ws.seed = world.family, int(world.seed)
             else:
                 ws.upload_id, ws.use_upload = doc.upload_id, True
             ws.start = np.asarray(spec.start, np.float64)

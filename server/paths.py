@@ -66,3 +66,15 @@ def context_poses(start, context_size: int, spacing: float) -> np.ndarray:
 def model_actions(steps, spacing: float) -> np.ndarray:
     """The official normalised action of each metric step (what the model is given per step)."""
     return A.metric_to_action(np.asarray(steps, np.float64), spacing)
+
+
+def zone_violations(poses, rects, circles) -> list[int]:
+    """Indices of the poses (T, 3) that lie inside a forbidden rectangle [xmin, ymin, xmax, ymax] or circle
+    [cx, cy, r] (what the page and the scene mark on a drawn path; the planners use nwm.planning)."""
+    p = np.asarray(poses, np.float64).reshape(-1, 3)
+    inside = np.zeros(len(p), bool)
+    for x0, y0, x1, y1 in rects:
+        inside |= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
+    for cx, cy, r in circles:
+        inside |= np.hypot(p[:, 0] - cx, p[:, 1] - cy) <= r
+    return np.flatnonzero(inside).tolist()

@@ -16,7 +16,7 @@ import torch
 
 from nwm.data import actions as A
 from nwm.data import transforms as T
-from nwm.planning import (CEMConfig, Energy, ForbiddenPolygon, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate,
+from nwm.planning import (CEMConfig, Energy, ForbiddenCircle, ForbiddenPolygon, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate,
                           NoLeftTurns, StraightThenForward, plan_cem, rank_policy_samples)
 from server.engine import render_truth
 from server.explorer import RequestError, fresh_seed
@@ -64,7 +64,7 @@ class PlanningHost:
         return [{"name": k, "label": v[0], "constraints": [c.to_dict() for c in v[1]()]} for k, v in PRESETS.items()]
 
     @staticmethod
-    def constraints(preset, forbidden) -> list:
+    def constraints(preset, forbidden, circles=()) -> list:
         out = []
         if preset:
             if preset not in PRESETS:
@@ -72,6 +72,8 @@ class PlanningHost:
             out += PRESETS[preset][1]()
         for x0, y0, x1, y1 in forbidden:
             out.append(ForbiddenPolygon(points=((x0, y0), (x1, y0), (x1, y1), (x0, y1))))
+        for cx, cy, r in circles:
+            out.append(ForbiddenCircle(center=(cx, cy), radius=r))
         return out
 
     def get(self, pid: str):
@@ -94,14 +96,15 @@ class PlanningHost:
         start = np.array(body.start.as_list(), np.float64)
         goal = np.array(body.goal.as_list(), np.float64)
         forbidden = [[r.xmin, r.ymin, r.xmax, r.ymax] for r in body.forbidden]
-        constraints = self.constraints(body.preset, forbidden)
+        circles = [[c.x, c.y, c.radius] for c in body.forbidden_circles]
+        constraints = self.constraints(body.preset, forbidden, circles)
         settings = body.settings
         seed = settings.seed if settings.seed is not None else fresh_seed()
         horizon = body.horizon
         n = body.n
         steps_est = ex.engine.cost_s(horizon, settings.steps, n)
         meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
-                "preset": body.preset, "forbidden": forbidden, "n": n, "horizon": horizon,
+                "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
                 "settings": settings.model_dump() | {"seed": seed}}
 
         def fn(ctx):
@@ -189,6 +192,7 @@ class PlanningHost:
                       settings={"sampler": s.get("sampler", "ddim"), "steps": s.get("steps", 10),
                                 "seed": s.get("seed")},
                       forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
+                      forbidden_circles=[{"x": c[0], "y": c[1], "radius": c[2]} for c in ws.circles],
                       preset=preset if preset is not None else ws.preset)
         body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
         ws.emit("plan_started", kind=kind)

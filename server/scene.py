@@ -138,7 +138,8 @@ class ClientView:
         self.md_status = gui.add_markdown("**NWM Explorer** — loading…")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Draw"):
-            self.dd_click = gui.add_dropdown("Click adds", ["waypoint", "start", "goal", "forbidden zone"],
+            self.dd_click = gui.add_dropdown("Click adds", ["waypoint", "start", "goal", "forbidden zone",
+                                                            "forbidden circle"],
                                              initial_value="waypoint")
             self.btn_undo = gui.add_button("Undo waypoint")
             self.num_del = gui.add_number("Waypoint #", 0, min=0, max=255, step=1)
@@ -293,8 +294,8 @@ class ClientView:
         self.btn_plan.on_click(g(planning("plan")))
 
         def zclear(e):
-            self.ws.forbidden = []
-            self.ws.emit("forbidden", zones=[])
+            self.ws.forbidden, self.ws.circles = [], []
+            self.ws.emit("forbidden", zones=[], circles=[])
         self.btn_zclear.on_click(g(zclear))
 
         def cand(e):
@@ -362,6 +363,7 @@ class ClientView:
                 self.draw_drive()
             elif kind == "forbidden":
                 self.draw_forbidden()
+                self.draw_path()
             elif kind == "goal":
                 self.draw_goal()
             elif kind in ("rank_done", "plan_progress", "plan_done"):
@@ -525,6 +527,12 @@ class ClientView:
             sc.add_point_cloud("/path/steps", pp.astype(np.float32), colors=(30, 30, 30), point_size=0.07)
         else:
             sc.remove_by_name("/path/steps")
+        bad = preview.get("violations") or []
+        if bad and len(poses):
+            vp = np.concatenate([poses[bad, :2], np.full((len(bad), 1), 0.09)], 1)
+            sc.add_point_cloud("/path/violations", vp.astype(np.float32), colors=(255, 0, 0), point_size=0.14)
+        else:
+            sc.remove_by_name("/path/violations")
         n = len(poses)
         acts = preview["actions"][:6]
         rows = "  \n".join(f"{i}: dx {s[0]:+.2f} dy {s[1]:+.2f} m, dyaw {math.degrees(s[2]):+.0f}° → a = "
@@ -532,7 +540,8 @@ class ClientView:
                            for i, (s, a) in enumerate(zip(preview["steps"][:6], acts)))
         self.md_path.content = (f"{len(ws.waypoints)} waypoints → **{n} frames** at "
                                 f"{self.explorer.engine.spacing * ws.speed:.2f} m/frame.  \n{rows}"
-                                + ("  \n…" if n > 6 else ""))
+                                + ("  \n…" if n > 6 else "")
+                                + (f"  \n⚠ {len(bad)} frames inside a forbidden zone (red)" if bad else ""))
         self.update_cost()
 
     def clear_rollout(self) -> None:
@@ -634,6 +643,9 @@ class ClientView:
         for i, (x0, y0, x1, y1) in enumerate(self.ws.forbidden):
             sc.add_box(f"/zones/{i}", color=(230, 30, 30), dimensions=(x1 - x0, y1 - y0, 0.05), opacity=0.45,
                        position=((x0 + x1) / 2, (y0 + y1) / 2, 0.03))
+        for i, (cx, cy, r) in enumerate(self.ws.circles):
+            sc.add_cylinder(f"/zones/c{i}", radius=float(r), height=0.05, color=(230, 30, 30), opacity=0.45,
+                            position=(float(cx), float(cy), 0.03))
 
     def draw_goal(self) -> None:
         sc, g = self.client.scene, self.ws.goal
@@ -689,6 +701,16 @@ class ClientView:
                 if rect[2] - rect[0] > 0.05 and rect[3] - rect[1] > 0.05:
                     ws.forbidden.append(rect)
                     ws.emit("forbidden", zones=ws.forbidden)
+        elif mode == "forbidden circle":
+            if self.zone_corner is None:
+                self.zone_corner = (x, y)
+                self.notify("Forbidden circle", "Now click a point on its edge.")
+            else:
+                (cx, cy), self.zone_corner = self.zone_corner, None
+                r = math.hypot(x - cx, y - cy)
+                if 0.05 < r <= 100 and len(ws.circles) < 32:
+                    ws.circles.append([cx, cy, r])
+                    ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
 
 
 class ExplorerScene:

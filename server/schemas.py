@@ -57,6 +57,7 @@ class DatasetRef(Strict):
     name: DatasetName
     traj: TrajName
     t: int = Field(3, ge=0, le=1_000_000, description="frame index: the last context frame")
+    replay: bool = Field(False, description="the path is the recorded one: the truth is its recorded frames")
 
     @field_validator("traj")
     @classmethod
@@ -168,6 +169,7 @@ class SessionDoc(Strict):
     model: ModelName
     world: Optional[WorldRef] = None
     upload_id: Optional[Id] = None
+    dataset: Optional[DatasetRef] = None
     start: Pose
     actions: list[tuple[StepLen, StepLen, StepYaw]] = Field(..., min_length=1, max_length=MAX_ACTIONS)
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
@@ -179,8 +181,8 @@ class SessionDoc(Strict):
 
     @model_validator(mode="after")
     def _one_source(self):
-        if (self.world is None) == (self.upload_id is None):
-            raise ValueError("a session has exactly one of 'world' or 'upload_id'")
+        if sum(x is not None for x in (self.world, self.upload_id, self.dataset)) != 1:
+            raise ValueError("a session has exactly one of 'world', 'dataset' or 'upload_id'")
         return self
 
 
@@ -219,6 +221,12 @@ class Rect(Strict):
         return self
 
 
+class Circle(Strict):
+    x: Coord
+    y: Coord
+    radius: float = Field(..., gt=0.0, le=100.0, allow_inf_nan=False, description="metres")
+
+
 class RankRequest(Strict):
     world: WorldRef
     start: Pose
@@ -227,6 +235,7 @@ class RankRequest(Strict):
     horizon: int = Field(8, ge=1, le=32)
     settings: SamplerSettings = SamplerSettings()
     forbidden: list[Rect] = Field(default_factory=list, max_length=32)
+    forbidden_circles: list[Circle] = Field(default_factory=list, max_length=32)
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)

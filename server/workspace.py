@@ -36,6 +36,7 @@ class Workspace:
     dataset: Optional[dict] = None                      # {"name", "traj", "t"}: a dataset start frame
     goal: Optional[np.ndarray] = None
     forbidden: list = field(default_factory=list)      # [xmin, ymin, xmax, ymax] rects
+    circles: list = field(default_factory=list)        # [cx, cy, radius] round forbidden zones
     preset: Optional[str] = None
     rollout_id: Optional[str] = None
     rank_id: Optional[str] = None
@@ -81,6 +82,7 @@ class Workspace:
                 "dataset": None if self.dataset is None else dict(self.dataset),
                 "goal": None if self.goal is None else list(map(float, self.goal)),
                 "forbidden": [list(map(float, r)) for r in self.forbidden], "preset": self.preset,
+                "circles": [list(map(float, c)) for c in self.circles],
                 "rollout_id": self.rollout_id, "rank_id": self.rank_id, "plan_id": self.plan_id,
                 "frame": self.frame, "job_id": self.job_id, "viser_clients": sorted(self.viser_clients),
                 "drive": None if self.drive is None else {"pose": list(map(float, self.drive["pose"])),

@@ -1,9 +1,10 @@
 """One real-browser test: headless Debian Chromium driven by Playwright (never `playwright install`).
 
-Opens `/`, waits for the viser scene, clicks 3 waypoints on the ground, rolls out, checks that frames
-arrive on the frustums and in the film strip with the truth and the error curve, ranks 16 policy samples
-toward a goal (the fan appears coloured by energy), exports a GIF, and saves screenshots under
-docs/screenshots/.
+Opens `/`, waits for the viser scene (and closes its "Software WebGL rendering detected" notice, which
+would cover the scene), clicks 3 waypoints on the ground, rolls out, checks that frames arrive on the
+frustums and in the film strip with the truth and the error curve, runs an A/B of two sampler settings,
+ranks 16 policy samples toward a goal (the fan appears coloured by energy), drags a forbidden rectangle on
+the page's minimap, exports a GIF, and saves screenshots under docs/screenshots/.
 """
 from __future__ import annotations
 
@@ -63,6 +64,27 @@ def live(tmp_path_factory):
     thread.join(15)
 
 
+def dismiss_software_webgl_notice(page) -> bool:
+    """Close viser's "Software WebGL rendering detected" notification (it never auto-closes and would cover
+    the scene in the screenshots): its close button, else remove it from the iframe's DOM."""
+    frame = page.frame_locator("#scene")
+    notice = frame.locator(".mantine-Notification-root").filter(has_text="Software WebGL")
+    try:
+        notice.first.wait_for(timeout=10_000)
+    except Exception:  # noqa: BLE001 - no notice (a GPU browser): nothing to do
+        return False
+    try:
+        notice.first.locator(".mantine-Notification-closeButton, button").first.click(timeout=10_000)
+        notice.first.wait_for(state="detached", timeout=10_000)
+        return True
+    except Exception:  # noqa: BLE001
+        inner = next((f for f in page.frames if "/viser/" in f.url), None)
+        if inner is not None:
+            inner.evaluate("""() => document.querySelectorAll('.mantine-Notification-root').forEach(n => {
+                if (n.textContent.includes('Software WebGL')) n.remove(); })""")
+        return True
+
+
 def test_explorer_in_chromium(live):
     base, app = live
     ex, scene = app.state.explorer, app.state.scene
@@ -83,6 +105,9 @@ def test_explorer_in_chromium(live):
         frame.locator("canvas").first.wait_for()
         frame.get_by_role("button", name="Undo waypoint").wait_for()
         timings["scene_ready_s"] = round(time.time() - t0, 2)
+        dismiss_software_webgl_notice(page)
+        assert page.frame_locator("#scene").locator(".mantine-Notification-root").filter(
+            has_text="Software WebGL").count() == 0
         wid = page.locator("#ws-badge").text_content().split()[-1]
         view = wait_for(lambda: next((v for v in list(scene.views.values()) if v.ws.id == wid), None), 30, "viser client")
         ws = view.ws
@@ -132,6 +157,17 @@ def test_explorer_in_chromium(live):
         page.locator("#strip-pred img").nth(min(2, n - 1)).click()
         wait_for(lambda: ws.frame == min(2, n - 1), 10, "timeline scrub")
 
+        # A/B: two sampler settings on the drawn path, side by side with their error curves
+        page.locator("#ab-a-steps").fill("2")
+        page.locator("#ab-b-steps").fill("3")
+        page.locator("#ab-run").click()
+        page.wait_for_function("document.querySelectorAll('#ab-strip-b img').length > 0 && "
+                               "document.getElementById('ab-info').textContent.includes('mean PSNR')", timeout=120_000)
+        assert page.locator("#ab-strip-a img").count() == page.locator("#ab-strip-b img").count() == n
+        page.locator("#ab-panel").scroll_into_view_if_needed()
+        time.sleep(1.0)
+        page.screenshot(path=str(SHOTS / "explorer-ab.png"), full_page=True)
+
         # rank 16 policy samples toward a goal (the end of the path): the fan appears coloured by energy
         if ex.planner is not None:
             page.locator("#goal-from-path").click()
@@ -152,6 +188,21 @@ def test_explorer_in_chromium(live):
             assert bars > 500
             time.sleep(2.0)
             page.screenshot(path=str(SHOTS / "explorer-rank.png"))
+
+        # a forbidden rectangle dragged on the page's minimap: the workspace and the scene get it
+        page.locator("#map-tool").select_option("rect")
+        page.locator("#minimap-overlay").scroll_into_view_if_needed()
+        mm = page.locator("#minimap-overlay").bounding_box()
+        page.mouse.move(mm["x"] + 150, mm["y"] + 150)
+        page.mouse.down()
+        page.mouse.move(mm["x"] + 175, mm["y"] + 170, steps=4)
+        page.mouse.up()
+        wait_for(lambda: len(ws.forbidden) == 1, 15, "a forbidden zone from the minimap")
+        wait_for(lambda: view.client.scene.get_handle_by_name("/zones/0") is not None, 15, "the zone in the scene")
+        page.wait_for_function("document.getElementById('zone-info').textContent.includes('1 forbidden zone')")
+        page.locator("#map-tool").select_option("waypoint")
+        time.sleep(1.0)
+        page.screenshot(path=str(SHOTS / "explorer-zones.png"))
 
         # export a GIF
         page.locator("#export-gif").click()

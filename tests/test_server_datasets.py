@@ -197,3 +197,71 @@ def test_ab_two_sampler_settings_and_two_models(client):
     assert client.post("/api/ab", json=bad).status_code == 404
     assert client.post("/api/ab", json=dict(body, replay_steps=2)).status_code == 422
     assert client.get("/api/ab/ab-000000000000").status_code == 404
+
+
+def test_forbidden_rects_and_circles_violations_and_planning(client):
+    ex = client.app_state.explorer
+    wid = "tab-zones"
+    ws = ex.ws(wid)
+    x, y = float(ws.start[0]), float(ws.start[1])
+    ex.set_start(ws, (x, y, 0.0))
+    ex.set_waypoints(ws, [[x + 2.0, y]])
+    r = client.put(f"/api/planning/workspaces/{wid}/forbidden",
+                   json={"zones": [{"xmin": x + 0.9, "ymin": y - 0.2, "xmax": x + 1.1, "ymax": y + 0.2}],
+                         "circles": [{"x": x + 1.75, "y": y, "radius": 0.1}]})
+    assert r.status_code == 200 and r.json()["circles"] == [[x + 1.75, y, 0.1]]
+    path = client.get(f"/api/workspaces/{wid}/path").json()
+    assert path["violations"] == [3, 6]                     # frames at 1.0 m (rect) and 1.75 m (circle)
+    bad = {"zones": [], "circles": [{"x": 0, "y": 0, "radius": -1}]}
+    assert client.put(f"/api/planning/workspaces/{wid}/forbidden", json=bad).status_code == 422
+    bad = {"zones": [], "circles": [{"x": float("nan"), "y": 0, "radius": 1}]}
+    assert client.put(f"/api/planning/workspaces/{wid}/forbidden",
+                      content=__import__("json").dumps(bad),
+                      headers={"content-type": "application/json"}).status_code == 422
+    if ex.planner is not None:
+        from server.planning_host import PlanningHost
+        cons = PlanningHost.constraints(None, ws.forbidden, ws.circles)
+        assert {c.kind for c in cons} == {"forbidden_polygon", "forbidden_circle"}
+    assert client.put(f"/api/planning/workspaces/{wid}/forbidden", json={"zones": [], "circles": []}).json()["circles"] == []
+
+
+def test_model_card_and_switcher_listing(client):
+    card = client.get("/api/models/current").json()
+    assert card["name"] == "untrained-tiny" and "config" in card
+    m = client.get("/api/models").json()
+    assert m["current"] == "untrained-tiny" and all("loaded" in row for row in m["models"])
+    assert client.get("/api/models/untrained-tiny/card").status_code == 200
+    assert client.get("/api/models/..%2Fx/card").status_code in (404, 422)
+
+
+def test_summarise_metrics_and_shipped_extra(tmp_path, monkeypatch):
+    import json
+
+    import server.model_host as mh
+    rows = mh.summarise_metrics({"one_shot": {"k1": {"psnr": 20.5, "ssim": 0.61}}, "n": 500, "ok": True, "s": "x"})
+    assert {"name": "one_shot.k1.psnr", "value": 20.5} in rows and {"name": "n", "value": 500.0} in rows
+    assert all(r["name"] != "ok" for r in rows)
+    import nwm.checkpoints as ck
+    (tmp_path / "m1").mkdir()
+    (tmp_path / "m1" / "metrics.json").write_text(json.dumps({"psnr": 21.0}))
+    (tmp_path / "manifest.json").write_text(json.dumps({"default": "m1", "models": {"m1": {"metrics": "m1/metrics.json",
+                                                        "components": {"world_model": {"config": {"model": "CDiT-Ti/2"}}}}}}))
+    monkeypatch.setattr(ck, "MANIFEST", tmp_path / "manifest.json")
+    monkeypatch.setattr(ck, "read_manifest", lambda manifest=tmp_path / "manifest.json": json.loads(manifest.read_text()))
+    monkeypatch.setattr(ck, "shipped_names", lambda manifest=None: ["m1"])
+    card = mh.card_of("m1")
+    assert card["metrics"] == {"psnr": 21.0} and card["config"]["world_model"]["model"] == "CDiT-Ti/2"
+    assert card["metrics_summary"] == [{"name": "psnr", "value": 21.0}]
+
+
+def test_dataset_session_saves_and_replays_exactly(client):
+    row = first_traj(client, "plain")
+    res = client.post(f"/api/datasets/plain/trajectories/{row['name']}/replay",
+                      json={"t": 4, "steps": 2, "settings": {**FAST, "seed": 9}, "wait": True}).json()["result"]
+    saved = client.post("/api/sessions", json={"rollout_id": res["id"], "name": "dataset replay"})
+    assert saved.status_code == 200, saved.text
+    doc = saved.json()["session"]
+    assert doc["dataset"]["name"] == "plain" and doc["dataset"]["replay"] is True and doc["world"] is None
+    again = client.post(f"/api/sessions/{saved.json()['id']}/replay", params={"wait": True}).json()
+    assert again["result"]["frames_sha256"] == res["frames_sha256"]
+    assert again["result"]["truth"]["kind"] == "recorded"

@@ -65,20 +65,20 @@ def client(files):
     import server.model_host as mh
     ckpt, vae, _, root = files
     orig = mh.make_sd_vae
-    mh.make_sd_vae = lambda path: FakeSDVAE()
-    try:
-        app = create_app(Settings(official=str(ckpt), sd_vae=str(vae), official_model="CDiT-Ti/2",
-                                  official_input_size=16, data_dir=str(root / "ex"), default_sampler_steps=2,
-                                  viser=False))
-        with TestClient(app) as c:
+    mh.make_sd_vae = lambda path: FakeSDVAE()      # only while the model loads (in the worker)
+    app = create_app(Settings(official=str(ckpt), sd_vae=str(vae), official_model="CDiT-Ti/2",
+                              official_input_size=16, data_dir=str(root / "ex"), default_sampler_steps=2,
+                              viser=False))
+    with TestClient(app) as c:
+        try:
             end = time.time() + 60
             while c.get("/api/ready").status_code != 200:
                 assert time.time() < end, c.get("/api/ready").json()
                 time.sleep(0.05)
-            c.app_state = app.state
-            yield c
-    finally:
-        mh.make_sd_vae = orig
+        finally:
+            mh.make_sd_vae = orig
+        c.app_state = app.state
+        yield c
 
 
 def test_official_checkpoint_loads_with_ema_weights(client, files):

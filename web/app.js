@@ -36,6 +36,7 @@ async function boot() {
   loadModels();
   await refreshWorkspace();
   await loadPresets();
+  loadDatasets();
   followEvents();
   refreshSessions();
   setInterval(refreshQueue, 2000);
@@ -58,6 +59,9 @@ async function loadModels() {
   try { const m = await api("GET", "/api/models"); const sel = $("model-select"); sel.innerHTML = "";
     m.models.forEach((x) => { const o = document.createElement("option"); o.value = x.name; o.textContent = x.name + (x.default ? " (default)" : "");
       o.selected = x.name === m.current; sel.appendChild(o); });
+    ["ab-a-model", "ab-b-model"].forEach((id) => { const s = $(id), keep = s.value; s.innerHTML = "";
+      m.models.forEach((x) => { const o = document.createElement("option"); o.value = x.name; o.textContent = x.name; s.appendChild(o); });
+      s.value = keep && m.models.some((x) => x.name === keep) ? keep : m.current; });
   } catch (e) { /* ignore */ }
 }
 $("model-select").addEventListener("change", async () => {
@@ -69,8 +73,8 @@ async function refreshModel() {
   for (let i = 0; i < 100; i++) {
     try { const card = await api("GET", "/api/models/current");
       $("model-badge").textContent = `model: ${card.name}` + (card.trained ? "" : " (untrained)");
-      if (card.warning) { $("warning").hidden = false; $("warning").textContent = card.warning; }
-      state.card = card; return;
+      $("warning").hidden = !card.warning; $("warning").textContent = card.warning || "";
+      state.card = card; renderCard(card); return;
     } catch (e) { await new Promise((r) => setTimeout(r, 300)); }
   }
 }
@@ -87,7 +91,12 @@ async function refreshWorkspace() {
   $("time-skip").value = String(ws.settings.time_skip); $("samples").value = ws.settings.samples;
   $("seed").value = ws.settings.seed === null ? "" : ws.settings.seed;
   $("speed").value = ws.speed; $("speed-v").textContent = Number(ws.speed).toFixed(1);
-  if (!state.map || state.map.family !== ws.world.family || state.map.seed !== ws.world.seed) {
+  await refreshDatasetStart(ws);
+  if (state.dsMapless) {
+    const P = state.dsTraj.poses, xs = P.map((p) => p[0]), ys = P.map((p) => p[1]);
+    state.map = { mapless: true, bounds: [Math.min(...xs) - 2, Math.min(...ys) - 2, Math.max(...xs) + 2, Math.max(...ys) + 2] };
+    $("minimap").removeAttribute("src");
+  } else if (!state.map || state.map.mapless || state.map.family !== ws.world.family || state.map.seed !== ws.world.seed) {
     state.map = await api("GET", `/api/worlds/${ws.world.family}/${ws.world.seed}`);
     $("minimap").src = `/api/worlds/${ws.world.family}/${ws.world.seed}/minimap.png?size=256`;
   }
@@ -95,7 +104,7 @@ async function refreshWorkspace() {
   state.path = p;
   $("path-info").textContent = `${ws.waypoints.length} waypoints → ${p.steps.length} frames → ${p.predictions} predictions`;
   $("cost").textContent = `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
-  drawMinimapOverlay();
+  drawMinimapOverlay(); zoneInfo();
   if (ws.rollout_id && (!state.rollout || state.rollout.id !== ws.rollout_id)) await loadRollout(ws.rollout_id, ws.frame);
 }
 function mapPx(x, y) {
@@ -112,23 +121,72 @@ function drawMinimapOverlay() {
   const c = $("minimap-overlay"), g = c.getContext("2d"); c.width = 256; c.height = 256;
   g.clearRect(0, 0, 256, 256);
   const ws = state.wsState; if (!ws || !state.map) return;
+  if (ws.dataset && state.dsTraj) { g.fillStyle = "rgba(110,110,140,.8)";
+    state.dsTraj.poses.forEach(([x, y], i) => { const [px, py] = mapPx(x, y); g.fillRect(px - 1, py - 1, 2, 2);
+      if (i === ws.dataset.t) { g.strokeStyle = "#7c3aed"; g.lineWidth = 2; g.strokeRect(px - 4, py - 4, 8, 8); } }); }
   (ws.forbidden || []).forEach(([x0, y0, x1, y1]) => { const [a, b] = mapPx(x0, y1), [c2, d] = mapPx(x1, y0);
     g.fillStyle = "rgba(230,30,30,.4)"; g.fillRect(a, b, c2 - a, d - b); });
+  (ws.circles || []).forEach(([cx, cy, r]) => { const [px, py, s] = mapPx(cx, cy);
+    g.fillStyle = "rgba(230,30,30,.4)"; g.beginPath(); g.arc(px, py, r * s, 0, 7); g.fill(); });
+  if (state.drag && state.drag.preview) state.drag.preview(g);
   const pts = [[ws.start.x, ws.start.y], ...ws.waypoints];
   g.strokeStyle = "#f0c828"; g.lineWidth = 2; g.beginPath();
   pts.forEach(([x, y], i) => { const [px, py] = mapPx(x, y); i ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke();
-  if (state.path) { g.fillStyle = "#111"; state.path.poses.forEach(([x, y]) => { const [px, py] = mapPx(x, y); g.fillRect(px - 1, py - 1, 2, 2); }); }
+  if (state.path) { const bad = new Set(state.path.violations || []);
+    state.path.poses.forEach(([x, y], i) => { const [px, py] = mapPx(x, y);
+      if (bad.has(i)) { g.fillStyle = "#ff0000"; g.fillRect(px - 3, py - 3, 6, 6); } else { g.fillStyle = "#111"; g.fillRect(px - 1, py - 1, 2, 2); } }); }
   const [sx, sy] = mapPx(ws.start.x, ws.start.y);
   g.fillStyle = "#000"; g.beginPath(); g.arc(sx, sy, 4, 0, 7); g.fill();
   g.strokeStyle = "#000"; g.beginPath(); g.moveTo(sx, sy); g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw)); g.stroke();
   if (ws.goal) { const [gx, gy] = mapPx(ws.goal[0], ws.goal[1]); g.fillStyle = "#c81ec8"; g.fillRect(gx - 4, gy - 4, 8, 8); }
   if (state.plan && state.plan.candidates) drawFanOnMinimap(g);
 }
-$("minimap-overlay").addEventListener("click", async (ev) => {
-  const r = ev.target.getBoundingClientRect();
-  const [x, y] = pxMap((ev.clientX - r.left) * 256 / r.width, (ev.clientY - r.top) * 256 / r.height);
-  try { await api("POST", `/api/workspaces/${state.ws}/waypoints`, { x, y }); } catch (e) { toast(e.message, true); }
+// minimap tools: click (waypoint / start / goal) or drag (forbidden rectangle / circle)
+function evMap(ev) { const r = $("minimap-overlay").getBoundingClientRect();
+  const px = (ev.clientX - r.left) * 256 / r.width, py = (ev.clientY - r.top) * 256 / r.height;
+  return { px, py, xy: pxMap(px, py) }; }
+async function putZones(zones, circles) {
+  await api("PUT", `/api/planning/workspaces/${state.ws}/forbidden`, {
+    zones: zones.map(([xmin, ymin, xmax, ymax]) => ({ xmin, ymin, xmax, ymax })),
+    circles: circles.map(([x, y, radius]) => ({ x, y, radius })) });
+}
+$("minimap-overlay").addEventListener("mousedown", (ev) => {
+  if (!state.map) return; ev.preventDefault();
+  const p0 = evMap(ev), tool = $("map-tool").value; state.drag = { tool, p0, p1: p0 };
+  if (tool === "rect") state.drag.preview = (g) => { const a = state.drag.p0, b = state.drag.p1; g.strokeStyle = "#dc2626"; g.lineWidth = 2;
+    g.setLineDash([4, 3]); g.strokeRect(Math.min(a.px, b.px), Math.min(a.py, b.py), Math.abs(b.px - a.px), Math.abs(b.py - a.py)); g.setLineDash([]); };
+  if (tool === "circle") state.drag.preview = (g) => { const a = state.drag.p0, b = state.drag.p1; g.strokeStyle = "#dc2626"; g.lineWidth = 2;
+    g.setLineDash([4, 3]); g.beginPath(); g.arc(a.px, a.py, Math.hypot(b.px - a.px, b.py - a.py), 0, 7); g.stroke(); g.setLineDash([]); };
 });
+$("minimap-overlay").addEventListener("mousemove", (ev) => { if (state.drag) { state.drag.p1 = evMap(ev); if (state.drag.preview) drawMinimapOverlay(); } });
+window.addEventListener("mouseup", async (ev) => {
+  const d = state.drag; if (!d) return; state.drag = null;
+  const p1 = d.tool === "rect" || d.tool === "circle" ? d.p1 : evMap(ev), ws = state.wsState;
+  const [x0, y0] = d.p0.xy, [x1, y1] = p1.xy;
+  try {
+    if (d.tool === "waypoint") await api("POST", `/api/workspaces/${state.ws}/waypoints`, { x: x0, y: y0 });
+    else if (d.tool === "start") await api("PATCH", `/api/workspaces/${state.ws}`, { start: { x: x0, y: y0, yaw: ws.start.yaw } });
+    else if (d.tool === "goal") { const last = ws.waypoints.length ? ws.waypoints[ws.waypoints.length - 1] : [ws.start.x, ws.start.y];
+      await api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x: x0, y: y0, yaw: Math.atan2(y0 - last[1], x0 - last[0]) } }); }
+    else if (d.tool === "rect") { const r = [Math.min(x0, x1), Math.min(y0, y1), Math.max(x0, x1), Math.max(y0, y1)];
+      if (r[2] - r[0] < 0.05 || r[3] - r[1] < 0.05) { $("zone-info").textContent = "drag from one corner to the opposite one"; drawMinimapOverlay(); return; }
+      await putZones([...(ws.forbidden || []), r], ws.circles || []); }
+    else if (d.tool === "circle") { const r = Math.hypot(x1 - x0, y1 - y0);
+      if (r < 0.05) { $("zone-info").textContent = "press at the centre and drag out the radius"; drawMinimapOverlay(); return; }
+      await putZones(ws.forbidden || [], [...(ws.circles || []), [x0, y0, r]]); }
+  } catch (e) { toast(e.message, true); $("zone-info").textContent = e.message; }
+  drawMinimapOverlay();
+});
+$("zones-clear").addEventListener("click", () => putZones([], []).catch((e) => toast(e.message, true)));
+function zoneInfo() {
+  const ws = state.wsState; if (!ws) return;
+  const nz = (ws.forbidden || []).length + (ws.circles || []).length, bad = (state.path && state.path.violations) || [];
+  let t = nz ? `${nz} forbidden zone${nz > 1 ? "s" : ""}` : "no forbidden zones";
+  if (nz && state.path && state.path.poses.length) t += bad.length ? ` · ⚠ the drawn path enters a zone at ${bad.length} frame(s) (red)` : " · the drawn path avoids them";
+  if (state.plan && state.plan.candidates) { const v = state.plan.candidates.filter((k) => !k.feasible).length;
+    t += ` · ${v}/${state.plan.candidates.length} candidates violate a constraint (grey, dashed)`; }
+  $("zone-info").textContent = t; $("zone-info").className = bad.length ? "warn" : "muted";
+}
 
 // ------------------------------------------------------------------------------------- events (SSE)
 function followEvents() {
@@ -137,6 +195,9 @@ function followEvents() {
   let refreshTimer = null;
   const soon = () => { clearTimeout(refreshTimer); refreshTimer = setTimeout(() => refreshWorkspace().catch(() => {}), 80); };
   ["world", "start", "waypoints", "settings", "goal", "forbidden", "source"].forEach((t) => es.addEventListener(t, soon));
+  es.addEventListener("model", () => { refreshModel(); loadModels(); });
+  es.addEventListener("ab_done", (e) => loadAB(JSON.parse(e.data).ab_id));
+  es.addEventListener("ab_failed", (e) => { const d = JSON.parse(e.data); $("ab-info").textContent = `A/B ${d.status}: ${d.error}`; });
   es.addEventListener("rollout_started", (e) => { const d = JSON.parse(e.data);
     state.expected = d.n; $("progress").value = 0; $("cancel").disabled = false; toast(`rolling out ${d.n} predictions, seed ${d.seed}…`); });
   es.addEventListener("rollout_frame", (e) => { const d = JSON.parse(e.data); $("progress").value = (d.step + 1) / (state.expected || 1); });
@@ -180,6 +241,7 @@ async function loadRollout(id, frame) {
     (urls || []).forEach((u, i) => { const img = new Image(); img.src = u; img.dataset.i = i; img.title = `step ${i + 1}`;
       img.addEventListener("click", () => api("POST", `/api/workspaces/${state.ws}/frame`, { frame: i }).catch(() => {}));
       el.appendChild(img); }); };
+  $("truth-label").textContent = truthLabel(r.truth);
   mk(r.images.pred, "strip-pred"); mk(r.images.truth, "strip-truth"); mk(r.images.diff, "strip-diff"); mk(r.images.context, "strip-context");
   $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} · skip ${r.time_skip}`;
   $("timeline").max = Math.max(r.n_predictions - 1, 0); $("timeline").disabled = false;
@@ -290,8 +352,10 @@ async function onPlanEvent(type, d) {
   if (type === "plan_failed") { $("plan-info").textContent = `planning failed: ${d.error}`; return; }
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
   const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r;
-  $("plan-info").textContent = r.message || `${r.candidates.length} candidates; best #${r.best}`;
-  drawEnergyBars(); drawMinimapOverlay();
+  const viol = r.candidates.filter((k) => !k.feasible).length;
+  $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
+    (viol ? ` · ${viol} violate a constraint (grey)` : "");
+  drawEnergyBars(); drawMinimapOverlay(); zoneInfo();
 }
 function energyColour(e, lo, hi) { if (e === null || !isFinite(e)) return "rgb(150,150,150)";
   const u = hi <= lo ? 0 : (e - lo) / (hi - lo); return `rgb(${40 + 215 * u | 0},${200 - 160 * u | 0},60)`; }
@@ -319,8 +383,10 @@ $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: rol
 function drawFanOnMinimap(g) {
   const r = state.plan, es = r.candidates.map((k) => k.energy), fin = es.filter((e) => e !== null && isFinite(e));
   const lo = Math.min(...fin), hi = Math.max(...fin);
-  r.candidates.forEach((k, i) => { g.strokeStyle = energyColour(k.energy, lo, hi); g.lineWidth = i === r.best ? 3 : 1; g.beginPath();
+  r.candidates.forEach((k, i) => { g.strokeStyle = energyColour(k.feasible === false ? null : k.energy, lo, hi); g.lineWidth = i === r.best ? 3 : 1;
+    g.setLineDash(k.feasible === false ? [3, 3] : []); g.beginPath();
     [[r.start[0], r.start[1]], ...k.poses].forEach(([x, y], j) => { const [px, py] = mapPx(x, y); j ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke(); });
+  g.setLineDash([]);
 }
 
 // ------------------------------------------------------------------------------------- export + sessions
@@ -345,6 +411,101 @@ async function refreshSessions() {
     r.sessions.slice(0, 20).forEach((s) => { const li = document.createElement("li");
       li.innerHTML = `<a href="/?session=${s.id}&frame=${s.frame}">${s.id}</a> ${s.name.replace(/[<>&]/g, "")} · ${s.steps} steps · seed ${s.seed}`; ul.appendChild(li); });
   } catch (e) { /* ignore */ }
+}
+
+// ------------------------------------------------------------------------------------- model card
+function esc(v) { return String(v).replace(/[<>&"]/g, (c) => ({ "<": "&lt;", ">": "&gt;", "&": "&amp;", '"': "&quot;" }[c])); }
+function renderCard(card) {
+  const rows = [["name", card.name], ["source", card.source + (card.path ? ` (${card.path})` : "")], ["trained", card.trained]];
+  const flat = (o, p) => Object.entries(o || {}).forEach(([k, v]) => { if (v && typeof v === "object" && !Array.isArray(v)) flat(v, p + k + ".");
+    else rows.push([p + k, Array.isArray(v) ? JSON.stringify(v) : v]); });
+  flat(card.config, ""); if (card.forward_ms_batch1 !== undefined) rows.push(["forward ms (batch 1)", card.forward_ms_batch1]);
+  let html = `<table>${rows.map(([k, v]) => `<tr><td>${esc(k)}</td><td>${esc(v)}</td></tr>`).join("")}</table>`;
+  const ms = card.metrics_summary || [];
+  html += ms.length ? `<b>metrics</b> (checkpoints/${esc(card.name)}/metrics.json)<table class="metrics">${ms.map((m) => `<tr><td>${esc(m.name)}</td><td>${esc(m.value)}</td></tr>`).join("")}</table>`
+    : `<div class="muted">no metrics shipped for this model${card.trained ? "" : " (untrained)"}</div>`;
+  if (card.warning) html = `<div class="warn">${esc(card.warning)}</div>` + html;
+  $("model-card").innerHTML = html; $("model-card").className = "";
+}
+
+// ------------------------------------------------------------------------------------- datasets
+function truthLabel(t) { const k = t && t.kind; return k === "recorded" ? "real frames" : k === "nearest_recorded" ? "nearest recorded" : k === "none" ? "no truth" : "truth (oracle)"; }
+async function loadDatasets() {
+  try { const d = await api("GET", "/api/datasets"); const sel = $("ds-name"); sel.innerHTML = ""; state.datasets = {};
+    d.datasets.forEach((x) => { state.datasets[x.name] = x; const o = document.createElement("option"); o.value = x.name;
+      o.textContent = x.name + (x.error ? " (unusable)" : x.has_maps ? " (with maps)" : " (no maps)"); sel.appendChild(o); });
+    if (!d.datasets.length) { $("ds-info").textContent = "No datasets configured: start the server with --dataset NAME=DIR (or datasets: in its config)";
+      ["ds-start", "ds-replay", "ds-clear"].forEach((id) => { $(id).disabled = true; }); return; }
+    await loadTrajs();
+  } catch (e) { $("ds-info").textContent = e.message; }
+}
+async function loadTrajs() {
+  const name = $("ds-name").value; if (!name) return;
+  try { const r = await api("GET", `/api/datasets/${encodeURIComponent(name)}/trajectories?limit=500`); const sel = $("ds-traj"); sel.innerHTML = "";
+    r.trajectories.forEach((t) => { const o = document.createElement("option"); o.value = t.name; o.textContent = `${t.name} (${t.split}, ${t.length} frames)`; sel.appendChild(o); });
+    previewFrame();
+  } catch (e) { $("ds-info").textContent = e.message; }
+}
+function previewFrame() {
+  const n = $("ds-name").value, t = $("ds-traj").value, i = parseInt($("ds-t").value, 10) || 0; if (!n || !t) return;
+  $("ds-frame").src = `/api/datasets/${encodeURIComponent(n)}/trajectories/${encodeURIComponent(t)}/frames/${i}.png`;
+}
+$("ds-name").addEventListener("change", loadTrajs);
+$("ds-traj").addEventListener("change", previewFrame);
+$("ds-t").addEventListener("change", previewFrame);
+$("ds-start").addEventListener("click", () => api("PUT", `/api/workspaces/${state.ws}/dataset-start`,
+  { name: $("ds-name").value, traj: $("ds-traj").value, t: parseInt($("ds-t").value, 10) || 0 }).catch((e) => { $("ds-info").textContent = e.message; }));
+$("ds-clear").addEventListener("click", () => api("DELETE", `/api/workspaces/${state.ws}/dataset-start`).catch((e) => { $("ds-info").textContent = e.message; }));
+$("ds-replay").addEventListener("click", async () => {
+  try { await pushSettings(); const j = await api("POST", `/api/workspaces/${state.ws}/replay`, { steps: parseInt($("ds-steps").value, 10) || 8 });
+    state.jobId = j.id; $("ds-info").textContent = `replaying: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s`;
+  } catch (e) { $("ds-info").textContent = e.message; }
+});
+async function refreshDatasetStart(ws) {
+  const ref = ws.dataset;
+  if (!ref) { state.dsTraj = null; state.dsMapless = false; return; }
+  if (!state.dsTraj || state.dsTraj.dataset !== ref.name || state.dsTraj.name !== ref.traj)
+    state.dsTraj = await api("GET", `/api/datasets/${encodeURIComponent(ref.name)}/trajectories/${encodeURIComponent(ref.traj)}`);
+  state.dsMapless = !state.dsTraj.map;
+  $("ds-info").textContent = `start: ${ref.name} / ${ref.traj}, frame ${ref.t} of ${state.dsTraj.length}; context = its recorded frames; ` +
+    `truth = ${state.dsTraj.map ? "the oracle render of its map (" + state.dsTraj.map.name + ")" : "the nearest recorded frame (by pose)"}`;
+  $("ds-frame").src = `/api/datasets/${encodeURIComponent(ref.name)}/trajectories/${encodeURIComponent(ref.traj)}/frames/${ref.t}.png`;
+}
+
+// ------------------------------------------------------------------------------------- A/B
+function abArm(side) {
+  const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
+  return { model: $(`ab-${side}-model`).value || null, settings: { sampler: $(`ab-${side}-sampler`).value,
+    steps: parseInt($(`ab-${side}-steps`).value, 10), time_skip: parseInt($("time-skip").value, 10), seed } };
+}
+$("ab-run").addEventListener("click", async () => {
+  try { const j = await api("POST", `/api/workspaces/${state.ws}/ab`, { a: abArm("a"), b: abArm("b") });
+    state.jobId = j.id; $("ab-info").textContent = `A/B queued: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`;
+  } catch (e) { $("ab-info").textContent = e.message; }
+});
+async function loadAB(id) {
+  const r = await api("GET", `/api/ab/${id}`); state.ab = r;
+  const fill = (urls, row) => { const el = $(row); el.innerHTML = ""; (urls || []).forEach((u, i) => { const img = new Image(); img.src = u; img.title = `step ${i + 1}`; el.appendChild(img); }); };
+  fill(r.a.rollout.images.pred, "ab-strip-a"); fill(r.b.rollout.images.pred, "ab-strip-b"); fill(r.a.rollout.images.truth, "ab-strip-truth");
+  $("ab-truth-label").textContent = truthLabel(r.truth);
+  const s = r.summary, f = (v) => (v === null || v === undefined ? "–" : v.toFixed(2));
+  $("ab-info").textContent = `A: ${r.a.label} — mean PSNR ${f(s.mean_psnr_a)} dB · B: ${r.b.label} — mean PSNR ${f(s.mean_psnr_b)} dB` +
+    (s.closer_to_truth ? ` · closer to the truth: ${s.closer_to_truth.toUpperCase()}` : "") + ` · A vs B ${f(s.mean_psnr_a_vs_b)} dB`;
+  drawABCurve();
+}
+function drawABCurve() {
+  const c = $("ab-curve"), g = c.getContext("2d"), W = c.width, H = c.height, pad = 28; g.clearRect(0, 0, W, H);
+  const r = state.ab; if (!r) return; const cv = r.curves;
+  const n = Math.max(cv.psnr_a.length, cv.psnr_b.length, cv.psnr_a_vs_b.length, 1);
+  const x = (i) => pad + (n === 1 ? 0 : i * (W - pad - 10) / (n - 1)), y = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
+  g.strokeStyle = "#ddd"; g.strokeRect(pad, 10, W - pad - 10, H - pad - 10); g.font = "10px sans-serif"; g.fillStyle = "#444";
+  g.fillText("40 dB", 0, 14); g.fillText("0", 16, H - pad); g.fillText("step →", W - 45, H - 8);
+  const line = (vals, col, dash) => { if (!vals.length) return; g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2; g.setLineDash(dash || []); g.beginPath();
+    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v)))); g.stroke(); g.setLineDash([]);
+    vals.forEach((v, i) => { g.beginPath(); g.arc(x(i), y(v), 2.5, 0, 7); g.fill(); }); };
+  line(cv.psnr_a, "#dc2626"); line(cv.psnr_b, "#2563eb"); line(cv.psnr_a_vs_b, "#6b7280", [4, 3]);
+  g.fillStyle = "#dc2626"; g.fillText("A vs truth (PSNR)", pad + 4, H - 12); g.fillStyle = "#2563eb"; g.fillText("B vs truth", pad + 110, H - 12);
+  g.fillStyle = "#6b7280"; g.fillText("A vs B (dashed)", pad + 180, H - 12);
 }
 
 boot().catch((e) => toast(e.message, true));

@@ -47,4 +47,6 @@ def select(body: SelectModel, ex: ExplorerDep):
     job = ex.queue.submit("load_model", lambda ctx: ex.engine.load(body.name), estimate_s=5.0)
     if not job.wait(300) or job.status != "done":
         raise RequestError(f"Could not load {body.name!r}: {job.error}", 422)
+    for ws in ex.workspaces.all():
+        ws.emit("model", name=ex.engine.card.get("name"))
     return ex.engine.card

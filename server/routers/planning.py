@@ -49,7 +49,7 @@ from typing import Optional  # noqa: E402
 
 from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
 
-from server.schemas import Rect  # noqa: E402
+from server.schemas import Circle, Rect  # noqa: E402
 
 
 class WorkspacePlan(BaseModel):
@@ -62,6 +62,7 @@ class WorkspacePlan(BaseModel):
 class ZonesBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
     zones: list[Rect] = Field(..., max_length=32)
+    circles: list[Circle] = Field(default_factory=list, max_length=32)
 
 
 @router.post("/workspaces/{wid}/rank", summary="Rank policy samples toward the workspace's goal")
@@ -88,5 +89,6 @@ def ws_candidate(wid: IdPath, index: int, ex: ExplorerDep):
 def ws_zones(wid: IdPath, body: ZonesBody, ex: ExplorerDep):
     ws = ex.ws(wid)
     ws.forbidden = [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones]
-    ws.emit("forbidden", zones=ws.forbidden)
+    ws.circles = [[c.x, c.y, c.radius] for c in body.circles]
+    ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
     return ws.to_json()
