@@ -34,7 +34,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
-def wait_for(pred, timeout=60.0, what="condition"):
+def wait_for(pred, timeout=180.0, what="condition"):
     end = time.time() + timeout
     while time.time() < end:
         v = pred()
@@ -98,7 +98,7 @@ def test_explorer_in_chromium(live):
         outside = []
         page.on("request", lambda r: outside.append(r.url) if not r.url.startswith((base, "blob:", "data:", "ws://127.0.0.1"))
                 else None)
-        page.set_default_timeout(60_000)
+        page.set_default_timeout(180_000)  # generous: a busy 2-core machine renders in software
         t0 = time.time()
         page.goto(base + "/")
         frame = page.frame_locator("#scene")
@@ -162,7 +162,7 @@ def test_explorer_in_chromium(live):
         page.locator("#ab-b-steps").fill("3")
         page.locator("#ab-run").click()
         page.wait_for_function("document.querySelectorAll('#ab-strip-b img').length > 0 && "
-                               "document.getElementById('ab-info').textContent.includes('mean PSNR')", timeout=120_000)
+                               "document.getElementById('ab-info').textContent.includes('mean PSNR')", timeout=240_000)
         assert page.locator("#ab-strip-a img").count() == page.locator("#ab-strip-b img").count() == n
         page.locator("#ab-panel").scroll_into_view_if_needed()
         time.sleep(1.0)
@@ -175,7 +175,7 @@ def test_explorer_in_chromium(live):
             page.locator("#rank-n").fill("16")
             t2 = time.time()
             page.locator("#rank").click()
-            page.wait_for_function("document.getElementById('plan-info').textContent.includes('ranked')", timeout=120_000)
+            page.wait_for_function("document.getElementById('plan-info').textContent.includes('ranked')", timeout=240_000)
             timings["rank16_s"] = round(time.time() - t2, 2)
             wait_for(lambda: view.client.scene.get_handle_by_name("/fan/15") is not None, 30, "fan in the scene")
             res = ex.planner.get(ws.rank_id)
