@@ -75,8 +75,11 @@ def mean_frame(split: TrajectorySplit, max_frames: int = 4000, seed: int = 0) ->
     return images_to_tensor(frames).mean(0)
 
 
+PSNR_CAP_DB = 60.0  # identical frames (a stopped robot) give inf, which would swamp every mean
+
+
 def _scores(pred, target) -> dict:
-    return {"psnr": psnr(pred, target), "ssim": ssim(pred, target)}
+    return {"psnr": psnr(pred, target).clamp(max=PSNR_CAP_DB), "ssim": ssim(pred, target)}
 
 
 class Retrieval:
@@ -288,6 +291,7 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
     retrieval = Retrieval(dataset_dir, image_size) if Retrieval.available(dataset_dir) else None
     start = time.time()
     results = {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}", "dataset": str(dataset_dir),
+               "psnr_cap_db": PSNR_CAP_DB,
                "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
     results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress)
     results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, progress)
