@@ -198,6 +198,7 @@ def main(argv=None) -> int:
     p.add_argument("--queue-size", type=int, default=8)
     p.add_argument("--shipped", default=None, help="a shipped model name (default: the untrained tiny model)")
     p.add_argument("--out", default=str(REPO / "bench" / "results" / "load.json"), help="JSON out ('-': stdout)")
+    p.add_argument("--note", default="", help="what else ran on the machine (recorded in the JSON)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="nwm-load-") as data_dir:
         proc, base = start_server(args.queue_size, data_dir, args.shipped)
@@ -211,7 +212,7 @@ def main(argv=None) -> int:
             except subprocess.TimeoutExpired:
                 proc.kill()
     result["model"] = args.shipped or "untrained-tiny"
-    result["machine"] = {"cpus": os.cpu_count(), "note": "2-core CPU shared with a training job; nice 19"}
+    result["machine"] = {"cpus": os.cpu_count(), "note": args.note}
     text = json.dumps(result, indent=1)
     if args.out == "-":
         print(text)
