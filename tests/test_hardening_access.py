@@ -22,6 +22,7 @@ pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
 from starlette.websockets import WebSocketDisconnect  # noqa: E402
 
+from polling import wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings, SettingsError  # noqa: E402
 from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
@@ -29,16 +30,6 @@ from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "hardening-token-0123456789"
 FAST = {"sampler": "ddim", "steps": 2}
-
-
-def wait_ready(c, headers=None, timeout=60):
-    end = time.time() + timeout
-    while time.time() < end:
-        r = c.get("/api/ready", headers=headers)
-        if r.status_code == 200:
-            return r.json()
-        time.sleep(0.05)
-    raise AssertionError(f"not ready: {r.status_code} {r.text[:300]}")
 
 
 # ---------------------------------------------------------------------------------------------- binding

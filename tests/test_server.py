@@ -13,20 +13,11 @@ import pytest
 pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
 
+from polling import wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
 
 FAST = {"sampler": "ddim", "steps": 2}
-
-
-def wait_ready(c, timeout=60):
-    end = time.time() + timeout
-    while time.time() < end:
-        r = c.get("/api/ready")
-        if r.status_code == 200:
-            return r.json()
-        time.sleep(0.05)
-    raise AssertionError(f"server not ready: {r.json()}")
 
 
 @pytest.fixture(scope="module")

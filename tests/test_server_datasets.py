@@ -4,7 +4,6 @@ nearest recorded frame)."""
 from __future__ import annotations
 
 import shutil
-import time
 
 import numpy as np
 import pytest
@@ -12,29 +11,11 @@ import pytest
 pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
 
+from polling import wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
 
 FAST = {"sampler": "ddim", "steps": 2, "seed": 5}
-
-
-def wait_ready(c, timeout=60):
-    end = time.time() + timeout
-    while time.time() < end:
-        if c.get("/api/ready").status_code == 200:
-            return
-        time.sleep(0.05)
-    raise AssertionError("not ready")
-
-
-def wait_for(pred, timeout=30.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
 
 
 @pytest.fixture(scope="module")

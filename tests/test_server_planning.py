@@ -2,7 +2,6 @@
 elites, constraints (presets, forbidden zones), candidate rollouts."""
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -11,21 +10,12 @@ pytest.importorskip("viser")
 pytest.importorskip("nwm.planning")
 from fastapi.testclient import TestClient  # noqa: E402
 
+from polling import wait_for  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
 from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
 
 FAST = {"sampler": "ddim", "steps": 2, "seed": 3}
-
-
-def wait_for(pred, timeout=30.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
 
 
 @pytest.fixture(scope="module")

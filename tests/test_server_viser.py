@@ -13,30 +13,12 @@ pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
 from starlette.websockets import WebSocketDisconnect  # noqa: E402
 
+from polling import wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings, SettingsError  # noqa: E402
 from server.viser_protocol import SUBPROTOCOL, ProtocolClient, click_message, gui_click_message  # noqa: E402
 
 TOKEN = "test-token-0123456789abcdef"
-
-
-def wait_ready(c, timeout=60, headers=None):
-    end = time.time() + timeout
-    while time.time() < end:
-        if c.get("/api/ready", headers=headers).status_code == 200:
-            return
-        time.sleep(0.05)
-    raise AssertionError("not ready")
-
-
-def wait_for(pred, timeout=10.0):
-    end = time.time() + timeout
-    while time.time() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError("condition not met in time")
 
 
 @pytest.fixture(scope="module")
