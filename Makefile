@@ -16,7 +16,7 @@ install: $(VENV)/.installed
 
 # The main job: the explorer on the shipped embedded checkpoint, at http://127.0.0.1:8000/
 serve: install
-	$(NWM) serve
+	$(NWM) serve --compile
 
 # A rollout of the shipped model along held-out paths, truth above imagination, to a PNG.
 demo: install

@@ -38,13 +38,13 @@ def step_seconds(model, diffusion, batch, bf16: bool, repeats: int) -> float:
     return min(times)
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", default="CDiT-Ti/2")
     parser.add_argument("--batch", type=int, default=32)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--out", default="bench/results/train_step.json")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     torch.set_num_threads(1)
     model = CDiT_models[args.model](context_size=4, input_size=16)
     diffusion = create_diffusion("", predict_v=True)

@@ -108,11 +108,21 @@ def cmd_ship(args) -> int:
     return 0
 
 
+def cmd_ship_policy(args) -> int:
+    from nwm.train.ship import ship_policy
+    entry = ship_policy(args.name, checkpoint=Path(args.checkpoint), description=args.description,
+                        eval_json=Path(args.eval) if args.eval else None)
+    info = entry["components"]["policy"]
+    print(f"policy: {info['file']} ({info['bytes'] / 1e6:.1f} MB, sha256 {info['sha256'][:12]}...)")
+    return 0
+
+
 def _load_world_model(args):
     from nwm.world_model import WorldModel
+    speed = {"compile": args.compile, "precision": args.precision}
     if getattr(args, "checkpoint", None):
-        return WorldModel.from_checkpoint(args.checkpoint, device=args.device)
-    return WorldModel.from_shipped(getattr(args, "model", None), device=args.device)
+        return WorldModel.from_checkpoint(args.checkpoint, device=args.device, **speed)
+    return WorldModel.from_shipped(getattr(args, "model", None), device=args.device, **speed)
 
 
 def cmd_eval(args) -> int:
@@ -257,9 +267,15 @@ def _add_model_args(p):
     p.add_argument("--model", default=None, help="shipped model name (default: the manifest's default)")
     p.add_argument("--checkpoint", default=None, help="path to one of our world-model checkpoints instead")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
-    p.add_argument("--sampler", choices=["ddim", "ddpm"], default="ddim")
-    p.add_argument("--sampler-steps", type=int, default=10, help="denoising steps")
+    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+    p.add_argument("--sampler", choices=["ddim", "ddpm"], default=DEFAULT_SAMPLER_KIND)
+    p.add_argument("--sampler-steps", type=int, default=DEFAULT_SAMPLER_STEPS, help="denoising steps "
+                   "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
+    p.add_argument("--compile", action="store_true",
+                   help="torch.compile the denoiser (about 20 s per batch size, then faster; bench/results/levers.json)")
+    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32",
+                   help="denoiser precision; auto = bf16 where it measured faster here")
 
 
 # The names of nwm.planning.energy.SIMILARITIES, not imported here so that `nwm --help` stays fast.
@@ -319,6 +335,13 @@ def main(argv=None) -> int:
     p.add_argument("--eval", default=None, help="eval.json from `nwm eval` to ship as metrics.json")
     p.add_argument("--description", default="")
     p.set_defaults(func=cmd_ship)
+
+    p = sub.add_parser("ship-policy", help="package a trained NoMaD into checkpoints/<name> (planning's policy)")
+    p.add_argument("name", nargs="?", default="nomad-tiny", help="policy name (planning looks for nomad-tiny)")
+    p.add_argument("--checkpoint", default="runs/embedded-nomad/checkpoints/latest.pt")
+    p.add_argument("--eval", default=None, help="a JSON of the policy's measured metrics to ship beside it")
+    p.add_argument("--description", default="")
+    p.set_defaults(func=cmd_ship_policy)
 
     p = sub.add_parser("rollout", help="roll the world model out along held-out paths; write a PNG")
     _add_model_args(p)

@@ -26,6 +26,7 @@ import torch
 from nwm.data import actions as A
 from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics import psnr, ssim
 
 RETRIEVAL_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
@@ -42,8 +43,8 @@ class EvalSettings:
     n_rollouts: int = 150
     rollout_steps: int = 16
     rollout_fps: int = 4
-    sampler: str = "ddim"
-    steps: int = 10
+    sampler: str = DEFAULT_SAMPLER_KIND
+    steps: int = DEFAULT_SAMPLER_STEPS
     batch_size: int = 64
     seed: int = 0
     feedback_modes: tuple = ("latent", "decode")

@@ -18,9 +18,14 @@ from pathlib import Path
 import torch
 
 from nwm.data import actions as A
-from nwm.diffusion import Sampler
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler
 
 FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
+PRECISIONS = ("fp32", "bf16", "auto")
+# "auto": bf16 autocast on CUDA, with a compiled denoiser (frozen weights are packed for AMX once), and
+# in eager mode on CPU from this batch size up: eager bf16 repacks the weights on every call, which made
+# batch 1 slower than fp32 here (bench/results/levers.json).
+BF16_MIN_BATCH_CPU = 8
 
 
 @dataclass
@@ -37,15 +42,15 @@ class Rollout:
 
 class WorldModel:
     def __init__(self, cdit, autoencoder, *, metric_waypoint_spacing: float = 0.25,
-                 diffusion_kwargs: dict | None = None, device=None, autocast_bf16: bool = False,
-                 use_actions: bool = True, name: str = "model"):
+                 diffusion_kwargs: dict | None = None, device=None, precision: str = "fp32",
+                 compile: bool = False, use_actions: bool = True, name: str = "model"):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.cdit = cdit.eval().to(self.device)
         self.autoencoder = autoencoder.eval().to(self.device)
         self.context_size = cdit.context_size
         self.spacing = float(metric_waypoint_spacing)
         self.diffusion_kwargs = tuple(sorted((diffusion_kwargs or {}).items()))
-        self.autocast_bf16 = autocast_bf16
+        self.set_speed(precision=precision, compile=compile)
         self.use_actions = use_actions  # False for a model trained on unlabeled video (time shift only)
         self.name = name
 
@@ -92,31 +97,68 @@ class WorldModel:
         return cls.from_checkpoint(entry["components"]["world_model"]["path"], device=device, name=entry["name"],
                                    **kwargs)
 
-    def sampler(self, kind: str = "ddim", steps: int = 10, eta: float = 0.0) -> Sampler:
+    def sampler(self, kind: str = DEFAULT_SAMPLER_KIND, steps: int = DEFAULT_SAMPLER_STEPS, eta: float = 0.0) -> Sampler:
         """A sampler that interprets this model's output as it was trained."""
         return Sampler(kind, steps, eta, self.diffusion_kwargs)
 
-    def _autocast(self):
-        if not self.autocast_bf16:
+    def set_speed(self, *, precision: str = "fp32", compile: bool = False) -> "WorldModel":
+        """Choose the fast-path levers (bench/results/levers.json): ``precision`` fp32 | bf16 | auto, and
+        ``compile`` the denoiser and the decoder (one graph per batch size; see :meth:`warm_up`)."""
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.precision, self.compiled = precision, bool(compile)
+        self._forward = self._compile(self.cdit.forward_with_context) if compile else self.cdit.forward_with_context
+        self._decode = self._compile(self.autoencoder.decode) if compile else self.autoencoder.decode
+        return self
+
+    def _compile(self, fn):
+        """torch.compile, one graph per batch size. On CPU with frozen weights (inductor folds them into
+        constants, so bf16 weights are packed once, not per call); on CUDA with CUDA graphs."""
+        if self.device.type == "cuda":
+            return torch.compile(fn, dynamic=False, mode="reduce-overhead")
+        return torch.compile(fn, dynamic=False, options={"freezing": True})
+
+    def uses_bf16(self, batch: int) -> bool:
+        if self.precision == "auto":
+            return self.device.type == "cuda" or self.compiled or batch >= BF16_MIN_BATCH_CPU
+        return self.precision == "bf16"
+
+    def _autocast(self, batch: int):
+        if not self.uses_bf16(batch):
             return contextlib.nullcontext()
         return torch.autocast(self.device.type, dtype=torch.bfloat16)
+
+    @torch.no_grad()
+    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None) -> dict:
+        """Run one prediction per batch size so that compilation, weight packing and allocation happen
+        now rather than on a user's first click. Returns seconds per batch size."""
+        import time
+        sampler = sampler or self.sampler("ddim", 2)
+        c, h = self.cdit.in_channels, self.cdit.input_size
+        seconds = {}
+        for n in batch_sizes:
+            t0 = time.perf_counter()
+            context = torch.zeros(n, self.context_size, c, h, h, device=self.device)
+            self.decode(self.predict(context, torch.zeros(n, 3), 1, sampler, seed=0))
+            seconds[int(n)] = round(time.perf_counter() - t0, 3)
+        return seconds
 
     # ------------------------------------------------------------------ latents
 
     @torch.no_grad()
     def encode(self, images: torch.Tensor) -> torch.Tensor:
         """Images (..., 3, H, W) in [-1, 1] -> latents (..., C, h, w)."""
-        lead = images.shape[:-3]
-        with self._autocast():
-            z = self.autoencoder.encode(images.reshape(-1, *images.shape[-3:]).to(self.device))
+        lead, flat = images.shape[:-3], images.reshape(-1, *images.shape[-3:]).to(self.device)
+        with self._autocast(flat.shape[0]):
+            z = self.autoencoder.encode(flat)
         return z.float().reshape(*lead, *z.shape[1:])
 
     @torch.no_grad()
     def decode(self, latents: torch.Tensor) -> torch.Tensor:
         """Latents (..., C, h, w) -> images (..., 3, H, W) in [-1, 1]."""
-        lead = latents.shape[:-3]
-        with self._autocast():
-            x = self.autoencoder.decode(latents.reshape(-1, *latents.shape[-3:]).to(self.device))
+        lead, flat = latents.shape[:-3], latents.reshape(-1, *latents.shape[-3:]).to(self.device)
+        with self._autocast(flat.shape[0]):
+            x = self._decode(flat)
         return x.float().reshape(*lead, *x.shape[1:])
 
     # ------------------------------------------------------------------ prediction
@@ -146,7 +188,7 @@ class WorldModel:
         k = torch.as_tensor(k, dtype=torch.float32, device=self.device).expand(n)
         rel_t = A.relative_time(k)
         shape = context.shape[2:]
-        with self._autocast():
+        with self._autocast(n):
             tokens = self.cdit.embed_context(context)  # shared by every denoising step
         denoise = lambda x, t: self._denoise(x, t, y, tokens, rel_t)
         x_T = self._noise(gens, shape, self.device)
@@ -154,8 +196,8 @@ class WorldModel:
         return sampler.sample(denoise, x_T, noise, callback=callback)
 
     def _denoise(self, x, t, y, tokens, rel_t):
-        with self._autocast():
-            return self.cdit.forward_with_context(x, t, y, tokens, rel_t).float()
+        with self._autocast(x.shape[0]):
+            return self._forward(x, t, y, tokens, rel_t).float()
 
     @torch.no_grad()
     def rollout(self, context: torch.Tensor, steps: torch.Tensor, sampler: Sampler | None = None, *,

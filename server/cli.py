@@ -23,13 +23,16 @@ def add_serve_command(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads in the model worker (default 1)")
     p.add_argument("--data-dir", default=None, help="where sessions, exports and the log go")
     p.add_argument("--no-viser", action="store_true", help="do not start the 3D scene")
+    p.add_argument("--compile", action="store_true", default=None,
+                   help="torch.compile the model (2-3x faster after ~1 min of warm-up at start)")
     p.set_defaults(func=cmd_serve)
 
 
 def build_settings(args):
     from server.settings import Settings
     overrides = {"host": args.host, "port": args.port, "checkpoint": args.checkpoint, "shipped": args.shipped,
-                 "token": args.token, "torch_threads": args.threads, "data_dir": args.data_dir}
+                 "token": args.token, "torch_threads": args.threads, "data_dir": args.data_dir,
+                 "compile": args.compile}
     if args.untrained:
         overrides["untrained"] = True
     if args.no_viser:

@@ -18,6 +18,7 @@ import torch
 
 from nwm.data import actions as A
 from nwm.data import transforms as T
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
 from server.jobs import JobError
 
@@ -67,8 +68,8 @@ class RolloutSpec:
     source: dict                 # {"world": {"family", "seed"}} or {"upload_id": id}
     start: list                  # (3,)
     steps: list                  # (T, 3) metric per-step relative poses
-    sampler: str = "ddim"
-    sampler_steps: int = 10
+    sampler: str = DEFAULT_SAMPLER_KIND
+    sampler_steps: int = DEFAULT_SAMPLER_STEPS
     time_skip: int = 1
     feedback: str = "latent"
     samples: int = 1
@@ -203,8 +204,19 @@ class Engine:
         else:
             wm, card = load_named(name) if name else load_world_model(self.settings)
         self.wm, self.card = wm, card
+        self._speed_up(wm, card)
         self.forward_ms = self._measure_forward()
         self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+
+    def _speed_up(self, wm, card: dict) -> None:
+        """The settings' fast-path levers, then one prediction per warm-up batch size (compilation and
+        weight packing happen here, in the worker, before the server reports ready)."""
+        s = self.settings
+        if (wm.precision, wm.compiled) != (s.precision, s.compile):
+            wm.set_speed(precision=s.precision, compile=s.compile)
+        # Without compilation only batch 1 is worth warming (the eager kernels are ready at once).
+        card["speed"] = {"precision": s.precision, "compile": s.compile,
+                         "warm_up_s": wm.warm_up(s.warm_up_batches if s.compile else [1])}
 
     def _keep(self, name: str, wm, card: dict) -> None:
         self.extra[name] = (wm, card)
@@ -222,6 +234,7 @@ class Engine:
         if name not in self.extra:
             from server.model_host import load_named
             wm, card = load_named(name)
+            wm.set_speed(precision=self.settings.precision, compile=self.settings.compile)  # A/B on equal terms
             self._keep(name, wm, card)
         self.extra.move_to_end(name)
         return self.extra[name][0]

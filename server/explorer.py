@@ -13,6 +13,7 @@ from typing import Optional
 
 import numpy as np
 
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from server import paths
 from server.engine import Engine, RolloutSpec
@@ -116,8 +117,8 @@ class Explorer:
                                f"({self.settings.max_rollout_steps}); shorten the path.")
         seed = settings.get("seed")
         return RolloutSpec(model=self.model_name(), source=source, start=[float(v) for v in start],
-                           steps=np.round(steps, 9).tolist(), sampler=settings.get("sampler", "ddim"),
-                           sampler_steps=int(settings.get("steps", 10)), time_skip=time_skip,
+                           steps=np.round(steps, 9).tolist(), sampler=settings.get("sampler", DEFAULT_SAMPLER_KIND),
+                           sampler_steps=int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), time_skip=time_skip,
                            feedback=settings.get("feedback", "latent"), samples=samples,
                            seed=int(seed) if seed is not None else fresh_seed())
 
@@ -361,10 +362,10 @@ class Explorer:
         delta = np.array([dx, dy, np.radians(dyaw_deg)], np.float64)
 
         def fn(ctx):
-            return self.engine.drive_step(state, delta, k, settings.get("sampler", "ddim"),
-                                          int(settings.get("steps", 10)), int(seed))
+            return self.engine.drive_step(state, delta, k, settings.get("sampler", DEFAULT_SAMPLER_KIND),
+                                          int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(seed))
         job = self.queue.submit("drive", fn, owner=ws.id,
-                                estimate_s=self.engine.cost_s(1, int(settings.get("steps", 10)), 1))
+                                estimate_s=self.engine.cost_s(1, int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), 1))
         if not job.wait(wait_s) or job.status != "done":
             raise RequestError(job.error or "drive step did not finish in time", job.error_status or 422)
         out = dict(job.result)

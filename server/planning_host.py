@@ -14,6 +14,7 @@ from collections import OrderedDict
 import numpy as np
 import torch
 
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.planning import (CEMConfig, Energy, ForbiddenCircle, ForbiddenPolygon, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate,
@@ -29,32 +30,10 @@ PRESETS = {
     "speed_limit": ("Speed limit 0.2 m/step", lambda: [MaxSpeed(0.2)]),
     "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
 }
-POLICY_NOTE = ("policy: goal-directed random trajectories (no trained NoMaD checkpoint is shipped yet); "
-               "each step's yaw is the heading of its displacement")
-
-
-def heuristic_policy(goal_local, horizon: int, spacing: float):
-    """policy(n, generator) -> metric waypoints (n, T, 2) in the start frame: smooth random arcs biased
-    toward the goal (a stand-in for NoMaD while no trained policy is shipped)."""
-    gx, gy = float(goal_local[0]), float(goal_local[1])
-    bearing = math.atan2(gy, gx)
-    dist = math.hypot(gx, gy)
-
-    def policy(n, generator=None):
-        g = generator or torch.Generator().manual_seed(0)
-        heading0 = bearing + 0.7 * torch.randn(n, 1, generator=g, dtype=torch.float64)
-        curvature = 0.12 * torch.randn(n, 1, generator=g, dtype=torch.float64)
-        speed = min(dist / horizon, 2 * spacing) * (0.6 + 0.8 * torch.rand(n, 1, generator=g, dtype=torch.float64))
-        t = torch.arange(horizon, dtype=torch.float64)[None]
-        heading = heading0 + curvature * t
-        step = torch.stack([speed * torch.cos(heading), speed * torch.sin(heading)], -1)
-        return step.cumsum(1).float()
-    return policy
-
-
 class PlanningHost:
     def __init__(self, explorer):
         self.explorer = explorer
+        self._policy_source = None
         self.results: OrderedDict[str, dict] = OrderedDict()
         self._lock = threading.Lock()
 
@@ -102,10 +81,16 @@ class PlanningHost:
         seed = settings.seed if settings.seed is not None else fresh_seed()
         horizon = body.horizon
         n = body.n
+        if kind == "rank" and horizon > self.policy_source().horizon:
+            raise RequestError(f"The policy ({self.policy_source().name}) proposes {self.policy_source().horizon} "
+                               f"steps; ask for a horizon of at most that (got {horizon}), or plan with CEM.", 422)
         steps_est = ex.engine.cost_s(horizon, settings.steps, n)
         meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
                 "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
                 "settings": settings.model_dump() | {"seed": seed}}
+        if kind == "rank":
+            source = self.policy_source()
+            meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
         def fn(ctx):
             t0 = time.perf_counter()
@@ -116,8 +101,10 @@ class PlanningHost:
             energy = Energy(wm, goal_image=goal_img, similarity="latent", constraints=constraints)
             sampler = wm.sampler(settings.sampler, settings.steps)
             if kind == "rank":
-                goal_local = A.relative_pose(start, goal)
-                policy = heuristic_policy(goal_local, horizon, ex.engine.spacing)
+                source = self.policy_source()
+                policy = source(T.images_to_tensor(context)[None], goal_img[None])
+                if horizon < source.horizon:  # a prefix of each proposed path
+                    policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
                 res = rank_policy_samples(wm, lat, policy, energy, n=n, start_pose=tuple(start), sampler=sampler,
                                           seed=seed, on_progress=lambda stage, d, t: ctx.progress(
                                               {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1,
@@ -143,6 +130,15 @@ class PlanningHost:
         return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=steps_est * (1 if kind == "rank" else
                                body.iterations * body.repeats), on_done=on_done)
 
+    def policy_source(self):
+        """The one policy source of every planner (nwm.planning.policy.load_policy): the shipped NoMaD,
+        else the goal-blind fallback; loaded once, on first use."""
+        with self._lock:
+            if self._policy_source is None:
+                from nwm.planning.policy import load_policy
+                self._policy_source = load_policy(spacing=self.explorer.engine.spacing)
+            return self._policy_source
+
     @staticmethod
     def _energy(e) -> float | None:
         e = float(e)
@@ -155,9 +151,12 @@ class PlanningHost:
                           "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
                           "poses": np.round(res.world_poses[i].numpy(), 5).tolist(),
                           "steps": np.round(res.steps[i].numpy(), 6).tolist()})
+        note = f"policy: {meta['policy']['name']}"
+        if meta["policy"]["fallback"]:
+            note += " (no NoMaD checkpoint is shipped: the samples never see the goal)"
         return {"id": "p-" + secrets.token_hex(6), **meta, "candidates": cands, "best": int(res.best),
                 "order": res.order.tolist(), "all_rejected": bool(res.all_rejected),
-                "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": POLICY_NOTE}
+                "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": note}
 
     def _plan_json(self, res, meta) -> dict:
         iters = []
@@ -184,12 +183,15 @@ class PlanningHost:
             raise RequestError("Set a goal first (Click adds: goal, or 'Goal = end of path').", 422)
         if ws.use_upload:
             raise RequestError("Planning needs a map (the goal's view is rendered from it), not an uploaded image.")
+        if ws.dataset is not None and self.explorer.dataset_call(self.explorer.engine.datasets.world_of, ws.dataset) is None:
+            raise RequestError("Planning needs a map (the goal's view is rendered from it); this workspace starts "
+                               "from a frame of a dataset without one. Choose a world start to plan.", 422)
         s = ws.settings
         common = dict(world={"family": ws.family, "seed": ws.seed},
                       start={"x": ws.start[0], "y": ws.start[1], "yaw": float(A.wrap_angle(ws.start[2]))},
                       goal={"x": ws.goal[0], "y": ws.goal[1], "yaw": float(A.wrap_angle(ws.goal[2]))},
                       n=n, horizon=horizon,
-                      settings={"sampler": s.get("sampler", "ddim"), "steps": s.get("steps", 10),
+                      settings={"sampler": s.get("sampler", DEFAULT_SAMPLER_KIND), "steps": s.get("steps", DEFAULT_SAMPLER_STEPS),
                                 "seed": s.get("seed")},
                       forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
                       forbidden_circles=[{"x": c[0], "y": c[1], "radius": c[2]} for c in ws.circles],

@@ -17,6 +17,7 @@ import time
 import cv2
 import numpy as np
 
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from server import paths
 
@@ -395,8 +396,8 @@ class ClientView:
         self.syncing = True
         try:
             s = ws.settings
-            self.dd_sampler.value = s.get("sampler", "ddim")
-            self.sl_steps.value = int(min(max(s.get("steps", 10), 2), 250))
+            self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
+            self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
             self.dd_skip.value = str(s.get("time_skip", 1)) if str(s.get("time_skip", 1)) in ("1", "2", "4") else "1"
             self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))
             self.num_seed.value = -1 if s.get("seed") is None else int(s["seed"])
@@ -414,7 +415,7 @@ class ClientView:
     def update_cost(self) -> None:
         ws, ex = self.ws, self.explorer
         n = len(ex.path_preview(ws)["steps"]) // max(int(ws.settings.get("time_skip", 1)), 1)
-        cost = ex.engine.cost_s(max(n, 1), int(ws.settings.get("steps", 10)), int(ws.settings.get("samples", 1)))
+        cost = ex.engine.cost_s(max(n, 1), int(ws.settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(ws.settings.get("samples", 1)))
         self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions × {ws.settings.get('steps')} denoising "
                                 f"steps × {ws.settings.get('samples')} samples "
                                 f"({ex.engine.forward_ms:.0f} ms per forward at batch 1).")

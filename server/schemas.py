@@ -5,6 +5,7 @@ import math
 from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
@@ -40,8 +41,8 @@ class WorldRef(Strict):
 
 
 class SamplerSettings(Strict):
-    sampler: SamplerKind = "ddim"
-    steps: int = Field(10, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
+    sampler: SamplerKind = DEFAULT_SAMPLER_KIND
+    steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
     time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
     feedback: Feedback = "latent"
     samples: int = Field(1, ge=1, le=64, description="samples per step (their spread is shown)")

@@ -13,6 +13,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
 from nwm.checkpoints import REPO_ROOT
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 
 
 class SettingsError(ValueError):
@@ -45,6 +46,13 @@ class Settings(BaseModel):
                    Annotated[str, StringConstraints(min_length=1, max_length=4096)]] = Field(
         default_factory=dict, max_length=32, description="name -> trajectory-folder dataset (names are ids).")
     device: Literal["cpu", "cuda", "auto"] = "cpu"
+    compile: bool = Field(False, description="torch.compile the denoiser and decoder (about 2-3x faster here, "
+                          "bench/results/levers.json) after a warm-up of ~10-20 s per batch size at start; "
+                          "`make serve` turns it on")
+    precision: Literal["fp32", "bf16", "auto"] = Field("auto", description="auto: bf16 where it measured faster")
+    warm_up_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
+        default_factory=lambda: [1, 16, 32], max_length=8,
+        description="batch sizes run once at start (drive, rank 16, rank/CEM 32), so no click pays the warm-up")
     torch_threads: int = Field(1, ge=1, le=64, description="torch intra-op threads in the model worker "
                                "(1 by default: 2 threads ran 11-50x slower on a busy 2-core CPU).")
     # Queue and jobs
@@ -53,8 +61,9 @@ class Settings(BaseModel):
     retry_after_s: int = Field(5, ge=1, le=600)
     result_cache: int = Field(64, ge=1, le=10_000, description="Rollout results kept in memory.")
     # Defaults for requests
-    default_sampler: Literal["ddim", "ddpm"] = "ddim"
-    default_sampler_steps: int = Field(10, ge=1, le=1000)
+    default_sampler: Literal["ddim", "ddpm"] = DEFAULT_SAMPLER_KIND
+    default_sampler_steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000,
+                                       description="chosen by bench/bench_frontier.py on the shipped model")
     max_rollout_steps: int = Field(64, ge=1, le=512)
     max_samples: int = Field(16, ge=1, le=256)
     # Files

@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 
 WS_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 MAX_EVENTS = 500
@@ -29,7 +30,7 @@ class Workspace:
     start: np.ndarray = field(default_factory=lambda: np.zeros(3))
     waypoints: list = field(default_factory=list)
     speed: float = 1.0
-    settings: dict = field(default_factory=lambda: {"sampler": "ddim", "steps": 10, "time_skip": 1,
+    settings: dict = field(default_factory=lambda: {"sampler": DEFAULT_SAMPLER_KIND, "steps": DEFAULT_SAMPLER_STEPS, "time_skip": 1,
                                                     "feedback": "latent", "samples": 1, "seed": None})
     upload_id: Optional[str] = None
     use_upload: bool = False

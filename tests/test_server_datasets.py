@@ -148,6 +148,9 @@ def test_workspace_dataset_start_scene_and_replay(client):
         ex.set_waypoints(ws, [[float(ws.start[0]) + 1.0, float(ws.start[1])]])
         job = client.post(f"/api/workspaces/{wid}/rollout", params={"wait": True}).json()
         assert job["status"] == "done" and job["result"]["truth"]["kind"] == "nearest_recorded"
+        ws.goal = np.asarray([float(ws.start[0]) + 1.0, float(ws.start[1]), 0.0])
+        r = client.post(f"/api/planning/workspaces/{wid}/rank", json={"n": 4, "horizon": 4})
+        assert r.status_code == 422 and "without one" in r.json()["detail"]   # no map: no goal view to plan toward
         assert client.delete(f"/api/workspaces/{wid}/dataset-start").json()["dataset"] is None
     assert client.put(f"/api/workspaces/{wid}/dataset-start", json={"name": "zzz", "traj": "a", "t": 0}).status_code == 404
     assert client.post("/api/workspaces/fresh-ws/replay", json={"steps": 2}).status_code == 409

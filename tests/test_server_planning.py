@@ -45,6 +45,13 @@ def test_rank_16_toward_goal(client, start):
     assert r.status_code == 200, r.text
     res = r.json()["result"]
     assert len(res["candidates"]) == 16 and res["seed"] == 3
+    # the planners' one policy source: the shipped NoMaD when present (else the flagged fallback)
+    from nwm.planning.policy import DEFAULT_NOMAD
+    assert res["policy"]["fallback"] is (not DEFAULT_NOMAD.is_file())
+    assert res["note"].startswith(f"policy: {res['policy']['name']}")
+    assert all(len(c["steps"]) == 4 for c in res["candidates"])  # a 4-step prefix of the policy's 8
+    too_long = client.post("/api/planning/rank", json={**body, "horizon": 12, "wait": False})
+    assert too_long.status_code == 422 and "proposes 8 steps" in too_long.json()["detail"]
     energies = [c["energy"] for c in res["candidates"]]
     assert all(e is not None for e in energies)
     assert res["candidates"][res["best"]]["energy"] == min(energies)

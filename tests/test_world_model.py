@@ -52,3 +52,34 @@ def test_time_skip_composes_steps_and_poses(wm):
     skipped = wm.rollout(ctx, steps, wm.sampler("ddim", 2), time_skip=2)
     assert skipped.latents.shape[1] == 4
     torch.testing.assert_close(skipped.poses[:, -1], plain.poses[:, -1], atol=1e-5, rtol=1e-5)
+
+
+def test_precision_rule_and_validation(wm):
+    assert not wm.uses_bf16(64)  # the default is fp32 everywhere
+    auto = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
+    assert not auto.uses_bf16(1) and auto.uses_bf16(32)  # small eager bf16 GEMMs are slower on CPU
+    compiled = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto", compile=True)
+    assert compiled.uses_bf16(1)  # frozen, packed weights make bf16 pay at batch 1 too
+    with pytest.raises(ValueError, match="precision"):
+        WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="fp16")
+
+
+def test_bf16_prediction_stays_near_fp32(wm):
+    ctx, deltas = torch.randn(8, 4, 4, 16, 16), torch.tensor([[0.5, 0.1, 0.2]]).repeat(8, 1)
+    bf16 = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="bf16")
+    sampler = wm.sampler("ddim", 4)
+    ref, low = wm.predict(ctx, deltas, 4, sampler, seed=3), bf16.predict(ctx, deltas, 4, sampler, seed=3)
+    assert low.dtype == torch.float32
+    rel = (low - ref).norm() / ref.norm()
+    assert 0 < rel < 0.05, rel  # bf16 changes the numbers a little, never the picture
+
+
+@pytest.mark.slow
+def test_compiled_denoiser_matches_eager_and_warms_up(wm):
+    fast = WorldModel(wm.cdit, wm.autoencoder, device="cpu", compile=True)
+    seconds = fast.warm_up((2,), wm.sampler("ddim", 2))
+    assert set(seconds) == {2} and seconds[2] > 0
+    ctx, deltas = torch.randn(2, 4, 4, 16, 16), torch.tensor([[0.25, 0.0, 0.0], [0.5, 0.2, -0.3]])
+    sampler = wm.sampler("ddim", 3)
+    torch.testing.assert_close(fast.predict(ctx, deltas, 2, sampler, seed=1),
+                               wm.predict(ctx, deltas, 2, sampler, seed=1), rtol=1e-3, atol=1e-4)

@@ -3,6 +3,11 @@ from . import gaussian_diffusion as gd
 from .respace import SpacedDiffusion, space_timesteps
 from .sampler import Sampler
 
+# The default sampler everywhere (CLI, server, planners, eval), chosen by measurement on the shipped model:
+# the cheapest setting of bench/bench_frontier.py within 0.5 dB PSNR and 5 points of pose retrieval of the
+# best (bench/results/frontier.json). The official protocol is ("ddpm", 250).
+DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS = "ddim", 10
+
 
 def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, sigma_small=False,
                      predict_xstart=False, learn_sigma=True, rescale_learned_sigmas=False,

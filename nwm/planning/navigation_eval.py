@@ -46,6 +46,7 @@ import torch
 
 from nwm.data import actions as A
 from nwm.data.datasets import PlanningEvalDataset, TrajectorySplit
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics import ate, pos_diff_norm, rpe, yaw_diff_norm
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
@@ -60,8 +61,8 @@ METRICS = ("ate", "rpe", "pos_diff", "yaw_diff")
 class NavigationSettings:
     n: int = 100                        # examples kept (least forward-predictable)
     goal_offset: int = 8                # frames ahead (2 s at 4 Hz)
-    sampler: str = "ddim"
-    steps: int = 10                     # denoising steps per prediction
+    sampler: str = DEFAULT_SAMPLER_KIND
+    steps: int = DEFAULT_SAMPLER_STEPS  # denoising steps per prediction
     sample_counts: tuple = (16, 32)     # ranking pools
     rank_repeats: int = 1               # rollouts per policy sample, energies averaged
     similarity: str = "latent"          # energy similarity (nwm.planning.energy.SIMILARITIES)

@@ -55,3 +55,24 @@ def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | N
         data["default"] = name
     atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
     return entry
+
+
+def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, description: str = "",
+                half: bool = True, manifest: Path = MANIFEST) -> dict:
+    """Package a trained NoMaD (EMA weights) as ``checkpoints/<name>/nomad.pt`` under the manifest's
+    ``policies``; planning looks for the tiny one at ``checkpoints/nomad-tiny/nomad.pt``."""
+    validate_name(name)
+    out = manifest.parent / name
+    out.mkdir(parents=True, exist_ok=True)
+    config = dict(load_checkpoint(checkpoint)["config"])
+    train_config = config.pop("train_config", {})
+    component = _inference_copy(Path(checkpoint), out / "nomad.pt", config, half=half)
+    entry = {"description": description, "components": {"policy": {**component, "config": config}},
+             "trained_on": train_config.get("data", {}), "train_config": train_config}
+    if eval_json is not None:
+        atomic_write_bytes(out / "metrics.json", json.dumps(json.loads(Path(eval_json).read_text()), indent=1).encode())
+        entry["metrics"] = f"{name}/metrics.json"
+    data = read_manifest(manifest)
+    data.setdefault("policies", {})[name] = entry
+    atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
+    return entry

@@ -1,0 +1,170 @@
+"""The sampler's quality/speed frontier for the shipped model, and the fast path against the official protocol.
+
+For each sampler setting (DDIM at several step counts, DDPM respaced up to the official 250 steps):
+one-shot prediction at k = 4 on held-out maps (PSNR, SSIM, pose retrieval; nwm.evaluate's protocol)
+beside the cost of one imagined frame at batch 1 (denoising + decode, one thread). The default is then
+chosen by a stated rule: the cheapest setting within 0.5 dB PSNR and 5 points of retrieval of the best.
+Last, the fast path (that setting, latent feedback, compiled denoiser, precision "auto") and the
+official protocol (DDPM 250, decode -> re-encode feedback, eager fp32) each roll out the same 8 steps at
+batch 1, in this run, and their one-shot quality is compared.
+
+    nice -n 19 python bench/bench_frontier.py [--n 64] [--out bench/results/frontier.json] [--png docs/frontier.png]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.costs import MachineLoad, median_seconds, timed  # noqa: E402
+
+SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
+OFFICIAL = ("ddpm", 250)
+PSNR_TOLERANCE_DB, RETRIEVAL_TOLERANCE = 0.5, 0.05
+
+
+def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, n: int) -> dict:
+    from nwm.evaluate import EvalSettings, evaluate_one_shot
+    settings = EvalSettings(horizons=(4,), shuffle_horizon=-1, n_one_shot=n, sampler=kind, steps=steps,
+                            batch_size=n)
+    k4 = evaluate_one_shot(wm, split, mean_img, settings, retrieval, progress=False)["k4"]
+    return {"psnr": round(k4["model_psnr"], 3), "ssim": round(k4["model_ssim"], 4),
+            "retrieval": round(k4["model_hit"], 4), "n": k4["n"]}
+
+
+def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
+    """One imagined frame at batch 1: denoising from noise + decode."""
+    c, h = wm.cdit.in_channels, wm.cdit.input_size
+    context = torch.zeros(1, wm.context_size, c, h, h)
+    sampler = wm.sampler(kind, steps)
+    call = lambda: wm.decode(wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]]), 1, sampler, seed=0))
+    return median_seconds(call, repeats=1 if steps >= 100 else repeats) * 1000
+
+
+def rollout_seconds(wm, kind: str, steps: int, feedback: str) -> float:
+    c, h = wm.cdit.in_channels, wm.cdit.input_size
+    context = torch.zeros(1, wm.context_size, c, h, h)
+    path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+    sampler = wm.sampler(kind, steps)
+    return timed(lambda: wm.rollout(context, path, sampler, seed=0, feedback=feedback).frames(wm))
+
+
+def choose_default(rows) -> dict:
+    best_psnr = max(r["psnr"] for r in rows)
+    best_hit = max(r["retrieval"] for r in rows)
+    ok = [r for r in rows if r["psnr"] >= best_psnr - PSNR_TOLERANCE_DB and r["retrieval"] >= best_hit - RETRIEVAL_TOLERANCE]
+    return min(ok, key=lambda r: r["frame_ms_batch1"])
+
+
+def plot(rows, chosen, fast, path) -> Path:
+    """Three panels (PSNR, SSIM, retrieval) against ms per frame, log-scaled x; drawn with OpenCV."""
+    panel_w, h, margin = 380, 360, 60
+    img = np.full((h, 3 * panel_w, 3), 255, np.uint8)
+    ms = np.array([r["frame_ms_batch1"] for r in rows] + [fast["frame_ms_batch1"]])
+    x0, x1 = math.log10(ms.min()) - 0.1, math.log10(ms.max()) + 0.1
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    for p, (key, label) in enumerate((("psnr", "PSNR dB"), ("ssim", "SSIM"), ("retrieval", "pose retrieval"))):
+        ox = p * panel_w
+        vals = np.array([r[key] for r in rows] + [fast[key]])
+        y0, y1 = vals.min(), vals.max()
+        pad = max((y1 - y0) * 0.15, 1e-3)
+        y0, y1 = y0 - pad, y1 + pad
+        to_px = lambda m, v: (int(ox + margin + (math.log10(m) - x0) / (x1 - x0) * (panel_w - margin - 15)),
+                              int(h - margin - (v - y0) / (y1 - y0) * (h - 2 * margin)))
+        cv2.rectangle(img, (ox + margin, margin), (ox + panel_w - 15, h - margin), (0, 0, 0), 1)
+        for kind, colour in (("ddim", (180, 119, 31)), ("ddpm", (40, 39, 214))):
+            pts = [to_px(r["frame_ms_batch1"], r[key]) for r in rows if r["sampler"] == kind]
+            cv2.polylines(img, [np.array(pts, np.int32)], False, colour, 1, cv2.LINE_AA)
+            for r, pt in zip([r for r in rows if r["sampler"] == kind], pts):
+                cv2.circle(img, pt, 4, colour, -1, cv2.LINE_AA)
+                cv2.putText(img, str(r["steps"]), (pt[0] + 4, pt[1] - 5), font, 0.35, colour, 1, cv2.LINE_AA)
+        star = to_px(fast["frame_ms_batch1"], fast[key])
+        cv2.drawMarker(img, star, (44, 160, 44), cv2.MARKER_STAR, 14, 2)
+        ring = to_px(chosen["frame_ms_batch1"], chosen[key])
+        cv2.circle(img, ring, 8, (0, 0, 0), 1, cv2.LINE_AA)
+        cv2.putText(img, label, (ox + margin, margin - 10), font, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+        for frac in (0.0, 0.5, 1.0):
+            v = y0 + frac * (y1 - y0)
+            cv2.putText(img, f"{v:.3g}", (ox + 5, int(h - margin - frac * (h - 2 * margin))), font, 0.38, (0, 0, 0), 1)
+            m = 10 ** (x0 + frac * (x1 - x0))
+            cv2.putText(img, f"{m:.0f}", (int(ox + margin + frac * (panel_w - margin - 15)) - 12, h - margin + 16),
+                        font, 0.38, (0, 0, 0), 1)
+        cv2.putText(img, "ms per frame, batch 1 (log)", (ox + margin + 40, h - 12), font, 0.42, (0, 0, 0), 1)
+    cv2.putText(img, "blue DDIM, red DDPM (labels: steps); ring: chosen default; green star: fast path "
+                "(default + compile + precision auto)", (10, 20), font, 0.4, (0, 0, 0), 1)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--n", type=int, default=64, help="held-out one-shot examples per setting")
+    p.add_argument("--data", default=str(ROOT / "data" / "embedded"))
+    p.add_argument("--out", default=str(ROOT / "bench" / "results" / "frontier.json"))
+    p.add_argument("--png", default=str(ROOT / "docs" / "frontier.png"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    from nwm.data.datasets import TrajectorySplit
+    from nwm.evaluate import Retrieval, mean_frame
+    from nwm.world_model import WorldModel
+    data = Path(args.data)
+    if not (data / "splits").is_dir():
+        raise SystemExit(f"no dataset at {data}: make it with `nwm world make --out {data}`")
+    split = lambda s: TrajectorySplit.open(data, data / "splits" / s, data_config=data / "data_config.yaml",
+                                           image_size=64, preload=True, progress=False)
+    test, mean_img = split("test"), mean_frame(split("train"))
+    retrieval = Retrieval(data, 64)
+    load = MachineLoad()
+    eager = WorldModel.from_shipped(device="cpu")
+    rows = []
+    for kind, steps in SETTINGS:
+        row = {"sampler": kind, "steps": steps, "frame_ms_batch1": round(frame_ms(eager, kind, steps), 1)}
+        row.update(one_shot_quality(eager, test, mean_img, retrieval, kind, steps, args.n))
+        rows.append(row)
+        print(row, flush=True)
+    chosen = choose_default(rows)
+    print("chosen default:", chosen, flush=True)
+
+    fast = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
+    warm = fast.warm_up((1, args.n), fast.sampler(chosen["sampler"], chosen["steps"]))
+    fast_row = {"sampler": chosen["sampler"], "steps": chosen["steps"], "compile": True, "precision": "auto",
+                "compile_warm_up_s": warm, "frame_ms_batch1": round(frame_ms(fast, chosen["sampler"], chosen["steps"]), 1)}
+    fast_row.update(one_shot_quality(fast, test, mean_img, retrieval, chosen["sampler"], chosen["steps"], args.n))
+    official = next(r for r in rows if (r["sampler"], r["steps"]) == OFFICIAL)
+    fast_s = rollout_seconds(fast, chosen["sampler"], chosen["steps"], "latent")
+    official_s = rollout_seconds(eager, *OFFICIAL, "decode")
+    comparison = {
+        "rollout_8_batch1_s": {"fast_path": round(fast_s, 3), "official_protocol": round(official_s, 2)},
+        "speedup": round(official_s / fast_s, 1),
+        "psnr_delta_db": round(fast_row["psnr"] - official["psnr"], 3),
+        "retrieval_delta_points": round(100 * (fast_row["retrieval"] - official["retrieval"]), 1),
+        "targets": {"speedup": ">= 20", "psnr_delta_db": ">= -0.5", "retrieval_delta_points": ">= -5"},
+    }
+    machine_load = load.stop()
+    print("fast path:", fast_row, "\nvs official:", comparison, flush=True)
+    out = {"model": eager.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
+           "machine_load": machine_load, "protocol": f"one-shot k=4, n={args.n} held-out examples, seed 0",
+           "rule": f"cheapest setting within {PSNR_TOLERANCE_DB} dB PSNR and {100 * RETRIEVAL_TOLERANCE:.0f} points "
+                   "of retrieval of the best", "rows": rows, "chosen": chosen, "fast_path": fast_row,
+           "official_protocol": {"sampler": "ddpm", "steps": 250, "feedback": "decode", "compile": False,
+                                 "precision": "fp32", **official}, "fast_vs_official": comparison}
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(f"wrote {args.out} and {plot(rows, chosen, fast_row, args.png)}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,160 @@
+"""The performance suite: every workload a user feels, on the fast path, beside the official protocol and
+the floor, for the shipped model on this CPU. One command, a printed table, JSON out.
+
+    nice -n 19 python bench/bench_suite.py [--out bench/results/suite.json] [--skip-server] [--skip-train]
+
+Fast path: the default sampler (nwm.world_model.DEFAULT_SAMPLER, chosen by bench/bench_frontier.py),
+latent feedback, one batch for every candidate and repeat, the compiled denoiser at precision "auto",
+warmed up before timing. Official protocol: 250-step DDPM, decode -> re-encode after every frame, eager
+fp32, same model, same batching. Its figures are measured in this run for one drive frame, and for the
+longer workloads computed from unit costs measured in this run (ms per eager forward at that batch,
+decode + encode at that batch) x the work they would do; the drive frame checks that estimate.
+Floor: the denoiser FLOPs of the work / the peak GEMM rate measured in this run (bf16 peak where the
+fast path runs bf16).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops, timed  # noqa: E402
+
+OFFICIAL_STEPS = 250
+HORIZON = 8
+
+
+def context_of(wm, batch: int = 1):
+    c, h = wm.cdit.in_channels, wm.cdit.input_size
+    return torch.zeros(batch, wm.context_size, c, h, h)
+
+
+class UnitCosts:
+    """Seconds per eager-fp32 denoiser forward and per decode+encode, by batch size, measured once each."""
+
+    def __init__(self, eager):
+        self.wm, self.forward, self.feedback = eager, {}, {}
+
+    def forward_s(self, batch: int) -> float:
+        if batch not in self.forward:
+            from bench.bench_levers import forward_inputs
+            inputs = forward_inputs(self.wm.cdit, batch)
+            with torch.no_grad():
+                self.forward[batch] = median_seconds(lambda: self.wm.cdit.forward_with_context(*inputs),
+                                                     repeats=3 if batch < 64 else 1)
+        return self.forward[batch]
+
+    def feedback_s(self, batch: int) -> float:
+        if batch not in self.feedback:
+            z = torch.zeros(batch, self.wm.cdit.in_channels, self.wm.cdit.input_size, self.wm.cdit.input_size)
+            self.feedback[batch] = median_seconds(lambda: self.wm.encode(self.wm.decode(z)), repeats=3)
+        return self.feedback[batch]
+
+    def official_s(self, batch: int, predictions: int, iterations: int = 1) -> float:
+        per_prediction = OFFICIAL_STEPS * self.forward_s(batch) + self.feedback_s(batch)
+        return iterations * predictions * per_prediction
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", default=str(ROOT / "bench" / "results" / "suite.json"))
+    p.add_argument("--skip-server", action="store_true", help="leave out the in-process server latencies")
+    p.add_argument("--skip-train", action="store_true", help="leave out the training step cost")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    from nwm.planning import CEMConfig, Energy, plan_cem, rank_policy_samples
+    from nwm.planning.policy import load_policy
+    from nwm.world_model import DEFAULT_SAMPLER, WorldModel
+
+    load = MachineLoad()
+    peak = {"fp32": peak_gflops(torch.float32), "bf16": peak_gflops(torch.bfloat16)}
+    eager = WorldModel.from_shipped(device="cpu")
+    fast = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
+    kind, steps = DEFAULT_SAMPLER
+    sampler = fast.sampler(kind, steps)
+    units = UnitCosts(eager)
+    policy_source = load_policy(spacing=fast.spacing, horizon=HORIZON)
+    goal = torch.zeros(1, 3, 64, 64)
+    energy = Energy(fast, goal_image=goal[0], goal_latent=fast.encode(goal)[0])
+    policy = policy_source(torch.zeros(1, 4, 3, 64, 64), goal)
+    cem_official = CEMConfig()                               # N 120, top 5, 1 iteration, 3 repeats
+    cem_single = CEMConfig(repeats=1)                        # 120 x 8, 1 iteration, one rollout each
+    from server.schemas import PlanRequest
+    d = PlanRequest(world={"family": "rooms", "seed": 0}, start={"x": 0, "y": 0, "yaw": 0},
+                    goal={"x": 1, "y": 0, "yaw": 0})
+    cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats)
+    path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+    drive = lambda: fast.decode(fast.predict(context_of(fast), path[:, 0], 1, sampler, seed=0))
+    workloads = {  # name: (batch rows, predictions per iteration, iterations, timed call)
+        "live_drive_frame": (1, 1, 1, drive),
+        "rollout_8": (1, HORIZON, 1, lambda: fast.rollout(context_of(fast), path, sampler, seed=0).frames(fast)),
+        "rank_16": (16, HORIZON, 1, lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=16,
+                                                                 sampler=sampler)),
+        "rank_32": (32, HORIZON, 1, lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=32,
+                                                                 sampler=sampler)),
+        "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, cem_default.iterations,
+                        lambda: plan_cem(fast, context_of(fast)[0], energy, cem_default, sampler=sampler)),
+        "cem_official_120x8_r1": (120, HORIZON, 1, lambda: plan_cem(fast, context_of(fast)[0], energy, cem_single,
+                                                                     sampler=sampler)),
+        "cem_official_120x8_r3": (360, HORIZON, 1, lambda: plan_cem(fast, context_of(fast)[0], energy, cem_official,
+                                                                     sampler=sampler)),
+    }
+    warm = fast.warm_up(sorted({rows for rows, *_ in workloads.values()}), sampler)
+    print(f"warm-up (compile) seconds per batch size: {warm}", flush=True)
+    rows = {}
+    for name, (batch, predictions, iterations, call) in workloads.items():
+        seconds = median_seconds(call, repeats=5 if batch == 1 else 1, warmup=0)
+        forwards = predictions * iterations * steps
+        flops = forwards * cdit_flops(fast.cdit, batch)
+        floor = flops / (peak["bf16" if fast.uses_bf16(batch) else "fp32"] * 1e9)
+        official = units.official_s(batch, predictions, iterations)
+        rows[name] = {"batch": batch, "predictions": predictions, "iterations": iterations,
+                      "fast_s": round(seconds, 3), "official_protocol_s": round(official, 2),
+                      "speedup_vs_official": round(official / seconds, 1), "floor_s": round(floor, 4),
+                      "fast_over_floor": round(seconds / floor, 1)}
+        print(name, rows[name], flush=True)
+    rows["live_drive_frame"]["frames_per_second"] = round(1 / rows["live_drive_frame"]["fast_s"], 2)
+    official_frame = timed(lambda: eager.decode(eager.predict(context_of(eager), path[:, 0], 1,
+                                                              eager.sampler("ddpm", OFFICIAL_STEPS), seed=0)))
+    rows["live_drive_frame"]["official_protocol_measured_s"] = round(official_frame, 2)
+    out = {"model": fast.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
+           "fast_path": {"sampler": kind, "steps": steps, "feedback": "latent", "compile": True,
+                         "precision": "auto", "warm_up_s": warm},
+           "official_protocol": {"sampler": "ddpm", "steps": OFFICIAL_STEPS, "feedback": "decode", "compile": False,
+                                 "precision": "fp32"},
+           "policy": policy_source.name, "peak_gemm_gflops": {k: round(v, 1) for k, v in peak.items()},
+           "unit_costs_eager_fp32": {"forward_s": {str(b): round(v, 4) for b, v in units.forward.items()},
+                                     "decode_encode_s": {str(b): round(v, 4) for b, v in units.feedback.items()}},
+           "workloads": rows,
+           "targets": {"live_drive_fps": ">= 10", "rank_32_s": "<= 10", "cem_official_120x8_s": "<= 60",
+                       "speedup_vs_official": ">= 20"}}
+    if not args.skip_server:
+        from bench import bench_explorer
+        server_out = Path(args.out).with_name("explorer.json")
+        bench_explorer.main(["--out", str(server_out)])
+        out["server"] = json.loads(server_out.read_text())
+    if not args.skip_train:
+        from bench import bench_train
+        train_out = Path(args.out).with_name("train_step.json")
+        bench_train.main(["--out", str(train_out)])
+        out["train_step"] = json.loads(train_out.read_text())
+    out["machine_load"] = load.stop()
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(out, indent=1))
+    print(f"\n{'workload':<24}{'fast s':>10}{'official s':>13}{'x faster':>10}{'floor s':>10}")
+    for name, r in rows.items():
+        print(f"{name:<24}{r['fast_s']:>10.3f}{r['official_protocol_s']:>13.1f}{r['speedup_vs_official']:>10.1f}"
+              f"{r['floor_s']:>10.4f}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,77 @@
+"""What the benches share: the work a CDiT forward does (FLOPs), this CPU's measured peak, and timing.
+
+The floor of a workload is its FLOPs divided by the peak GEMM throughput measured in the same run: no
+implementation on this machine can beat it, so "measured / floor" says how much is left on the table.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+
+def cdit_flops(cdit, batch: int = 1) -> float:
+    """FLOPs of one denoiser forward at ``batch``: the counted matmuls and convolutions plus the attention
+    products counted by hand (FlopCounterMode does not see CPU scaled_dot_product_attention)."""
+    c, h = cdit.in_channels, cdit.input_size
+    x = torch.zeros(batch, c, h, h)
+    x_cond = torch.zeros(batch, cdit.context_size, c, h, h)
+    t, y, rel_t = torch.zeros(batch, dtype=torch.long), torch.zeros(batch, 3), torch.zeros(batch)
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        cdit(x, t, y, x_cond, rel_t)
+    tokens = (h // cdit.patch_size) ** 2
+    context_tokens = cdit.context_size * tokens + 1  # + the learned bias_k / bias_v token
+    d = cdit.hidden_size
+    attention = 2 * 2 * tokens * (tokens + context_tokens) * d  # QK^T and AV, self + cross
+    return float(counter.get_total_flops() + batch * len(cdit.blocks) * attention)
+
+
+def peak_gflops(dtype=torch.float32, size: int = 1024, repeats: int = 5) -> float:
+    """Best-of-``repeats`` GEMM throughput (GFLOP/s) at the current thread count."""
+    a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
+    a @ b
+    best = min(timed(lambda: a @ b) for _ in range(repeats))
+    return 2 * size ** 3 / best / 1e9
+
+
+def timed(fn) -> float:
+    """Seconds one call of ``fn`` takes."""
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def median_seconds(fn, repeats: int = 3, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    return statistics.median(timed(fn) for _ in range(repeats))
+
+
+def _cpu_times() -> list[int] | None:
+    try:
+        return [int(v) for v in open("/proc/stat").readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+class MachineLoad:
+    """What else took this machine's CPU during a bench: the 1-minute load average at the start and the
+    fraction of CPU time the hypervisor stole (/proc/stat), which slows every figure measured meanwhile.
+
+        load = MachineLoad()   # starts counting
+        ...
+        out["machine_load"] = load.stop()
+    """
+
+    def __init__(self):
+        import os
+        self.loadavg_start, self._start = round(os.getloadavg()[0], 2), _cpu_times()
+
+    def stop(self) -> dict:
+        end, steal = _cpu_times(), None
+        if self._start and end and len(end) > 7:
+            delta = [b - a for a, b in zip(self._start, end)]
+            steal = round(delta[7] / max(sum(delta), 1), 3)
+        return {"loadavg_1min_at_start": self.loadavg_start, "cpu_steal_fraction": steal}
