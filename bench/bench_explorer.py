@@ -6,11 +6,12 @@
 - CEM with the default settings (POST /api/planning/cem: 32 candidates, top 5, 2 iterations, horizon 8);
 - live drive: frames per second of consecutive /api/drive/step calls.
 
-All with the server's default sampler (DDIM, 10 steps). The model is the shipped default when
-checkpoints/manifest.json exists, else the untrained tiny model (same CDiT-Ti/2 architecture, 4x16x16
+All with the server's default sampler (nwm.diffusion.DEFAULT_SAMPLER_*); ``--compile`` runs the server as
+`make serve` does (compiled model, warmed up before the first request). The model is the shipped default
+when checkpoints/manifest.json exists, else the untrained tiny model (same CDiT-Ti/2 architecture, 4x16x16
 latents, same cost); the JSON says which.
 
-    nice -n 19 python bench/bench_explorer.py [--out bench/results/explorer.json] [--repeats 3]
+    nice -n 19 python bench/bench_explorer.py [--compile] [--out bench/results/explorer.json] [--repeats 3]
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default=str(ROOT / "bench" / "results" / "explorer.json"))
     p.add_argument("--repeats", type=int, default=3, help="rollout repeats (rank and CEM run fewer)")
     p.add_argument("--drive-steps", type=int, default=12)
+    p.add_argument("--compile", action="store_true", help="as `make serve`: the compiled, warmed-up model")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
 
@@ -44,13 +46,14 @@ def main(argv=None) -> int:
     from server.settings import Settings
     shipped = MANIFEST.is_file() and bool(shipped_names())
     settings = Settings(untrained=not shipped, viser=False, torch_threads=1, queue_size=16, job_timeout_s=1800,
-                        data_dir=tempfile.mkdtemp(prefix="nwm-bench-"))
+                        data_dir=tempfile.mkdtemp(prefix="nwm-bench-"), compile=args.compile)
     app = create_app(settings)
     out: dict = {"threads": 1, "torch": torch.__version__, "machine": platform.machine(),
                  "measured": "server-side, in-process app (fastapi TestClient), one torch thread",
-                 "sampler": {"kind": settings.default_sampler, "steps": settings.default_sampler_steps}}
+                 "sampler": {"kind": settings.default_sampler, "steps": settings.default_sampler_steps},
+                 "compile": settings.compile, "precision": settings.precision}
     with TestClient(app) as c:
-        end = time.time() + 120
+        end = time.time() + 900   # a compiled model warms up before it reports ready
         while c.get("/api/ready").status_code != 200:
             if time.time() > end:
                 raise SystemExit(f"server not ready: {c.get('/api/ready').json()}")
@@ -59,7 +62,7 @@ def main(argv=None) -> int:
         out["model"] = {"name": card["name"], "source": card["source"], "trained": card["trained"],
                         "config": {k: card["config"][k] for k in ("cdit_params", "hidden_size", "depth", "latent_size",
                                                                    "image_size", "context_size")},
-                        "forward_ms_batch1": card.get("forward_ms_batch1"),
+                        "forward_ms_batch1": card.get("forward_ms_batch1"), "speed": card.get("speed"),
                         "note": ("the shipped default checkpoint" if shipped else
                                  "no checkpoints/manifest.json: the untrained tiny model (same CDiT-Ti/2 architecture "
                                  "and latent size as the shipped one, so the same cost)")}

@@ -26,7 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, median_seconds, timed  # noqa: E402
+from bench.costs import MachineLoad, timed  # noqa: E402
 
 SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
 OFFICIAL = ("ddpm", 250)
@@ -43,12 +43,14 @@ def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, n: i
 
 
 def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
-    """One imagined frame at batch 1: denoising from noise + decode."""
+    """One imagined frame at batch 1: denoising from noise + decode; the best of ``repeats`` calls after a
+    warm-up (the least disturbed by whatever else runs on the machine)."""
     c, h = wm.cdit.in_channels, wm.cdit.input_size
     context = torch.zeros(1, wm.context_size, c, h, h)
     sampler = wm.sampler(kind, steps)
     call = lambda: wm.decode(wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]]), 1, sampler, seed=0))
-    return median_seconds(call, repeats=1 if steps >= 100 else repeats) * 1000
+    call()
+    return min(timed(call) for _ in range(repeats)) * 1000
 
 
 def rollout_seconds(wm, kind: str, steps: int, feedback: str) -> float:

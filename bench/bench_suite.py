@@ -121,6 +121,14 @@ def main(argv=None) -> int:
                       "fast_over_floor": round(seconds / floor, 1)}
         print(name, rows[name], flush=True)
     rows["live_drive_frame"]["frames_per_second"] = round(1 / rows["live_drive_frame"]["fast_s"], 2)
+    sampling_cost = {}  # ms per imagined frame (denoise + decode) at the default sampler, eager and fast
+    for label, wm in (("eager_fp32", eager), ("fast_path", fast)):
+        for batch in (1, 16):
+            deltas = path[:, 0].expand(batch, 3)
+            frame = lambda: wm.decode(wm.predict(context_of(wm, batch), deltas, 1, wm.sampler(kind, steps), seed=0))
+            sampling_cost[f"{label}_batch{batch}_ms_per_frame"] = round(
+                median_seconds(frame, repeats=3) * 1000 / batch, 2)
+    print("sampling cost:", sampling_cost, flush=True)
     official_frame = timed(lambda: eager.decode(eager.predict(context_of(eager), path[:, 0], 1,
                                                               eager.sampler("ddpm", OFFICIAL_STEPS), seed=0)))
     rows["live_drive_frame"]["official_protocol_measured_s"] = round(official_frame, 2)
@@ -132,13 +140,13 @@ def main(argv=None) -> int:
            "policy": policy_source.name, "peak_gemm_gflops": {k: round(v, 1) for k, v in peak.items()},
            "unit_costs_eager_fp32": {"forward_s": {str(b): round(v, 4) for b, v in units.forward.items()},
                                      "decode_encode_s": {str(b): round(v, 4) for b, v in units.feedback.items()}},
-           "workloads": rows,
+           "workloads": rows, "sampling_cost": sampling_cost,
            "targets": {"live_drive_fps": ">= 10", "rank_32_s": "<= 10", "cem_official_120x8_s": "<= 60",
                        "speedup_vs_official": ">= 20"}}
     if not args.skip_server:
         from bench import bench_explorer
         server_out = Path(args.out).with_name("explorer.json")
-        bench_explorer.main(["--out", str(server_out)])
+        bench_explorer.main(["--compile", "--out", str(server_out)])
         out["server"] = json.loads(server_out.read_text())
     if not args.skip_train:
         from bench import bench_train

@@ -148,6 +148,8 @@ def cmd_eval(args) -> int:
 def _eval_planning(args, wm, root: Path) -> int:
     """`nwm eval --planning`: the paper's Table 2 / Table 3 protocol (nwm.planning.navigation_eval)."""
     from nwm.planning.navigation_eval import NavigationSettings, format_navigation_table, run_navigation_eval
+    if args.compare_similarities:
+        return _compare_similarities(args, wm, root)
     settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
                                   similarity=args.similarity, cem=_cem_overrides(args), seed=args.plan_seed,
@@ -155,6 +157,25 @@ def _eval_planning(args, wm, root: Path) -> int:
     results = run_navigation_eval(wm, root, policy=args.policy, settings=settings, out_dir=args.out)
     print(format_navigation_table(results))
     print(f"wrote {results['path']}")
+    return 0
+
+
+def _compare_similarities(args, wm, root: Path) -> int:
+    import json
+
+    from nwm.data.datasets import TrajectorySplit
+    from nwm.fileio import atomic_write_bytes
+    from nwm.planning.navigation_eval import compare_similarities, format_similarity_table
+    from nwm.planning.policy import load_policy
+    split = TrajectorySplit.open(root, root / "splits" / "test", data_config=root / "data_config.yaml",
+                                 image_size=wm.autoencoder.image_size, preload=True)
+    source = load_policy(args.policy, spacing=split.spacing)
+    results = compare_similarities(wm, split, source, n=args.planning_n, n_samples=max(args.sample_counts),
+                                   sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed)
+    print(format_similarity_table(results))
+    out = Path(args.out) / "similarities.json"
+    atomic_write_bytes(out, json.dumps(results, indent=1).encode())
+    print(f"wrote {out}")
     return 0
 
 
@@ -374,6 +395,9 @@ def main(argv=None) -> int:
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
     p.add_argument("--constraint-parameterisation", choices=["official", "per_step"], default=None,
                    help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
+    p.add_argument("--compare-similarities", action="store_true",
+                   help="with --planning: rank one rolled-out pool per example by every similarity instead "
+                        "(which S ranks best); writes similarities.json")
     _add_cem_args(p, prefix="cem-")
     p.set_defaults(func=cmd_eval)
 

@@ -160,3 +160,23 @@ def test_cli_similarity_choices_are_the_energy_similarities():
     from nwm.cli import SIMILARITY_CHOICES
     from nwm.planning.energy import SIMILARITIES
     assert sorted(SIMILARITY_CHOICES) == sorted(SIMILARITIES)
+
+
+def test_similarity_comparison_is_paired_and_bounded_by_the_oracle(tiny_world, tiny_checkpoint, tmp_path, capsys):
+    from nwm.planning.navigation_eval import compare_similarities
+    wm = WorldModel.from_checkpoint(tiny_checkpoint, device="cpu")
+    split = TrajectorySplit.open(tiny_world, tiny_world / "splits" / "test", data_config=tiny_world / "data_config.yaml",
+                                 image_size=64, preload=True, progress=False)
+    res = compare_similarities(wm, split, RandomSmoothPolicy(split.spacing), n=2, n_samples=4,
+                               sampler=wm.sampler("ddim", 2), progress=False)
+    assert {"latent", "ssim", "psnr"} <= set(res["similarities"]) and res["n"] == 2
+    oracle, mean = res["pool"]["oracle_pos_diff"]["mean"], res["pool"]["mean_pos_diff"]["mean"]
+    for row in res["similarities"].values():   # no ranking beats the truly nearest sample
+        assert oracle - 1e-9 <= row["pos_diff"]["mean"] and -1 <= row["spearman"]["mean"] <= 1
+    assert oracle <= mean
+    if "lpips" not in res["similarities"]:
+        assert "lpips" in res["skipped"] and "weights" in res["skipped"]["lpips"]
+    assert main(["eval", "--planning", "--compare-similarities", "--checkpoint", str(tiny_checkpoint), *FAST,
+                 "--data", str(tiny_world), "--out", str(tmp_path), "--planning-n", "1", "--sample-counts", "3"]) == 0
+    assert "best by final position" in capsys.readouterr().out
+    assert json.loads((tmp_path / "similarities.json").read_text())["n_samples"] == 3

@@ -247,3 +247,80 @@ def run_navigation_eval(wm, dataset_dir, *, test_split=None, data_config=None, p
         atomic_write_bytes(out, json.dumps(results, indent=1).encode())
         results["path"] = str(out)
     return results
+
+
+def _spearman(a: np.ndarray, b: np.ndarray) -> float:
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    if ra.std() == 0 or rb.std() == 0:
+        return 0.0
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities=("latent", "ssim", "psnr", "lpips"),
+                         *, n: int = 30, n_samples: int = 32, goal_offset: int = 8, sampler=None, seed: int = 0,
+                         progress: bool = True) -> dict:
+    """Which similarity S ranks best (issue: "measure which ranks best and make it the default").
+
+    Per example (the least forward-predictable, as Table 2), one pool of ``n_samples`` policy samples is
+    rolled out ONCE and every similarity scores the same predicted final frames, so the comparison is
+    paired. Per similarity: the ATE and final-position error of its best-ranked sample, and the Spearman
+    correlation of its energy with the samples' true final-position error (1 = ranks perfectly). The
+    pool's mean and oracle (the truly nearest sample) bound what ranking can do. A similarity whose
+    weights are absent (LPIPS) is reported as skipped, with the reason."""
+    from tqdm.auto import tqdm
+    from nwm.planning.energy import make_similarity, poses_of
+    sampler = sampler or wm.sampler()
+    scorers, skipped = {}, {}
+    for name in similarities:
+        try:
+            scorers[name] = make_similarity(name)
+        except (FileNotFoundError, ImportError) as e:  # weights or a package absent here
+            skipped[name] = str(e)
+    dataset = PlanningEvalDataset(split, goal_offset=goal_offset, context_size=wm.context_size, n=n)
+    spacing = split.spacing
+    per = {name: {"ate": [], "pos_diff": [], "spearman": []} for name in scorers}
+    pool = {"mean_ate": [], "oracle_ate": [], "mean_pos_diff": [], "oracle_pos_diff": []}
+    for i in tqdm(range(len(dataset)), desc="similarities", disable=not progress):
+        item = dataset[i]
+        context_images, goal_image = item["context"][None], item["goal"][None]
+        context = wm.encode(context_images)
+        goal_latent = wm.encode(goal_image)[0]
+        generator = torch.Generator().manual_seed(derive_seed(seed, i))
+        sample = torch.as_tensor(policy_source(context_images, goal_image)(n_samples, generator)).float()
+        steps = C.waypoints_to_steps(sample) if sample.shape[-1] == 2 else sample
+        rel, world = poses_of(steps)
+        rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1))
+        gt = item["gt_waypoints"].numpy()[None].repeat(n_samples, 0)
+        errors = trajectory_errors(_units(rel, spacing), gt)
+        pool["mean_ate"].append(errors["ate"].mean())
+        pool["oracle_ate"].append(errors["ate"][errors["pos_diff"].argmin()])
+        pool["mean_pos_diff"].append(errors["pos_diff"].mean())
+        pool["oracle_pos_diff"].append(errors["pos_diff"].min())
+        for name, similarity in scorers.items():
+            energy = Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent, similarity=similarity)
+            total = energy(rollout, steps, world).total.double().numpy()
+            best = int(np.argmin(total))
+            per[name]["ate"].append(errors["ate"][best])
+            per[name]["pos_diff"].append(errors["pos_diff"][best])
+            per[name]["spearman"].append(_spearman(total, errors["pos_diff"]))
+    rows = {name: {k: mean_se(v) for k, v in values.items()} for name, values in per.items()}
+    best = min(rows, key=lambda name: rows[name]["pos_diff"]["mean"]) if rows else None
+    return {"protocol": "paired ranking of one rolled-out pool per example by each similarity", "model": wm.name,
+            "policy": policy_source.name, "n": len(dataset), "n_samples": n_samples, "goal_offset": goal_offset,
+            "units": f"waypoint spacing ({spacing:g} m)", "similarities": rows,
+            "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
+
+
+def format_similarity_table(results: dict) -> str:
+    pm = lambda r: f"{r['mean']:6.3f} ± {r['se']:.3f}"
+    lines = [f"Similarity comparison: {results['n']} examples x {results['n_samples']} {results['policy']} samples, "
+             f"one rollout each, scored by every similarity; units: {results['units']}",
+             f"  {'similarity':<12} {'ATE of best':>16} {'final pos':>16} {'Spearman(E, err)':>18}"]
+    for name, r in results["similarities"].items():
+        lines.append(f"  {name:<12} {pm(r['ate']):>16} {pm(r['pos_diff']):>16} {pm(r['spearman']):>18}")
+    p = results["pool"]
+    lines.append(f"  {'pool mean':<12} {pm(p['mean_ate']):>16} {pm(p['mean_pos_diff']):>16}")
+    lines.append(f"  {'oracle':<12} {pm(p['oracle_ate']):>16} {pm(p['oracle_pos_diff']):>16}")
+    lines += [f"  skipped {name}: {why}" for name, why in results["skipped"].items()]
+    lines.append(f"  best by final position: {results['best_by_final_position']}")
+    return "\n".join(lines)
