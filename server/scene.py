@@ -202,6 +202,18 @@ class ClientView:
             self.btn_cand = gui.add_button("Roll out candidate #")
             self.img_energy = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="energies")
             self.md_plan = gui.add_markdown("Set a goal (Click adds: goal), then rank or plan.")
+        with tabs.add_tab("A/B"):
+            models = ["(hosted)"] + sorted(ex.known_models())
+            self.dd_ab_model_a = gui.add_dropdown("A: model", models, initial_value="(hosted)")
+            self.sl_ab_steps_a = gui.add_slider("A: denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
+            self.dd_ab_model_b = gui.add_dropdown("B: model", models, initial_value="(hosted)")
+            self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", ["ddim", "ddpm"], initial_value="ddpm")
+            self.sl_ab_steps_b = gui.add_slider("B: denoising steps", 2, 250, 1, 250)
+            self.btn_ab = gui.add_button("Compare A/B on the drawn path")
+            self.sl_ab_frame = gui.add_slider("A/B frame", 0, 1, 1, 0, disabled=True)
+            self.img_ab = gui.add_image(np.zeros((64, 192, 3), np.uint8), label="A | B | truth")
+            self.img_ab_curve = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="PSNR to truth: A, B")
+            self.md_ab = gui.add_markdown("Draw a path, pick two models or sampler settings (one seed), compare.")
         with tabs.add_tab("Export"):
             self.btn_gif = gui.add_button("Download GIF")
             self.btn_mp4 = gui.add_button("Download mp4")
@@ -305,6 +317,15 @@ class ClientView:
             ex.planner.rollout_candidate(self.ws, int(self.num_cand.value))
         self.btn_cand.on_click(g(cand))
 
+        def ab(e):
+            arm = lambda model, sampler, steps: {"model": None if model == "(hosted)" else model,
+                                                 "settings": {"sampler": sampler, "steps": int(steps)}}
+            ex.workspace_ab(self.ws, arm(self.dd_ab_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
+                            arm(self.dd_ab_model_b.value, self.dd_ab_sampler_b.value, self.sl_ab_steps_b.value))
+            self.md_ab.content = "A/B queued…"
+        self.btn_ab.on_click(g(ab))
+        self.sl_ab_frame.on_update(g(lambda e: self.show_ab_frame()))
+
         def export(fmt):
             def run(e):
                 if not self.ws.rollout_id:
@@ -369,6 +390,11 @@ class ClientView:
                 self.draw_goal()
             elif kind in ("rank_done", "plan_progress", "plan_done"):
                 self.draw_planning(kind, data)
+            elif kind == "ab_done":
+                self.ab_id = data["ab_id"]
+                self.draw_ab()
+            elif kind == "ab_failed":
+                self.md_ab.content = f"A/B {data.get('status')}: {data.get('error')}"
 
     def md_status_n(self, ws) -> int:
         ts = int(ws.settings.get("time_skip", 1))
@@ -616,6 +642,46 @@ class ClientView:
         self.md_metrics.content = (f"**Step {i + 1}/{result.n_pred}** — action dx {d[0]:+.2f} m, dy {d[1]:+.2f} m, "
                                    f"dyaw {math.degrees(d[2]):+.0f}°  (model: {a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})"
                                    f"  \n{m}{spread}")
+
+    def _ab_rollouts(self):
+        ex = self.explorer
+        res = ex.ab_results.get(getattr(self, "ab_id", None) or "")
+        if res is None:
+            return None, None, None
+        return res, ex.engine.results.get(res["a"]["rollout_id"]), ex.engine.results.get(res["b"]["rollout_id"])
+
+    def draw_ab(self) -> None:
+        res, ra, rb = self._ab_rollouts()
+        if ra is None or rb is None:
+            return
+        n = min(ra.n_pred, rb.n_pred)
+        self.syncing = True
+        try:
+            self.sl_ab_frame.max = max(n - 1, 1)
+            self.sl_ab_frame.value = 0
+            self.sl_ab_frame.disabled = n < 2
+        finally:
+            self.syncing = False
+        curves = res["curves"]
+        if curves["psnr_a"] and curves["psnr_b"]:
+            self.img_ab_curve.image = plot_curve({"A": (curves["psnr_a"], (220, 60, 40), 5.0, 35.0),
+                                                  "B": (curves["psnr_b"], (40, 90, 220), 5.0, 35.0)},
+                                                 title="PSNR to truth per step: A red, B blue (5-35 dB)")
+        sm = res["summary"]
+        fmt = lambda v: "-" if v is None else f"{v:.2f}"
+        self.md_ab.content = (f"**A** {res['a']['label']}  \n**B** {res['b']['label']}  \n"
+                              f"mean PSNR to truth A {fmt(sm.get('mean_psnr_a'))} / B {fmt(sm.get('mean_psnr_b'))} dB; "
+                              f"A vs B {fmt(sm.get('mean_psnr_a_vs_b'))} dB")
+        self.show_ab_frame()
+
+    def show_ab_frame(self) -> None:
+        res, ra, rb = self._ab_rollouts()
+        if ra is None or rb is None:
+            return
+        i = min(int(self.sl_ab_frame.value), ra.n_pred - 1, rb.n_pred - 1)
+        tiles = [ra.pred[0, i], rb.pred[0, i]] + ([ra.truth[i]] if ra.truth is not None else [])
+        if tiles[0].shape == tiles[1].shape:
+            self.img_ab.image = cv2.resize(np.concatenate(tiles, 1), None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
 
     def draw_drive(self) -> None:
         ws, sc = self.ws, self.client.scene

@@ -78,6 +78,19 @@ def test_scene_through_proxy_websocket(client):
         ex.set_frame(ws, 1)
         wait_for(lambda: view.sl_frame.value == 1)
         assert view.frustums[1].scale > view.frustums[0].scale
+
+        # A/B from the scene's own tab: two sampler settings on the drawn path, one seed, both strips shown
+        view.sl_ab_steps_a.value, view.dd_ab_sampler_b.value, view.sl_ab_steps_b.value = 2, "ddim", 3
+        button = next(m for m in pc.of_type("GuiButtonMessage") if m["props"]["label"].startswith("Compare A/B"))
+        pc.send(gui_click_message(button["uuid"]))
+        res = wait_for(lambda: ex.ab_results.get(getattr(view, "ab_id", None) or ""), 60)
+        assert "2 steps" in res["a"]["label"] and "3 steps" in res["b"]["label"]
+        ra, rb = ex.engine.results.get(res["a"]["rollout_id"]), ex.engine.results.get(res["b"]["rollout_id"])
+        assert ra.spec.seed == rb.spec.seed
+        h, w = ra.pred.shape[2:4]
+        wait_for(lambda: view.img_ab.image.shape[:2] == (3 * h, 9 * w))   # A | B | truth, 3x
+        assert np.array_equal(view.img_ab.image[::3, ::3][:, :w], ra.pred[0, 0])
+        assert "mean PSNR to truth" in view.md_ab.content
     wait_for(lambda: view.client.client_id not in ws.viser_clients)
 
 
