@@ -86,37 +86,40 @@ def main(argv=None) -> int:
     policy = policy_source(torch.zeros(1, 4, 3, 64, 64), goal)
     cem_official = CEMConfig()                               # N 120, top 5, 1 iteration, 3 repeats
     cem_single = CEMConfig(repeats=1)                        # 120 x 8, 1 iteration, one rollout each
+    cem_skip = CEMConfig(time_skip=HORIZON)
     from server.schemas import PlanRequest
     d = PlanRequest(world={"family": "rooms", "seed": 0}, start={"x": 0, "y": 0, "yaw": 0},
                     goal={"x": 1, "y": 0, "yaw": 0})
     cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats)
     path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
     drive = lambda: fast.decode(fast.predict(context_of(fast), path[:, 0], 1, sampler, seed=0))
-    workloads = {  # name: (batch rows, predictions per iteration, iterations, timed call)
-        "live_drive_frame": (1, 1, 1, drive),
-        "rollout_8": (1, HORIZON, 1, lambda: fast.rollout(context_of(fast), path, sampler, seed=0).frames(fast)),
-        "rank_16": (16, HORIZON, 1, lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=16,
-                                                                 sampler=sampler)),
-        "rank_32": (32, HORIZON, 1, lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=32,
-                                                                 sampler=sampler)),
-        "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, cem_default.iterations,
-                        lambda: plan_cem(fast, context_of(fast)[0], energy, cem_default, sampler=sampler)),
-        "cem_official_120x8_r1": (120, HORIZON, 1, lambda: plan_cem(fast, context_of(fast)[0], energy, cem_single,
-                                                                     sampler=sampler)),
-        "cem_official_120x8_r3": (360, HORIZON, 1, lambda: plan_cem(fast, context_of(fast)[0], energy, cem_official,
-                                                                     sampler=sampler)),
+    rank = lambda n, skip=1: lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=n,
+                                                         sampler=sampler, time_skip=skip)
+    cem = lambda config: lambda: plan_cem(fast, context_of(fast)[0], energy, config, sampler=sampler)
+    workloads = {  # name: (rows per batch, frames of motion, time skip, iterations, timed call)
+        "live_drive_frame": (1, 1, 1, 1, drive),
+        "rollout_8": (1, HORIZON, 1, 1, lambda: fast.rollout(context_of(fast), path, sampler, seed=0).frames(fast)),
+        "rank_16": (16, HORIZON, 1, 1, rank(16)),
+        "rank_32": (32, HORIZON, 1, 1, rank(32)),
+        "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, 1, cem_default.iterations,
+                        cem(cem_default)),
+        "cem_official_120x8_r1": (120, HORIZON, 1, 1, cem(cem_single)),
+        "cem_official_120x8_r3": (360, HORIZON, 1, 1, cem(cem_official)),
+        # + time skip 8: the goal frame in one prediction (Eq. 2); the energy needs only the last frame
+        "rank_32_skip8": (32, HORIZON, HORIZON, 1, rank(32, HORIZON)),
+        "cem_official_120x8_r3_skip8": (360, HORIZON, HORIZON, 1, cem(cem_skip)),
     }
     warm = fast.warm_up(sorted({rows for rows, *_ in workloads.values()}), sampler)
     print(f"warm-up (compile) seconds per batch size: {warm}", flush=True)
     rows = {}
-    for name, (batch, predictions, iterations, call) in workloads.items():
+    for name, (batch, frames, skip, iterations, call) in workloads.items():
         seconds = median_seconds(call, repeats=5 if batch == 1 else 1, warmup=0)
-        forwards = predictions * iterations * steps
-        flops = forwards * cdit_flops(fast.cdit, batch)
+        predictions = frames // skip
+        flops = predictions * iterations * steps * cdit_flops(fast.cdit, batch)
         floor = flops / (peak["bf16" if fast.uses_bf16(batch) else "fp32"] * 1e9)
-        official = units.official_s(batch, predictions, iterations)
-        rows[name] = {"batch": batch, "predictions": predictions, "iterations": iterations,
-                      "fast_s": round(seconds, 3), "official_protocol_s": round(official, 2),
+        official = units.official_s(batch, frames, iterations)  # one prediction per frame, 250 steps each
+        rows[name] = {"batch": batch, "frames": frames, "time_skip": skip, "predictions": predictions,
+                      "iterations": iterations, "fast_s": round(seconds, 3), "official_protocol_s": round(official, 2),
                       "speedup_vs_official": round(official / seconds, 1), "floor_s": round(floor, 4),
                       "fast_over_floor": round(seconds / floor, 1)}
         print(name, rows[name], flush=True)
@@ -129,6 +132,15 @@ def main(argv=None) -> int:
             sampling_cost[f"{label}_batch{batch}_ms_per_frame"] = round(
                 median_seconds(frame, repeats=3) * 1000 / batch, 2)
     print("sampling cost:", sampling_cost, flush=True)
+    from bench.bench_levers import forward_inputs
+    inputs, threads = forward_inputs(eager.cdit, 1), {}
+    for n_threads in (1, 2):  # why the worker pins one thread: two collapse when anything else runs
+        torch.set_num_threads(n_threads)
+        with torch.no_grad():
+            threads[f"{n_threads}_ms_per_forward_batch1"] = round(
+                median_seconds(lambda: eager.cdit.forward_with_context(*inputs), repeats=10) * 1000, 2)
+    torch.set_num_threads(1)
+    print("threads:", threads, flush=True)
     official_frame = timed(lambda: eager.decode(eager.predict(context_of(eager), path[:, 0], 1,
                                                               eager.sampler("ddpm", OFFICIAL_STEPS), seed=0)))
     rows["live_drive_frame"]["official_protocol_measured_s"] = round(official_frame, 2)
@@ -140,7 +152,7 @@ def main(argv=None) -> int:
            "policy": policy_source.name, "peak_gemm_gflops": {k: round(v, 1) for k, v in peak.items()},
            "unit_costs_eager_fp32": {"forward_s": {str(b): round(v, 4) for b, v in units.forward.items()},
                                      "decode_encode_s": {str(b): round(v, 4) for b, v in units.feedback.items()}},
-           "workloads": rows, "sampling_cost": sampling_cost,
+           "workloads": rows, "sampling_cost": sampling_cost, "threads_eager_fp32": threads,
            "targets": {"live_drive_fps": ">= 10", "rank_32_s": "<= 10", "cem_official_120x8_s": "<= 60",
                        "speedup_vs_official": ">= 20"}}
     if not args.skip_server:

@@ -153,7 +153,8 @@ def _eval_planning(args, wm, root: Path) -> int:
     settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
                                   similarity=args.similarity, cem=_cem_overrides(args), seed=args.plan_seed,
-                                  constraint_parameterisation=args.constraint_parameterisation)
+                                  constraint_parameterisation=args.constraint_parameterisation,
+                                  time_skip=args.plan_time_skip)
     results = run_navigation_eval(wm, root, policy=args.policy, settings=settings, out_dir=args.out)
     print(format_navigation_table(results))
     print(f"wrote {results['path']}")
@@ -171,9 +172,10 @@ def _compare_similarities(args, wm, root: Path) -> int:
                                  image_size=wm.autoencoder.image_size, preload=True)
     source = load_policy(args.policy, spacing=split.spacing)
     results = compare_similarities(wm, split, source, n=args.planning_n, n_samples=max(args.sample_counts),
-                                   sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed)
+                                   sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed,
+                                   time_skip=args.plan_time_skip)
     print(format_similarity_table(results))
-    out = Path(args.out) / "similarities.json"
+    out = Path(args.out) / f"similarities_skip{args.plan_time_skip}.json"
     atomic_write_bytes(out, json.dumps(results, indent=1).encode())
     print(f"wrote {out}")
     return 0
@@ -317,7 +319,8 @@ def _add_problem_args(p):
 
 
 def _add_energy_args(p):
-    p.add_argument("--similarity", default="latent", choices=SIMILARITY_CHOICES)
+    p.add_argument("--similarity", default="psnr", choices=SIMILARITY_CHOICES,
+                   help="energy similarity (default psnr: it ranked best on the embedded world)")
     p.add_argument("--constraint", action="append", default=[],
                    help="constraint kind (e.g. forward_first) or JSON object; repeatable")
     p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's samples and rollouts")
@@ -391,10 +394,12 @@ def main(argv=None) -> int:
     p.add_argument("--sample-counts", type=int, nargs="+", default=[16, 32], help="--planning: ranking pools")
     p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
     p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
-    p.add_argument("--similarity", default="latent", choices=SIMILARITY_CHOICES, help="--planning: energy similarity")
+    p.add_argument("--similarity", default="psnr", choices=SIMILARITY_CHOICES, help="--planning: energy similarity")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
     p.add_argument("--constraint-parameterisation", choices=["official", "per_step"], default=None,
                    help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
+    p.add_argument("--plan-time-skip", type=int, default=1, choices=[1, 2, 4, 8],
+                   help="--planning: frames per prediction in the planners' rollouts (Eq. 2; 8 = the goal in one shot)")
     p.add_argument("--compare-similarities", action="store_true",
                    help="with --planning: rank one rolled-out pool per example by every similarity instead "
                         "(which S ranks best); writes similarities.json")

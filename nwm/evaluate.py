@@ -292,6 +292,7 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
     retrieval = Retrieval(dataset_dir, image_size) if Retrieval.available(dataset_dir) else None
     start = time.time()
     results = {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}", "dataset": str(dataset_dir),
+               "precision": wm.precision, "compiled": wm.compiled,
                "psnr_cap_db": PSNR_CAP_DB,
                "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
     results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress)

@@ -114,6 +114,9 @@ class WorldModel:
     def _compile(self, fn):
         """torch.compile, one graph per batch size. On CPU with frozen weights (inductor folds them into
         constants, so bf16 weights are packed once, not per call); on CUDA with CUDA graphs."""
+        import torch._dynamo
+        # A planner meets many batch sizes (1, 16, 32, 120, 360, ...): allow a graph for each.
+        torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 32)
         if self.device.type == "cuda":
             return torch.compile(fn, dynamic=False, mode="reduce-overhead")
         return torch.compile(fn, dynamic=False, options={"freezing": True})

@@ -98,7 +98,7 @@ class PlanningHost:
             context = ex.engine.context_images({"world": world}, start)
             lat = wm.encode(T.images_to_tensor(context))
             goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
-            energy = Energy(wm, goal_image=goal_img, similarity="latent", constraints=constraints)
+            energy = Energy(wm, goal_image=goal_img, constraints=constraints)  # the default similarity
             sampler = wm.sampler(settings.sampler, settings.steps)
             if kind == "rank":
                 source = self.policy_source()

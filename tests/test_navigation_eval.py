@@ -179,4 +179,4 @@ def test_similarity_comparison_is_paired_and_bounded_by_the_oracle(tiny_world, t
     assert main(["eval", "--planning", "--compare-similarities", "--checkpoint", str(tiny_checkpoint), *FAST,
                  "--data", str(tiny_world), "--out", str(tmp_path), "--planning-n", "1", "--sample-counts", "3"]) == 0
     assert "best by final position" in capsys.readouterr().out
-    assert json.loads((tmp_path / "similarities.json").read_text())["n_samples"] == 3
+    assert json.loads((tmp_path / "similarities_skip1.json").read_text())["n_samples"] == 3

@@ -74,6 +74,12 @@ def _lpips_similarity(weights=None) -> Similarity:
     return Similarity("lpips", "pixels", lambda p, g: -net(p, g.to(p.device)))
 
 
+# The default on the embedded world, by measurement (`nwm eval --planning --compare-similarities`, one pool
+# of 32 NoMaD samples per example scored by each similarity): PSNR picked the sample nearest the goal
+# best (final position 4.45 vs latent 4.68, SSIM 4.91 spacing units; pool mean 4.71; see
+# runs/nav/similarities_skip8.json, copied into checkpoints/nomad-tiny/metrics.json).
+DEFAULT_SIMILARITY = "psnr"
+
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
     "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
 }
@@ -118,7 +124,7 @@ class Energy:
     """
 
     def __init__(self, world_model=None, *, goal_image: torch.Tensor | None = None,
-                 goal_latent: torch.Tensor | None = None, similarity: str | Similarity = "latent",
+                 goal_latent: torch.Tensor | None = None, similarity: str | Similarity = DEFAULT_SIMILARITY,
                  constraints: Sequence[C.Constraint] = (), frame_predicate=None, predicate_hard: bool = True,
                  predicate_weight: float = 1.0, goal_term=None):
         self.world_model = world_model

@@ -50,7 +50,7 @@ from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics import ate, pos_diff_norm, rpe, yaw_diff_norm
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
-from nwm.planning.energy import Energy, derive_seed
+from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed
 from nwm.planning.ranking import rank_policy_samples
 
 PAPER_CONSTRAINTS = ("forward_first", "left_right_first", "straight_then_forward")
@@ -65,11 +65,12 @@ class NavigationSettings:
     steps: int = DEFAULT_SAMPLER_STEPS  # denoising steps per prediction
     sample_counts: tuple = (16, 32)     # ranking pools
     rank_repeats: int = 1               # rollouts per policy sample, energies averaged
-    similarity: str = "latent"          # energy similarity (nwm.planning.energy.SIMILARITIES)
+    similarity: str = DEFAULT_SIMILARITY  # energy similarity (nwm.planning.energy.SIMILARITIES)
     cem: dict = field(default_factory=dict)  # CEMConfig overrides (n_candidates, topk, iterations, repeats, ...)
     constraints: tuple = PAPER_CONSTRAINTS
     constraint_parameterisation: str | None = None  # None: as the CEM row; "per_step": free per-step actions
     forward_step: float = 1.0           # Forward baseline speed, spacing units per frame
+    time_skip: int = 1                  # frames per prediction in the planners' rollouts (Eq. 2); 8 = one shot
     seed: int = 0
 
     def __post_init__(self):
@@ -82,7 +83,7 @@ class NavigationSettings:
 
     def cem_config(self, parameterisation: str | None = None) -> CEMConfig:
         extra = {"parameterisation": parameterisation} if parameterisation else {}
-        return CEMConfig(**{**self.cem, **extra, "horizon": self.goal_offset})
+        return CEMConfig(**{**self.cem, **extra, "horizon": self.goal_offset, "time_skip": self.time_skip})
 
 
 def forward_baseline(horizon: int = 8, step: float = 1.0) -> np.ndarray:
@@ -154,7 +155,8 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         preds["forward"].append(forward)
         for n in settings.sample_counts:
             pool = rank_policy_samples(wm, context, policy, energy, n=n, sampler=sampler,
-                                       seed=derive_seed(settings.seed, i, n), repeats=settings.rank_repeats)
+                                       seed=derive_seed(settings.seed, i, n), repeats=settings.rank_repeats,
+                                       time_skip=settings.time_skip)
             if n == settings.sample_counts[0]:
                 preds["policy"].append(_units(pool.poses[0], spacing))  # one unranked sample
             preds[f"nwm_policy_x{n}"].append(_units(pool.poses[pool.best], spacing))
@@ -258,7 +260,7 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities=("latent", "ssim", "psnr", "lpips"),
                          *, n: int = 30, n_samples: int = 32, goal_offset: int = 8, sampler=None, seed: int = 0,
-                         progress: bool = True) -> dict:
+                         time_skip: int = 1, progress: bool = True) -> dict:
     """Which similarity S ranks best (issue: "measure which ranks best and make it the default").
 
     Per example (the least forward-predictable, as Table 2), one pool of ``n_samples`` policy samples is
@@ -289,7 +291,8 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities
         sample = torch.as_tensor(policy_source(context_images, goal_image)(n_samples, generator)).float()
         steps = C.waypoints_to_steps(sample) if sample.shape[-1] == 2 else sample
         rel, world = poses_of(steps)
-        rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1))
+        rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1),
+                             time_skip=time_skip)
         gt = item["gt_waypoints"].numpy()[None].repeat(n_samples, 0)
         errors = trajectory_errors(_units(rel, spacing), gt)
         pool["mean_ate"].append(errors["ate"].mean())
@@ -307,6 +310,7 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities
     best = min(rows, key=lambda name: rows[name]["pos_diff"]["mean"]) if rows else None
     return {"protocol": "paired ranking of one rolled-out pool per example by each similarity", "model": wm.name,
             "policy": policy_source.name, "n": len(dataset), "n_samples": n_samples, "goal_offset": goal_offset,
+            "time_skip": time_skip, "sampler": {"kind": sampler.kind, "steps": sampler.steps},
             "units": f"waypoint spacing ({spacing:g} m)", "similarities": rows,
             "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
 
@@ -314,7 +318,8 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities
 def format_similarity_table(results: dict) -> str:
     pm = lambda r: f"{r['mean']:6.3f} ± {r['se']:.3f}"
     lines = [f"Similarity comparison: {results['n']} examples x {results['n_samples']} {results['policy']} samples, "
-             f"one rollout each, scored by every similarity; units: {results['units']}",
+             f"one rollout each (time skip {results['time_skip']}), scored by every similarity; "
+             f"units: {results['units']}",
              f"  {'similarity':<12} {'ATE of best':>16} {'final pos':>16} {'Spearman(E, err)':>18}"]
     for name, r in results["similarities"].items():
         lines.append(f"  {name:<12} {pm(r['ate']):>16} {pm(r['pos_diff']):>16} {pm(r['spearman']):>18}")
