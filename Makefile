@@ -32,13 +32,20 @@ test-fast: install
 world: install
 	$(NWM) world make --out data/embedded
 
-# Reproduce the shipped checkpoints (hours on a 2-core CPU; resumable: run it again to continue).
+# Reproduce the shipped checkpoints: train (hours on a 2-core CPU; resumable: run it again to continue),
+# evaluate and ship them.
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
+	$(NWM) train policy configs/embedded_nomad.yaml
+	$(NWM) ship embedded-ti
+	$(NWM) eval --model embedded-ti --compile --precision auto --out runs/eval-embedded-ti
+	$(NWM) ship embedded-ti --eval runs/eval-embedded-ti/eval.json
+	$(NWM) ship-policy nomad-tiny
 
+# Every user-facing workload on the fast path beside the official protocol (bench/results/suite.json).
 bench: install
-	$(PY) bench/bench_renderer.py
+	$(PY) bench/bench_suite.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache

@@ -3,9 +3,10 @@ the floor, for the shipped model on this CPU. One command, a printed table, JSON
 
     nice -n 19 python bench/bench_suite.py [--out bench/results/suite.json] [--skip-server] [--skip-train]
 
-Fast path: the default sampler (nwm.world_model.DEFAULT_SAMPLER, chosen by bench/bench_frontier.py),
+Fast path: the default sampler (nwm.diffusion.DEFAULT_SAMPLER_*, chosen by bench/bench_frontier.py),
 latent feedback, one batch for every candidate and repeat, the compiled denoiser at precision "auto",
-warmed up before timing. Official protocol: 250-step DDPM, decode -> re-encode after every frame, eager
+warmed up before timing; each workload's first call is reported apart (first_call_s) from the median of the
+calls after it (fast_s). Official protocol: 250-step DDPM, decode -> re-encode after every frame, eager
 fp32, same model, same batching. Its figures are measured in this run for one drive frame, and for the
 longer workloads computed from unit costs measured in this run (ms per eager forward at that batch,
 decode + encode at that batch) x the work they would do; the drive frame checks that estimate.
@@ -71,13 +72,14 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     from nwm.planning import CEMConfig, Energy, plan_cem, rank_policy_samples
     from nwm.planning.policy import load_policy
-    from nwm.world_model import DEFAULT_SAMPLER, WorldModel
+    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+    from nwm.world_model import WorldModel
 
     load = MachineLoad()
     peak = {"fp32": peak_gflops(torch.float32), "bf16": peak_gflops(torch.bfloat16)}
     eager = WorldModel.from_shipped(device="cpu")
     fast = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
-    kind, steps = DEFAULT_SAMPLER
+    kind, steps = DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
     sampler = fast.sampler(kind, steps)
     units = UnitCosts(eager)
     policy_source = load_policy(spacing=fast.spacing, horizon=HORIZON)
@@ -113,13 +115,15 @@ def main(argv=None) -> int:
     print(f"warm-up (compile) seconds per batch size: {warm}", flush=True)
     rows = {}
     for name, (batch, frames, skip, iterations, call) in workloads.items():
+        first = timed(call)  # what a first request pays for anything the warm-up did not cover
         seconds = median_seconds(call, repeats=5 if batch == 1 else 1, warmup=0)
         predictions = frames // skip
         flops = predictions * iterations * steps * cdit_flops(fast.cdit, batch)
         floor = flops / (peak["bf16" if fast.uses_bf16(batch) else "fp32"] * 1e9)
         official = units.official_s(batch, frames, iterations)  # one prediction per frame, 250 steps each
         rows[name] = {"batch": batch, "frames": frames, "time_skip": skip, "predictions": predictions,
-                      "iterations": iterations, "fast_s": round(seconds, 3), "official_protocol_s": round(official, 2),
+                      "iterations": iterations, "fast_s": round(seconds, 3), "first_call_s": round(first, 3),
+                      "official_protocol_s": round(official, 2),
                       "speedup_vs_official": round(official / seconds, 1), "floor_s": round(floor, 4),
                       "fast_over_floor": round(seconds / floor, 1)}
         print(name, rows[name], flush=True)

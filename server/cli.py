@@ -32,7 +32,7 @@ def build_settings(args):
     from server.settings import Settings
     overrides = {"host": args.host, "port": args.port, "checkpoint": args.checkpoint, "shipped": args.shipped,
                  "token": args.token, "torch_threads": args.threads, "data_dir": args.data_dir,
-                 "compile": args.compile}
+                 "compile": getattr(args, "compile", None)}
     if args.untrained:
         overrides["untrained"] = True
     if args.no_viser:

@@ -243,7 +243,7 @@ class Engine:
         wm = self.wm
         c, h = wm.cdit.in_channels, wm.cdit.input_size
         ctx = torch.zeros(1, wm.context_size, c, h, h, device=wm.device)
-        with torch.inference_mode():
+        with torch.no_grad():
             wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 2), seed=0)
             t0 = time.perf_counter()
             wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)

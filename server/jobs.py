@@ -286,7 +286,9 @@ class JobQueue:
         job.emit("started")
         try:
             ctx.check()
-            with torch.inference_mode():
+            # no_grad, not inference_mode: the compiled graphs were warmed up under no_grad, and a change
+            # of grad mode would recompile them on the first request.
+            with torch.no_grad():
                 result = job.fn(ctx)
         except JobCancelled:
             self._finish(job, "cancelled", error="cancelled")

@@ -107,7 +107,9 @@ def test_cli_plan_and_rank_end_to_end(tiny_world, tiny_checkpoint, tmp_path, cap
     assert main(["rank", "--checkpoint", str(tiny_checkpoint), *FAST, "--data", str(tiny_world), "--example", "0",
                  "--n", "4", "--out", str(rank_png)]) == 0
     out = capsys.readouterr().out
-    assert "FALLBACK" in out and out.count(" m, ") == 4  # one row per sample, with its distance to the goal
+    from nwm.planning.policy import DEFAULT_NOMAD   # the shipped NoMaD when present, else the flagged fallback
+    assert ("policy: NoMaD (tiny, nomad.pt)" in out) if DEFAULT_NOMAD.is_file() else ("FALLBACK" in out)
+    assert out.count(" m, ") == 4  # one row per sample, with its distance to the goal
     assert rank_png.stat().st_size > 1000
 
 
