@@ -16,7 +16,6 @@ latents, same cost); the JSON says which.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import statistics
 import sys
@@ -28,6 +27,8 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+from bench.costs import write_result  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -143,9 +144,7 @@ def main(argv=None) -> int:
         print("drive:", out["drive"], flush=True)
     out["browser_note"] = ("what a headless software-rendered browser shows adds ~110-180 ms per image update "
                            "(reference viser-1.1.1.md §7); not included here")
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.out}")
+    print(f"wrote {write_result(args.out, out)}")
     return 0
 
 

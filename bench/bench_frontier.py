@@ -13,7 +13,6 @@ batch 1, in this run, and their one-shot quality is compared.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import sys
@@ -26,7 +25,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, timed  # noqa: E402
+from bench.costs import MachineLoad, timed, write_result  # noqa: E402
 
 SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
 OFFICIAL = ("ddpm", 250)
@@ -162,8 +161,7 @@ def main(argv=None) -> int:
                    "of retrieval of the best", "rows": rows, "chosen": chosen, "fast_path": fast_row,
            "official_protocol": {"sampler": "ddpm", "steps": 250, "feedback": "decode", "compile": False,
                                  "precision": "fp32", **official}, "fast_vs_official": comparison}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    write_result(args.out, out)
     print(f"wrote {args.out} and {plot(rows, chosen, fast_row, args.png)}")
     return 0
 

@@ -9,7 +9,6 @@ Model: the shipped default (else the untrained CDiT-Ti/2 of the same cost). One 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 import time
@@ -20,7 +19,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops  # noqa: E402
+from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops, write_result  # noqa: E402
 
 
 def load_model():
@@ -104,8 +103,7 @@ def main(argv=None) -> int:
            "rows": rows, "fastest_mode_per_batch": best, "decode_ms_per_call": decode,
            "machine_load": machine_load,
            "note": "first_call_s of a compiled mode is its compile time (one graph per batch size)"}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    write_result(args.out, out)
     print(f"fastest per batch: {best}\nwrote {args.out}")
     return 0
 

@@ -26,7 +26,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops, timed  # noqa: E402
+from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops, timed, write_result  # noqa: E402
 
 OFFICIAL_STEPS = 250
 HORIZON = 8
@@ -170,8 +170,7 @@ def main(argv=None) -> int:
         bench_train.main(["--out", str(train_out)])
         out["train_step"] = json.loads(train_out.read_text())
     out["machine_load"] = load.stop()
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
+    write_result(args.out, out)
     print(f"\n{'workload':<24}{'fast s':>10}{'official s':>13}{'x faster':>10}{'floor s':>10}")
     for name, r in rows.items():
         print(f"{name:<24}{r['fast_s']:>10.3f}{r['official_protocol_s']:>13.1f}{r['speedup_vs_official']:>10.1f}"

@@ -8,7 +8,6 @@ rank-32 pool, both on the fast path), in one run.
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import sys
 from pathlib import Path
@@ -18,7 +17,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, median_seconds  # noqa: E402
+from bench.costs import MachineLoad, median_seconds, write_result  # noqa: E402
 
 SPAN_FRAMES = 8  # 2 s at 4 Hz
 SKIPS = (1, 2, 4)
@@ -71,9 +70,7 @@ def main(argv=None) -> int:
            "protocol": f"{args.n} held-out rollouts of {SPAN_FRAMES} frames (2 s) following the true motion, "
                        "latent feedback; the frame at 2 s is the last prediction at every skip",
            "rows": rows, "machine_load": load.stop()}
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(out, indent=1))
-    print(f"wrote {args.out}")
+    print(f"wrote {write_result(args.out, out)}")
     return 0
 
 

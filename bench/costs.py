@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from pathlib import Path
 
 import torch
 from torch.utils.flop_counter import FlopCounterMode
@@ -75,3 +76,12 @@ class MachineLoad:
             delta = [b - a for a, b in zip(self._start, end)]
             steal = round(delta[7] / max(sum(delta), 1), 3)
         return {"loadavg_1min_at_start": self.loadavg_start, "cpu_steal_fraction": steal}
+
+
+def write_result(path, result: dict) -> Path:
+    """A bench's JSON result, its folder made if needed."""
+    import json
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result, indent=1))
+    return path

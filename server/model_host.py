@@ -68,7 +68,7 @@ def available_models() -> list[dict]:
 
 def load_named(name: str, device="cpu") -> tuple[WorldModel, dict]:
     """Load a model by id: a shipped name or ``untrained-tiny`` (never a path)."""
-    from nwm.checkpoints import CheckpointError, read_manifest, validate_name
+    from nwm.checkpoints import CheckpointError, validate_name
     if name == UNTRAINED_NAME:
         wm = untrained_world_model()
         return wm, model_card(wm, "untrained", False)

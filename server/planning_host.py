@@ -12,7 +12,6 @@ import time
 from collections import OrderedDict
 
 import numpy as np
-import torch
 
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A

@@ -18,7 +18,6 @@ import cv2
 import numpy as np
 
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
-from nwm.data import actions as A
 from server import paths
 
 log = logging.getLogger("nwm.server.scene")

@@ -8,8 +8,6 @@ the page's minimap, exports a GIF, and saves screenshots under docs/screenshots/
 """
 from __future__ import annotations
 
-import os
-import shutil
 import socket
 import threading
 import time

@@ -6,7 +6,6 @@ import torch
 from nwm.data.datasets import TrajectorySplit
 from nwm.data.transforms import images_to_tensor
 from nwm.evaluate import EvalSettings, Retrieval, evaluate, format_table
-from nwm.metrics import psnr
 from nwm.models.autoencoder import TinyAutoencoder
 from nwm.models.cdit import CDiT_models
 from nwm.world_model import WorldModel

@@ -1,5 +1,4 @@
 """Training loops on a tiny embedded-world dataset: they run, log, checkpoint, resume, and run under DDP."""
-import json
 import os
 import subprocess
 import sys

@@ -6,7 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from nwm.diffusion import DEFAULT_SAMPLER_STEPS
 from server.deps import ExplorerDep, IdPath, job_response, sse
 from server.schemas import PointBody, SelectFrame, WaypointsBody, WorkspaceUpdate
 

@@ -2,7 +2,6 @@
 path resampler (a drawn polyline -> per-step actions)."""
 import base64
 
-import cv2
 import numpy as np
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
