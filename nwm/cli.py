@@ -302,7 +302,7 @@ def _add_model_args(p):
 
 
 # The names of nwm.planning.energy.SIMILARITIES, not imported here so that `nwm --help` stays fast.
-SIMILARITY_CHOICES = ["latent", "ssim", "psnr", "lpips"]
+SIMILARITY_CHOICES = ["latent", "ssim", "psnr", "lpips", "dreamsim"]
 
 
 def _add_problem_args(p):

@@ -270,3 +270,17 @@ def test_ranking_sorts_energies_and_picks_the_argmin(wm):
     assert not result.all_rejected and {"sample", "rollout", "score"} <= set(stages)
     assert result.waypoints.shape == (5, 4, 2) and result.rollout.latents.shape[0] == 5
     json.dumps(result.to_dict())
+
+
+def test_dreamsim_and_lpips_say_what_is_missing(tmp_path):
+    """Both need files that cannot be downloaded here: absent, each says what to install or where to put what."""
+    import importlib.util
+    from nwm.planning.energy import make_similarity
+    if importlib.util.find_spec("dreamsim") is None:
+        with pytest.raises(ImportError, match="dreamsim package"):
+            make_similarity("dreamsim")
+    else:
+        with pytest.raises(FileNotFoundError, match="weights in"):
+            make_similarity("dreamsim", cache_dir=tmp_path / "none")
+    with pytest.raises(FileNotFoundError, match="LPIPS-Alex weights"):
+        make_similarity("lpips", weights=tmp_path / "absent.pt")

@@ -74,6 +74,31 @@ def _lpips_similarity(weights=None) -> Similarity:
     return Similarity("lpips", "pixels", lambda p, g: -net(p, g.to(p.device)))
 
 
+def _dreamsim_similarity(cache_dir=None) -> Similarity:
+    """DreamSim (Fu et al., 2023) through its own package, from weights already in ``cache_dir`` (default
+    ``checkpoints/dreamsim``, the package's ``cache_dir`` layout): nothing is downloaded. Images go in as
+    the package expects them, [0, 1] at 224x224; the similarity is minus its distance."""
+    import importlib.util
+    from pathlib import Path
+
+    from nwm.checkpoints import SHIPPED_DIR
+    cache = Path(cache_dir or SHIPPED_DIR / "dreamsim")
+    if importlib.util.find_spec("dreamsim") is None:
+        raise ImportError("the 'dreamsim' similarity needs the dreamsim package (pip install dreamsim; it also "
+                          "needs a torchvision that imports beside this torch) and its weights in "
+                          f"{cache}; or use 'psnr', 'ssim' or 'latent'.")
+    if not cache.is_dir() or not any(cache.iterdir()):
+        raise FileNotFoundError(f"the 'dreamsim' similarity needs DreamSim's weights in {cache} (the folder "
+                                "dreamsim(pretrained=True, cache_dir=...) fills where it can download); "
+                                "or use 'psnr', 'ssim' or 'latent'.")
+    from dreamsim import dreamsim
+    model, _ = dreamsim(pretrained=True, cache_dir=str(cache), device="cpu")
+    to_input = lambda x: torch.nn.functional.interpolate((x.float() + 1) / 2, size=(224, 224), mode="bicubic",
+                                                         align_corners=False).clamp(0, 1)
+    return Similarity("dreamsim", "pixels", lambda p, g: -model(to_input(p), to_input(g.to(p.device)).expand(
+        p.shape[0], -1, -1, -1)).reshape(-1))
+
+
 # The default on the embedded world, by measurement (`nwm eval --planning --compare-similarities`, one pool
 # of 32 NoMaD samples per example scored by each similarity): PSNR picked the sample nearest the goal
 # best (final position 4.45 vs latent 4.68, SSIM 4.91 spacing units; pool mean 4.71; see
@@ -82,6 +107,7 @@ DEFAULT_SIMILARITY = "psnr"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
     "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
+    "dreamsim": _dreamsim_similarity,
 }
 
 

@@ -258,7 +258,8 @@ def _spearman(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def compare_similarities(wm, split: TrajectorySplit, policy_source, similarities=("latent", "ssim", "psnr", "lpips"),
+def compare_similarities(wm, split: TrajectorySplit, policy_source,
+                         similarities=("latent", "ssim", "psnr", "lpips", "dreamsim"),
                          *, n: int = 30, n_samples: int = 32, goal_offset: int = 8, sampler=None, seed: int = 0,
                          time_skip: int = 1, progress: bool = True) -> dict:
     """Which similarity S ranks best (issue: "measure which ranks best and make it the default").
