@@ -62,13 +62,17 @@ def live(tmp_path_factory):
     thread.join(15)
 
 
-def dismiss_software_webgl_notice(page) -> bool:
+def webgl_notice(page):
+    return page.frame_locator("#scene").locator(".mantine-Notification-root").filter(has_text="Software WebGL")
+
+
+def dismiss_software_webgl_notice(page, appear_timeout_s: float = 60.0) -> bool:
     """Close viser's "Software WebGL rendering detected" notification (it never auto-closes and would cover
-    the scene in the screenshots): its close button, else remove it from the iframe's DOM."""
-    frame = page.frame_locator("#scene")
-    notice = frame.locator(".mantine-Notification-root").filter(has_text="Software WebGL")
+    the scene in the screenshots): its close button, else remove it from the iframe's DOM. It appears once
+    the scene first renders, which on a busy machine takes a while: wait for it up to ``appear_timeout_s``."""
+    notice = webgl_notice(page)
     try:
-        notice.first.wait_for(timeout=10_000)
+        notice.first.wait_for(timeout=appear_timeout_s * 1000)
     except Exception:  # noqa: BLE001 - no notice (a GPU browser): nothing to do
         return False
     try:
@@ -104,8 +108,8 @@ def test_explorer_in_chromium(live):
         frame.get_by_role("button", name="Undo waypoint").wait_for()
         timings["scene_ready_s"] = round(time.time() - t0, 2)
         dismiss_software_webgl_notice(page)
-        assert page.frame_locator("#scene").locator(".mantine-Notification-root").filter(
-            has_text="Software WebGL").count() == 0
+        wait_for(lambda: webgl_notice(page).count() == 0 or (dismiss_software_webgl_notice(page, 2) and False),
+                 60, "the Software WebGL notice closed")
         wid = page.locator("#ws-badge").text_content().split()[-1]
         view = wait_for(lambda: next((v for v in list(scene.views.values()) if v.ws.id == wid), None), 30, "viser client")
         ws = view.ws
