@@ -101,8 +101,9 @@ def _dreamsim_similarity(cache_dir=None) -> Similarity:
 
 # The default on the embedded world, by measurement (`nwm eval --planning --compare-similarities`, one pool
 # of 32 NoMaD samples per example scored by each similarity): PSNR picked the sample nearest the goal
-# best (final position 4.45 vs latent 4.68, SSIM 4.91 spacing units; pool mean 4.71; see
-# runs/nav/similarities_skip8.json, copied into checkpoints/nomad-tiny/metrics.json).
+# best with the 4,250-step world model (final position 4.45 vs latent 4.68, SSIM 4.91 spacing units; pool
+# mean 4.71; docs/results/similarities_skip8.json); with the 9,750-step one the three were within one
+# standard error (docs/results/similarities_skip8_step9750.json).
 DEFAULT_SIMILARITY = "psnr"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
