@@ -162,22 +162,13 @@ def _eval_planning(args, wm, root: Path) -> int:
 
 
 def _compare_similarities(args, wm, root: Path) -> int:
-    import json
-
-    from nwm.data.datasets import TrajectorySplit
-    from nwm.fileio import atomic_write_bytes
-    from nwm.planning.navigation_eval import compare_similarities, format_similarity_table
-    from nwm.planning.policy import load_policy
-    split = TrajectorySplit.open(root, root / "splits" / "test", data_config=root / "data_config.yaml",
-                                 image_size=wm.autoencoder.image_size, preload=True)
-    source = load_policy(args.policy, spacing=split.spacing)
-    results = compare_similarities(wm, split, source, n=args.planning_n, n_samples=max(args.sample_counts),
-                                   sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed,
-                                   time_skip=args.plan_time_skip)
+    from nwm.planning.navigation_eval import format_similarity_table, run_similarity_comparison
+    results = run_similarity_comparison(wm, root, policy=args.policy, out_dir=args.out, n=args.planning_n,
+                                        n_samples=max(args.sample_counts), seed=args.plan_seed,
+                                        sampler=wm.sampler(args.sampler, args.sampler_steps),
+                                        time_skip=args.plan_time_skip)
     print(format_similarity_table(results))
-    out = Path(args.out) / f"similarities_skip{args.plan_time_skip}.json"
-    atomic_write_bytes(out, json.dumps(results, indent=1).encode())
-    print(f"wrote {out}")
+    print(f"wrote {results['path']}")
     return 0
 
 
@@ -296,7 +287,8 @@ def _add_model_args(p):
                    "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the denoiser (about 20 s per batch size, then faster; bench/results/levers.json)")
+                   help="torch.compile the denoiser and decoder (10-75 s per batch size, then faster; "
+                        "bench/results/levers.json)")
     p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32",
                    help="denoiser precision; auto = bf16 where it measured faster here")
 
@@ -402,7 +394,7 @@ def main(argv=None) -> int:
                    help="--planning: frames per prediction in the planners' rollouts (Eq. 2; 8 = the goal in one shot)")
     p.add_argument("--compare-similarities", action="store_true",
                    help="with --planning: rank one rolled-out pool per example by every similarity instead "
-                        "(which S ranks best); writes similarities.json")
+                        "(which S ranks best); writes similarities_skip<N>.json")
     _add_cem_args(p, prefix="cem-")
     p.set_defaults(func=cmd_eval)
 

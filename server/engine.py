@@ -212,11 +212,17 @@ class Engine:
         """The settings' fast-path levers, then one prediction per warm-up batch size (compilation and
         weight packing happen here, in the worker, before the server reports ready)."""
         s = self.settings
-        if (wm.precision, wm.compiled) != (s.precision, s.compile):
-            wm.set_speed(precision=s.precision, compile=s.compile)
+        self._apply_speed(wm)
         # Without compilation only batch 1 is worth warming (the eager kernels are ready at once).
         card["speed"] = {"precision": s.precision, "compile": s.compile,
                          "warm_up_s": wm.warm_up(s.warm_up_batches if s.compile else [1])}
+
+    def _apply_speed(self, wm) -> None:
+        """The settings' precision and compilation on ``wm`` (a no-op when it has them: a kept model keeps
+        its compiled graphs)."""
+        s = self.settings
+        if (wm.precision, wm.compiled) != (s.precision, s.compile):
+            wm.set_speed(precision=s.precision, compile=s.compile)
 
     def _keep(self, name: str, wm, card: dict) -> None:
         self.extra[name] = (wm, card)
@@ -234,7 +240,7 @@ class Engine:
         if name not in self.extra:
             from server.model_host import load_named
             wm, card = load_named(name)
-            wm.set_speed(precision=self.settings.precision, compile=self.settings.compile)  # A/B on equal terms
+            self._apply_speed(wm)  # A/B on equal terms
             self._keep(name, wm, card)
         self.extra.move_to_end(name)
         return self.extra[name][0]
@@ -243,8 +249,7 @@ class Engine:
         wm = self.wm
         c, h = wm.cdit.in_channels, wm.cdit.input_size
         ctx = torch.zeros(1, wm.context_size, c, h, h, device=wm.device)
-        with torch.no_grad():
-            wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 2), seed=0)
+        with torch.no_grad():  # batch 1 was warmed up by _speed_up just before
             t0 = time.perf_counter()
             wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)
         return (time.perf_counter() - t0) * 1000 / 4

@@ -80,28 +80,27 @@ class PlanningHost:
         seed = settings.seed if settings.seed is not None else fresh_seed()
         horizon = body.horizon
         n = body.n
-        if kind == "rank" and horizon > self.policy_source().horizon:
-            raise RequestError(f"The policy ({self.policy_source().name}) proposes {self.policy_source().horizon} "
-                               f"steps; ask for a horizon of at most that (got {horizon}), or plan with CEM.", 422)
+        source = self.policy_source() if kind == "rank" else None
+        if source is not None and horizon > source.horizon:
+            raise RequestError(f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
+                               f"of at most that (got {horizon}), or plan with CEM.", 422)
         steps_est = ex.engine.cost_s(horizon, settings.steps, n)
         meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
                 "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
                 "settings": settings.model_dump() | {"seed": seed}}
-        if kind == "rank":
-            source = self.policy_source()
+        if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
         def fn(ctx):
             t0 = time.perf_counter()
             wm = ex.engine.wm
-            context = ex.engine.context_images({"world": world}, start)
-            lat = wm.encode(T.images_to_tensor(context))
+            context = T.images_to_tensor(ex.engine.context_images({"world": world}, start))
+            lat = wm.encode(context)
             goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
             energy = Energy(wm, goal_image=goal_img, constraints=constraints)  # the default similarity
             sampler = wm.sampler(settings.sampler, settings.steps)
             if kind == "rank":
-                source = self.policy_source()
-                policy = source(T.images_to_tensor(context)[None], goal_img[None])
+                policy = source(context[None], goal_img[None])
                 if horizon < source.horizon:  # a prefix of each proposed path
                     policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
                 res = rank_policy_samples(wm, lat, policy, energy, n=n, start_pose=tuple(start), sampler=sampler,

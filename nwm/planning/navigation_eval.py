@@ -234,18 +234,29 @@ def run_navigation_eval(wm, dataset_dir, *, test_split=None, data_config=None, p
                         settings: NavigationSettings | None = None, out_dir=None, progress: bool = True) -> dict:
     """Open the test split, pick the policy (:func:`~nwm.planning.policy.load_policy`: ``policy`` path,
     else the shipped NoMaD, else the fallback), run :func:`evaluate_navigation`, write ``navigation.json``."""
-    from nwm.fileio import atomic_write_bytes
-    from nwm.planning.policy import load_policy
     settings = settings or NavigationSettings()
+    split, source = _split_and_policy(wm, dataset_dir, test_split, data_config, policy, settings.goal_offset,
+                                      progress)
+    results = evaluate_navigation(wm, split, source, settings, progress)
+    return _save(results, dataset_dir, out_dir, "navigation.json")
+
+
+def _split_and_policy(wm, dataset_dir, test_split, data_config, policy, horizon: int, progress: bool):
+    """The held-out split of ``dataset_dir`` and the policy source (:func:`~nwm.planning.policy.load_policy`:
+    ``policy`` path, else the shipped NoMaD, else the fallback)."""
+    from nwm.planning.policy import load_policy
     root = Path(dataset_dir)
     split = TrajectorySplit.open(root, test_split or root / "splits" / "test",
                                  data_config=data_config or root / "data_config.yaml",
                                  image_size=wm.autoencoder.image_size, preload=True, progress=progress)
-    source = load_policy(policy, spacing=split.spacing, horizon=settings.goal_offset)  # small: on the CPU
-    results = evaluate_navigation(wm, split, source, settings, progress)
-    results["dataset"] = str(root)
+    return split, load_policy(policy, spacing=split.spacing, horizon=horizon)  # small: on the CPU
+
+
+def _save(results: dict, dataset_dir, out_dir, filename: str) -> dict:
+    from nwm.fileio import atomic_write_bytes
+    results["dataset"] = str(dataset_dir)
     if out_dir is not None:
-        out = Path(out_dir) / "navigation.json"
+        out = Path(out_dir) / filename
         atomic_write_bytes(out, json.dumps(results, indent=1).encode())
         results["path"] = str(out)
     return results
@@ -314,6 +325,16 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
             "time_skip": time_skip, "sampler": {"kind": sampler.kind, "steps": sampler.steps},
             "units": f"waypoint spacing ({spacing:g} m)", "similarities": rows,
             "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
+
+
+def run_similarity_comparison(wm, dataset_dir, *, test_split=None, data_config=None, policy=None, out_dir=None,
+                              progress: bool = True, **kwargs) -> dict:
+    """Open the test split and the policy as :func:`run_navigation_eval` does, run
+    :func:`compare_similarities` (``kwargs``), write ``similarities_skip<time skip>.json``."""
+    split, source = _split_and_policy(wm, dataset_dir, test_split, data_config, policy,
+                                      kwargs.get("goal_offset", 8), progress)
+    results = compare_similarities(wm, split, source, progress=progress, **kwargs)
+    return _save(results, dataset_dir, out_dir, f"similarities_skip{results['time_skip']}.json")
 
 
 def format_similarity_table(results: dict) -> str:

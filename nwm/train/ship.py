@@ -45,15 +45,7 @@ def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | N
         "trained_on": train_config.get("data", {}),
         "train_config": train_config,
     }
-    if eval_json is not None:
-        metrics = json.loads(Path(eval_json).read_text())
-        atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=1).encode())
-        entry["metrics"] = f"{name}/metrics.json"
-    data = read_manifest(manifest)
-    data.setdefault("models", {})[name] = entry
-    if make_default or not data.get("default"):
-        data["default"] = name
-    atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
+    _register(manifest, "models", name, entry, eval_json, make_default=make_default)
     return entry
 
 
@@ -69,10 +61,20 @@ def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, d
     component = _inference_copy(Path(checkpoint), out / "nomad.pt", config, half=half)
     entry = {"description": description, "components": {"policy": {**component, "config": config}},
              "trained_on": train_config.get("data", {}), "train_config": train_config}
+    _register(manifest, "policies", name, entry, eval_json)
+    return entry
+
+
+def _register(manifest: Path, section: str, name: str, entry: dict, eval_json: Path | None,
+              make_default: bool = False) -> None:
+    """Ship ``eval_json`` as ``<name>/metrics.json`` (when given) and record ``entry`` in the manifest's
+    ``section``; ``make_default`` (models only) also makes it the manifest's default."""
     if eval_json is not None:
-        atomic_write_bytes(out / "metrics.json", json.dumps(json.loads(Path(eval_json).read_text()), indent=1).encode())
+        metrics = json.loads(Path(eval_json).read_text())
+        atomic_write_bytes(manifest.parent / name / "metrics.json", json.dumps(metrics, indent=1).encode())
         entry["metrics"] = f"{name}/metrics.json"
     data = read_manifest(manifest)
-    data.setdefault("policies", {})[name] = entry
+    data.setdefault(section, {})[name] = entry
+    if section == "models" and (make_default or not data.get("default")):
+        data["default"] = name
     atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
-    return entry
