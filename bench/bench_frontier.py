@@ -25,7 +25,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, timed, write_result  # noqa: E402
+from bench.costs import MachineLoad, context_of, drawn_path, timed, write_result  # noqa: E402
 
 SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
 OFFICIAL = ("ddpm", 250)
@@ -44,8 +44,7 @@ def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, n: i
 def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
     """One imagined frame at batch 1: denoising from noise + decode; the best of ``repeats`` calls after a
     warm-up (the least disturbed by whatever else runs on the machine)."""
-    c, h = wm.cdit.in_channels, wm.cdit.input_size
-    context = torch.zeros(1, wm.context_size, c, h, h)
+    context = context_of(wm)
     sampler = wm.sampler(kind, steps)
     call = lambda: wm.decode(wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]]), 1, sampler, seed=0))
     call()
@@ -53,9 +52,8 @@ def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
 
 
 def rollout_seconds(wm, kind: str, steps: int, feedback: str) -> float:
-    c, h = wm.cdit.in_channels, wm.cdit.input_size
-    context = torch.zeros(1, wm.context_size, c, h, h)
-    path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+    context = context_of(wm)
+    path = drawn_path()
     sampler = wm.sampler(kind, steps)
     return timed(lambda: wm.rollout(context, path, sampler, seed=0, feedback=feedback).frames(wm))
 

@@ -26,15 +26,11 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, cdit_flops, median_seconds, peak_gflops, timed, write_result  # noqa: E402
+from bench.costs import (MachineLoad, cdit_flops, context_of, drawn_path, median_seconds,  # noqa: E402
+                         peak_gflops, timed, write_result)
 
 OFFICIAL_STEPS = 250
 HORIZON = 8
-
-
-def context_of(wm, batch: int = 1):
-    c, h = wm.cdit.in_channels, wm.cdit.input_size
-    return torch.zeros(batch, wm.context_size, c, h, h)
 
 
 class UnitCosts:
@@ -93,7 +89,7 @@ def main(argv=None) -> int:
     d = PlanRequest(world={"family": "rooms", "seed": 0}, start={"x": 0, "y": 0, "yaw": 0},
                     goal={"x": 1, "y": 0, "yaw": 0})
     cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats)
-    path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+    path = drawn_path()
     drive = lambda: fast.decode(fast.predict(context_of(fast), path[:, 0], 1, sampler, seed=0))
     rank = lambda n, skip=1: lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=n,
                                                          sampler=sampler, time_skip=skip)

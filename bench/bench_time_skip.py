@@ -17,7 +17,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, median_seconds, write_result  # noqa: E402
+from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, write_result  # noqa: E402
 
 SPAN_FRAMES = 8  # 2 s at 4 Hz
 SKIPS = (1, 2, 4)
@@ -43,11 +43,11 @@ def main(argv=None) -> int:
     wm = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
     sampler = wm.sampler()
     wm.warm_up((1, 32, args.n), sampler)
-    context = torch.zeros(1, wm.context_size, wm.cdit.in_channels, wm.cdit.input_size, wm.cdit.input_size)
+    context = context_of(wm)
     goal = torch.zeros(1, 3, 64, 64)
     energy = Energy(wm, goal_image=goal[0], goal_latent=wm.encode(goal)[0])
     policy = load_policy(spacing=wm.spacing)(torch.zeros(1, 4, 3, 64, 64), goal)
-    path = torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+    path = drawn_path()
     rows = []
     for skip in SKIPS:
         settings = EvalSettings(n_rollouts=args.n, rollout_steps=SPAN_FRAMES // skip, rollout_fps=4 // skip,

@@ -29,6 +29,17 @@ def cdit_flops(cdit, batch: int = 1) -> float:
     return float(counter.get_total_flops() + batch * len(cdit.blocks) * attention)
 
 
+def drawn_path() -> torch.Tensor:
+    """(1, 8, 3) metric per-step actions: 1 m straight on, then a 1.2 rad left curve (the benches' path)."""
+    return torch.tensor([[[0.25, 0.0, 0.0]] * 4 + [[0.2, 0.0, 0.3]] * 4])
+
+
+def context_of(wm, batch: int = 1) -> torch.Tensor:
+    """A (batch, ctx, C, h, w) all-zero context of ``wm``'s latent shape: the work does not depend on it."""
+    c, h = wm.cdit.in_channels, wm.cdit.input_size
+    return torch.zeros(batch, wm.context_size, c, h, h)
+
+
 def peak_gflops(dtype=torch.float32, size: int = 1024, repeats: int = 5) -> float:
     """Best-of-``repeats`` GEMM throughput (GFLOP/s) at the current thread count."""
     a, b = torch.randn(size, size, dtype=dtype), torch.randn(size, size, dtype=dtype)
