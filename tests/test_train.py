@@ -104,3 +104,42 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
     a = wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]] * 2), 1, wm.sampler("ddim", 2), seed=3)
     b = wm.predict(context, torch.tensor([[-0.5, 0.3, 1.0]] * 2), 1, wm.sampler("ddim", 2), seed=3)
     torch.testing.assert_close(a, b)  # time shift only: the action cannot change the prediction
+
+
+def test_config_overrides_set_dotted_keys_without_touching_the_base():
+    from nwm.train.common import parse_override, with_overrides
+    base = {"train": {"lr": 3e-4}, "diffusion": {"predict_v": True}}
+    overrides = dict(parse_override(o) for o in ["diffusion.predict_v=false", "train.lr=8e-5", "run_name=eps",
+                                                 "data.offsets=[-64, 64]", "train.schedule=constant"])
+    assert overrides == {"diffusion.predict_v": False, "train.lr": 8e-5, "run_name": "eps",
+                         "data.offsets": [-64, 64], "train.schedule": "constant"}
+    config = with_overrides(base, overrides)
+    assert config == {"train": {"lr": 8e-5, "schedule": "constant"}, "diffusion": {"predict_v": False},
+                      "run_name": "eps", "data": {"offsets": [-64, 64]}}
+    assert base == {"train": {"lr": 3e-4}, "diffusion": {"predict_v": True}}
+    for bad in ("predict_v", "=1"):
+        with pytest.raises(ValueError, match="KEY=VALUE"):
+            parse_override(bad)
+    with pytest.raises(ValueError, match="not a section"):
+        with_overrides(base, {"train.lr.x": 1})
+
+
+@pytest.mark.slow
+def test_cli_set_trains_an_eps_arm_on_the_latents_of_another_run(tiny_world, tmp_path):
+    from nwm.cli import main
+    from nwm.train import autoencoder, world_model
+    from nwm.world_model import WorldModel
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
+    autoencoder.train(ae_cfg, progress=False)
+    world_model.train(wm_cfg, progress=False)  # encodes the frames into tmp_path/wm
+    cached = (tmp_path / "wm" / "latents_train.pt").stat().st_mtime_ns
+    config = tmp_path / "wm.yaml"
+    config.write_text(yaml.safe_dump(wm_cfg))
+    assert main(["train", "world-model", str(config), "--set", "diffusion.predict_v=false", "--set", "run_name=eps",
+                 "--set", f"latents_dir={tmp_path / 'wm'}"]) == 0
+    assert not (tmp_path / "eps" / "latents_train.pt").exists()  # the shared cache was read, not rebuilt
+    assert (tmp_path / "wm" / "latents_train.pt").stat().st_mtime_ns == cached
+    ckpt = load_checkpoint(tmp_path / "eps" / "checkpoints" / "latest.pt")
+    assert ckpt["config"]["diffusion"] == {"predict_v": False} and ckpt["train_steps"] == 2
+    wm = WorldModel.from_checkpoint(tmp_path / "eps" / "checkpoints" / "latest.pt", device="cpu")
+    assert dict(wm.diffusion_kwargs) == {"predict_v": False}

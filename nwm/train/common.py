@@ -54,6 +54,38 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
         ema_params[name].mul_(decay).add_(param.detach(), alpha=1 - decay)
 
 
+def with_overrides(config: dict, overrides: dict) -> dict:
+    """A deep copy of ``config`` with dotted keys set (``{"diffusion.predict_v": False}``); a key's
+    parent sections are made when missing, so an option the YAML leaves at its default can be set too."""
+    import copy
+    config = copy.deepcopy(config)
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        section = config
+        for name in parents:
+            section = section.setdefault(name, {})
+            if not isinstance(section, dict):
+                raise ValueError(f"cannot set {dotted!r}: {name!r} is not a section")
+        section[leaf] = value
+    return config
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``"train.lr=8e-5"`` -> ``("train.lr", 8e-05)``: the value is read as YAML (booleans, lists), and a
+    string that is a number becomes one (YAML 1.1 reads ``8e-5``, without a dot, as a string)."""
+    import yaml
+    key, sep, text_value = text.partition("=")
+    if not sep or not key.strip():
+        raise ValueError(f"an override is KEY=VALUE with a dotted KEY, got {text!r}")
+    value = yaml.safe_load(text_value)
+    if isinstance(value, str):
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    return key.strip(), value
+
+
 def lr_at(step: int, *, base_lr: float, total_steps: int, schedule: str, warmup: int) -> float:
     """``constant`` (official: no warm-up, no decay) or ``cosine`` (warm-up, then decay to 5 %)."""
     if schedule == "constant":

@@ -152,9 +152,10 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     autoencoder, ae_config = load_autoencoder(config["autoencoder"], device)
     train_split, val_split = open_split(data, "train"), open_split(data, "test")
     ae_key = sha256(config["autoencoder"])
-    train_latents = encode_split(train_split, autoencoder, device, cache=run_dir / "latents_train.pt",
+    latents_dir = Path(config.get("latents_dir") or run_dir)  # runs with one autoencoder may share a cache
+    train_latents = encode_split(train_split, autoencoder, device, cache=latents_dir / "latents_train.pt",
                                  key=f"{ae_key}:{len(train_split.names)}")
-    val_latents = encode_split(val_split, autoencoder, device, cache=run_dir / "latents_test.pt",
+    val_latents = encode_split(val_split, autoencoder, device, cache=latents_dir / "latents_test.pt",
                                key=f"{ae_key}:{len(val_split.names)}")
     make_ds = lambda split: TrainingDataset(split, context_size=data["context_size"],
                                             len_traj_pred=data["len_traj_pred"], min_offset=data["min_offset"],

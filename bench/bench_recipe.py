@@ -1,0 +1,100 @@
+"""The training recipe's departures, measured against the official choices at the same budget, JSON out.
+
+    python bench/bench_recipe.py [--arms shipped eps-target official-shifts] [--steps 1200] [--n 300]
+
+Each arm trains the embedded world model from scratch with ``configs/embedded_world_model.yaml`` and one
+override set (below), for the same number of steps with the same seed, data and schedule length, under
+``runs/recipe-<arm>/`` (resumable: a rerun continues or reuses a finished arm). Every arm is then scored by
+the held-out one-shot protocol of ``nwm eval`` (same examples, same sampler, same seed): PSNR / SSIM against
+the copy-last and mean-frame baselines, pose retrieval, and the shuffled-action test. Deltas are against
+the ``shipped`` arm of the same run. Validation losses are not compared across prediction targets (v and
+eps losses have different scales); the one-shot metrics are.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from costs import MachineLoad, write_result  # noqa: E402
+
+from nwm.evaluate import EvalSettings, evaluate_one_shot, mean_frame, Retrieval  # noqa: E402
+from nwm.train.common import read_jsonl, with_overrides  # noqa: E402
+from nwm.train.world_model import load_config, open_split, train  # noqa: E402
+from nwm.world_model import WorldModel  # noqa: E402
+
+ARMS = {  # arm -> config overrides; "shipped" is the recipe configs/embedded_world_model.yaml ships
+    "shipped": {},
+    "eps-target": {"diffusion.predict_v": False},  # the official prediction target
+    "official-shifts": {"data.min_offset": -64, "data.max_offset": 64},  # the official time-shift range
+    "official-lr": {"train.lr": 8e-5, "train.lr_schedule": "constant", "train.warmup": 0},
+    "official-ema": {"train.ema_decay": 0.9999, "train.ema_warmup": False},
+}
+METRICS = ("model_psnr", "model_ssim", "model_hit")
+
+
+def arm_config(base: dict, arm: str, steps: int, results_dir: str) -> dict:
+    """The base config with the arm's overrides, shortened to ``steps`` (warm-up scaled down with it)."""
+    shared_latents = Path(base.get("results_dir", "runs")) / base["run_name"]  # same autoencoder: one cache
+    return with_overrides(base, {"train.warmup": min(base["train"].get("warmup", 0), steps // 4), **ARMS[arm],
+                                 "results_dir": results_dir, "run_name": f"recipe-{arm}",
+                                 "latents_dir": str(shared_latents), "train.total_steps": steps,
+                                 "train.sample_every": steps, "train.keep_every": 10 * steps})
+
+
+def arm_training(run_dir: Path, log_every: int) -> dict:
+    log = read_jsonl(run_dir / "log.jsonl") if (run_dir / "log.jsonl").is_file() else []
+    validated = [r for r in log if "val_loss" in r]
+    last = validated[-1] if validated else {}
+    return {"steps": log[-1]["step"] if log else 0,
+            "train_seconds": round(sum(r["sec_per_step"] * log_every for r in log), 1),
+            "val_loss": last.get("val_loss"), "val_loss_shuffled": last.get("val_loss_shuffled")}
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/embedded_world_model.yaml")
+    parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=["shipped", "eps-target", "official-shifts"])
+    parser.add_argument("--steps", type=int, default=1200, help="training steps per arm")
+    parser.add_argument("--n", type=int, default=300, help="held-out one-shot examples per horizon")
+    parser.add_argument("--horizons", type=int, nargs="+", default=[4, 8])
+    parser.add_argument("--results-dir", default="runs", help="the arms train under <results-dir>/recipe-<arm>")
+    parser.add_argument("--out", default="bench/results/recipe.json")
+    args = parser.parse_args(argv)
+    if "shipped" not in args.arms:
+        parser.error("the shipped arm is the baseline every other arm is compared with")
+    base = load_config(args.config)
+    data = base["data"]
+    root = Path(data["root"])
+    load = MachineLoad()
+    settings = EvalSettings(horizons=tuple(args.horizons), n_one_shot=args.n, shuffle_horizon=args.horizons[0])
+    test, train_split = open_split(data, "test"), open_split(data, "train")
+    mean_img = mean_frame(train_split)
+    retrieval = Retrieval(root, data["image_size"]) if Retrieval.available(root) else None
+    arms = {}
+    for arm in args.arms:
+        config = arm_config(base, arm, args.steps, args.results_dir)
+        latest = train(config)
+        wm = WorldModel.from_checkpoint(latest, precision="auto")
+        start = time.time()
+        one_shot = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress=True)
+        one_shot.pop("_examples")
+        arms[arm] = {"overrides": ARMS[arm], "training": arm_training(latest.parent.parent, config["train"]["log_every"]),
+                     "eval_seconds": round(time.time() - start, 1), "one_shot": one_shot}
+        print(arm, {k: {m: round(v[m], 3) for m in METRICS} for k, v in one_shot.items() if k.startswith("k")},
+              one_shot.get("shuffled_actions"))
+    baseline = arms["shipped"]["one_shot"]
+    for arm, result in arms.items():
+        result["delta_vs_shipped"] = {k: {m: round(result["one_shot"][k][m] - baseline[k][m], 4) for m in METRICS}
+                                      for k in baseline if k.startswith("k")}
+    result = {"config": args.config, "steps_per_arm": args.steps, "eval": {"n": args.n, "horizons": args.horizons,
+              "sampler": f"{settings.sampler}{settings.steps}", "seed": settings.seed},
+              "arms": arms, "machine_load": load.stop()}
+    print(f"wrote {write_result(args.out, result)}")
+
+
+if __name__ == "__main__":
+    main()
