@@ -298,7 +298,7 @@ class Explorer:
             zones, circles = [list(z) for z in ws.forbidden], [list(c) for c in ws.circles]
         return {"steps": steps.tolist(), "poses": poses.tolist(),
                 "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
-                "violations": paths.zone_violations(poses, zones, circles)}
+                "violations": paths.zone_violations(steps, poses, zones, circles)}
 
     def workspace_rollout(self, ws: Workspace) -> Job:
         with ws.lock:

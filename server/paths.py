@@ -68,13 +68,13 @@ def model_actions(steps, spacing: float) -> np.ndarray:
     return A.metric_to_action(np.asarray(steps, np.float64), spacing)
 
 
-def zone_violations(poses, rects, circles) -> list[int]:
-    """Indices of the poses (T, 3) that lie inside a forbidden rectangle [xmin, ymin, xmax, ymax] or circle
-    [cx, cy, r] (what the page and the scene mark on a drawn path; the planners use nwm.planning)."""
-    p = np.asarray(poses, np.float64).reshape(-1, 3)
-    inside = np.zeros(len(p), bool)
-    for x0, y0, x1, y1 in rects:
-        inside |= (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 1] >= y0) & (p[:, 1] <= y1)
-    for cx, cy, r in circles:
-        inside |= np.hypot(p[:, 0] - cx, p[:, 1] - cy) <= r
-    return np.flatnonzero(inside).tolist()
+def zone_violations(steps, poses, rects, circles) -> list[int]:
+    """Indices of the steps (T, 3) of a drawn path whose segment, ending at poses (T, 3), enters a forbidden
+    rectangle [xmin, ymin, xmax, ymax] or circle [cx, cy, r]: the planners' rules (nwm.planning)."""
+    import torch
+    from nwm.planning import forbidden_zones, violating_steps
+    rules = forbidden_zones(rects, circles)
+    if not rules or not len(steps):
+        return []
+    as_batch = lambda a: torch.as_tensor(np.asarray(a, np.float64).reshape(1, -1, 3))
+    return np.flatnonzero(violating_steps(as_batch(steps), as_batch(poses), rules)[0].numpy()).tolist()

@@ -16,8 +16,8 @@ import numpy as np
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from nwm.data import transforms as T
-from nwm.planning import (CEMConfig, Energy, ForbiddenCircle, ForbiddenPolygon, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate,
-                          NoLeftTurns, StraightThenForward, plan_cem, rank_policy_samples)
+from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
+                          StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
 from server.engine import render_truth
 from server.explorer import RequestError, fresh_seed
 
@@ -48,11 +48,7 @@ class PlanningHost:
             if preset not in PRESETS:
                 raise RequestError(f"unknown constraint preset {preset!r}; choose one of {sorted(PRESETS)}", 422)
             out += PRESETS[preset][1]()
-        for x0, y0, x1, y1 in forbidden:
-            out.append(ForbiddenPolygon(points=((x0, y0), (x1, y0), (x1, y1), (x0, y1))))
-        for cx, cy, r in circles:
-            out.append(ForbiddenCircle(center=(cx, cy), radius=r))
-        return out
+        return out + forbidden_zones(forbidden, circles)
 
     def get(self, pid: str):
         with self._lock:

@@ -191,11 +191,15 @@ def test_forbidden_rects_and_circles_violations_and_planning(client):
     ex.set_start(ws, (x, y, 0.0))
     ex.set_waypoints(ws, [[x + 2.0, y]])
     r = client.put(f"/api/planning/workspaces/{wid}/forbidden",
-                   json={"zones": [{"xmin": x + 0.9, "ymin": y - 0.2, "xmax": x + 1.1, "ymax": y + 0.2}],
+                   json={"zones": [{"xmin": x + 0.9, "ymin": y - 0.2, "xmax": x + 1.1, "ymax": y + 0.2},
+                                   {"xmin": x + 0.3, "ymin": y - 0.2, "xmax": x + 0.45, "ymax": y + 0.2}],
                          "circles": [{"x": x + 1.75, "y": y, "radius": 0.1}]})
     assert r.status_code == 200 and r.json()["circles"] == [[x + 1.75, y, 0.1]]
     path = client.get(f"/api/workspaces/{wid}/path").json()
-    assert path["violations"] == [3, 6]                     # frames at 1.0 m (rect) and 1.75 m (circle)
+    # Steps of 0.25 m: a step violates when its segment enters a zone, as the planners' rules judge it.
+    # 1: 0.25 -> 0.5 m crosses the thin rectangle with both ends outside; 3, 4: into and out of the rectangle
+    # around 1.0 m; 6, 7: into and out of the circle at 1.75 m.
+    assert path["violations"] == [1, 3, 4, 6, 7]
     bad = {"zones": [], "circles": [{"x": 0, "y": 0, "radius": -1}]}
     assert client.put(f"/api/planning/workspaces/{wid}/forbidden", json=bad).status_code == 422
     bad = {"zones": [], "circles": [{"x": float("nan"), "y": 0, "radius": 1}]}

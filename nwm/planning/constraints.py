@@ -451,6 +451,21 @@ def violations(steps: torch.Tensor, world_poses: torch.Tensor, constraints: Sequ
     return evaluate(steps, world_poses, constraints).counts
 
 
+def violating_steps(steps: torch.Tensor, world_poses: torch.Tensor, constraints: Sequence[Constraint]) -> torch.Tensor:
+    """(B, T) bool: the steps at which any constraint is violated (what the explorer marks on a path)."""
+    bad = torch.zeros(steps.shape[:-1], dtype=torch.bool, device=steps.device)
+    for step_bad in evaluate(steps, world_poses, constraints).per_step.values():
+        bad |= step_bad
+    return bad
+
+
+def forbidden_zones(rects=(), circles=()) -> list[Constraint]:
+    """The explorer's drawn zones as hard rules: rectangles [xmin, ymin, xmax, ymax] and circles
+    [cx, cy, r], world metres."""
+    return ([ForbiddenPolygon(points=((x0, y0), (x1, y0), (x1, y1), (x0, y1))) for x0, y0, x1, y1 in rects]
+            + [ForbiddenCircle(center=(cx, cy), radius=r) for cx, cy, r in circles])
+
+
 def satisfied(steps: torch.Tensor, world_poses: torch.Tensor, constraints: Sequence[Constraint]) -> torch.Tensor:
     """(B,) bool: every constraint holds at every step."""
     return evaluate(steps, world_poses, constraints).satisfied
