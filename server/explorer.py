@@ -249,6 +249,22 @@ class Explorer:
             ws.waypoints.append([float(xy[0]), float(xy[1])])
         ws.emit("waypoints", reason="add", count=len(ws.waypoints))
 
+    def set_forbidden(self, ws: Workspace, rects, circles) -> None:
+        """Replace the workspace's forbidden rectangles [xmin, ymin, xmax, ymax] and circles [cx, cy, r]."""
+        with ws.lock:
+            ws.forbidden, ws.circles = [list(map(float, r)) for r in rects], [list(map(float, c)) for c in circles]
+        ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
+
+    def add_forbidden(self, ws: Workspace, rect=None, circle=None) -> None:
+        """Add one forbidden rectangle or circle (what the scene draws with two clicks)."""
+        from server.schemas import MAX_ZONES
+        with ws.lock:
+            shapes, shape = (ws.forbidden, rect) if rect is not None else (ws.circles, circle)
+            if len(shapes) >= MAX_ZONES:
+                raise RequestError(f"at most {MAX_ZONES} forbidden {'zones' if rect is not None else 'circles'}")
+            shapes.append(list(map(float, shape)))
+        ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
+
     def move_waypoint(self, ws: Workspace, i: int, xy) -> None:
         with ws.lock:
             if not 0 <= i < len(ws.waypoints):

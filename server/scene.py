@@ -19,11 +19,13 @@ import numpy as np
 
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
+from server.explorer import RequestError
 
 log = logging.getLogger("nwm.server.scene")
 
 EYE = 0.5
 WALL_H = 2.0
+MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
 
 
 def yaw_wxyz(yaw: float) -> tuple:
@@ -757,26 +759,25 @@ class ClientView:
             last = np.array([x, y]) - (np.asarray(ws.waypoints[-1]) if ws.waypoints else ws.start[:2])
             ws.goal = np.array([x, y, math.atan2(last[1], last[0])])
             ws.emit("goal", goal=ws.goal.tolist())
-        elif mode == "forbidden zone":
+        elif mode in ("forbidden zone", "forbidden circle"):  # two clicks: a corner and its opposite / centre and edge
             if self.zone_corner is None:
                 self.zone_corner = (x, y)
-                self.notify("Forbidden zone", "Now click the opposite corner.")
-            else:
-                (x0, y0), self.zone_corner = self.zone_corner, None
-                rect = [min(x0, x), min(y0, y), max(x0, x), max(y0, y)]
-                if rect[2] - rect[0] > 0.05 and rect[3] - rect[1] > 0.05:
-                    ws.forbidden.append(rect)
-                    ws.emit("forbidden", zones=ws.forbidden)
-        elif mode == "forbidden circle":
-            if self.zone_corner is None:
-                self.zone_corner = (x, y)
-                self.notify("Forbidden circle", "Now click a point on its edge.")
-            else:
-                (cx, cy), self.zone_corner = self.zone_corner, None
-                r = math.hypot(x - cx, y - cy)
-                if 0.05 < r <= 100 and len(ws.circles) < 32:
-                    ws.circles.append([cx, cy, r])
-                    ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
+                self.notify(mode.capitalize(), "Now click the opposite corner." if mode == "forbidden zone"
+                            else "Now click a point on its edge.")
+                return
+            (x0, y0), self.zone_corner = self.zone_corner, None
+            rect = [min(x0, x), min(y0, y), max(x0, x), max(y0, y)]
+            radius = math.hypot(x - x0, y - y0)
+            size = min(rect[2] - rect[0], rect[3] - rect[1]) if mode == "forbidden zone" else radius
+            if size <= MIN_ZONE_SIZE:
+                return  # a double click, not a zone
+            try:
+                if mode == "forbidden zone":
+                    ex.add_forbidden(ws, rect=rect)
+                else:
+                    ex.add_forbidden(ws, circle=[x0, y0, min(radius, 100.0)])
+            except RequestError as e:
+                self.notify(mode.capitalize(), str(e), error=True)
 
 
 class ExplorerScene:

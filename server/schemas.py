@@ -19,6 +19,7 @@ SamplerKind = Literal["ddim", "ddpm"]
 Feedback = Literal["latent", "decode"]
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 MAX_WAYPOINTS = 256
+MAX_ZONES = 32  # forbidden rectangles, and as many circles, per request or workspace
 MAX_ACTIONS = 512
 
 
@@ -235,8 +236,8 @@ class RankRequest(Strict):
     n: int = Field(16, ge=1, le=128, description="policy samples")
     horizon: int = Field(8, ge=1, le=32)
     settings: SamplerSettings = SamplerSettings()
-    forbidden: list[Rect] = Field(default_factory=list, max_length=32)
-    forbidden_circles: list[Circle] = Field(default_factory=list, max_length=32)
+    forbidden: list[Rect] = Field(default_factory=list, max_length=MAX_ZONES)
+    forbidden_circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)

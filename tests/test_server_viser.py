@@ -94,6 +94,38 @@ def test_scene_through_proxy_websocket(client):
     wait_for(lambda: view.client.client_id not in ws.viser_clients)
 
 
+def test_scene_draws_forbidden_zones_with_two_clicks(client):
+    ex, scene, wid = client.app_state.explorer, client.app_state.scene, "tab-zones-scene"
+    click = lambda x, y: click_message((x, y - 1.0, 10.0), (0.0, 0.1, -1.0))  # the ray hits the ground at (x, y)
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        pc = ProtocolClient(sock)
+        pc.handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == wid), None))
+        ws = ex.workspaces.get(wid)
+        x, y = float(ws.start[0]), float(ws.start[1])
+        view.click_mode = "forbidden zone"
+        pc.send(click(x + 1.2, y + 0.5))
+        wait_for(lambda: view.zone_corner is not None)
+        pc.send(click(x + 0.8, y - 0.5))  # the opposite corner, in any order
+        wait_for(lambda: len(ws.forbidden) == 1)
+        assert np.allclose(ws.forbidden[0], [x + 0.8, y - 0.5, x + 1.2, y + 0.5], atol=1e-6)
+        view.click_mode = "forbidden circle"
+        pc.send(click(x + 2.0, y))
+        pc.send(click(x + 2.0, y + 0.3))  # a point on the edge
+        wait_for(lambda: len(ws.circles) == 1)
+        assert np.allclose(ws.circles[0], [x + 2.0, y, 0.3], atol=1e-6)
+        pc.send(click(x + 3.0, y))
+        pc.send(click(x + 3.0, y))  # a double click draws nothing
+        wait_for(lambda: view.zone_corner is None)
+        assert len(ws.circles) == 1 and len(ws.forbidden) == 1
+        ex.set_forbidden(ws, [[x, y, x + 0.1, y + 0.1]] * 32, [])
+        view.click_mode = "forbidden zone"
+        pc.send(click(x + 4.0, y))
+        pc.send(click(x + 4.5, y + 0.5))
+        wait_for(lambda: view.zone_corner is None)
+        assert len(ws.forbidden) == 32  # the cap holds on the scene's path too
+
+
 def test_two_tabs_have_their_own_state(client):
     ex = client.app_state.explorer
     with client.websocket_connect("/viser/ws/tab-a", subprotocols=[SUBPROTOCOL]) as a, \

@@ -1,10 +1,13 @@
 """Planning (items 5-7): policy samples ranked by energy, CEM, constraints. Served by
 ``server.planning_host`` when ``nwm.planning`` is present; otherwise these answer 409 with the reason."""
+from typing import Optional
+
 from fastapi import APIRouter, Request
+from pydantic import BaseModel, ConfigDict, Field
 
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.explorer import RequestError
-from server.schemas import PlanRequest, RankRequest
+from server.schemas import MAX_ZONES, Circle, PlanRequest, RankRequest, Rect
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
 
@@ -45,12 +48,6 @@ def result(plan_id: IdPath, ex: ExplorerDep):
 
 
 # --- the same, on a workspace (what the page and the scene use) --------------------------------------------
-from typing import Optional  # noqa: E402
-
-from pydantic import BaseModel, ConfigDict, Field  # noqa: E402
-
-from server.schemas import Circle, Rect  # noqa: E402
-
 
 class WorkspacePlan(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -61,8 +58,8 @@ class WorkspacePlan(BaseModel):
 
 class ZonesBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    zones: list[Rect] = Field(..., max_length=32)
-    circles: list[Circle] = Field(default_factory=list, max_length=32)
+    zones: list[Rect] = Field(..., max_length=MAX_ZONES)
+    circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
 
 
 @router.post("/workspaces/{wid}/rank", summary="Rank policy samples toward the workspace's goal")
@@ -88,7 +85,6 @@ def ws_candidate(wid: IdPath, index: int, ex: ExplorerDep):
 @router.put("/workspaces/{wid}/forbidden", summary="Set the forbidden zones (S_safe) of a workspace")
 def ws_zones(wid: IdPath, body: ZonesBody, ex: ExplorerDep):
     ws = ex.ws(wid)
-    ws.forbidden = [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones]
-    ws.circles = [[c.x, c.y, c.radius] for c in body.circles]
-    ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
+    ex.set_forbidden(ws, [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones],
+                     [[c.x, c.y, c.radius] for c in body.circles])
     return ws.to_json()
