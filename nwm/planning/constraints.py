@@ -492,3 +492,16 @@ def waypoints_to_steps(waypoints: torch.Tensor, eps: float = 1e-6) -> torch.Tens
     poses = torch.cat([waypoints, torch.stack(headings, -1)[..., None]], -1)  # (..., T, 3)
     previous = torch.cat([torch.zeros_like(poses[..., :1, :]), poses[..., :-1, :]], -2)
     return A.relative_pose(previous, poses)
+
+
+def policy_steps(sample, n: int) -> tuple[torch.Tensor | None, torch.Tensor]:
+    """A policy's ``n`` samples -> (waypoints (n, T, 2) or None, metric per-step actions (n, T, 3)).
+
+    Policies return metric waypoints in the start frame (NoMaD) or metric steps (n, T, 3) directly."""
+    sample = torch.as_tensor(sample).float().cpu()
+    if sample.dim() != 3 or sample.shape[0] != n or sample.shape[-1] not in (2, 3):
+        raise ValueError(f"the policy must return (n={n}, T, 2) metric waypoints or (n, T, 3) metric steps, "
+                         f"got {tuple(sample.shape)}")
+    if sample.shape[-1] == 2:
+        return sample, waypoints_to_steps(sample)
+    return None, sample

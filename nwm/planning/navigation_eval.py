@@ -300,8 +300,7 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
         context = wm.encode(context_images)
         goal_latent = wm.encode(goal_image)[0]
         generator = torch.Generator().manual_seed(derive_seed(seed, i))
-        sample = torch.as_tensor(policy_source(context_images, goal_image)(n_samples, generator)).float()
-        steps = C.waypoints_to_steps(sample) if sample.shape[-1] == 2 else sample
+        _, steps = C.policy_steps(policy_source(context_images, goal_image)(n_samples, generator), n_samples)
         rel, world = poses_of(steps)
         rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1),
                              time_skip=time_skip)

@@ -67,12 +67,7 @@ def rank_policy_samples(world_model, context: torch.Tensor, policy: Callable, en
     report = on_progress or (lambda stage, done, total: None)
     report("sample", 0, 1)
     generator = torch.Generator().manual_seed(derive_seed(seed, 0))
-    sample = torch.as_tensor(policy(n, generator)).float().cpu()
-    if sample.dim() != 3 or sample.shape[0] != n or sample.shape[-1] not in (2, 3):
-        raise ValueError(f"the policy must return (n={n}, T, 2) metric waypoints or (n, T, 3) metric steps, "
-                         f"got {tuple(sample.shape)}")
-    waypoints = sample if sample.shape[-1] == 2 else None
-    steps = C.waypoints_to_steps(sample) if waypoints is not None else sample
+    waypoints, steps = C.policy_steps(policy(n, generator), n)
     steps = C.project(steps, list(getattr(energy, "constraints", ())))
     report("sample", 1, 1)
     scores = score_candidates(world_model, context, steps, energy, start_pose=start_pose, sampler=sampler,
