@@ -22,8 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from costs import MachineLoad, write_result  # noqa: E402
 
 from nwm.evaluate import EvalSettings, evaluate_one_shot, mean_frame, Retrieval  # noqa: E402
-from nwm.train.common import read_jsonl, with_overrides  # noqa: E402
-from nwm.train.world_model import load_config, open_split, train  # noqa: E402
+from nwm.train.common import load_config, read_jsonl, with_overrides  # noqa: E402
+from nwm.train.world_model import open_split, train  # noqa: E402
 from nwm.world_model import WorldModel  # noqa: E402
 
 ARMS = {  # arm -> config overrides; "shipped" is the recipe configs/embedded_world_model.yaml ships

@@ -59,10 +59,8 @@ def cmd_train(args) -> int:
         plot_log(args.config, args.out)
         print(f"wrote {args.out}")
         return 0
-    from nwm.train.common import parse_override, with_overrides
-    from nwm.train.world_model import load_config
-    config = with_overrides(load_config(args.config), dict(parse_override(o) for o in args.overrides))
-    print(f"latest checkpoint: {train(config, max_steps=args.max_steps)}")
+    from nwm.train.common import config_from_args
+    print(f"latest checkpoint: {train(config_from_args(args), max_steps=args.max_steps)}")
     return 0
 
 
@@ -342,11 +340,9 @@ def main(argv=None) -> int:
     p = sub.add_parser("train", help="train the autoencoder, the world model or the NoMaD policy, or plot a log")
     p.add_argument("what", choices=["autoencoder", "world-model", "policy", "plot"])
     p.add_argument("config", help="YAML config, or for `plot` the run's log.jsonl")
-    p.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps (resumable)")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
-    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config entry, e.g. --set diffusion.predict_v=false --set run_name=eps "
-                        "(repeatable; the value is read as YAML)")
+    from nwm.train.common import add_config_arguments
+    add_config_arguments(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("ship", help="package trained models into checkpoints/<name> with a manifest entry")

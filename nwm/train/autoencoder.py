@@ -5,7 +5,6 @@ that scaled latents have unit variance (the role SD-VAE's 0.18215 plays), and st
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import time
 from pathlib import Path
@@ -13,11 +12,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_checkpoint, save_checkpoint
+from nwm.checkpoints import save_checkpoint
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
-from nwm.train.common import JsonlLog, ema_decay_at, lr_at, pick_device, set_threads, update_ema
-from nwm.train.world_model import load_config, open_split
+from nwm.train.common import JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads, update_ema
+from nwm.train.world_model import open_split
 
 
 def all_frames(split) -> np.ndarray:
@@ -53,15 +52,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
                          mc.get("latent_channels", 4)).to(device)
     ema = copy.deepcopy(ae).requires_grad_(False)
     opt = torch.optim.AdamW(ae.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
-    step = 0
-    if latest.is_file():
-        ckpt = load_checkpoint(latest)
-        ae.load_state_dict(ckpt["model"])
-        ema.load_state_dict(ckpt["ema"])
-        opt.load_state_dict(ckpt["opt"])
-        step = int(ckpt["train_steps"])
-        log.truncate_after(step)
-        print(f"resumed from {latest} at step {step}")
+    step = resume(latest, log, ae, ema, opt)
     total = tc["total_steps"]
     stop_at = min(total, step + max_steps) if max_steps else total
     rng = np.random.default_rng(tc.get("seed", 0) + step)
@@ -106,11 +97,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Train the tiny autoencoder.")
-    parser.add_argument("config")
-    parser.add_argument("--max-steps", type=int, default=None)
-    args = parser.parse_args(argv)
-    train(load_config(args.config), max_steps=args.max_steps)
+    command_line(train, "Train the tiny autoencoder.", argv)
 
 
 if __name__ == "__main__":

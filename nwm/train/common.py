@@ -54,6 +54,59 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
         ema_params[name].mul_(decay).add_(param.detach(), alpha=1 - decay)
 
 
+def load_config(path) -> dict:
+    import yaml
+    config = yaml.safe_load(Path(path).read_text())
+    for section in ("data", "model", "train"):
+        if section not in config:
+            raise ValueError(f"{path}: missing section {section!r}")
+    return config
+
+
+def add_config_arguments(parser) -> None:
+    """What every training command takes after its config: a step budget and config overrides."""
+    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many more steps (resumable)")
+    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a config entry, e.g. --set diffusion.predict_v=false --set run_name=eps "
+                             "(repeatable; the value is read as YAML)")
+
+
+def config_from_args(args) -> dict:
+    return with_overrides(load_config(args.config), dict(parse_override(o) for o in args.overrides))
+
+
+def command_line(train, description: str, argv=None) -> None:
+    """``python -m nwm.train.<loop> CONFIG [--max-steps N] [--set KEY=VALUE]`` (what torchrun launches)."""
+    import argparse
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("config", help="YAML config (see configs/)")
+    add_config_arguments(parser)
+    args = parser.parse_args(argv)
+    train(config_from_args(args), max_steps=args.max_steps)
+
+
+def resume(latest: Path, log: "JsonlLog", model, ema, opt, generator: torch.Generator | None = None,
+           load_state=None, verbose: bool = True) -> int:
+    """Continue from ``latest`` when it exists, as the official train.py does: weights, EMA, optimiser and
+    data generator restored, the log cut back to the checkpoint's step. Returns that step (0: a fresh start).
+    ``load_state(module, state_dict)`` defaults to ``module.load_state_dict``."""
+    from nwm.checkpoints import load_checkpoint
+    if not latest.is_file():
+        return 0
+    load_state = load_state or (lambda module, state: module.load_state_dict(state))
+    ckpt = load_checkpoint(latest)
+    load_state(model, ckpt["model"])
+    load_state(ema, ckpt["ema"])
+    opt.load_state_dict(ckpt["opt"])
+    step = int(ckpt["train_steps"])
+    log.truncate_after(step)
+    if generator is not None and "rng" in ckpt:
+        generator.set_state(ckpt["rng"])
+    if verbose:
+        print(f"resumed from {latest} at step {step}")
+    return step
+
+
 def with_overrides(config: dict, overrides: dict) -> dict:
     """A deep copy of ``config`` with dotted keys set (``{"diffusion.predict_v": False}``); a key's
     parent sections are made when missing, so an option the YAML leaves at its default can be set too."""

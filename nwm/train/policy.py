@@ -9,20 +9,19 @@ validation loss on a fixed batch of the test split. Checkpoints hold ``model``, 
 """
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_checkpoint, save_checkpoint
+from nwm.checkpoints import save_checkpoint
 from nwm.data.actions import to_local
 from nwm.data.transforms import images_to_tensor
 from nwm.models.nomad import NoMaD
 from nwm.planning.policy import load_nomad_state_dict, waypoints_to_deltas
-from nwm.train.common import JsonlLog, lr_at, pick_device, set_threads, update_ema
-from nwm.train.world_model import load_config, open_split
+from nwm.train.common import JsonlLog, command_line, lr_at, pick_device, resume, set_threads, update_ema
+from nwm.train.world_model import open_split
 
 MAX_DIST = 20          # distance label of negatives (official max_dist_cat)
 ACTION_MIN_DIST = 3    # action_mask: MIN < distance < MAX_DIST (official action min/max_dist_cat)
@@ -129,17 +128,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
                          f"{model.config['image_size']}: set one to the other")
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.01))
     gen = torch.Generator().manual_seed(tc.get("seed", 0))
-    step = 0
-    if latest.is_file():
-        ckpt = load_checkpoint(latest)
-        load_nomad_state_dict(model, ckpt["model"])
-        load_nomad_state_dict(ema, ckpt["ema"])
-        opt.load_state_dict(ckpt["opt"])
-        step = int(ckpt["train_steps"])
-        log.truncate_after(step)
-        if "rng" in ckpt:
-            gen.set_state(ckpt["rng"])
-        print(f"resumed from {latest} at step {step}")
+    step = resume(latest, log, model, ema, opt, gen, load_state=load_nomad_state_dict)
 
     train_split, val_split = open_split(data, "train"), open_split(data, "test")
     make = lambda split: NoMaDDataset(split, model.context_size, model.len_traj_pred, seed=tc.get("seed", 0))
@@ -197,11 +186,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Train a NoMaD policy on a trajectory-folder dataset.")
-    parser.add_argument("config", help="YAML config (see configs/embedded_nomad.yaml)")
-    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (resumable)")
-    args = parser.parse_args(argv)
-    train(load_config(args.config), max_steps=args.max_steps)
+    command_line(train, "Train a NoMaD policy on a trajectory-folder dataset.", argv)
 
 
 if __name__ == "__main__":

@@ -11,14 +11,12 @@ which equals the official per-step encoding for a deterministic autoencoder.
 """
 from __future__ import annotations
 
-import argparse
 import copy
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_state_dict, save_checkpoint, sha256
 from nwm.data import actions as A
@@ -26,15 +24,8 @@ from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import create_diffusion
 from nwm.models.cdit import CDiT_models
-from nwm.train.common import JsonlLog, ema_decay_at, init_distributed, lr_at, pick_device, set_threads, update_ema
-
-
-def load_config(path) -> dict:
-    config = yaml.safe_load(Path(path).read_text())
-    for section in ("data", "model", "train"):
-        if section not in config:
-            raise ValueError(f"{path}: missing section {section!r}")
-    return config
+from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, lr_at, pick_device, resume,
+                              set_threads, update_ema)
 
 
 def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
@@ -169,20 +160,9 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
     diffusion = create_diffusion("", **config.get("diffusion", {}))
     sample_diffusion = create_diffusion("ddim10", **config.get("diffusion", {}))
-    step = 0
     latest = ckpt_dir / "latest.pt"
-    if latest.is_file():  # resume, as the official train.py does
-        ckpt = load_checkpoint(latest)
-        model.load_state_dict(ckpt["model"])
-        ema.load_state_dict(ckpt["ema"])
-        opt.load_state_dict(ckpt["opt"])
-        step = int(ckpt["train_steps"])
-        log.truncate_after(step)
-        if "rng" in ckpt:
-            gen.set_state(ckpt["rng"])
-        if info.is_main:
-            print(f"resumed from {latest} at step {step}")
-    elif config.get("from_checkpoint"):
+    step = resume(latest, log, model, ema, opt, gen, verbose=info.is_main)
+    if step == 0 and config.get("from_checkpoint"):
         load_into(model, model_state_dict(load_checkpoint(config["from_checkpoint"]), use_ema=True), "CDiT")
         ema.load_state_dict(model.state_dict())
     ddp_model = model
@@ -246,11 +226,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(description="Train a CDiT world model (torchrun-ready).")
-    parser.add_argument("config", help="YAML config (see configs/)")
-    parser.add_argument("--max-steps", type=int, default=None, help="stop after this many steps (resumable)")
-    args = parser.parse_args(argv)
-    train(load_config(args.config), max_steps=args.max_steps)
+    command_line(train, "Train a CDiT world model (torchrun-ready).", argv)
 
 
 if __name__ == "__main__":
