@@ -760,12 +760,13 @@ class ClientView:
             ws.goal = np.array([x, y, math.atan2(last[1], last[0])])
             ws.emit("goal", goal=ws.goal.tolist())
         elif mode in ("forbidden zone", "forbidden circle"):  # two clicks: a corner and its opposite / centre and edge
-            if self.zone_corner is None:
-                self.zone_corner = (x, y)
+            with self.lock:  # clicks arrive on threads
+                first, self.zone_corner = self.zone_corner, (None if self.zone_corner else (x, y))
+            if first is None:
                 self.notify(mode.capitalize(), "Now click the opposite corner." if mode == "forbidden zone"
                             else "Now click a point on its edge.")
                 return
-            (x0, y0), self.zone_corner = self.zone_corner, None
+            x0, y0 = first
             rect = [min(x0, x), min(y0, y), max(x0, x), max(y0, y)]
             radius = math.hypot(x - x0, y - y0)
             size = min(rect[2] - rect[0], rect[3] - rect[1]) if mode == "forbidden zone" else radius

@@ -111,16 +111,19 @@ def test_scene_draws_forbidden_zones_with_two_clicks(client):
         assert np.allclose(ws.forbidden[0], [x + 0.8, y - 0.5, x + 1.2, y + 0.5], atol=1e-6)
         view.click_mode = "forbidden circle"
         pc.send(click(x + 2.0, y))
+        wait_for(lambda: view.zone_corner is not None)  # the scene handles clicks on threads: one at a time
         pc.send(click(x + 2.0, y + 0.3))  # a point on the edge
         wait_for(lambda: len(ws.circles) == 1)
         assert np.allclose(ws.circles[0], [x + 2.0, y, 0.3], atol=1e-6)
         pc.send(click(x + 3.0, y))
+        wait_for(lambda: view.zone_corner is not None)
         pc.send(click(x + 3.0, y))  # a double click draws nothing
         wait_for(lambda: view.zone_corner is None)
         assert len(ws.circles) == 1 and len(ws.forbidden) == 1
         ex.set_forbidden(ws, [[x, y, x + 0.1, y + 0.1]] * 32, [])
         view.click_mode = "forbidden zone"
         pc.send(click(x + 4.0, y))
+        wait_for(lambda: view.zone_corner is not None)
         pc.send(click(x + 4.5, y + 0.5))
         wait_for(lambda: view.zone_corner is None)
         assert len(ws.forbidden) == 32  # the cap holds on the scene's path too
