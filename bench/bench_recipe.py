@@ -17,9 +17,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
-from costs import MachineLoad, write_result  # noqa: E402
+from bench.costs import MachineLoad, write_result  # noqa: E402
 
 from nwm.evaluate import EvalSettings, evaluate_one_shot, mean_frame, Retrieval  # noqa: E402
 from nwm.train.common import load_config, read_jsonl, with_overrides  # noqa: E402

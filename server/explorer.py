@@ -256,13 +256,22 @@ class Explorer:
         ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
 
     def add_forbidden(self, ws: Workspace, rect=None, circle=None) -> None:
-        """Add one forbidden rectangle or circle (what the scene draws with two clicks)."""
-        from server.schemas import MAX_ZONES
+        """Add one forbidden rectangle [xmin, ymin, xmax, ymax] or circle [cx, cy, r] (what the scene draws
+        with two clicks), held to the bounds the API's schemas put on them."""
+        from pydantic import ValidationError
+        from server.schemas import MAX_ZONES, Circle, Rect
+        shape = [float(v) for v in (rect if rect is not None else circle)]
+        try:
+            Rect(**dict(zip(("xmin", "ymin", "xmax", "ymax"), shape))) if rect is not None else \
+                Circle(**dict(zip(("x", "y", "radius"), shape)))
+        except ValidationError as e:
+            raise RequestError(f"not a forbidden {'zone' if rect is not None else 'circle'}: "
+                               f"{e.errors()[0]['msg']}") from None
         with ws.lock:
-            shapes, shape = (ws.forbidden, rect) if rect is not None else (ws.circles, circle)
+            shapes = ws.forbidden if rect is not None else ws.circles
             if len(shapes) >= MAX_ZONES:
                 raise RequestError(f"at most {MAX_ZONES} forbidden {'zones' if rect is not None else 'circles'}")
-            shapes.append(list(map(float, shape)))
+            shapes.append(shape)
         ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
 
     def move_waypoint(self, ws: Workspace, i: int, xy) -> None:

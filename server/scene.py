@@ -776,7 +776,7 @@ class ClientView:
                 if mode == "forbidden zone":
                     ex.add_forbidden(ws, rect=rect)
                 else:
-                    ex.add_forbidden(ws, circle=[x0, y0, min(radius, 100.0)])
+                    ex.add_forbidden(ws, circle=[x0, y0, radius])
             except RequestError as e:
                 self.notify(mode.capitalize(), str(e), error=True)
 

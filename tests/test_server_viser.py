@@ -120,6 +120,11 @@ def test_scene_draws_forbidden_zones_with_two_clicks(client):
         pc.send(click(x + 3.0, y))  # a double click draws nothing
         wait_for(lambda: view.zone_corner is None)
         assert len(ws.circles) == 1 and len(ws.forbidden) == 1
+        pc.send(click(x + 2.0, y))
+        wait_for(lambda: view.zone_corner is not None)
+        pc.send(click(x + 2.0, y + 150.0))  # a radius beyond the API's 100 m bound is refused, not clipped
+        wait_for(lambda: view.zone_corner is None)
+        assert len(ws.circles) == 1
         ex.set_forbidden(ws, [[x, y, x + 0.1, y + 0.1]] * 32, [])
         view.click_mode = "forbidden zone"
         pc.send(click(x + 4.0, y))
