@@ -34,6 +34,7 @@ train:
   grad_clip: 10.0
   ema_decay: 0.9995
   ema_warmup: true     # official: constant decay from step 0
+  context_noise: 0.0   # official 0: clean context; > 0 noises each context frame (std ~ U(0, value)) in training
   bf16: true
   threads: 1
   use_actions: true

@@ -106,6 +106,19 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
     torch.testing.assert_close(a, b)  # time shift only: the action cannot change the prediction
 
 
+def test_context_noise_draws_one_std_per_frame_within_the_bound_and_zero_is_the_official_clean_context():
+    from nwm.train.world_model import noisy_context
+    x_cond = torch.randn(64, 4, 4, 16, 16)
+    assert noisy_context(x_cond, 0.0, torch.Generator().manual_seed(0)) is x_cond
+    noisy = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
+    frame_std = (noisy - x_cond).std(dim=(2, 3, 4))  # (64, 4): one level per context frame
+    assert frame_std.max() < 0.5 * 1.1 and frame_std.min() < 0.05
+    assert 0.2 < frame_std.mean() < 0.3  # U(0, 0.5) has mean 0.25
+    assert frame_std[:, 0].sub(frame_std[:, 1]).abs().mean() > 0.05  # frames are noised independently
+    again = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(again, noisy)  # the training generator makes it reproducible on resume
+
+
 def test_config_overrides_set_dotted_keys_without_touching_the_base():
     from nwm.train.common import parse_override, with_overrides
     base = {"train": {"lr": 3e-4}, "diffusion": {"predict_v": True}}

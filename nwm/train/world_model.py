@@ -82,6 +82,19 @@ class LatentBatches:
         return x_cond, x, y, rel_t
 
 
+def noisy_context(x_cond: torch.Tensor, max_std: float, generator: torch.Generator) -> torch.Tensor:
+    """Context latents (N, ctx, C, h, w) plus Gaussian noise of a std drawn per frame from U(0, max_std).
+
+    Departure (``train.context_noise``, official 0): a rollout conditions on its own imperfect predictions,
+    which a model trained on clean context alone has never seen; noising the context during training
+    (as GameNGen does) teaches it to lean on what a noisy frame still shows. Inference keeps clean context."""
+    if max_std <= 0:
+        return x_cond
+    std = torch.rand(x_cond.shape[:2], generator=generator) * max_std  # (N, ctx)
+    noise = torch.randn(x_cond.shape, generator=generator)
+    return x_cond + (std[..., None, None, None] * noise).to(x_cond.device)
+
+
 def build_cdit(config: dict) -> torch.nn.Module:
     model = config["model"]
     return CDiT_models[model["name"]](context_size=config["data"]["context_size"],
@@ -190,6 +203,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         for group in opt.param_groups:
             group["lr"] = lr
         x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"]))
+        x_cond = noisy_context(x_cond, tc.get("context_noise", 0.0), gen)
         t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), device=device)
         kwargs = dict(y=y if use_actions else None, x_cond=x_cond, rel_t=rel_t)
         opt.zero_grad(set_to_none=True)
