@@ -136,7 +136,7 @@ def cmd_eval(args) -> int:
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
                             steps=args.sampler_steps, horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
-                            feedback_modes=tuple(args.feedback))
+                            feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks))
     results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test", train_split=root / "splits" / "train",
                        data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
                        settings=settings, out_dir=args.out)
@@ -381,6 +381,9 @@ def main(argv=None) -> int:
     p.add_argument("--rollout-steps", type=int, default=16)
     p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])
     p.add_argument("--feedback", nargs="+", default=["latent", "decode"], choices=["latent", "decode"])
+    p.add_argument("--rollout-blocks", type=int, nargs="+", default=[1], metavar="B",
+                   help="rollouts that predict B steps per hop from one window before feeding them back "
+                        "(1: every step is fed back)")
     p.add_argument("--planning", action="store_true",
                    help="run the planning protocol instead (paper Table 2 + constraints); writes navigation.json")
     p.add_argument("--planning-n", type=int, default=100, help="--planning: examples (least forward-predictable)")

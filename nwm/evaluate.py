@@ -48,6 +48,7 @@ class EvalSettings:
     batch_size: int = 64
     seed: int = 0
     feedback_modes: tuple = ("latent", "decode")
+    rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
     extra: dict = field(default_factory=dict)
 
 
@@ -197,14 +198,14 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
 
 
 def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
-                      feedback: str, progress: bool = True) -> dict:
+                      feedback: str, block: int = 1, progress: bool = True) -> dict:
     ds = RolloutEvalDataset(split, fps=settings.rollout_fps, steps=settings.rollout_steps,
                             n=settings.n_rollouts, seed=settings.seed)
     sampler = wm.sampler(settings.sampler, settings.steps)
     rows = {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim")}
     examples = None
     from tqdm.auto import tqdm
-    bar = tqdm(total=len(ds), desc=f"rollouts ({feedback})", disable=not progress)
+    bar = tqdm(total=len(ds), desc=f"rollouts ({feedback}, block {block})", disable=not progress)
     for sl in _batches(len(ds), settings.batch_size):
         batch = _collate(ds, range(sl.start, sl.stop))
         n = batch["context"].shape[0]
@@ -213,7 +214,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         path = np.stack([split.poses[name][c:c + span + 1] for name, c in zip(batch["traj_name"], batch["curr_time"])])
         steps = torch.from_numpy(A.relative_pose(path[:, :-1], path[:, 1:])).float()  # (n, span, 3)
         out = wm.rollout(wm.encode(batch["context"]), steps, sampler, seed=settings.seed + sl.start,
-                         time_skip=ds.stride, feedback=feedback)
+                         time_skip=ds.stride, block=block, feedback=feedback)
         frames = out.frames(wm)  # (n, T, 3, H, W)
         targets = batch["targets"]
         flat = lambda x: x.flatten(0, 1)
@@ -228,7 +229,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         bar.update(n)
     bar.close()
     per_step = {m: torch.cat(v).mean(0).tolist() for m, v in rows.items()}
-    return {"feedback": feedback, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
+    return {"feedback": feedback, "block": block, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
             "n": len(ds), "per_step": per_step, "_examples": examples}
 
 
@@ -264,7 +265,8 @@ def format_table(results: dict) -> str:
                      f"error ratio {sh['error_ratio']:.2f}x")
     for ro in results.get("rollouts", []):
         ps = ro["per_step"]
-        lines.append(f"rollout {ro['steps']} steps at {ro['fps']} fps, {ro['feedback']} feedback (n={ro['n']}): "
+        hops = f", fed back every {ro['block']} steps" if ro.get("block", 1) > 1 else ""
+        lines.append(f"rollout {ro['steps']} steps at {ro['fps']} fps, {ro['feedback']} feedback{hops} (n={ro['n']}): "
                      f"PSNR per step model / copy / mean")
         for i in range(ro["steps"]):
             lines.append(f"  step {i + 1:2d}: {ps['model_psnr'][i]:5.2f} / {ps['copy_psnr'][i]:5.2f} / "
@@ -296,8 +298,8 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
                "psnr_cap_db": PSNR_CAP_DB,
                "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
     results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress)
-    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, progress)
-                           for fb in settings.feedback_modes]
+    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress)
+                           for block in settings.rollout_blocks for fb in settings.feedback_modes]
     results["seconds"] = time.time() - start
     if out_dir is not None:
         out_dir = Path(out_dir)

@@ -204,10 +204,14 @@ class WorldModel:
 
     @torch.no_grad()
     def rollout(self, context: torch.Tensor, steps: torch.Tensor, sampler: Sampler | None = None, *,
-                seed: int = 0, time_skip: int = 1, feedback: str = "latent", on_step=None) -> Rollout:
+                seed: int = 0, time_skip: int = 1, block: int = 1, feedback: str = "latent",
+                on_step=None) -> Rollout:
         """Autoregressive rollout. ``context`` latents (N, ctx, C, h, w); ``steps`` metric per-frame relative
         poses (N, T, 3), each w.r.t. the previous pose. With ``time_skip`` s, every s steps are composed
-        (Eq. 2) into one prediction at k = s. ``on_step(i, latents)`` is called after each prediction."""
+        (Eq. 2) into one prediction at k = s. With ``block`` b, each hop predicts its next b predictions in
+        one batched call from one window (one-shot, at k = s, 2s, ..., bs) and only then feeds them back:
+        b times fewer hops through the model's own frames, so less compounded error (b s must stay within
+        the time shifts the model was trained on). ``on_step(i, latents)`` is called after each prediction."""
         if feedback not in FEEDBACK_MODES:
             raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
         sampler = sampler or self.sampler()
@@ -215,15 +219,23 @@ class WorldModel:
         if time_skip > 1:
             steps = A.step_actions_to_time_skip(steps, time_skip)
         n, t_steps = steps.shape[:2]
+        if block < 1 or t_steps % block:
+            raise ValueError(f"block {block} must divide the number of predictions {t_steps}")
         gens = self._generators(seed, n)
+        block_gens = [g for g in gens for _ in range(block)]  # each candidate draws its block's noise in turn
+        k = (torch.arange(1, block + 1, device=self.device) * time_skip).repeat(n)  # (N*b,)
+        origin = torch.zeros(n, 3, device=self.device)
         window = context.to(self.device)
         latents = []
-        for i in range(t_steps):
-            z = self.predict(window, steps[:, i], time_skip, sampler, generators=gens)
-            latents.append(z)
-            if on_step is not None:
-                on_step(i, z)
+        for hop in range(0, t_steps, block):
+            deltas = A.integrate(origin, steps[:, hop:hop + block])  # (N, b, 3) w.r.t. the window's last pose
+            z = self.predict(window.repeat_interleave(block, 0), deltas.flatten(0, 1), k, sampler,
+                             generators=block_gens).unflatten(0, (n, block))  # (N, b, C, h, w)
+            for j in range(block):
+                latents.append(z[:, j])
+                if on_step is not None:
+                    on_step(hop + j, z[:, j])
             nxt = z if feedback == "latent" else self.encode(self.decode(z))
-            window = torch.cat([window[:, 1:], nxt[:, None]], dim=1)
-        poses = A.integrate(torch.zeros(n, 3, device=self.device), steps)
+            window = torch.cat([window, nxt], dim=1)[:, -self.context_size:]
+        poses = A.integrate(origin, steps)
         return Rollout(torch.stack(latents, 1), poses, seed)

@@ -40,7 +40,7 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     torch.manual_seed(0)
     wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
     settings = EvalSettings(horizons=(1, 4), shuffle_horizon=4, n_one_shot=6, n_rollouts=3, rollout_steps=4,
-                            steps=2, batch_size=4, feedback_modes=("latent", "decode"))
+                            steps=2, batch_size=4, feedback_modes=("latent", "decode"), rollout_blocks=(1, 2))
     results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
                        train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
                        settings=settings, out_dir=tmp_path, progress=False)
@@ -52,7 +52,10 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     # copy-last is scored against the true target: nearer frames are more alike than farther ones
     assert one["k1"]["copy_psnr"] > one["k4"]["copy_psnr"]
     assert 0.0 <= one["shuffled_actions"]["true_nearer_fraction"] <= 1.0
-    assert [r["feedback"] for r in results["rollouts"]] == ["latent", "decode"]
+    assert [(r["feedback"], r["block"]) for r in results["rollouts"]] == [
+        ("latent", 1), ("decode", 1), ("latent", 2), ("decode", 2)]
     assert len(results["rollouts"][0]["per_step"]["model_psnr"]) == 4
+    plain, blocked = results["rollouts"][0]["per_step"], results["rollouts"][2]["per_step"]
+    assert plain["mean_psnr"] == blocked["mean_psnr"]  # the same rollouts, scored against the same truth
     assert (tmp_path / "eval.json").is_file() and (tmp_path / "rollouts.png").is_file()
-    assert "retrieval" in format_table(results)
+    assert "retrieval" in format_table(results) and "fed back every 2 steps" in format_table(results)

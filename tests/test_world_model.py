@@ -54,6 +54,33 @@ def test_time_skip_composes_steps_and_poses(wm):
     torch.testing.assert_close(skipped.poses[:, -1], plain.poses[:, -1], atol=1e-5, rtol=1e-5)
 
 
+def test_block_rollout_predicts_each_block_one_shot_from_one_window_then_feeds_it_back(wm):
+    from nwm.data import actions as A
+    ctx = torch.randn(2, 4, 4, 16, 16)
+    steps = torch.tensor([[0.25, 0.05, 0.2]]).repeat(2, 8, 1)
+    steps[1, :, 2] = -0.3
+    sampler = wm.sampler("ddim", 2)
+    out = wm.rollout(ctx, steps, sampler, seed=5, block=4)
+    assert out.latents.shape == (2, 8, 4, 16, 16)
+    torch.testing.assert_close(out.poses, wm.rollout(ctx, steps, sampler, block=1).poses)
+    # Replay by hand: two hops, each four one-shot predictions at k = 1..4 from one window, the noise
+    # drawn in turn from each candidate's generator.
+    gens = wm._generators(5, 2)
+    block_gens = [g for g in gens for _ in range(4)]
+    window, k = ctx, torch.tensor([1, 2, 3, 4]).repeat(2)
+    for hop in (0, 4):
+        deltas = A.integrate(torch.zeros(2, 3), steps[:, hop:hop + 4]).flatten(0, 1)
+        z = wm.predict(window.repeat_interleave(4, 0), deltas, k, sampler, generators=block_gens).unflatten(0, (2, 4))
+        torch.testing.assert_close(out.latents[:, hop:hop + 4], z, rtol=1e-5, atol=1e-5)
+        window = z  # four predictions fill the whole four-frame window
+    # A candidate ignores the rest of the batch.
+    torch.testing.assert_close(wm.rollout(ctx[:1], steps[:1], sampler, seed=5, block=4).latents, out.latents[:1],
+                               rtol=1e-5, atol=1e-5)
+    assert (out.latents - wm.rollout(ctx, steps, sampler, seed=5, block=1).latents).abs().max() > 1e-4
+    with pytest.raises(ValueError, match="block 3 must divide"):
+        wm.rollout(ctx, steps, sampler, block=3)
+
+
 def test_precision_rule_and_validation(wm):
     assert not wm.uses_bf16(64)  # the default is fp32 everywhere
     auto = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
