@@ -33,13 +33,15 @@ world: install
 	$(NWM) world make --out data/embedded
 
 # Reproduce the shipped checkpoints: train (hours on a 2-core CPU; resumable: run it again to continue),
-# evaluate and ship them.
+# evaluate and ship them. The world model ran its 16,000-step schedule, then continued with the cosine
+# restarted to 24,000 steps (the second train line).
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
+	$(NWM) train world-model configs/embedded_world_model.yaml --set train.total_steps=24000
 	$(NWM) train policy configs/embedded_nomad.yaml
 	$(NWM) ship embedded-ti
-	$(NWM) eval --model embedded-ti --compile --precision auto --out runs/eval-embedded-ti
+	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
 	$(NWM) ship embedded-ti --eval runs/eval-embedded-ti/eval.json
 	$(NWM) ship-policy nomad-tiny
 

@@ -285,7 +285,8 @@ def _public(d):
 
 def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, image_size=64,
              settings: EvalSettings | None = None, out_dir=None, progress: bool = True) -> dict:
-    """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` into ``out_dir``."""
+    """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` (``rollouts_block<b>.png``
+    for the other block sizes) into ``out_dir``."""
     settings = settings or EvalSettings()
     open_split = lambda d: TrajectorySplit.open(dataset_dir, d, data_config=data_config, image_size=image_size,
                                                 preload=True, progress=progress)
@@ -307,4 +308,7 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
         from nwm.fileio import atomic_write_bytes
         atomic_write_bytes(out_dir / "eval.json", json.dumps(_public(results), indent=1).encode())
         rollout_grid_png(out_dir / "rollouts.png", results["rollouts"][0])
+        for ro in results["rollouts"][1:]:  # the first feedback mode of every other block size
+            if ro["block"] != results["rollouts"][0]["block"] and ro["feedback"] == settings.feedback_modes[0]:
+                rollout_grid_png(out_dir / f"rollouts_block{ro['block']}.png", ro)
     return results

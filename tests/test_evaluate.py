@@ -58,4 +58,5 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     plain, blocked = results["rollouts"][0]["per_step"], results["rollouts"][2]["per_step"]
     assert plain["mean_psnr"] == blocked["mean_psnr"]  # the same rollouts, scored against the same truth
     assert (tmp_path / "eval.json").is_file() and (tmp_path / "rollouts.png").is_file()
+    assert (tmp_path / "rollouts_block2.png").is_file()
     assert "retrieval" in format_table(results) and "fed back every 2 steps" in format_table(results)
