@@ -307,8 +307,8 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
         out_dir.mkdir(parents=True, exist_ok=True)
         from nwm.fileio import atomic_write_bytes
         atomic_write_bytes(out_dir / "eval.json", json.dumps(_public(results), indent=1).encode())
-        rollout_grid_png(out_dir / "rollouts.png", results["rollouts"][0])
-        for ro in results["rollouts"][1:]:  # the first feedback mode of every other block size
-            if ro["block"] != results["rollouts"][0]["block"] and ro["feedback"] == settings.feedback_modes[0]:
-                rollout_grid_png(out_dir / f"rollouts_block{ro['block']}.png", ro)
+        for ro in results["rollouts"]:  # the first feedback mode of each block size
+            if ro["feedback"] == settings.feedback_modes[0]:
+                first = ro["block"] == settings.rollout_blocks[0]
+                rollout_grid_png(out_dir / ("rollouts.png" if first else f"rollouts_block{ro['block']}.png"), ro)
     return results

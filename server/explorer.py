@@ -261,9 +261,10 @@ class Explorer:
         from pydantic import ValidationError
         from server.schemas import MAX_ZONES, Circle, Rect
         shape = [float(v) for v in (rect if rect is not None else circle)]
+        schema, fields = ((Rect, ("xmin", "ymin", "xmax", "ymax")) if rect is not None
+                          else (Circle, ("x", "y", "radius")))
         try:
-            Rect(**dict(zip(("xmin", "ymin", "xmax", "ymax"), shape))) if rect is not None else \
-                Circle(**dict(zip(("x", "y", "radius"), shape)))
+            schema(**dict(zip(fields, shape)))
         except ValidationError as e:
             raise RequestError(f"not a forbidden {'zone' if rect is not None else 'circle'}: "
                                f"{e.errors()[0]['msg']}") from None
