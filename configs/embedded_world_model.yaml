@@ -35,6 +35,8 @@ train:
   ema_decay: 0.9995
   ema_warmup: true     # official: constant decay from step 0
   context_noise: 0.0   # official 0: clean context; > 0 noises each context frame (std ~ U(0, value)) in training
+  own_context: 0.0    # official 0: true context; p > 0 ends a step's windows in the model's own rollout with p
+  own_context_frames: 4  # ... of 1..this many frames (EMA model, default sampler, latent feedback)
   bf16: true
   threads: 1
   use_actions: true

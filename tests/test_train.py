@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -78,7 +79,7 @@ def test_two_process_gloo_ddp_run(tiny_world, tmp_path):
     from nwm.train import autoencoder
     ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
     autoencoder.train(ae_cfg, progress=False)
-    wm_cfg["train"]["bf16"] = False
+    wm_cfg["train"].update(bf16=False, own_context=1.0, own_context_frames=2)  # every step imagines, in fp32
     config = tmp_path / "wm.yaml"
     config.write_text(yaml.safe_dump(wm_cfg))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
@@ -96,7 +97,7 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
     from nwm.world_model import WorldModel
     ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
     autoencoder.train(ae_cfg, progress=False)
-    wm_cfg["train"]["use_actions"] = False
+    wm_cfg["train"].update(use_actions=False, own_context=1.0)  # its imagined context follows no actions either
     latest = world_model.train(wm_cfg, progress=False)
     wm = WorldModel.from_checkpoint(latest, device="cpu")
     assert wm.use_actions is False
@@ -117,6 +118,53 @@ def test_context_noise_draws_one_std_per_frame_within_the_bound_and_zero_is_the_
     assert frame_std[:, 0].sub(frame_std[:, 1]).abs().mean() > 0.05  # frames are noised independently
     again = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
     torch.testing.assert_close(again, noisy)  # the training generator makes it reproducible on resume
+
+
+def test_own_context_ends_each_window_in_the_imagined_rollout_from_the_true_frames_before_it(tiny_world):
+    from nwm.data import actions as A
+    from nwm.data.datasets import TrainingDataset, TrajectorySplit
+    from nwm.train.world_model import LatentBatches
+    split = TrajectorySplit.open(tiny_world, tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
+                                 progress=False)
+    # Channel 0 of each latent holds its frame index and channel 1 its trajectory: a window says what it holds.
+    latents = {}
+    for i, name in enumerate(split.names):
+        z = torch.zeros(split.length(name), 4, 16, 16)
+        z[:, 0], z[:, 1] = torch.arange(split.length(name)).float()[:, None, None], i
+        latents[name] = z.half()
+    ds = TrainingDataset(split, context_size=4, len_traj_pred=4, min_offset=1, max_offset=4, goals_per_obs=2)
+    calls = []
+
+    def imagine(window, steps):  # stands in for the EMA model's rollout: frames "1000", "1001"
+        calls.append((window.clone(), steps.clone()))
+        return 1000 + torch.arange(steps.shape[1]).float()[None, :, None, None, None].expand(len(window), -1, 4, 16, 16)
+
+    true = LatentBatches(ds, latents, torch.Generator().manual_seed(5)).sample(16)
+    own = LatentBatches(ds, latents, torch.Generator().manual_seed(5)).sample(16, imagined=2, imagine=imagine)
+    (window, steps), = calls
+    true_ctx, own_ctx = true[0][::2, :, 0, 0, 0], own[0][::2, :, 0, 0, 0]  # (B, ctx) frame indices
+    torch.testing.assert_close(own_ctx[:, 2:], torch.tensor([[1000.0, 1001.0]]).expand(16, 2))
+    torch.testing.assert_close(own_ctx[:, :2], true_ctx[:, :2])  # the true frames the rollout did not replace
+    curr = true_ctx[:, -1].long()
+    expected_window = (curr[:, None] - torch.arange(5, 1, -1)).clamp(min=0)  # 4 true frames, 2 before the end
+    torch.testing.assert_close(window[:, :, 0, 0, 0], expected_window.float())
+    assert (curr < 5).any()  # a window at the trajectory's start repeats its first frame
+    for b in range(16):  # the rollout follows the true steps into the frames it replaces
+        poses = split.poses[split.names[int(true[0][2 * b, 0, 1, 0, 0])]]
+        frames = [max(int(curr[b]) - j, 0) for j in (2, 1, 0)]
+        expected = A.relative_pose(poses[frames[:-1]], poses[frames[1:]])
+        np.testing.assert_allclose(steps[b].numpy(), expected, atol=1e-6)
+    for true_item, own_item in zip(true[1:], own[1:]):  # goals, actions and time shifts are untouched
+        torch.testing.assert_close(true_item, own_item)
+
+
+def test_imagined_frames_is_zero_with_the_official_setting_and_else_spans_one_to_the_maximum():
+    from nwm.train.world_model import imagined_frames
+    draws = lambda p: [imagined_frames(p, 3, torch.Generator().manual_seed(s)) for s in range(400)]
+    assert set(draws(0.0)) == {0}
+    assert set(draws(1.0)) == {1, 2, 3}
+    half = draws(0.5)
+    assert set(half) == {0, 1, 2, 3} and 0.4 < np.mean([d > 0 for d in half]) < 0.6
 
 
 def test_config_overrides_set_dotted_keys_without_touching_the_base():

@@ -62,24 +62,49 @@ class LatentBatches:
         self.dataset, self.latents, self.generator = dataset, latents, generator
         self.split = dataset.split
 
-    def example(self, index: int):
+    def example(self, index: int, imagined: int = 0):
+        """Context latents (ctx + m, C, h, w), goal latents (G, ...), actions (G, 3), offsets (G,) and the
+        metric steps (m, 3) into the context's last ``imagined`` = m frames: with m > 0 the window starts
+        m frames earlier (the trajectory's first frame repeated, standing still, where it has no history)."""
         name, curr, offsets = self.dataset.draw(index, self.generator)
         poses, z = self.split.poses[name], self.latents[name]
         ctx = self.dataset.context_size
         target_poses = poses[curr + offsets]
         act = A.poses_to_action(poses[curr], target_poses, self.split.spacing)  # (G, 3)
-        return z[curr - ctx + 1: curr + 1], z[curr + offsets], act, offsets
+        frames = np.clip(np.arange(curr - ctx - imagined + 1, curr + 1), 0, None)
+        steps = A.relative_pose(poses[frames[ctx - 1:-1]], poses[frames[ctx:]])  # (m, 3)
+        return z[torch.from_numpy(frames)], z[curr + offsets], act, offsets, steps
 
-    def sample(self, batch_size: int):
-        """x_cond (B*G, ctx, C, h, w), x (B*G, C, h, w), y (B*G, 3), rel_t (B*G,)."""
+    def sample(self, batch_size: int, imagined: int = 0, imagine=None):
+        """x_cond (B*G, ctx, C, h, w), x (B*G, C, h, w), y (B*G, 3), rel_t (B*G,).
+
+        With ``imagined`` m > 0 the context's last m frames are the model's own: ``imagine(window, steps)``
+        rolls the m frames out from the ctx true frames before them, following the true steps (B, m, 3)."""
         idx = torch.randint(len(self.dataset), (batch_size,), generator=self.generator).tolist()
-        ctx, tgt, act, off = zip(*(self.example(i) for i in idx))
+        ctx, tgt, act, off, steps = zip(*(self.example(i, imagined) for i in idx))
         g = len(off[0])
-        x_cond = torch.stack(ctx).float().repeat_interleave(g, 0)
+        x_cond = torch.stack(ctx).float()
+        if imagined:
+            window = x_cond[:, :-imagined]
+            own = imagine(window, torch.from_numpy(np.stack(steps)).float())  # (B, m, C, h, w)
+            x_cond = torch.cat([window, own.to(window)], 1)[:, imagined:]
+        x_cond = x_cond.repeat_interleave(g, 0)
         x = torch.cat(tgt).float()
         y = torch.from_numpy(np.concatenate(act)).float()
         rel_t = A.relative_time(torch.from_numpy(np.concatenate(off)).float())
         return x_cond, x, y, rel_t
+
+
+def imagined_frames(probability: float, max_frames: int, generator: torch.Generator) -> int:
+    """How many of this step's context frames the model imagines itself: 0 with 1 - ``probability``,
+    else uniform in 1..``max_frames``.
+
+    Departure (``train.own_context``, official 0): a rollout conditions on its own predictions, whose
+    errors a model trained on true context alone has never seen and so compounds; training on windows
+    that end in its own (EMA, default-sampler) rollout teaches it to correct them. Inference is unchanged."""
+    if probability <= 0 or torch.rand((), generator=generator).item() >= probability:
+        return 0
+    return int(torch.randint(1, max_frames + 1, (), generator=generator))
 
 
 def noisy_context(x_cond: torch.Tensor, max_std: float, generator: torch.Generator) -> torch.Tensor:
@@ -194,6 +219,12 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
             return ddp_model(x, t, **kwargs).float()
 
+    from nwm.world_model import WorldModel
+    imagination = WorldModel(ema, autoencoder, metric_waypoint_spacing=train_split.spacing,
+                             diffusion_kwargs=config.get("diffusion", {}), device=device,
+                             precision="bf16" if bf16 else "fp32", use_actions=use_actions)
+    imagine = lambda window, steps: imagination.rollout(window, steps, seed=step).latents
+
     from tqdm.auto import tqdm
     bar = tqdm(total=stop_at, initial=step, desc="train world model", disable=not (progress and info.is_main))
     t_last, losses = time.time(), []
@@ -202,7 +233,8 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
                    warmup=tc.get("warmup", 0))
         for group in opt.param_groups:
             group["lr"] = lr
-        x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"]))
+        imagined = imagined_frames(tc.get("own_context", 0.0), tc.get("own_context_frames", 4), gen)
+        x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"], imagined, imagine))
         x_cond = noisy_context(x_cond, tc.get("context_noise", 0.0), gen)
         t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), device=device)
         kwargs = dict(y=y if use_actions else None, x_cond=x_cond, rel_t=rel_t)
