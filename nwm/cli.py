@@ -86,7 +86,7 @@ def cmd_rollout(args) -> int:
         context = wm.encode(images_to_tensor(frames[:ctx])[None])
         steps = torch.from_numpy(A.relative_pose(path[ctx - 1:-1], path[ctx:])).float()[None]
         out = wm.rollout(context, steps, wm.sampler(args.sampler, args.sampler_steps), seed=args.seed + i,
-                         time_skip=args.time_skip, feedback=args.feedback)
+                         time_skip=args.time_skip, block=args.block, feedback=args.feedback)
         pred = out.frames(wm)[0]
         truth = frames[ctx - 1 + args.time_skip::args.time_skip]
         rows.append((frames[ctx - 1], truth, pred))
@@ -366,6 +366,8 @@ def main(argv=None) -> int:
     p.add_argument("--paths", type=int, default=4, help="number of held-out paths (rows)")
     p.add_argument("--steps", type=int, default=8, help="frames per path")
     p.add_argument("--time-skip", type=int, default=1, help="compose this many steps per prediction (Eq. 2)")
+    p.add_argument("--block", type=int, default=1, help="predictions per hop from one window before they are fed "
+                                                        "back (must divide steps / time skip)")
     p.add_argument("--feedback", choices=["latent", "decode"], default="latent")
     p.add_argument("--families", nargs="+", default=["rooms", "yard", "maze"])
     p.add_argument("--seed", type=int, default=0)

@@ -43,7 +43,7 @@ class Rollout:
 class WorldModel:
     def __init__(self, cdit, autoencoder, *, metric_waypoint_spacing: float = 0.25,
                  diffusion_kwargs: dict | None = None, device=None, precision: str = "fp32",
-                 compile: bool = False, use_actions: bool = True, name: str = "model"):
+                 compile: bool = False, use_actions: bool = True, max_time_shift: int = 64, name: str = "model"):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.cdit = cdit.eval().to(self.device)
         self.autoencoder = autoencoder.eval().to(self.device)
@@ -52,6 +52,7 @@ class WorldModel:
         self.diffusion_kwargs = tuple(sorted((diffusion_kwargs or {}).items()))
         self.set_speed(precision=precision, compile=compile)
         self.use_actions = use_actions  # False for a model trained on unlabeled video (time shift only)
+        self.max_time_shift = int(max_time_shift)  # frames; the official recipe trains on -64..64
         self.name = name
 
     # ------------------------------------------------------------------ construction
@@ -85,7 +86,9 @@ class WorldModel:
                 autoencoder, _ = load_autoencoder(ae_path)
         return cls(cdit, autoencoder, metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25),
                    diffusion_kwargs=config.get("diffusion", {}), device=device,
-                   use_actions=config.get("use_actions", True), name=kwargs.pop("name", model_name), **kwargs)
+                   use_actions=config.get("use_actions", True),
+                   max_time_shift=config.get("train_config", {}).get("data", {}).get("max_offset", 64),
+                   name=kwargs.pop("name", model_name), **kwargs)
 
     @classmethod
     def from_shipped(cls, name: str | None = None, *, device=None, manifest=None, **kwargs) -> "WorldModel":

@@ -86,9 +86,9 @@ class ExplorerClient:
         return self.get(f"/api/worlds/{family}/{seed}")
 
     def rollout(self, *, world=None, upload_id=None, start, waypoints=None, actions=None, speed=1.0,
-                sampler=DEFAULT_SAMPLER_KIND, steps=DEFAULT_SAMPLER_STEPS, time_skip=1, samples=1, seed=None, wait=True, wait_s=300.0) -> dict:
+                sampler=DEFAULT_SAMPLER_KIND, steps=DEFAULT_SAMPLER_STEPS, time_skip=1, block=1, samples=1, seed=None, wait=True, wait_s=300.0) -> dict:
         body = {"start": start, "speed": speed, "wait": wait, "wait_s": wait_s,
-                "settings": {"sampler": sampler, "steps": steps, "time_skip": time_skip, "samples": samples,
+                "settings": {"sampler": sampler, "steps": steps, "time_skip": time_skip, "block": block, "samples": samples,
                              "seed": seed}}
         if world is not None:
             body["world"] = {"family": world[0], "seed": world[1]} if isinstance(world, (tuple, list)) else world

@@ -71,6 +71,7 @@ class RolloutSpec:
     sampler: str = DEFAULT_SAMPLER_KIND
     sampler_steps: int = DEFAULT_SAMPLER_STEPS
     time_skip: int = 1
+    block: int = 1
     feedback: str = "latent"
     samples: int = 1
     seed: int = 0
@@ -143,7 +144,7 @@ class RolloutResult:
             "start": list(map(float, self.spec.start)), "n_steps": len(self.spec.steps), "n_predictions": p,
             "samples": n, "time_skip": self.spec.time_skip,
             "settings": {"sampler": self.spec.sampler, "steps": self.spec.sampler_steps,
-                         "time_skip": self.spec.time_skip, "feedback": self.spec.feedback,
+                         "time_skip": self.spec.time_skip, "block": self.spec.block, "feedback": self.spec.feedback,
                          "samples": self.spec.samples, "seed": self.spec.seed},
             "poses": np.round(self.poses, 5).tolist(), "step_poses": np.round(self.step_poses, 5).tolist(),
             "actions": [{"metric": np.round(d, 5).tolist(),
@@ -267,11 +268,13 @@ class Engine:
     def context_size(self) -> int:
         return self.wm.context_size if self.wm is not None else 4
 
-    def cost_s(self, predictions: int, sampler_steps: int, samples: int) -> float:
-        """Estimated seconds: forward passes x measured ms per forward (batching helps a little)."""
+    def cost_s(self, predictions: int, sampler_steps: int, samples: int, block: int = 1) -> float:
+        """Estimated seconds: forward passes x measured ms per forward (batching helps a little). A block
+        of b predictions is one batched hop of b x samples."""
         per = max(self.forward_ms, 0.5) / 1000
-        batch_factor = samples ** 0.85
-        return round(predictions * sampler_steps * per * batch_factor + 0.01 * predictions, 3)
+        hops = -(-predictions // block)
+        batch_factor = (samples * block) ** 0.85
+        return round(hops * sampler_steps * per * batch_factor + 0.01 * predictions, 3)
 
     # ------------------------------------------------------------------ uploads
     def add_upload(self, image: np.ndarray) -> str:
@@ -322,6 +325,8 @@ class Engine:
         steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
         sampler = wm.sampler(spec.sampler, spec.sampler_steps)
         n_pred = len(steps) // spec.time_skip
+        if n_pred % spec.block:
+            raise JobError(f"block {spec.block} must divide the number of predictions {n_pred}")
         frames: list[np.ndarray] = [None] * n_pred
         step_ms: list[float] = []
         last = [time.perf_counter()]
@@ -335,7 +340,7 @@ class Engine:
 
         ctx.check()
         out = wm.rollout(lat, steps_t, sampler, seed=spec.seed, time_skip=spec.time_skip,
-                         feedback=spec.feedback, on_step=on_step)
+                         block=spec.block, feedback=spec.feedback, on_step=on_step)
         pred = np.stack(frames, 1)                                 # (N, P, H, W, 3)
         step_poses = paths.steps_to_poses(start, steps)
         rel = out.poses[0].double().cpu().numpy()                  # (P, 3) relative to the start
@@ -343,16 +348,21 @@ class Engine:
         prev = np.concatenate([start[None], poses[:-1]], 0)
         pred_steps = A.relative_pose(prev, poses)
         card = self.card if wm is self.wm else self.extra.get(spec.model, (None, {}))[1]
-        warning = None if card.get("trained", True) else card.get("warning")
+        warnings = [] if card.get("trained", True) else [card.get("warning")]
+        if spec.block * spec.time_skip > wm.max_time_shift:
+            warnings.append(f"Time shifts beyond training: this rollout predicts up to {spec.block * spec.time_skip} "
+                            f"frames ahead of a window (block {spec.block} x time skip {spec.time_skip}); the model "
+                            f"was trained on at most {wm.max_time_shift}, so expect those frames to degrade.")
         replay = None
         if spec.source.get("dataset", {}).get("replay"):
             t0 = int(spec.source["dataset"]["t"])
             replay = t0 + spec.time_skip * np.arange(1, n_pred + 1)
         truth, truth_info = self.truth_for(spec.source, poses, size, replay)
         if "upload_id" in spec.source:
-            warning = OOD_WARNING
+            warnings.insert(0, OOD_WARNING)  # the first thing to know about an uploaded image
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
-                               poses=poses, step_poses=step_poses, pred_steps=pred_steps, warning=warning,
+                               poses=poses, step_poses=step_poses, pred_steps=pred_steps,
+                               warning=" ".join(w for w in warnings if w) or None,
                                truth_info=truth_info)
         if truth is not None:
             result.psnr, result.ssim = image_metrics(pred[0], truth)

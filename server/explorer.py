@@ -24,6 +24,11 @@ from server.workspace import Workspace, Workspaces
 log = logging.getLogger("nwm.server")
 
 
+
+def path_unit(settings: dict) -> int:
+    """Frames per hop of a rollout with these settings: a drawn path is cut to a multiple of it."""
+    return int(settings.get("time_skip", 1)) * int(settings.get("block", 1))
+
 class RequestError(ValueError):
     """The request cannot be served as given (-> 4xx with this message)."""
 
@@ -81,7 +86,7 @@ class Explorer:
 
     def spec_from(self, *, source: dict, start, waypoints=None, actions=None, speed: float = 1.0,
                   settings: dict) -> RolloutSpec:
-        time_skip = int(settings.get("time_skip", 1))
+        time_skip, block = int(settings.get("time_skip", 1)), int(settings.get("block", 1))
         samples = int(settings.get("samples", 1))
         if samples > self.settings.max_samples:
             raise RequestError(f"samples = {samples} is more than this server allows "
@@ -101,16 +106,20 @@ class Explorer:
             except JobError as e:
                 raise RequestError(str(e), 404) from None
         if waypoints is not None:
+            unit = path_unit(settings)
             steps, _ = paths.polyline_to_steps(start, waypoints, self.engine.spacing, speed,
-                                               self.settings.max_rollout_steps * time_skip, multiple_of=time_skip)
+                                               self.settings.max_rollout_steps * time_skip, multiple_of=unit)
             if len(steps) == 0:
                 raise RequestError(f"The drawn path is shorter than one step ({self.engine.spacing * speed:.2f} m"
-                                   f"{' x time skip ' + str(time_skip) if time_skip > 1 else ''}): add waypoints "
-                                   "further away.")
+                                   f"{' x ' + str(unit) + ' (time skip x block)' if unit > 1 else ''}): add "
+                                   "waypoints further away.")
         else:
             steps = np.asarray(actions, np.float64).reshape(-1, 3)
             if len(steps) % time_skip:
                 raise RequestError(f"time skip {time_skip} must divide the number of actions ({len(steps)}).")
+            if (len(steps) // time_skip) % block:
+                raise RequestError(f"block {block} must divide the number of predictions "
+                                   f"({len(steps) // time_skip}).")
         if len(steps) // time_skip > self.settings.max_rollout_steps:
             raise RequestError(f"{len(steps) // time_skip} predictions is more than this server allows "
                                f"({self.settings.max_rollout_steps}); shorten the path.")
@@ -118,7 +127,7 @@ class Explorer:
         return RolloutSpec(model=self.model_name(), source=source, start=[float(v) for v in start],
                            steps=np.round(steps, 9).tolist(), sampler=settings.get("sampler", DEFAULT_SAMPLER_KIND),
                            sampler_steps=int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), time_skip=time_skip,
-                           feedback=settings.get("feedback", "latent"), samples=samples,
+                           block=block, feedback=settings.get("feedback", "latent"), samples=samples,
                            seed=int(seed) if seed is not None else fresh_seed())
 
     @staticmethod
@@ -142,7 +151,14 @@ class Explorer:
         return spec
 
     def estimate(self, spec: RolloutSpec) -> float:
-        return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples)
+        return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples, spec.block)
+
+    def path_cost(self, ws: Workspace) -> tuple[int, float]:
+        """(predictions, estimated seconds) of rolling the workspace's drawn path out with its settings."""
+        s = ws.settings
+        n = max(len(self.path_preview(ws)["steps"]) // int(s.get("time_skip", 1)), 1)
+        return n, self.engine.cost_s(n, int(s.get("steps", DEFAULT_SAMPLER_STEPS)), int(s.get("samples", 1)),
+                                     int(s.get("block", 1)))
 
     def submit_rollout(self, spec: RolloutSpec, *, seeded: bool, owner: Optional[str] = None,
                        on_frame=None, on_done=None) -> Job:
@@ -320,7 +336,8 @@ class Explorer:
                 return {"steps": [], "poses": [], "actions": []}
             ts = int(ws.settings.get("time_skip", 1))
             steps, poses = paths.polyline_to_steps(ws.start, ws.waypoints, self.engine.spacing, ws.speed,
-                                                   self.settings.max_rollout_steps * ts, multiple_of=ts)
+                                                   self.settings.max_rollout_steps * ts,
+                                                   multiple_of=path_unit(ws.settings))
             zones, circles = [list(z) for z in ws.forbidden], [list(c) for c in ws.circles]
         return {"steps": steps.tolist(), "poses": poses.tolist(),
                 "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
@@ -457,7 +474,8 @@ class Explorer:
 
     @staticmethod
     def _arm_label(spec: RolloutSpec) -> str:
-        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps · skip {spec.time_skip}"
+        block = f" · block {spec.block}" if spec.block > 1 else ""
+        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps · skip {spec.time_skip}{block}"
 
     @staticmethod
     def _ab_json(results, labels) -> dict:
@@ -508,7 +526,7 @@ class Explorer:
                           actions=[tuple(s) for s in spec.steps],
                           waypoints=[tuple(w) for w in ws.waypoints] if ws is not None and ws.waypoints else None,
                           settings={"sampler": spec.sampler, "steps": spec.sampler_steps,
-                                    "time_skip": spec.time_skip, "feedback": spec.feedback,
+                                    "time_skip": spec.time_skip, "block": spec.block, "feedback": spec.feedback,
                                     "samples": spec.samples, "seed": spec.seed},
                           frame=min(frame, result.n_pred - 1), created=time.time(),
                           frames_sha256=result.frames_digest())

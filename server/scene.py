@@ -26,6 +26,7 @@ log = logging.getLogger("nwm.server.scene")
 EYE = 0.5
 WALL_H = 2.0
 MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
+BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered (block x time skip within the trained shifts)
 
 
 def yaw_wxyz(yaw: float) -> tuple:
@@ -153,6 +154,7 @@ class ClientView:
             self.dd_sampler = gui.add_dropdown("Sampler", ["ddim", "ddpm"], initial_value=ex.settings.default_sampler)
             self.sl_steps = gui.add_slider("Denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
             self.dd_skip = gui.add_dropdown("Time skip", ["1", "2", "4"], initial_value="1")
+            self.dd_block = gui.add_dropdown("Predictions per hop", BLOCKS, initial_value="1")
             self.sl_samples = gui.add_slider("Samples", 1, min(16, ex.settings.max_samples), 1, 1)
             self.num_seed = gui.add_number("Seed (-1 = fresh)", -1, min=-1, max=2**31 - 1, step=1)
             self.md_cost = gui.add_markdown("")
@@ -254,9 +256,10 @@ class ClientView:
         def settings(e):
             seed = int(self.num_seed.value)
             ex.update_settings(self.ws, sampler=self.dd_sampler.value, steps=int(self.sl_steps.value),
-                               time_skip=int(self.dd_skip.value), samples=int(self.sl_samples.value),
+                               time_skip=int(self.dd_skip.value), block=int(self.dd_block.value),
+                               samples=int(self.sl_samples.value),
                                seed=None if seed < 0 else seed)
-        for h in (self.dd_sampler, self.sl_steps, self.dd_skip, self.sl_samples, self.num_seed):
+        for h in (self.dd_sampler, self.sl_steps, self.dd_skip, self.dd_block, self.sl_samples, self.num_seed):
             h.on_update(g(settings))
         self.btn_rollout.on_click(g(lambda e: ex.workspace_rollout(self.ws)))
         self.sl_frame.on_update(g(lambda e: ex.set_frame(self.ws, int(self.sl_frame.value))))
@@ -426,6 +429,7 @@ class ClientView:
             self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
             self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
             self.dd_skip.value = str(s.get("time_skip", 1)) if str(s.get("time_skip", 1)) in ("1", "2", "4") else "1"
+            self.dd_block.value = str(s.get("block", 1)) if str(s.get("block", 1)) in BLOCKS else "1"
             self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))
             self.num_seed.value = -1 if s.get("seed") is None else int(s["seed"])
             self.dd_family.value = ws.family
@@ -441,10 +445,11 @@ class ClientView:
 
     def update_cost(self) -> None:
         ws, ex = self.ws, self.explorer
-        n = len(ex.path_preview(ws)["steps"]) // max(int(ws.settings.get("time_skip", 1)), 1)
-        cost = ex.engine.cost_s(max(n, 1), int(ws.settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(ws.settings.get("samples", 1)))
-        self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions × {ws.settings.get('steps')} denoising "
-                                f"steps × {ws.settings.get('samples')} samples "
+        n, cost = ex.path_cost(ws)
+        block = int(ws.settings.get("block", 1))
+        self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions"
+                                f"{f' in {-(-n // block)} hops of {block}' if block > 1 else ''} × "
+                                f"{ws.settings.get('steps')} denoising steps × {ws.settings.get('samples')} samples "
                                 f"({ex.engine.forward_ms:.0f} ms per forward at batch 1).")
 
     def draw_map(self) -> None:

@@ -45,6 +45,8 @@ class SamplerSettings(Strict):
     sampler: SamplerKind = DEFAULT_SAMPLER_KIND
     steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
     time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
+    block: int = Field(1, ge=1, le=16, description="predictions made from one window before they are fed back "
+                                                    "(1: each is; b: b times fewer hops through imagined frames)")
     feedback: Feedback = "latent"
     samples: int = Field(1, ge=1, le=64, description="samples per step (their spread is shown)")
     seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")

@@ -31,7 +31,7 @@ class Workspace:
     waypoints: list = field(default_factory=list)
     speed: float = 1.0
     settings: dict = field(default_factory=lambda: {"sampler": DEFAULT_SAMPLER_KIND, "steps": DEFAULT_SAMPLER_STEPS, "time_skip": 1,
-                                                    "feedback": "latent", "samples": 1, "seed": None})
+                                                    "block": 1, "feedback": "latent", "samples": 1, "seed": None})
     upload_id: Optional[str] = None
     use_upload: bool = False
     dataset: Optional[dict] = None                      # {"name", "traj", "t"}: a dataset start frame

@@ -124,6 +124,45 @@ def test_rollout_waypoints_samples_time_skip(client, start):
     assert res["samples"] == 2 and len(res["metrics"]["spread"]) == res["n_predictions"] == res["n_steps"] // 2
 
 
+def test_rollout_block_predicts_several_steps_per_hop_and_paths_are_cut_to_whole_hops(client, start, monkeypatch):
+    wm = client.app_state.explorer.engine.wm
+    blocks, rollout = [], wm.rollout
+    monkeypatch.setattr(wm, "rollout", lambda *a, **kw: blocks.append(kw["block"]) or rollout(*a, **kw))
+    actions = [[0.25, 0.0, 0.05]] * 4
+    per_step = client.post("/api/rollouts", json=rollout_body(start, actions=actions)).json()["result"]
+    blocked = client.post("/api/rollouts", json=rollout_body(start, actions=actions,
+                                                             settings={**FAST, "seed": 11, "block": 2})).json()["result"]
+    assert blocks == [1, 2]  # the hops themselves are tested on the world model (test_world_model)
+    assert blocked["settings"]["block"] == 2 and blocked["n_predictions"] == per_step["n_predictions"] == 4
+    assert blocked["poses"] == per_step["poses"] and blocked["id"] != per_step["id"]
+    assert "Time shifts beyond training" not in (blocked["warning"] or "")
+
+    r = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "block": 2}))  # 3 predictions
+    assert r.status_code == 422 and "block 2 must divide the number of predictions (3)" in r.json()["detail"]
+    far = {**FAST, "seed": 1, "block": 4, "time_skip": 16}
+    assert client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0.0, 0.0]] * 64,
+                                                          settings=far)).status_code == 200
+    wid = client.post("/api/workspaces").json()["id"]
+    r = client.patch(f"/api/workspaces/{wid}", json={"world": {"family": "rooms", "seed": 3}, "start": start,
+                                                     "waypoints": [[start["x"] + 1.2, start["y"] + 1.2]],
+                                                     "settings": {**FAST, "block": 4}})
+    assert r.status_code == 200, r.text
+    preview = client.get(f"/api/workspaces/{wid}/path").json()
+    assert preview["predictions"] > 0 and preview["predictions"] % 4 == 0 and len(preview["steps"]) % 4 == 0
+
+
+def test_rollouts_beyond_the_trained_time_shifts_say_so(client, start):
+    wm = client.app_state.explorer.engine.wm
+    trained, wm.max_time_shift = wm.max_time_shift, 1
+    try:
+        res = client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0.0, 0.0]] * 4,
+                                                             settings={**FAST, "seed": 2, "block": 2})).json()["result"]
+    finally:
+        wm.max_time_shift = trained
+    assert "up to 2 frames ahead" in res["warning"] and "trained on at most 1" in res["warning"]
+    assert "UNTRAINED" in res["warning"]  # the model card's own warning stays
+
+
 def test_rollout_async_job_and_sse(client, start):
     body = rollout_body(start, wait=False, settings={**FAST, "seed": 999})
     r = client.post("/api/rollouts", json=body)
@@ -279,6 +318,13 @@ def test_session_save_replay_exact_and_export(client, start):
     client.app_state.explorer.queue._cache.clear()
     rep = client.post(f"/api/sessions/{sid}/replay", params={"wait": True}).json()
     assert rep["cached"] is False and rep["result"]["frames_sha256"] == res["frames_sha256"] == doc["frames_sha256"]
+    blocked = client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0.0, 0.0]] * 4,
+                                                             settings={**FAST, "seed": 5, "block": 2})).json()["result"]
+    bsid = client.post("/api/sessions", json={"rollout_id": blocked["id"]}).json()["id"]
+    assert client.get(f"/api/sessions/{bsid}").json()["settings"]["block"] == 2
+    client.app_state.explorer.queue._cache.clear()
+    again = client.post(f"/api/sessions/{bsid}/replay", params={"wait": True}).json()["result"]
+    assert again["settings"]["block"] == 2 and again["frames_sha256"] == blocked["frames_sha256"]
     # validation
     bad = dict(doc, actions=[[float("1e3"), 0, 0]])
     assert client.post("/api/sessions/validate", content=json.dumps(bad)).status_code == 422

@@ -60,6 +60,7 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     from nwm.world_model import WorldModel
     wm = WorldModel.from_checkpoint(latest, device="cpu")  # the inference side reads what training wrote
     assert wm.context_size == 4 and wm.spacing == pytest.approx(0.25)
+    assert wm.max_time_shift == 4  # the config's data.max_offset: rollouts warn beyond it
 
     from nwm.train.ship import ship
     manifest = tmp_path / "shipped" / "manifest.json"

@@ -88,7 +88,8 @@ async function refreshWorkspace() {
   state.wsState = ws;
   $("family").value = ws.world.family; $("map-seed").value = ws.world.seed;
   $("sampler").value = ws.settings.sampler; $("steps").value = ws.settings.steps;
-  $("time-skip").value = String(ws.settings.time_skip); $("samples").value = ws.settings.samples;
+  $("time-skip").value = String(ws.settings.time_skip); $("block").value = String(ws.settings.block ?? 1);
+  $("samples").value = ws.settings.samples;
   $("seed").value = ws.settings.seed === null ? "" : ws.settings.seed;
   $("speed").value = ws.speed; $("speed-v").textContent = Number(ws.speed).toFixed(1);
   await refreshDatasetStart(ws);
@@ -103,7 +104,7 @@ async function refreshWorkspace() {
   const p = await api("GET", `/api/workspaces/${state.ws}/path`);
   state.path = p;
   $("path-info").textContent = `${ws.waypoints.length} waypoints → ${p.steps.length} frames → ${p.predictions} predictions`;
-  $("cost").textContent = `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
+  $("cost").textContent = `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions${ws.settings.block > 1 ? ` in hops of ${ws.settings.block}` : ""} × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
   drawMinimapOverlay(); zoneInfo();
   if (ws.rollout_id && (!state.rollout || state.rollout.id !== ws.rollout_id)) await loadRollout(ws.rollout_id, ws.frame);
 }
@@ -214,12 +215,12 @@ function followEvents() {
 function knobSettings() {
   const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
   return { sampler: $("sampler").value, steps: parseInt($("steps").value, 10), time_skip: parseInt($("time-skip").value, 10),
-           samples: parseInt($("samples").value, 10), seed };
+           block: parseInt($("block").value, 10), samples: parseInt($("samples").value, 10), seed };
 }
 async function pushSettings() {
   try { await api("PATCH", `/api/workspaces/${state.ws}`, { settings: knobSettings() }); } catch (e) { toast(e.message, true); }
 }
-["sampler", "steps", "time-skip", "samples", "seed"].forEach((id) => $(id).addEventListener("change", pushSettings));
+["sampler", "steps", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", pushSettings));
 $("speed").addEventListener("change", async () => { $("speed-v").textContent = Number($("speed").value).toFixed(1);
   await api("PATCH", `/api/workspaces/${state.ws}`, { speed: parseFloat($("speed").value) }).catch((e) => toast(e.message, true)); });
 $("rollout").addEventListener("click", async () => {
@@ -243,7 +244,7 @@ async function loadRollout(id, frame) {
       el.appendChild(img); }); };
   $("truth-label").textContent = truthLabel(r.truth);
   mk(r.images.pred, "strip-pred"); mk(r.images.truth, "strip-truth"); mk(r.images.diff, "strip-diff"); mk(r.images.context, "strip-context");
-  $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} · skip ${r.time_skip}`;
+  $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} · skip ${r.time_skip}${r.settings.block > 1 ? ` · ${r.settings.block} per hop` : ""}`;
   $("timeline").max = Math.max(r.n_predictions - 1, 0); $("timeline").disabled = false;
   const t = r.timing;
   toast(`${r.n_predictions} predictions, seed ${r.seed}: ${Math.round(t.request_to_last_frame_ms || t.compute_ms)} ms server-side` + (r.warning ? ` — ${r.warning}` : ""), false);
@@ -476,7 +477,8 @@ async function refreshDatasetStart(ws) {
 function abArm(side) {
   const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
   return { model: $(`ab-${side}-model`).value || null, settings: { sampler: $(`ab-${side}-sampler`).value,
-    steps: parseInt($(`ab-${side}-steps`).value, 10), time_skip: parseInt($("time-skip").value, 10), seed } };
+    steps: parseInt($(`ab-${side}-steps`).value, 10), time_skip: parseInt($("time-skip").value, 10),
+    block: parseInt($("block").value, 10), seed } };
 }
 $("ab-run").addEventListener("click", async () => {
   try { const j = await api("POST", `/api/workspaces/${state.ws}/ab`, { a: abArm("a"), b: abArm("b") });

@@ -6,7 +6,6 @@ import numpy as np
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
-from nwm.diffusion import DEFAULT_SAMPLER_STEPS
 from server.deps import ExplorerDep, IdPath, job_response, sse
 from server.schemas import PointBody, SelectFrame, WaypointsBody, WorkspaceUpdate
 
@@ -107,10 +106,8 @@ def clear_waypoints(wid: IdPath, ex: ExplorerDep):
 def path_preview(wid: IdPath, ex: ExplorerDep):
     ws = ex.ws(wid)
     out = ex.path_preview(ws)
-    ts = int(ws.settings.get("time_skip", 1))
-    n = len(out["steps"]) // ts
-    out["cost_s"] = ex.engine.cost_s(max(n, 1), int(ws.settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(ws.settings.get("samples", 1)))
-    out["predictions"] = n
+    n, out["cost_s"] = ex.path_cost(ws)
+    out["predictions"] = n if out["steps"] else 0
     return out
 
 
