@@ -24,10 +24,10 @@ from server.workspace import Workspace, Workspaces
 log = logging.getLogger("nwm.server")
 
 
-
 def path_unit(settings: dict) -> int:
     """Frames per hop of a rollout with these settings: a drawn path is cut to a multiple of it."""
     return int(settings.get("time_skip", 1)) * int(settings.get("block", 1))
+
 
 class RequestError(ValueError):
     """The request cannot be served as given (-> 4xx with this message)."""
