@@ -137,7 +137,9 @@ def cmd_eval(args) -> int:
                             steps=args.sampler_steps, horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
                             feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks))
-    results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test", train_split=root / "splits" / "train",
+    train_root = Path(args.train_data or root)
+    results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
+                       train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
                        data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
                        settings=settings, out_dir=args.out)
     print(format_table(results))
@@ -377,6 +379,9 @@ def main(argv=None) -> int:
     _add_model_args(p)
     p.add_argument("--data", default="data/embedded", help="an NWM-format dataset folder with splits/{train,test}")
     p.add_argument("--out", default="runs/eval", help="folder for eval.json and rollouts.png")
+    p.add_argument("--train-data", default=None, help="the dataset whose splits/train gives the mean-frame baseline "
+                                                      "(default: --data; e.g. data/embedded for a validation world "
+                                                      "made with `nwm world make --split test --seed 7`)")
     p.add_argument("--n", type=int, default=500, help="one-shot examples")
     p.add_argument("--n-rollouts", type=int, default=150)
     p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 4, 8], help="one-shot horizons in frames")

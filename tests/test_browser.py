@@ -122,7 +122,9 @@ def test_explorer_in_chromium(live):
         page.locator("#steps").dispatch_event("change")
         page.locator("#seed").fill("7")
         page.locator("#seed").dispatch_event("change")
-        wait_for(lambda: ws.settings["steps"] == 2 and ws.settings["seed"] == 7, 10, "settings pushed")
+        page.locator("#block").select_option("2")  # two predictions per hop from one window
+        wait_for(lambda: ws.settings["steps"] == 2 and ws.settings["seed"] == 7 and ws.settings["block"] == 2, 10,
+                 "settings pushed")
 
         t1 = time.time()
         page.locator("#rollout").click()
@@ -131,6 +133,7 @@ def test_explorer_in_chromium(live):
         timings["click_to_film_strip_s"] = round(time.time() - t1, 2)
         result = ex.engine.results.get(ws.rollout_id)
         n = result.n_pred
+        assert result.spec.block == 2 and n % 2 == 0 and "2 per hop" in page.locator("#strip-info").text_content()
         assert page.locator("#strip-pred img").count() == n == page.locator("#strip-truth img").count()
         assert page.locator("#strip-diff img").count() == n
         # frames on the frustums: the scene's handles carry the imagined and true frames

@@ -60,3 +60,20 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     assert (tmp_path / "eval.json").is_file() and (tmp_path / "rollouts.png").is_file()
     assert (tmp_path / "rollouts_block2.png").is_file()
     assert "retrieval" in format_table(results) and "fed back every 2 steps" in format_table(results)
+
+
+def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_split(tiny_world, tmp_path):
+    from nwm.worlds.dataset import make_dataset
+    validation = tmp_path / "validation"  # held-out maps of another seed, no training split of its own
+    make_dataset(validation, n_maps=1, n_test_maps=1, trajectories_per_map=1, steps=40, seed=7, split="test",
+                 supersample=1, progress=False)
+    assert not (validation / "splits" / "train").exists()
+    wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
+    settings = EvalSettings(horizons=(1,), n_one_shot=2, n_rollouts=1, rollout_steps=2, steps=2, batch_size=2,
+                            feedback_modes=("latent",))
+    common = dict(test_split=validation / "splits/test", train_split=tiny_world / "splits/train",
+                  data_config=validation / "data_config.yaml", settings=settings, progress=False)
+    results = evaluate(wm, dataset_dir=validation, train_dataset_dir=tiny_world, **common)
+    assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
+    with pytest.raises(FileNotFoundError):  # without it the training trajectories are looked for in the validation world
+        evaluate(wm, dataset_dir=validation, **common)
