@@ -75,5 +75,5 @@ def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_s
                   data_config=validation / "data_config.yaml", settings=settings, progress=False)
     results = evaluate(wm, dataset_dir=validation, train_dataset_dir=tiny_world, **common)
     assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
-    with pytest.raises(FileNotFoundError):  # without it the training trajectories are looked for in the validation world
+    with pytest.raises(FileNotFoundError):  # else the training trajectories are looked for in the validation world
         evaluate(wm, dataset_dir=validation, **common)

@@ -130,8 +130,8 @@ def test_rollout_block_predicts_several_steps_per_hop_and_paths_are_cut_to_whole
     monkeypatch.setattr(wm, "rollout", lambda *a, **kw: blocks.append(kw["block"]) or rollout(*a, **kw))
     actions = [[0.25, 0.0, 0.05]] * 4
     per_step = client.post("/api/rollouts", json=rollout_body(start, actions=actions)).json()["result"]
-    blocked = client.post("/api/rollouts", json=rollout_body(start, actions=actions,
-                                                             settings={**FAST, "seed": 11, "block": 2})).json()["result"]
+    body = rollout_body(start, actions=actions, settings={**FAST, "seed": 11, "block": 2})
+    blocked = client.post("/api/rollouts", json=body).json()["result"]
     assert blocks == [1, 2]  # the hops themselves are tested on the world model (test_world_model)
     assert blocked["settings"]["block"] == 2 and blocked["n_predictions"] == per_step["n_predictions"] == 4
     assert blocked["poses"] == per_step["poses"] and blocked["id"] != per_step["id"]
