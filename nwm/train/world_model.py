@@ -101,7 +101,8 @@ def imagined_frames(probability: float, max_frames: int, generator: torch.Genera
 
     Departure (``train.own_context``, official 0): a rollout conditions on its own predictions, whose
     errors a model trained on true context alone has never seen and so compounds; training on windows
-    that end in its own (EMA, default-sampler) rollout teaches it to correct them. Inference is unchanged."""
+    that end in its own (EMA, default-sampler) rollout shows it those errors (scheduled sampling).
+    Inference is unchanged. Measured on the embedded world (README): it lowered rollout PSNR."""
     if probability <= 0 or torch.rand((), generator=generator).item() >= probability:
         return 0
     return int(torch.randint(1, max_frames + 1, (), generator=generator))
