@@ -79,6 +79,12 @@ def test_scene_through_proxy_websocket(client):
         wait_for(lambda: view.sl_frame.value == 1)
         assert view.frustums[1].scale > view.frustums[0].scale
 
+        # the scene's "Predictions per hop" knob sets the workspace's block, and the cost line counts hops
+        view.dd_block.value = "2"
+        wait_for(lambda: ws.settings["block"] == 2)
+        wait_for(lambda: "hops of 2" in view.md_cost.content)
+        ex.update_settings(ws, block=1)
+
         # A/B from the scene's own tab: two sampler settings on the drawn path, one seed, both strips shown
         view.sl_ab_steps_a.value, view.dd_ab_sampler_b.value, view.sl_ab_steps_b.value = 2, "ddim", 3
         button = next(m for m in pc.of_type("GuiButtonMessage") if m["props"]["label"].startswith("Compare A/B"))
