@@ -140,6 +140,7 @@ def cmd_eval(args) -> int:
     train_root = Path(args.train_data or root)
     results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
                        train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
+                       train_data_config=train_root / "data_config.yaml",
                        data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
                        settings=settings, out_dir=args.out)
     print(format_table(results))

@@ -285,16 +285,17 @@ def _public(d):
 
 def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, image_size=64,
              settings: EvalSettings | None = None, out_dir=None, progress: bool = True,
-             train_dataset_dir=None) -> dict:
+             train_dataset_dir=None, train_data_config=None) -> dict:
     """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` (``rollouts_block<b>.png``
     for the other block sizes) into ``out_dir``. ``train_split`` (the mean-frame baseline's images) lies in
-    ``train_dataset_dir``, default ``dataset_dir``: a test-only world (e.g. validation maps for choosing
+    ``train_dataset_dir`` (read with ``train_data_config``), default ``dataset_dir``: a test-only world (e.g. validation maps for choosing
     settings without looking at the test maps) keeps the training set's mean frame."""
     settings = settings or EvalSettings()
-    open_split = lambda root, d: TrajectorySplit.open(root, d, data_config=data_config, image_size=image_size,
-                                                      preload=True, progress=progress)
+    open_split = lambda root, d, config: TrajectorySplit.open(root, d, data_config=config, image_size=image_size,
+                                                              preload=True, progress=progress)
     train_dataset_dir = train_dataset_dir or dataset_dir
-    test, train = open_split(dataset_dir, test_split), open_split(train_dataset_dir, train_split)
+    test = open_split(dataset_dir, test_split, data_config)
+    train = open_split(train_dataset_dir, train_split, train_data_config or data_config)
     mean_img = mean_frame(train)
     retrieval = Retrieval(dataset_dir, image_size) if Retrieval.available(dataset_dir) else None
     start = time.time()

@@ -325,8 +325,6 @@ class Engine:
         steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
         sampler = wm.sampler(spec.sampler, spec.sampler_steps)
         n_pred = len(steps) // spec.time_skip
-        if n_pred % spec.block:
-            raise JobError(f"block {spec.block} must divide the number of predictions {n_pred}")
         frames: list[np.ndarray] = [None] * n_pred
         step_ms: list[float] = []
         last = [time.perf_counter()]

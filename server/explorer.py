@@ -141,8 +141,10 @@ class Explorer:
 
     def dataset_replay_spec(self, ref: dict, n_steps: int, settings: dict, model: str | None = None) -> RolloutSpec:
         """Replay the recorded motion of a dataset trajectory from frame ``t``: the recorded per-frame
-        relative poses become the actions; the truth is the recorded frames."""
-        ts = int(settings.get("time_skip", 1))
+        relative poses become the actions; the truth is the recorded frames. ``n_steps`` predictions are cut
+        to whole hops of the settings' block (at least one)."""
+        ts, block = int(settings.get("time_skip", 1)), int(settings.get("block", 1))
+        n_steps = max(n_steps // block, 1) * block
         steps = self.dataset_call(self.engine.datasets.recorded_steps, ref, n_steps * ts, self.engine.image_size)
         spec = self.spec_from(source={"dataset": {**ref, "replay": True}}, start=[0.0, 0.0, 0.0],
                               actions=steps.tolist(), settings=settings)
@@ -153,10 +155,11 @@ class Explorer:
     def estimate(self, spec: RolloutSpec) -> float:
         return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples, spec.block)
 
-    def path_cost(self, ws: Workspace) -> tuple[int, float]:
-        """(predictions, estimated seconds) of rolling the workspace's drawn path out with its settings."""
+    def path_cost(self, ws: Workspace, preview: dict | None = None) -> tuple[int, float]:
+        """(predictions, estimated seconds) of rolling the workspace's drawn path (``preview``, when already
+        made) out with its settings."""
         s = ws.settings
-        n = max(len(self.path_preview(ws)["steps"]) // int(s.get("time_skip", 1)), 1)
+        n = max(len((preview or self.path_preview(ws))["steps"]) // int(s.get("time_skip", 1)), 1)
         return n, self.engine.cost_s(n, int(s.get("steps", DEFAULT_SAMPLER_STEPS)), int(s.get("samples", 1)),
                                      int(s.get("block", 1)))
 

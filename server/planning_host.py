@@ -218,7 +218,7 @@ class PlanningHost:
             steps = res["candidates"][index]["steps"]
         ex = self.explorer
         spec = ex.spec_from(source={"world": res["world"]}, start=res["start"], actions=steps,
-                            settings={**res["settings"], "time_skip": 1, "samples": 1})
+                            settings={**res["settings"], "time_skip": 1, "block": 1, "samples": 1})
         with ws.lock:
             ws.waypoints = [list(p[:2]) for p in A.integrate(np.asarray(res["start"]), np.asarray(steps))]
         ws.emit("waypoints", reason="candidate", count=len(ws.waypoints))

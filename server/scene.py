@@ -26,7 +26,16 @@ log = logging.getLogger("nwm.server.scene")
 EYE = 0.5
 WALL_H = 2.0
 MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
-BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered (block x time skip within the trained shifts)
+BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered; past the trained time shifts a rollout warns
+
+
+def select_value(dropdown, value) -> None:
+    """Show a value set through the API even when the dropdown does not offer it (instead of showing
+    another one, which the next knob change would push back)."""
+    value = str(value)
+    if value not in dropdown.options:
+        dropdown.options = sorted({*dropdown.options, value}, key=int)
+    dropdown.value = value
 
 
 def yaw_wxyz(yaw: float) -> tuple:
@@ -322,8 +331,11 @@ class ClientView:
         self.btn_cand.on_click(g(cand))
 
         def ab(e):
+            s = self.ws.settings
             arm = lambda model, sampler, steps: {"model": None if model == "(hosted)" else model,
-                                                 "settings": {"sampler": sampler, "steps": int(steps)}}
+                                                 "settings": {"sampler": sampler, "steps": int(steps),
+                                                              "time_skip": int(s.get("time_skip", 1)),
+                                                              "block": int(s.get("block", 1))}}
             ex.workspace_ab(self.ws, arm(self.dd_ab_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
                             arm(self.dd_ab_model_b.value, self.dd_ab_sampler_b.value, self.sl_ab_steps_b.value))
             self.md_ab.content = "A/B queued…"
@@ -428,8 +440,8 @@ class ClientView:
             s = ws.settings
             self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
             self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
-            self.dd_skip.value = str(s.get("time_skip", 1)) if str(s.get("time_skip", 1)) in ("1", "2", "4") else "1"
-            self.dd_block.value = str(s.get("block", 1)) if str(s.get("block", 1)) in BLOCKS else "1"
+            select_value(self.dd_skip, s.get("time_skip", 1))
+            select_value(self.dd_block, s.get("block", 1))
             self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))
             self.num_seed.value = -1 if s.get("seed") is None else int(s["seed"])
             self.dd_family.value = ws.family

@@ -111,6 +111,7 @@ class PathRequest(Strict):
     waypoints: list[tuple[Coord, Coord]] = Field(..., min_length=1, max_length=MAX_WAYPOINTS)
     speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
     time_skip: int = Field(1, ge=1, le=16)
+    block: int = Field(1, ge=1, le=16, description="the path is cut to whole hops of time skip x block frames")
 
 
 class DriveStart(Strict):

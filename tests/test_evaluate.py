@@ -73,7 +73,8 @@ def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_s
                             feedback_modes=("latent",))
     common = dict(test_split=validation / "splits/test", train_split=tiny_world / "splits/train",
                   data_config=validation / "data_config.yaml", settings=settings, progress=False)
-    results = evaluate(wm, dataset_dir=validation, train_dataset_dir=tiny_world, **common)
+    results = evaluate(wm, dataset_dir=validation, train_dataset_dir=tiny_world,
+                       train_data_config=tiny_world / "data_config.yaml", **common)
     assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
     with pytest.raises(FileNotFoundError):  # else the training trajectories are looked for in the validation world
         evaluate(wm, dataset_dir=validation, **common)

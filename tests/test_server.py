@@ -139,15 +139,18 @@ def test_rollout_block_predicts_several_steps_per_hop_and_paths_are_cut_to_whole
 
     r = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "block": 2}))  # 3 predictions
     assert r.status_code == 422 and "block 2 must divide the number of predictions (3)" in r.json()["detail"]
-    far = {**FAST, "seed": 1, "block": 4, "time_skip": 16}
-    assert client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0.0, 0.0]] * 64,
-                                                          settings=far)).status_code == 200
+    far = {**FAST, "seed": 1, "block": 4, "time_skip": 16}  # 64 frames ahead: the most the model was trained on
+    r = client.post("/api/rollouts", json=rollout_body(start, actions=[[0.25, 0.0, 0.0]] * 64, settings=far))
+    assert r.status_code == 200 and "Time shifts beyond training" not in (r.json()["result"]["warning"] or "")
     wid = client.post("/api/workspaces").json()["id"]
     r = client.patch(f"/api/workspaces/{wid}", json={"world": {"family": "rooms", "seed": 3}, "start": start,
                                                      "waypoints": [[start["x"] + 1.2, start["y"] + 1.2]],
                                                      "settings": {**FAST, "block": 4}})
     assert r.status_code == 200, r.text
     preview = client.get(f"/api/workspaces/{wid}/path").json()
+    resampled = client.post("/api/paths/resample", json={"start": start, "block": 4,
+                                                         "waypoints": [[start["x"] + 1.2, start["y"] + 1.2]]}).json()
+    assert resampled["steps"] == preview["steps"]  # the same whole hops through the stateless endpoint
     assert preview["predictions"] > 0 and preview["predictions"] % 4 == 0 and len(preview["steps"]) % 4 == 0
 
 

@@ -83,6 +83,9 @@ def test_scene_through_proxy_websocket(client):
         view.dd_block.value = "2"
         wait_for(lambda: ws.settings["block"] == 2)
         wait_for(lambda: "hops of 2" in view.md_cost.content)
+        ex.update_settings(ws, block=16)  # set through the API, not offered by the menu: shown, not replaced
+        wait_for(lambda: view.dd_block.value == "16")
+        assert ws.settings["block"] == 16
         ex.update_settings(ws, block=1)
 
         # A/B from the scene's own tab: two sampler settings on the drawn path, one seed, both strips shown

@@ -1,6 +1,12 @@
 // NWM Explorer page: 2D panels around the viser scene. No build step, nothing from the internet.
 "use strict";
 const $ = (id) => document.getElementById(id);
+// Show a value set through the API even when the menu does not list it (else it would read back as "").
+function selectValue(id, value) {
+  const el = $(id), v = String(value);
+  if (![...el.options].some((o) => o.value === v)) el.add(new Option(v, v));
+  el.value = v;
+}
 const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, es: null };
 
 async function api(method, url, body, raw) {
@@ -88,7 +94,7 @@ async function refreshWorkspace() {
   state.wsState = ws;
   $("family").value = ws.world.family; $("map-seed").value = ws.world.seed;
   $("sampler").value = ws.settings.sampler; $("steps").value = ws.settings.steps;
-  $("time-skip").value = String(ws.settings.time_skip); $("block").value = String(ws.settings.block ?? 1);
+  selectValue("time-skip", ws.settings.time_skip); selectValue("block", ws.settings.block ?? 1);
   $("samples").value = ws.settings.samples;
   $("seed").value = ws.settings.seed === null ? "" : ws.settings.seed;
   $("speed").value = ws.speed; $("speed-v").textContent = Number(ws.speed).toFixed(1);

@@ -220,11 +220,14 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
             return ddp_model(x, t, **kwargs).float()
 
-    from nwm.world_model import WorldModel
-    imagination = WorldModel(ema, autoencoder, metric_waypoint_spacing=train_split.spacing,
-                             diffusion_kwargs=config.get("diffusion", {}), device=device,
-                             precision="bf16" if bf16 else "fp32", use_actions=use_actions)
-    imagine = lambda window, steps: imagination.rollout(window, steps, seed=step).latents
+    imagine = None
+    if tc.get("own_context", 0.0) > 0:
+        from nwm.world_model import WorldModel
+        imagination = WorldModel(ema, autoencoder, metric_waypoint_spacing=train_split.spacing,
+                                 diffusion_kwargs=config.get("diffusion", {}), device=device,
+                                 precision="bf16" if bf16 else "fp32", use_actions=use_actions)
+        imagine = lambda window, steps: imagination.rollout(  # each rank imagines with its own noise
+            window, steps, seed=step * max(1, info.world_size) + info.rank).latents
 
     from tqdm.auto import tqdm
     bar = tqdm(total=stop_at, initial=step, desc="train world model", disable=not (progress and info.is_main))

@@ -106,7 +106,7 @@ def clear_waypoints(wid: IdPath, ex: ExplorerDep):
 def path_preview(wid: IdPath, ex: ExplorerDep):
     ws = ex.ws(wid)
     out = ex.path_preview(ws)
-    n, out["cost_s"] = ex.path_cost(ws)
+    n, out["cost_s"] = ex.path_cost(ws, out)
     out["predictions"] = n if out["steps"] else 0
     return out
 
