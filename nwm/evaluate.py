@@ -288,8 +288,9 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
              train_dataset_dir=None, train_data_config=None) -> dict:
     """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` (``rollouts_block<b>.png``
     for the other block sizes) into ``out_dir``. ``train_split`` (the mean-frame baseline's images) lies in
-    ``train_dataset_dir`` (read with ``train_data_config``), default ``dataset_dir``: a test-only world (e.g. validation maps for choosing
-    settings without looking at the test maps) keeps the training set's mean frame."""
+    ``train_dataset_dir`` (read with ``train_data_config``), default ``dataset_dir``: a test-only world (e.g.
+    validation maps for choosing settings without looking at the test maps) keeps the training set's mean
+    frame."""
     settings = settings or EvalSettings()
     open_split = lambda root, d, config: TrajectorySplit.open(root, d, data_config=config, image_size=image_size,
                                                               preload=True, progress=progress)

@@ -107,8 +107,7 @@ class Explorer:
                 raise RequestError(str(e), 404) from None
         if waypoints is not None:
             unit = path_unit(settings)
-            steps, _ = paths.polyline_to_steps(start, waypoints, self.engine.spacing, speed,
-                                               self.settings.max_rollout_steps * time_skip, multiple_of=unit)
+            steps, _ = self.path_steps(start, waypoints, speed, settings)
             if len(steps) == 0:
                 raise RequestError(f"The drawn path is shorter than one step ({self.engine.spacing * speed:.2f} m"
                                    f"{' x ' + str(unit) + ' (time skip x block)' if unit > 1 else ''}): add "
@@ -333,14 +332,18 @@ class Explorer:
             ws.frame = frame
         ws.emit("frame", frame=frame)
 
+    def path_steps(self, start, waypoints, speed: float, settings: dict):
+        """A drawn path -> (metric per-step relative poses (T, 3), world poses (T, 3)) at the world's step
+        length x ``speed``: at most the server's prediction cap, cut to whole hops of ``settings``."""
+        return paths.polyline_to_steps(start, waypoints, self.engine.spacing, speed,
+                                       self.settings.max_rollout_steps * int(settings.get("time_skip", 1)),
+                                       multiple_of=path_unit(settings))
+
     def path_preview(self, ws: Workspace) -> dict:
         with ws.lock:
             if not ws.waypoints:
                 return {"steps": [], "poses": [], "actions": []}
-            ts = int(ws.settings.get("time_skip", 1))
-            steps, poses = paths.polyline_to_steps(ws.start, ws.waypoints, self.engine.spacing, ws.speed,
-                                                   self.settings.max_rollout_steps * ts,
-                                                   multiple_of=path_unit(ws.settings))
+            steps, poses = self.path_steps(ws.start, ws.waypoints, ws.speed, ws.settings)
             zones, circles = [list(z) for z in ws.forbidden], [list(c) for c in ws.circles]
         return {"steps": steps.tolist(), "poses": poses.tolist(),
                 "actions": paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
@@ -357,7 +360,8 @@ class Explorer:
 
     def _run_for_workspace(self, ws: Workspace, spec: RolloutSpec, seeded: bool, frame: int = 0) -> Job:
         submitted = time.perf_counter()
-        ws.emit("rollout_started", seed=spec.seed, n=len(spec.steps) // spec.time_skip)
+        n_pred = len(spec.steps) // spec.time_skip
+        ws.emit("rollout_started", seed=spec.seed, n=n_pred)
 
         def on_done(job: Job):
             if job.status == "done":
@@ -372,7 +376,7 @@ class Explorer:
                 ws.emit("rollout_failed", job_id=job.id, status=job.status, error=job.error)
 
         def on_frame(i: int):
-            ws.emit("rollout_frame", step=i)
+            ws.emit("rollout_frame", step=i, n=n_pred)
         job = self.submit_rollout(spec, seeded=seeded, owner=ws.id, on_frame=on_frame, on_done=on_done)
         with ws.lock:
             if not job.done:

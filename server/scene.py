@@ -387,8 +387,7 @@ class ClientView:
                 self.progress.value = 0.0
                 self.md_status.content = f"Rolling out {data.get('n')} predictions (seed {data.get('seed')})…"
             elif kind == "rollout_frame":
-                n = max(int(self.md_status_n(ws)), 1)
-                self.progress.value = min(100.0, 100.0 * (data["step"] + 1) / n)
+                self.progress.value = min(100.0, 100.0 * (data["step"] + 1) / max(int(data["n"]), 1))
             elif kind == "rollout_done":
                 self.progress.visible = False
                 self.draw_rollout()
@@ -411,10 +410,6 @@ class ClientView:
                 self.draw_ab()
             elif kind == "ab_failed":
                 self.md_ab.content = f"A/B {data.get('status')}: {data.get('error')}"
-
-    def md_status_n(self, ws) -> int:
-        ts = int(ws.settings.get("time_skip", 1))
-        return max(len(self.explorer.path_preview(ws)["steps"]) // ts, 1)
 
     # ------------------------------------------------------------------ drawing
     def redraw_all(self) -> None:
@@ -460,7 +455,7 @@ class ClientView:
         n, cost = ex.path_cost(ws)
         block = int(ws.settings.get("block", 1))
         self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions"
-                                f"{f' in {-(-n // block)} hops of {block}' if block > 1 else ''} × "
+                                f"{f' in hops of {block}' if block > 1 else ''} × "
                                 f"{ws.settings.get('steps')} denoising steps × {ws.settings.get('samples')} samples "
                                 f"({ex.engine.forward_ms:.0f} ms per forward at batch 1).")
 

@@ -9,7 +9,7 @@ from fastapi.responses import Response
 from server import paths
 from server.deps import ExplorerDep
 from server.engine import get_map, png_bytes, render_truth
-from server.explorer import RequestError, path_unit
+from server.explorer import RequestError
 from server.jobs import JobError
 from server.schemas import Family, PathRequest, TruthRequest
 
@@ -70,8 +70,6 @@ def truth(body: TruthRequest):
 @router.post("/paths/resample", summary="A drawn polyline -> per-step metric actions and model actions")
 def resample(body: PathRequest, ex: ExplorerDep):
     spacing = ex.engine.spacing
-    steps, poses = paths.polyline_to_steps(body.start.as_list(), body.waypoints, spacing, body.speed,
-                                           ex.settings.max_rollout_steps * body.time_skip,
-                                           multiple_of=path_unit(body.model_dump()))
+    steps, poses = ex.path_steps(body.start.as_list(), body.waypoints, body.speed, body.model_dump())
     return {"spacing": spacing, "step_length": spacing * body.speed, "steps": steps.tolist(), "poses": poses.tolist(),
             "actions": paths.model_actions(steps, spacing).tolist() if len(steps) else []}
