@@ -22,6 +22,8 @@ model:
   name: CDiT-Ti/2
   latent_size: 16
   latent_channels: 4
+  context_noise_embedding: false  # official: absent; true embeds each context frame's noise std (train.context_noise)
+  rollout_context_noise: 0.0      # with it: the std a rollout adds to the frames it feeds back (WorldModel.rollout)
 diffusion:
   predict_v: true
 train:

@@ -136,7 +136,8 @@ def cmd_eval(args) -> int:
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
                             steps=args.sampler_steps, horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
-                            feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks))
+                            feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
+                            context_noise=args.context_noise)
     train_root = Path(args.train_data or root)
     results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
                        train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
@@ -392,6 +393,9 @@ def main(argv=None) -> int:
     p.add_argument("--rollout-blocks", type=int, nargs="+", default=[1], metavar="B",
                    help="rollouts that predict B steps per hop from one window before feeding them back "
                         "(1: every step is fed back)")
+    p.add_argument("--context-noise", type=float, default=None, metavar="STD",
+                   help="noise std added to each fed-back frame, for a model trained with context-noise levels "
+                        "(default: the checkpoint's rollout_context_noise, 0 unless it was trained for it)")
     p.add_argument("--planning", action="store_true",
                    help="run the planning protocol instead (paper Table 2 + constraints); writes navigation.json")
     p.add_argument("--planning-n", type=int, default=100, help="--planning: examples (least forward-predictable)")

@@ -49,6 +49,7 @@ class EvalSettings:
     seed: int = 0
     feedback_modes: tuple = ("latent", "decode")
     rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
+    context_noise: float | None = None  # std added to fed-back frames (None: the model's rollout_context_noise)
     extra: dict = field(default_factory=dict)
 
 
@@ -214,7 +215,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         path = np.stack([split.poses[name][c:c + span + 1] for name, c in zip(batch["traj_name"], batch["curr_time"])])
         steps = torch.from_numpy(A.relative_pose(path[:, :-1], path[:, 1:])).float()  # (n, span, 3)
         out = wm.rollout(wm.encode(batch["context"]), steps, sampler, seed=settings.seed + sl.start,
-                         time_skip=ds.stride, block=block, feedback=feedback)
+                         time_skip=ds.stride, block=block, feedback=feedback, context_noise=settings.context_noise)
         frames = out.frames(wm)  # (n, T, 3, H, W)
         targets = batch["targets"]
         flat = lambda x: x.flatten(0, 1)
@@ -229,8 +230,9 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         bar.update(n)
     bar.close()
     per_step = {m: torch.cat(v).mean(0).tolist() for m, v in rows.items()}
+    context_noise = wm.rollout_context_noise if settings.context_noise is None else settings.context_noise
     return {"feedback": feedback, "block": block, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
-            "n": len(ds), "per_step": per_step, "_examples": examples}
+            "context_noise": context_noise, "n": len(ds), "per_step": per_step, "_examples": examples}
 
 
 def rollout_grid_png(path, rollout_result, one_shot_result=None) -> Path:
@@ -266,6 +268,7 @@ def format_table(results: dict) -> str:
     for ro in results.get("rollouts", []):
         ps = ro["per_step"]
         hops = f", fed back every {ro['block']} steps" if ro.get("block", 1) > 1 else ""
+        hops += f", fed-back frames noised by std {ro['context_noise']:g}" if ro.get("context_noise") else ""
         lines.append(f"rollout {ro['steps']} steps at {ro['fps']} fps, {ro['feedback']} feedback{hops} (n={ro['n']}): "
                      f"PSNR per step model / copy / mean")
         for i in range(ro["steps"]):

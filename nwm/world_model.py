@@ -43,7 +43,8 @@ class Rollout:
 class WorldModel:
     def __init__(self, cdit, autoencoder, *, metric_waypoint_spacing: float = 0.25,
                  diffusion_kwargs: dict | None = None, device=None, precision: str = "fp32",
-                 compile: bool = False, use_actions: bool = True, max_time_shift: int = 64, name: str = "model"):
+                 compile: bool = False, use_actions: bool = True, max_time_shift: int = 64,
+                 rollout_context_noise: float = 0.0, name: str = "model"):
         self.device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         self.cdit = cdit.eval().to(self.device)
         self.autoencoder = autoencoder.eval().to(self.device)
@@ -53,6 +54,7 @@ class WorldModel:
         self.set_speed(precision=precision, compile=compile)
         self.use_actions = use_actions  # False for a model trained on unlabeled video (time shift only)
         self.max_time_shift = int(max_time_shift)  # frames; the official recipe trains on -64..64
+        self.rollout_context_noise = float(rollout_context_noise)  # see rollout(context_noise=...)
         self.name = name
 
     # ------------------------------------------------------------------ construction
@@ -71,7 +73,8 @@ class WorldModel:
             raise CheckpointError(f"unknown model {model_name!r}; known: {sorted(CDiT_models)}")
         cdit = CDiT_models[model_name](context_size=kwargs.pop("context_size", config.get("context_size", 4)),
                                        input_size=kwargs.pop("input_size", config.get("latent_size", 28)),
-                                       in_channels=config.get("latent_channels", 4))
+                                       in_channels=config.get("latent_channels", 4),
+                                       context_noise_embedding=config.get("context_noise_embedding", False))
         load_into(cdit, model_state_dict(ckpt, use_ema=True), "CDiT")
         if autoencoder is None:
             ae_conf = config.get("autoencoder")
@@ -88,6 +91,7 @@ class WorldModel:
                    diffusion_kwargs=config.get("diffusion", {}), device=device,
                    use_actions=config.get("use_actions", True),
                    max_time_shift=config.get("train_config", {}).get("data", {}).get("max_offset", 64),
+                   rollout_context_noise=config.get("rollout_context_noise", 0.0),
                    name=kwargs.pop("name", model_name), **kwargs)
 
     @classmethod
@@ -183,9 +187,10 @@ class WorldModel:
 
     @torch.no_grad()
     def predict(self, context: torch.Tensor, deltas: torch.Tensor, k, sampler: Sampler | None = None,
-                seed: int = 0, generators=None, callback=None) -> torch.Tensor:
+                seed: int = 0, generators=None, callback=None, context_noise=None) -> torch.Tensor:
         """One-shot prediction: context latents (N, ctx, C, h, w), metric relative poses of the targets
-        (N, 3) w.r.t. the last context pose, time shifts k (frames; int or (N,)) -> latents (N, C, h, w)."""
+        (N, 3) w.r.t. the last context pose, time shifts k (frames; int or (N,)) -> latents (N, C, h, w).
+        ``context_noise`` (N, ctx): the std of the noise already in each context frame (None: clean)."""
         sampler = sampler or self.sampler()
         n = context.shape[0]
         context = context.to(self.device)
@@ -195,7 +200,7 @@ class WorldModel:
         rel_t = A.relative_time(k)
         shape = context.shape[2:]
         with self._autocast(n):
-            tokens = self.cdit.embed_context(context)  # shared by every denoising step
+            tokens = self.cdit.embed_context(context, context_noise)  # shared by every denoising step
         denoise = lambda x, t: self._denoise(x, t, y, tokens, rel_t)
         x_T = self._noise(gens, shape, self.device)
         noise = lambda: self._noise(gens, shape, self.device)
@@ -208,13 +213,16 @@ class WorldModel:
     @torch.no_grad()
     def rollout(self, context: torch.Tensor, steps: torch.Tensor, sampler: Sampler | None = None, *,
                 seed: int = 0, time_skip: int = 1, block: int = 1, feedback: str = "latent",
-                on_step=None) -> Rollout:
+                context_noise: float | None = None, on_step=None) -> Rollout:
         """Autoregressive rollout. ``context`` latents (N, ctx, C, h, w); ``steps`` metric per-frame relative
         poses (N, T, 3), each w.r.t. the previous pose. With ``time_skip`` s, every s steps are composed
         (Eq. 2) into one prediction at k = s. With ``block`` b, each hop predicts its next b predictions in
         one batched call from one window (one-shot, at k = s, 2s, ..., bs) and only then feeds them back:
         b times fewer hops through the model's own frames, so less compounded error (b s must stay within
-        the time shifts the model was trained on). ``on_step(i, latents)`` is called after each prediction."""
+        the time shifts the model was trained on). With ``context_noise`` s > 0 (default: the model's
+        ``rollout_context_noise``; only for a model trained with context-noise levels) every fed-back
+        frame gets Gaussian noise of std s and is marked so: the model trusts its own frames less, as it
+        learnt to trust noised ones. ``on_step(i, latents)`` is called after each prediction."""
         if feedback not in FEEDBACK_MODES:
             raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
         sampler = sampler or self.sampler()
@@ -224,21 +232,30 @@ class WorldModel:
         n, t_steps = steps.shape[:2]
         if block < 1 or t_steps % block:
             raise ValueError(f"block {block} must divide the number of predictions {t_steps}")
+        noise_std = self.rollout_context_noise if context_noise is None else float(context_noise)
+        if noise_std > 0 and self.cdit.context_noise_embedder is None:
+            raise ValueError("context_noise needs a model trained with context-noise levels")
         gens = self._generators(seed, n)
         block_gens = [g for g in gens for _ in range(block)]  # each candidate draws its block's noise in turn
         k = (torch.arange(1, block + 1, device=self.device) * time_skip).repeat(n)  # (N*b,)
         origin = torch.zeros(n, 3, device=self.device)
         window = context.to(self.device)
+        window_std = torch.zeros(window.shape[:2], device=self.device)  # (N, ctx): the true frames are clean
         latents = []
         for hop in range(0, t_steps, block):
             deltas = A.integrate(origin, steps[:, hop:hop + block])  # (N, b, 3) w.r.t. the window's last pose
             z = self.predict(window.repeat_interleave(block, 0), deltas.flatten(0, 1), k, sampler,
-                             generators=block_gens).unflatten(0, (n, block))  # (N, b, C, h, w)
+                             generators=block_gens, context_noise=window_std.repeat_interleave(block, 0)
+                             if noise_std > 0 else None).unflatten(0, (n, block))  # (N, b, C, h, w)
             for j in range(block):
                 latents.append(z[:, j])
                 if on_step is not None:
                     on_step(hop + j, z[:, j])
             nxt = z if feedback == "latent" else self.encode(self.decode(z))
+            if noise_std > 0:
+                nxt = nxt + noise_std * self._noise(gens, nxt.shape[1:], self.device)
             window = torch.cat([window, nxt], dim=1)[:, -self.context_size:]
+            window_std = torch.cat([window_std, torch.full((n, block), noise_std, device=self.device)],
+                                   1)[:, -self.context_size:]
         poses = A.integrate(origin, steps)
         return Rollout(torch.stack(latents, 1), poses, seed)

@@ -77,3 +77,27 @@ def test_any_context_length_and_latent_size():
     out = model(torch.randn(1, 4, 12, 12), torch.tensor([5]), torch.zeros(1, 3), torch.randn(1, 1, 4, 12, 12),
                 torch.zeros(1))
     assert out.shape == (1, 8, 12, 12)
+
+
+def test_context_noise_embedding_starts_as_the_model_without_it_and_then_tells_noise_levels_apart():
+    torch.manual_seed(0)
+    plain = CDiT_models["CDiT-Ti/2"](context_size=3, input_size=8).eval()
+    for p in plain.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    leveled = CDiT_models["CDiT-Ti/2"](context_size=3, input_size=8, context_noise_embedding=True).eval()
+    missing = leveled.load_state_dict(plain.state_dict(), strict=False).missing_keys
+    assert missing and all(k.startswith("context_noise_embedder.") for k in missing)
+    x, x_cond = torch.randn(2, 4, 8, 8), torch.randn(2, 3, 4, 8, 8)
+    t, y, rel_t = torch.tensor([3, 900]), torch.randn(2, 3), torch.tensor([1 / 128, 4 / 128])
+    levels = torch.tensor([[0.0, 0.0, 0.3], [0.1, 0.2, 0.5]])
+    with torch.no_grad():
+        reference = plain(x, t, y, x_cond, rel_t)
+        torch.testing.assert_close(leveled(x, t, y, x_cond, rel_t, levels), reference)  # zero-init output
+        torch.nn.init.normal_(leveled.context_noise_embedder.mlp[2].weight, std=0.05)
+        clean = leveled(x, t, y, x_cond, rel_t)
+        torch.testing.assert_close(leveled(x, t, y, x_cond, rel_t, torch.zeros(2, 3)), clean)  # None = all clean
+        noised = leveled(x, t, y, x_cond, rel_t, levels)
+        assert (noised - clean).abs().max() > 1e-3  # the level reaches the output
+        torch.testing.assert_close(plain(x, t, y, x_cond, rel_t, torch.zeros(2, 3)), reference)
+        with pytest.raises(ValueError, match="without context_noise_embedding"):
+            plain(x, t, y, x_cond, rel_t, levels)  # an official-layout model cannot be told its context is noised

@@ -55,6 +55,7 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     assert [(r["feedback"], r["block"]) for r in results["rollouts"]] == [
         ("latent", 1), ("decode", 1), ("latent", 2), ("decode", 2)]
     assert len(results["rollouts"][0]["per_step"]["model_psnr"]) == 4
+    assert all(r["context_noise"] == 0.0 for r in results["rollouts"])  # a model without levels feeds back clean
     plain, blocked = results["rollouts"][0]["per_step"], results["rollouts"][2]["per_step"]
     assert plain["mean_psnr"] == blocked["mean_psnr"]  # the same rollouts, scored against the same truth
     assert (tmp_path / "eval.json").is_file() and (tmp_path / "rollouts.png").is_file()
@@ -78,3 +79,25 @@ def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_s
     assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
     with pytest.raises(FileNotFoundError):  # else the training trajectories are looked for in the validation world
         evaluate(wm, dataset_dir=validation, **common)
+
+
+def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for(tiny_world, tmp_path):
+    torch.manual_seed(0)
+    cdit = CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16, context_noise_embedding=True)
+    for block in cdit.blocks:  # a random model whose output depends on its context
+        torch.nn.init.normal_(block.adaLN_modulation[-1].weight, std=0.02)
+    torch.nn.init.normal_(cdit.final_layer.linear.weight, std=0.02)
+    wm = WorldModel(cdit, TinyAutoencoder(64), device="cpu", rollout_context_noise=0.3)
+    common = dict(dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
+                  train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
+                  progress=False)
+    runs = {}
+    for asked in (None, 0.0):
+        settings = EvalSettings(horizons=(1,), n_one_shot=2, n_rollouts=2, rollout_steps=3, steps=2, batch_size=2,
+                                feedback_modes=("latent",), context_noise=asked)
+        runs[asked] = evaluate(wm, settings=settings, out_dir=tmp_path / str(asked), **common)
+    noised, clean = (runs[a]["rollouts"][0] for a in (None, 0.0))
+    assert noised["context_noise"] == 0.3 and clean["context_noise"] == 0.0
+    assert noised["per_step"]["model_psnr"][0] == pytest.approx(clean["per_step"]["model_psnr"][0])  # true context
+    assert noised["per_step"]["model_psnr"][1:] != clean["per_step"]["model_psnr"][1:]
+    assert "noised by std 0.3" in format_table(runs[None]) and "noised" not in format_table(runs[0.0])

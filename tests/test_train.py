@@ -111,13 +111,15 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
 def test_context_noise_draws_one_std_per_frame_within_the_bound_and_zero_is_the_official_clean_context():
     from nwm.train.world_model import noisy_context
     x_cond = torch.randn(64, 4, 4, 16, 16)
-    assert noisy_context(x_cond, 0.0, torch.Generator().manual_seed(0)) is x_cond
-    noisy = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
+    clean, no_std = noisy_context(x_cond, 0.0, torch.Generator().manual_seed(0))
+    assert clean is x_cond and no_std is None
+    noisy, std = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
     frame_std = (noisy - x_cond).std(dim=(2, 3, 4))  # (64, 4): one level per context frame
+    torch.testing.assert_close(frame_std, std, atol=0.03, rtol=0.05)  # the returned stds are the ones applied
     assert frame_std.max() < 0.5 * 1.1 and frame_std.min() < 0.05
     assert 0.2 < frame_std.mean() < 0.3  # U(0, 0.5) has mean 0.25
     assert frame_std[:, 0].sub(frame_std[:, 1]).abs().mean() > 0.05  # frames are noised independently
-    again = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
+    again, _ = noisy_context(x_cond, 0.5, torch.Generator().manual_seed(0))
     torch.testing.assert_close(again, noisy)  # the training generator makes it reproducible on resume
 
 
@@ -205,3 +207,37 @@ def test_cli_set_trains_an_eps_arm_on_the_latents_of_another_run(tiny_world, tmp
     assert ckpt["config"]["diffusion"] == {"predict_v": False} and ckpt["train_steps"] == 2
     wm = WorldModel.from_checkpoint(tmp_path / "eps" / "checkpoints" / "latest.pt", device="cpu")
     assert dict(wm.diffusion_kwargs) == {"predict_v": False}
+
+
+@pytest.mark.slow
+def test_context_noise_levels_fine_tune_from_a_model_without_them_and_tell_the_model_each_frames_std(
+        tiny_world, tmp_path, monkeypatch):
+    from nwm.models.cdit import CDiT
+    from nwm.train import autoencoder, world_model
+    from nwm.world_model import WorldModel
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
+    autoencoder.train(ae_cfg, progress=False)
+    plain = world_model.train(wm_cfg, progress=False)
+    leveled_cfg = {**wm_cfg, "run_name": "leveled", "from_checkpoint": str(plain),
+                   "latents_dir": str(tmp_path / "wm"),
+                   "model": {**wm_cfg["model"], "context_noise_embedding": True, "rollout_context_noise": 0.1},
+                   "train": {**wm_cfg["train"], "context_noise": 0.5, "lr": 0.0, "warmup": 0}}
+    seen = []
+    embed = CDiT.embed_context
+    monkeypatch.setattr(CDiT, "embed_context", lambda self, x_cond, context_noise=None: seen.append(
+        (x_cond.shape, context_noise)) or embed(self, x_cond, context_noise))
+    latest = world_model.train(leveled_cfg, max_steps=1, progress=False)
+    monkeypatch.undo()
+    shape, levels = seen[0]  # the first training forward pass
+    assert levels is not None and levels.shape == shape[:2]
+    assert 0 <= levels.min() and levels.max() <= 0.5 and levels.std() > 0  # one std per frame, as noised
+    ckpt = load_checkpoint(latest)
+    assert ckpt["config"]["context_noise_embedding"] and ckpt["config"]["rollout_context_noise"] == 0.1
+    before = load_checkpoint(plain)["ema"]
+    for k, v in ckpt["model"].items():  # lr 0: the fine-tune starts from the plain run, its embedder at zero
+        if k.startswith("context_noise_embedder.mlp.2"):
+            assert v.abs().max() == 0
+        elif not k.startswith("context_noise_embedder."):
+            torch.testing.assert_close(v, before[k])
+    wm = WorldModel.from_checkpoint(latest, device="cpu")
+    assert wm.cdit.context_noise_embedder is not None and wm.rollout_context_noise == 0.1

@@ -81,6 +81,39 @@ def test_block_rollout_predicts_each_block_one_shot_from_one_window_then_feeds_i
         wm.rollout(ctx, steps, sampler, block=3)
 
 
+def test_context_noise_rollout_noises_each_fed_back_frame_and_marks_it_for_the_model(wm):
+    torch.manual_seed(1)
+    cdit = CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16, context_noise_embedding=True)
+    cdit.load_state_dict(wm.cdit.state_dict(), strict=False)
+    torch.nn.init.normal_(cdit.context_noise_embedder.mlp[2].weight, std=0.05)  # levels change the output
+    leveled = WorldModel(cdit, wm.autoencoder, device="cpu", rollout_context_noise=0.2)
+    ctx = torch.randn(2, 4, 4, 16, 16)
+    steps = torch.tensor([[0.25, 0.0, 0.1]]).repeat(2, 3, 1)
+    sampler = wm.sampler("ddim", 2)
+    seen = []
+    embed = cdit.embed_context
+    cdit.embed_context = lambda x_cond, context_noise=None: seen.append((x_cond, context_noise)) or embed(
+        x_cond, context_noise)
+    out = leveled.rollout(ctx, steps, sampler, seed=3)  # the model's default level
+    cdit.embed_context = embed
+    levels = torch.stack([noise for _, noise in seen])  # (hop, N, ctx)
+    expected = torch.tensor([[0.0] * 4, [0.0] * 3 + [0.2], [0.0] * 2 + [0.2] * 2])[:, None].expand(3, 2, 4)
+    torch.testing.assert_close(levels, expected)  # true frames clean, the model's own frames marked
+    # Replay: each fed-back frame is the prediction plus std-0.2 noise drawn from the candidate's generator.
+    gens = leveled._generators(3, 2)
+    window = ctx
+    for i in range(3):
+        torch.testing.assert_close(seen[i][0], window)
+        z = leveled.predict(window, steps[:, i], 1, sampler, generators=gens, context_noise=seen[i][1])
+        torch.testing.assert_close(out.latents[:, i], z, rtol=1e-5, atol=1e-5)
+        window = torch.cat([window, z[:, None] + 0.2 * leveled._noise(gens, z.shape[1:], "cpu")[:, None]], 1)[:, 1:]
+    clean = leveled.rollout(ctx, steps, sampler, seed=3, context_noise=0.0)
+    torch.testing.assert_close(clean.latents[:, 0], out.latents[:, 0])  # the first prediction sees true frames
+    assert (clean.latents[:, 1:] - out.latents[:, 1:]).abs().max() > 1e-3
+    with pytest.raises(ValueError, match="context-noise levels"):
+        wm.rollout(ctx, steps, sampler, context_noise=0.1)  # a model not trained for it
+
+
 def test_precision_rule_and_validation(wm):
     assert not wm.uses_bf16(64)  # the default is fp32 everywhere
     auto = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")

@@ -7,6 +7,9 @@ released ``facebook/nwm`` checkpoints load unchanged and compute what the offici
 - context tokens: each past latent patch-embedded by the *same* embedder + its own pos_embed slot,
   computed once and re-normalised / re-modulated (never updated) in every block
 - c = t_embedder(t) + time_embedder(rel_t) + y_embedder(action)      (summed, not concatenated)
+- optional (``context_noise_embedding``, not in the official model): each context frame's tokens also
+  get an embedding of the std of the noise added to that frame, so a model trained on noised context
+  knows how far to trust each frame (GameNGen's noise augmentation)
 - block: self-attention over target tokens -> cross-attention to context tokens (with a learned
   extra key/value) -> MLP, each adaLN-modulated and gated; 11 adaLN chunks in the official order
 - learned sigma: the output has 2 * in_channels channels (eps, variance interpolation)
@@ -209,7 +212,7 @@ class CDiT(nn.Module):
     """Conditional Diffusion Transformer over latent frames, with the official public signature."""
 
     def __init__(self, input_size=32, context_size=2, patch_size=2, in_channels=4, hidden_size=1152,
-                 depth=28, num_heads=16, mlp_ratio=4.0, learn_sigma=True):
+                 depth=28, num_heads=16, mlp_ratio=4.0, learn_sigma=True, context_noise_embedding=False):
         super().__init__()
         self.input_size = input_size
         self.context_size = context_size
@@ -225,6 +228,8 @@ class CDiT(nn.Module):
         self.t_embedder = TimestepEmbedder(hidden_size)
         self.y_embedder = ActionEmbedder(hidden_size)
         self.time_embedder = TimestepEmbedder(hidden_size)
+        # Absent from official checkpoints, so only built when asked for.
+        self.context_noise_embedder = TimestepEmbedder(hidden_size) if context_noise_embedding else None
         # One learned table per frame slot: 0..ctx-1 the context (oldest first), ctx the target.
         self.pos_embed = nn.Parameter(torch.zeros(context_size + 1, num_patches, hidden_size))
         self.blocks = nn.ModuleList([CDiTBlock(hidden_size, num_heads, mlp_ratio) for _ in range(depth)])
@@ -246,6 +251,10 @@ class CDiT(nn.Module):
                          self.y_embedder.y_emb, self.y_embedder.angle_emb):
             nn.init.normal_(embedder.mlp[0].weight, std=0.02)
             nn.init.normal_(embedder.mlp[2].weight, std=0.02)
+        if self.context_noise_embedder is not None:  # zero output: a model fine-tuned from one without it
+            nn.init.normal_(self.context_noise_embedder.mlp[0].weight, std=0.02)  # starts unchanged
+            nn.init.zeros_(self.context_noise_embedder.mlp[2].weight)
+            nn.init.zeros_(self.context_noise_embedder.mlp[2].bias)
         for block in self.blocks:  # adaLN-Zero: every block starts as the identity
             nn.init.zeros_(block.adaLN_modulation[-1].weight)
             nn.init.zeros_(block.adaLN_modulation[-1].bias)
@@ -262,11 +271,21 @@ class CDiT(nn.Module):
         x = torch.einsum("nhwpqc->nchpwq", x)
         return x.reshape(x.shape[0], c, h * p, w * p)
 
-    def embed_context(self, x_cond):
-        """Context latents (N, ctx, C, H, W) -> tokens (N, ctx*T, D); shareable across denoising steps."""
+    def embed_context(self, x_cond, context_noise=None):
+        """Context latents (N, ctx, C, H, W) -> tokens (N, ctx*T, D); shareable across denoising steps.
+        ``context_noise`` (N, ctx): the std of the noise in each frame (None: clean), for a model built
+        with ``context_noise_embedding``."""
         n, m = x_cond.shape[:2]
-        tokens = self.x_embedder(x_cond.flatten(0, 1)).unflatten(0, (n, m))  # (N, ctx, T, D)
-        return (tokens + self.pos_embed[:m]).flatten(1, 2)
+        tokens = self.x_embedder(x_cond.flatten(0, 1)).unflatten(0, (n, m)) + self.pos_embed[:m]  # (N, ctx, T, D)
+        if self.context_noise_embedder is not None:
+            if context_noise is None:
+                context_noise = torch.zeros(n, m, device=x_cond.device)
+            # x 1000: a std in [0, 1] spans the sinusoid's frequencies as a diffusion step does
+            level = self.context_noise_embedder(1000 * context_noise.flatten().to(x_cond.device))  # (N*ctx, D)
+            tokens = tokens + level.unflatten(0, (n, m))[:, :, None].to(tokens.dtype)
+        elif context_noise is not None and bool((context_noise != 0).any()):
+            raise ValueError("this model was built without context_noise_embedding: its context must be clean")
+        return tokens.flatten(1, 2)
 
     def condition(self, t, y, rel_t):
         """c = t-embedding + time-shift embedding (+ action embedding; left out when y is None)."""
@@ -281,10 +300,11 @@ class CDiT(nn.Module):
             x = block(x, c, context_tokens)
         return self.unpatchify(self.final_layer(x, c))
 
-    def forward(self, x, t, y, x_cond, rel_t):
+    def forward(self, x, t, y, x_cond, rel_t, context_noise=None):
         """x (N, C, H, W) noisy target latent, t (N,) diffusion step, y (N, 3) action or None
-        (unlabeled video), x_cond (N, ctx, C, H, W) context latents, rel_t (N,) = k / 128."""
-        return self.forward_with_context(x, t, y, self.embed_context(x_cond), rel_t)
+        (unlabeled video), x_cond (N, ctx, C, H, W) context latents, rel_t (N,) = k / 128,
+        context_noise (N, ctx) or None (see ``embed_context``)."""
+        return self.forward_with_context(x, t, y, self.embed_context(x_cond, context_noise), rel_t)
 
 
 #################################################################################

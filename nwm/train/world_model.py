@@ -108,29 +108,35 @@ def imagined_frames(probability: float, max_frames: int, generator: torch.Genera
     return int(torch.randint(1, max_frames + 1, (), generator=generator))
 
 
-def noisy_context(x_cond: torch.Tensor, max_std: float, generator: torch.Generator) -> torch.Tensor:
-    """Context latents (N, ctx, C, h, w) plus Gaussian noise of a std drawn per frame from U(0, max_std).
+def noisy_context(x_cond: torch.Tensor, max_std: float, generator: torch.Generator):
+    """Context latents (N, ctx, C, h, w) plus Gaussian noise of a std drawn per frame from U(0, max_std);
+    returns the noised latents and the stds (N, ctx), or (x_cond, None) when ``max_std`` is 0.
 
     Departure (``train.context_noise``, official 0): a rollout conditions on its own imperfect predictions,
     which a model trained on clean context alone has never seen; noising the context during training
-    (as GameNGen does) teaches it to lean on what a noisy frame still shows. Inference keeps clean context."""
+    (as GameNGen does) teaches it to lean on what a noisy frame still shows. A model built with
+    ``model.context_noise_embedding`` is also told each frame's std, and a rollout may then noise the
+    frames it feeds back by a chosen std (``WorldModel.rollout(context_noise=...)``)."""
     if max_std <= 0:
-        return x_cond
+        return x_cond, None
     std = torch.rand(x_cond.shape[:2], generator=generator) * max_std  # (N, ctx)
     noise = torch.randn(x_cond.shape, generator=generator)
-    return x_cond + (std[..., None, None, None] * noise).to(x_cond.device)
+    return x_cond + (std[..., None, None, None] * noise).to(x_cond.device), std.to(x_cond.device)
 
 
 def build_cdit(config: dict) -> torch.nn.Module:
     model = config["model"]
     return CDiT_models[model["name"]](context_size=config["data"]["context_size"],
-                                      input_size=model["latent_size"], in_channels=model.get("latent_channels", 4))
+                                      input_size=model["latent_size"], in_channels=model.get("latent_channels", 4),
+                                      context_noise_embedding=model.get("context_noise_embedding", False))
 
 
 def checkpoint_config(config: dict, ae_config: dict, ae_path: str) -> dict:
     """The plain-dict config stored in our checkpoints: enough to rebuild the model for inference."""
     return {"model": config["model"]["name"], "latent_size": config["model"]["latent_size"],
             "latent_channels": config["model"].get("latent_channels", 4),
+            "context_noise_embedding": config["model"].get("context_noise_embedding", False),
+            "rollout_context_noise": config["model"].get("rollout_context_noise", 0.0),
             "context_size": config["data"]["context_size"], "image_size": config["data"]["image_size"],
             "metric_waypoint_spacing": None, "diffusion": config.get("diffusion", {}),
             "use_actions": config["train"].get("use_actions", True),
@@ -202,7 +208,11 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     latest = ckpt_dir / "latest.pt"
     step = resume(latest, log, model, ema, opt, gen, verbose=info.is_main)
     if step == 0 and config.get("from_checkpoint"):
-        load_into(model, model_state_dict(load_checkpoint(config["from_checkpoint"]), use_ema=True), "CDiT")
+        state = model_state_dict(load_checkpoint(config["from_checkpoint"]), use_ema=True)
+        if model.context_noise_embedder is not None:  # from a model without one: it starts at its zero init
+            fresh = {k: v for k, v in model.state_dict().items() if k.startswith("context_noise_embedder.")}
+            state = {**fresh, **state}
+        load_into(model, state, "CDiT")
         ema.load_state_dict(model.state_dict())
     ddp_model = model
     if info.world_size > 1:
@@ -239,9 +249,11 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
             group["lr"] = lr
         imagined = imagined_frames(tc.get("own_context", 0.0), tc.get("own_context_frames", 4), gen)
         x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"], imagined, imagine))
-        x_cond = noisy_context(x_cond, tc.get("context_noise", 0.0), gen)
+        x_cond, context_std = noisy_context(x_cond, tc.get("context_noise", 0.0), gen)
         t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), device=device)
         kwargs = dict(y=y if use_actions else None, x_cond=x_cond, rel_t=rel_t)
+        if model.context_noise_embedder is not None:
+            kwargs["context_noise"] = context_std
         opt.zero_grad(set_to_none=True)
         loss = diffusion.training_losses(model_fn, x, t, kwargs)["loss"].mean()
         loss.backward()
