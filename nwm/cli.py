@@ -354,14 +354,14 @@ def main(argv=None) -> int:
     p.add_argument("--autoencoder", default="runs/embedded-ae/checkpoints/latest.pt")
     p.add_argument("--world-model", default="runs/embedded-wm/checkpoints/latest.pt")
     p.add_argument("--eval", default=None, help="eval.json from `nwm eval` to ship as metrics.json")
-    p.add_argument("--description", default="")
+    p.add_argument("--description", default=None, help="the manifest's description (default: keep the current one)")
     p.set_defaults(func=cmd_ship)
 
     p = sub.add_parser("ship-policy", help="package a trained NoMaD into checkpoints/<name> (planning's policy)")
     p.add_argument("name", nargs="?", default="nomad-tiny", help="policy name (planning looks for nomad-tiny)")
     p.add_argument("--checkpoint", default="runs/embedded-nomad/checkpoints/latest.pt")
     p.add_argument("--eval", default=None, help="a JSON of the policy's measured metrics to ship beside it")
-    p.add_argument("--description", default="")
+    p.add_argument("--description", default=None, help="the manifest's description (default: keep the current one)")
     p.set_defaults(func=cmd_ship_policy)
 
     p = sub.add_parser("rollout", help="roll the world model out along held-out paths; write a PNG")

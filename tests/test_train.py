@@ -64,7 +64,9 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
 
     from nwm.train.ship import ship
     manifest = tmp_path / "shipped" / "manifest.json"
-    entry = ship("tiny", autoencoder=ae_path, world_model=latest, manifest=manifest)
+    ship("tiny", autoencoder=ae_path, world_model=latest, manifest=manifest, description="tiny test model")
+    entry = ship("tiny", autoencoder=ae_path, world_model=latest, manifest=manifest)  # re-shipped, e.g. with metrics
+    assert entry["description"] == "tiny test model"  # kept unless a new one is given
     shipped = WorldModel.from_shipped(manifest=manifest, device="cpu")  # the manifest's default
     assert entry["components"]["world_model"]["train_steps"] == 4
     for k, v in shipped.cdit.state_dict().items():  # the shipped weights are the EMA, stored in float16

@@ -25,9 +25,12 @@ def _inference_copy(src: Path, dst: Path, config: dict, half: bool) -> dict:
 
 
 def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | None = None,
-         description: str = "", make_default: bool = True, half: bool = True, manifest: Path = MANIFEST) -> dict:
-    """``half`` stores the world model's weights in float16 (evaluate the shipped files, not the run's)."""
+         description: str | None = None, make_default: bool = True, half: bool = True,
+         manifest: Path = MANIFEST) -> dict:
+    """``half`` stores the world model's weights in float16 (evaluate the shipped files, not the run's);
+    ``description`` None keeps the one already in the manifest (re-shipping with metrics keeps it)."""
     validate_name(name)
+    description = _kept_description(manifest, "models", name, description)
     out = manifest.parent / name
     out.mkdir(parents=True, exist_ok=True)
     ae_config = load_checkpoint(autoencoder)["config"]
@@ -49,11 +52,12 @@ def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | N
     return entry
 
 
-def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, description: str = "",
+def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, description: str | None = None,
                 half: bool = True, manifest: Path = MANIFEST) -> dict:
     """Package a trained NoMaD (EMA weights) as ``checkpoints/<name>/nomad.pt`` under the manifest's
     ``policies``; planning looks for the tiny one at ``checkpoints/nomad-tiny/nomad.pt``."""
     validate_name(name)
+    description = _kept_description(manifest, "policies", name, description)
     out = manifest.parent / name
     out.mkdir(parents=True, exist_ok=True)
     config = dict(load_checkpoint(checkpoint)["config"])
@@ -63,6 +67,13 @@ def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, d
              "trained_on": train_config.get("data", {}), "train_config": train_config}
     _register(manifest, "policies", name, entry, eval_json)
     return entry
+
+
+def _kept_description(manifest: Path, section: str, name: str, description: str | None) -> str:
+    """``description``, or when None the one ``name`` already has in the manifest's ``section`` (or "")."""
+    if description is not None:
+        return description
+    return read_manifest(manifest).get(section, {}).get(name, {}).get("description", "")
 
 
 def _register(manifest: Path, section: str, name: str, entry: dict, eval_json: Path | None,
