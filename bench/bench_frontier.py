@@ -25,7 +25,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, context_of, drawn_path, timed, write_result  # noqa: E402
+from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, timed, write_result  # noqa: E402
 
 SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
 OFFICIAL = ("ddpm", 250)
@@ -51,11 +51,14 @@ def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
     return min(timed(call) for _ in range(repeats)) * 1000
 
 
-def rollout_seconds(wm, kind: str, steps: int, feedback: str) -> float:
+def rollout_seconds(wm, kind: str, steps: int, feedback: str, repeats: int = 1) -> float:
+    """One 8-step rollout at batch 1, decoded; with ``repeats`` > 1 the median after a warm-up call (so that a
+    compiled model's graphs for the rollout's batch sizes are built before the clock starts)."""
     context = context_of(wm)
     path = drawn_path()
     sampler = wm.sampler(kind, steps)
-    return timed(lambda: wm.rollout(context, path, sampler, seed=0, feedback=feedback).frames(wm))
+    call = lambda: wm.rollout(context, path, sampler, seed=0, feedback=feedback).frames(wm)
+    return median_seconds(call, repeats=repeats) if repeats > 1 else timed(call)
 
 
 def choose_default(rows) -> dict:
@@ -142,8 +145,8 @@ def main(argv=None) -> int:
                 "compile_warm_up_s": warm, "frame_ms_batch1": round(frame_ms(fast, chosen["sampler"], chosen["steps"]), 1)}
     fast_row.update(one_shot_quality(fast, test, mean_img, retrieval, chosen["sampler"], chosen["steps"], args.n))
     official = next(r for r in rows if (r["sampler"], r["steps"]) == OFFICIAL)
-    fast_s = rollout_seconds(fast, chosen["sampler"], chosen["steps"], "latent")
-    official_s = rollout_seconds(eager, *OFFICIAL, "decode")
+    fast_s = rollout_seconds(fast, chosen["sampler"], chosen["steps"], "latent", repeats=3)
+    official_s = rollout_seconds(eager, *OFFICIAL, "decode")  # eager: nothing to build; ~50 s a call
     comparison = {
         "rollout_8_batch1_s": {"fast_path": round(fast_s, 3), "official_protocol": round(official_s, 2)},
         "speedup": round(official_s / fast_s, 1),

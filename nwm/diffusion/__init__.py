@@ -6,7 +6,7 @@ from .sampler import Sampler
 # The default sampler everywhere (CLI, server, planners, eval), chosen by measurement on the shipped model:
 # the cheapest setting of bench/bench_frontier.py within 0.5 dB PSNR and 5 points of pose retrieval of the
 # best (bench/results/frontier.json). The official protocol is ("ddpm", 250).
-DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS = "ddim", 4  # embedded-ti: DDIM 4 (frontier.json, 2026-12-14)
+DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS = "ddim", 2  # embedded-ti at 24,000 steps: DDIM 2 (frontier.json, 2026-12-15)
 
 
 def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, sigma_small=False,
