@@ -204,7 +204,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
                             n=settings.n_rollouts, seed=settings.seed)
     sampler = wm.sampler(settings.sampler, settings.steps)
     rows = {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim")}
-    examples = None
+    examples, context_noise = None, None
     from tqdm.auto import tqdm
     bar = tqdm(total=len(ds), desc=f"rollouts ({feedback}, block {block})", disable=not progress)
     for sl in _batches(len(ds), settings.batch_size):
@@ -216,6 +216,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         steps = torch.from_numpy(A.relative_pose(path[:, :-1], path[:, 1:])).float()  # (n, span, 3)
         out = wm.rollout(wm.encode(batch["context"]), steps, sampler, seed=settings.seed + sl.start,
                          time_skip=ds.stride, block=block, feedback=feedback, context_noise=settings.context_noise)
+        context_noise = out.context_noise  # the std the rollout resolved (settings', else the model's)
         frames = out.frames(wm)  # (n, T, 3, H, W)
         targets = batch["targets"]
         flat = lambda x: x.flatten(0, 1)
@@ -230,7 +231,6 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         bar.update(n)
     bar.close()
     per_step = {m: torch.cat(v).mean(0).tolist() for m, v in rows.items()}
-    context_noise = wm.rollout_context_noise if settings.context_noise is None else settings.context_noise
     return {"feedback": feedback, "block": block, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
             "context_noise": context_noise, "n": len(ds), "per_step": per_step, "_examples": examples}
 

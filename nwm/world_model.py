@@ -33,6 +33,7 @@ class Rollout:
     latents: torch.Tensor     # (N, T, C, h, w) predicted latents, one per (composed) step
     poses: torch.Tensor       # (N, T, 3) metric poses of the predictions relative to the start pose
     seed: int
+    context_noise: float = 0.0  # the std added to each fed-back frame (WorldModel.rollout)
 
     def frames(self, wm: "WorldModel") -> torch.Tensor:
         """Decoded frames (N, T, 3, H, W) in [-1, 1]."""
@@ -240,22 +241,23 @@ class WorldModel:
         k = (torch.arange(1, block + 1, device=self.device) * time_skip).repeat(n)  # (N*b,)
         origin = torch.zeros(n, 3, device=self.device)
         window = context.to(self.device)
-        window_std = torch.zeros(window.shape[:2], device=self.device)  # (N, ctx): the true frames are clean
+        # (N, ctx) std of each window frame's noise, the true frames clean; None: no frame is ever noised
+        window_std = torch.zeros(window.shape[:2], device=self.device) if noise_std > 0 else None
         latents = []
         for hop in range(0, t_steps, block):
             deltas = A.integrate(origin, steps[:, hop:hop + block])  # (N, b, 3) w.r.t. the window's last pose
+            hop_std = None if window_std is None else window_std.repeat_interleave(block, 0)
             z = self.predict(window.repeat_interleave(block, 0), deltas.flatten(0, 1), k, sampler,
-                             generators=block_gens, context_noise=window_std.repeat_interleave(block, 0)
-                             if noise_std > 0 else None).unflatten(0, (n, block))  # (N, b, C, h, w)
+                             generators=block_gens, context_noise=hop_std).unflatten(0, (n, block))  # (N, b, C, h, w)
             for j in range(block):
                 latents.append(z[:, j])
                 if on_step is not None:
                     on_step(hop + j, z[:, j])
             nxt = z if feedback == "latent" else self.encode(self.decode(z))
-            if noise_std > 0:
+            if window_std is not None:
                 nxt = nxt + noise_std * self._noise(gens, nxt.shape[1:], self.device)
+                window_std = torch.cat([window_std, torch.full((n, block), noise_std, device=self.device)],
+                                       1)[:, -self.context_size:]
             window = torch.cat([window, nxt], dim=1)[:, -self.context_size:]
-            window_std = torch.cat([window_std, torch.full((n, block), noise_std, device=self.device)],
-                                   1)[:, -self.context_size:]
         poses = A.integrate(origin, steps)
-        return Rollout(torch.stack(latents, 1), poses, seed)
+        return Rollout(torch.stack(latents, 1), poses, seed, noise_std)

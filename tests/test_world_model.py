@@ -108,6 +108,7 @@ def test_context_noise_rollout_noises_each_fed_back_frame_and_marks_it_for_the_m
         torch.testing.assert_close(out.latents[:, i], z, rtol=1e-5, atol=1e-5)
         window = torch.cat([window, z[:, None] + 0.2 * leveled._noise(gens, z.shape[1:], "cpu")[:, None]], 1)[:, 1:]
     clean = leveled.rollout(ctx, steps, sampler, seed=3, context_noise=0.0)
+    assert (out.context_noise, clean.context_noise) == (0.2, 0.0)  # the rollout says which std it used
     torch.testing.assert_close(clean.latents[:, 0], out.latents[:, 0])  # the first prediction sees true frames
     assert (clean.latents[:, 1:] - out.latents[:, 1:]).abs().max() > 1e-3
     with pytest.raises(ValueError, match="context-noise levels"):
