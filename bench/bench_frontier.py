@@ -1,6 +1,7 @@
 """The sampler's quality/speed frontier for the shipped model, and the fast path against the official protocol.
 
-For each sampler setting (DDIM at several step counts, DDPM respaced up to the official 250 steps):
+For each sampler setting (DDIM at several step counts, DDPM respaced up to the official 250 steps; each
+with the official leading timestep spacing and, a departure, the trailing one that starts from step 999):
 one-shot prediction at k = 4 on held-out maps (PSNR, SSIM, pose retrieval; nwm.evaluate's protocol)
 beside the cost of one imagined frame at batch 1 (denoising + decode, one thread). The default is then
 chosen by a stated rule: the cheapest setting within 0.5 dB PSNR and 5 points of retrieval of the best.
@@ -27,36 +28,39 @@ sys.path.insert(0, str(ROOT))
 
 from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, timed, write_result  # noqa: E402
 
-SETTINGS = [("ddim", s) for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddpm", s) for s in (25, 100, 250)]
-OFFICIAL = ("ddpm", 250)
+SETTINGS = ([("ddim", s, "leading") for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddim", s, "trailing") for s in (2, 3, 4, 8, 10, 20)]
+            + [("ddpm", s, "leading") for s in (25, 100, 250)] + [("ddpm", 25, "trailing")])
+OFFICIAL = ("ddpm", 250, "leading")
 PSNR_TOLERANCE_DB, RETRIEVAL_TOLERANCE = 0.5, 0.05
+SERIES_COLOURS = {("ddim", "leading"): (180, 119, 31), ("ddim", "trailing"): (14, 127, 255),  # BGR
+                  ("ddpm", "leading"): (40, 39, 214), ("ddpm", "trailing"): (189, 103, 148)}
 
 
-def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, n: int) -> dict:
+def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, spacing: str, n: int) -> dict:
     from nwm.evaluate import EvalSettings, evaluate_one_shot
     settings = EvalSettings(horizons=(4,), shuffle_horizon=-1, n_one_shot=n, sampler=kind, steps=steps,
-                            batch_size=n)
+                            timestep_spacing=spacing, batch_size=n)
     k4 = evaluate_one_shot(wm, split, mean_img, settings, retrieval, progress=False)["k4"]
     return {"psnr": round(k4["model_psnr"], 3), "ssim": round(k4["model_ssim"], 4),
             "retrieval": round(k4["model_hit"], 4), "n": k4["n"]}
 
 
-def frame_ms(wm, kind: str, steps: int, repeats: int = 3) -> float:
+def frame_ms(wm, kind: str, steps: int, spacing: str, repeats: int = 3) -> float:
     """One imagined frame at batch 1: denoising from noise + decode; the best of ``repeats`` calls after a
     warm-up (the least disturbed by whatever else runs on the machine)."""
     context = context_of(wm)
-    sampler = wm.sampler(kind, steps)
+    sampler = wm.sampler(kind, steps, timestep_spacing=spacing)
     call = lambda: wm.decode(wm.predict(context, torch.tensor([[0.25, 0.0, 0.0]]), 1, sampler, seed=0))
     call()
     return min(timed(call) for _ in range(repeats)) * 1000
 
 
-def rollout_seconds(wm, kind: str, steps: int, feedback: str, repeats: int = 1) -> float:
+def rollout_seconds(wm, kind: str, steps: int, spacing: str, feedback: str, repeats: int = 1) -> float:
     """One 8-step rollout at batch 1, decoded; with ``repeats`` > 1 the median after a warm-up call (so that a
     compiled model's graphs for the rollout's batch sizes are built before the clock starts)."""
     context = context_of(wm)
     path = drawn_path()
-    sampler = wm.sampler(kind, steps)
+    sampler = wm.sampler(kind, steps, timestep_spacing=spacing)
     call = lambda: wm.rollout(context, path, sampler, seed=0, feedback=feedback).frames(wm)
     return median_seconds(call, repeats=repeats) if repeats > 1 else timed(call)
 
@@ -84,10 +88,11 @@ def plot(rows, chosen, fast, path) -> Path:
         to_px = lambda m, v: (int(ox + margin + (math.log10(m) - x0) / (x1 - x0) * (panel_w - margin - 15)),
                               int(h - margin - (v - y0) / (y1 - y0) * (h - 2 * margin)))
         cv2.rectangle(img, (ox + margin, margin), (ox + panel_w - 15, h - margin), (0, 0, 0), 1)
-        for kind, colour in (("ddim", (180, 119, 31)), ("ddpm", (40, 39, 214))):
-            pts = [to_px(r["frame_ms_batch1"], r[key]) for r in rows if r["sampler"] == kind]
+        for group, colour in SERIES_COLOURS.items():
+            series = [r for r in rows if (r["sampler"], r["timestep_spacing"]) == group]
+            pts = [to_px(r["frame_ms_batch1"], r[key]) for r in series]
             cv2.polylines(img, [np.array(pts, np.int32)], False, colour, 1, cv2.LINE_AA)
-            for r, pt in zip([r for r in rows if r["sampler"] == kind], pts):
+            for r, pt in zip(series, pts):
                 cv2.circle(img, pt, 4, colour, -1, cv2.LINE_AA)
                 cv2.putText(img, str(r["steps"]), (pt[0] + 4, pt[1] - 5), font, 0.35, colour, 1, cv2.LINE_AA)
         star = to_px(fast["frame_ms_batch1"], fast[key])
@@ -102,8 +107,8 @@ def plot(rows, chosen, fast, path) -> Path:
             cv2.putText(img, f"{m:.0f}", (int(ox + margin + frac * (panel_w - margin - 15)) - 12, h - margin + 16),
                         font, 0.38, (0, 0, 0), 1)
         cv2.putText(img, "ms per frame, batch 1 (log)", (ox + margin + 40, h - 12), font, 0.42, (0, 0, 0), 1)
-    cv2.putText(img, "blue DDIM, red DDPM (labels: steps); ring: chosen default; green star: fast path "
-                "(default + compile + precision auto)", (10, 20), font, 0.4, (0, 0, 0), 1)
+    cv2.putText(img, "DDIM blue (leading) / orange (trailing), DDPM red / purple (labels: steps); ring: chosen "
+                "default; green star: fast path (default + compile + precision auto)", (10, 20), font, 0.4, (0, 0, 0), 1)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), img)
@@ -131,21 +136,23 @@ def main(argv=None) -> int:
     load = MachineLoad()
     eager = WorldModel.from_shipped(device="cpu")
     rows = []
-    for kind, steps in SETTINGS:
-        row = {"sampler": kind, "steps": steps, "frame_ms_batch1": round(frame_ms(eager, kind, steps), 1)}
-        row.update(one_shot_quality(eager, test, mean_img, retrieval, kind, steps, args.n))
+    for kind, steps, spacing in SETTINGS:
+        row = {"sampler": kind, "steps": steps, "timestep_spacing": spacing,
+               "frame_ms_batch1": round(frame_ms(eager, kind, steps, spacing), 1)}
+        row.update(one_shot_quality(eager, test, mean_img, retrieval, kind, steps, spacing, args.n))
         rows.append(row)
         print(row, flush=True)
     chosen = choose_default(rows)
     print("chosen default:", chosen, flush=True)
 
     fast = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
-    warm = fast.warm_up((1, args.n), fast.sampler(chosen["sampler"], chosen["steps"]))
-    fast_row = {"sampler": chosen["sampler"], "steps": chosen["steps"], "compile": True, "precision": "auto",
-                "compile_warm_up_s": warm, "frame_ms_batch1": round(frame_ms(fast, chosen["sampler"], chosen["steps"]), 1)}
-    fast_row.update(one_shot_quality(fast, test, mean_img, retrieval, chosen["sampler"], chosen["steps"], args.n))
-    official = next(r for r in rows if (r["sampler"], r["steps"]) == OFFICIAL)
-    fast_s = rollout_seconds(fast, chosen["sampler"], chosen["steps"], "latent", repeats=3)
+    setting = (chosen["sampler"], chosen["steps"], chosen["timestep_spacing"])
+    warm = fast.warm_up((1, args.n), fast.sampler(*setting[:2], timestep_spacing=setting[2]))
+    fast_row = {"sampler": setting[0], "steps": setting[1], "timestep_spacing": setting[2], "compile": True,
+                "precision": "auto", "compile_warm_up_s": warm, "frame_ms_batch1": round(frame_ms(fast, *setting), 1)}
+    fast_row.update(one_shot_quality(fast, test, mean_img, retrieval, *setting, args.n))
+    official = next(r for r in rows if (r["sampler"], r["steps"], r["timestep_spacing"]) == OFFICIAL)
+    fast_s = rollout_seconds(fast, *setting, "latent", repeats=3)
     official_s = rollout_seconds(eager, *OFFICIAL, "decode")  # eager: nothing to build; ~50 s a call
     comparison = {
         "rollout_8_batch1_s": {"fast_path": round(fast_s, 3), "official_protocol": round(official_s, 2)},
@@ -160,8 +167,7 @@ def main(argv=None) -> int:
            "machine_load": machine_load, "protocol": f"one-shot k=4, n={args.n} held-out examples, seed 0",
            "rule": f"cheapest setting within {PSNR_TOLERANCE_DB} dB PSNR and {100 * RETRIEVAL_TOLERANCE:.0f} points "
                    "of retrieval of the best", "rows": rows, "chosen": chosen, "fast_path": fast_row,
-           "official_protocol": {"sampler": "ddpm", "steps": 250, "feedback": "decode", "compile": False,
-                                 "precision": "fp32", **official}, "fast_vs_official": comparison}
+           "official_protocol": {"feedback": "decode", "compile": False, "precision": "fp32", **official}, "fast_vs_official": comparison}
     write_result(args.out, out)
     print(f"wrote {args.out} and {plot(rows, chosen, fast_row, args.png)}")
     return 0

@@ -85,7 +85,7 @@ def cmd_rollout(args) -> int:
         frames = render(world_map, path, size=wm.autoencoder.image_size, supersample=2)
         context = wm.encode(images_to_tensor(frames[:ctx])[None])
         steps = torch.from_numpy(A.relative_pose(path[ctx - 1:-1], path[ctx:])).float()[None]
-        out = wm.rollout(context, steps, wm.sampler(args.sampler, args.sampler_steps), seed=args.seed + i,
+        out = wm.rollout(context, steps, _sampler(args, wm), seed=args.seed + i,
                          time_skip=args.time_skip, block=args.block, feedback=args.feedback)
         pred = out.frames(wm)[0]
         truth = frames[ctx - 1 + args.time_skip::args.time_skip]
@@ -125,6 +125,10 @@ def _load_world_model(args):
     return WorldModel.from_shipped(getattr(args, "model", None), device=args.device, **speed)
 
 
+def _sampler(args, wm):
+    return wm.sampler(args.sampler, args.sampler_steps, timestep_spacing=args.timestep_spacing)
+
+
 def cmd_eval(args) -> int:
     from nwm.evaluate import EvalSettings, evaluate, format_table
     from nwm.train.common import set_threads
@@ -134,7 +138,8 @@ def cmd_eval(args) -> int:
     if args.planning:
         return _eval_planning(args, wm, root)
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
-                            steps=args.sampler_steps, horizons=tuple(args.horizons),
+                            steps=args.sampler_steps, timestep_spacing=args.timestep_spacing,
+                            horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
                             feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
                             context_noise=args.context_noise)
@@ -155,6 +160,7 @@ def _eval_planning(args, wm, root: Path) -> int:
     if args.compare_similarities:
         return _compare_similarities(args, wm, root)
     settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
+                                  timestep_spacing=args.timestep_spacing,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
                                   similarity=args.similarity, cem=_cem_overrides(args), seed=args.plan_seed,
                                   constraint_parameterisation=args.constraint_parameterisation,
@@ -169,7 +175,7 @@ def _compare_similarities(args, wm, root: Path) -> int:
     from nwm.planning.navigation_eval import format_similarity_table, run_similarity_comparison
     results = run_similarity_comparison(wm, root, policy=args.policy, out_dir=args.out, n=args.planning_n,
                                         n_samples=max(args.sample_counts), seed=args.plan_seed,
-                                        sampler=wm.sampler(args.sampler, args.sampler_steps),
+                                        sampler=_sampler(args, wm),
                                         time_skip=args.plan_time_skip)
     print(format_similarity_table(results))
     print(f"wrote {results['path']}")
@@ -222,7 +228,7 @@ def cmd_plan(args) -> int:
     config = CEMConfig(**_cem_overrides(args))
     bar = tqdm(total=config.iterations * config.horizon // config.time_skip, desc="CEM rollouts")
     result = plan_cem(wm, wm.encode(problem.context_images), energy, config, start_pose=problem.start_pose,
-                      sampler=wm.sampler(args.sampler, args.sampler_steps), seed=args.plan_seed,
+                      sampler=_sampler(args, wm), seed=args.plan_seed,
                       on_step=lambda it, i, total: bar.update(1))
     bar.close()
     print(f"{problem.label}; goal seen from {[round(float(v), 2) for v in problem.goal_pose]}")
@@ -263,7 +269,7 @@ def cmd_rank(args) -> int:
 
     policy = source(problem.context_images[None], problem.goal_image[None])
     result = rank_policy_samples(wm, wm.encode(problem.context_images), policy, energy, n=args.n,
-                                 start_pose=problem.start_pose, sampler=wm.sampler(args.sampler, args.sampler_steps),
+                                 start_pose=problem.start_pose, sampler=_sampler(args, wm),
                                  seed=args.plan_seed, repeats=args.repeats, on_progress=progress)
     bar.close()
     print(f"{problem.label}; goal seen from {[round(float(v), 2) for v in problem.goal_pose]}")
@@ -289,6 +295,9 @@ def _add_model_args(p):
     p.add_argument("--sampler", choices=["ddim", "ddpm"], default=DEFAULT_SAMPLER_KIND)
     p.add_argument("--sampler-steps", type=int, default=DEFAULT_SAMPLER_STEPS, help="denoising steps "
                    "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250)")
+    p.add_argument("--timestep-spacing", choices=["leading", "trailing"], default=None,
+                   help="which training steps the sampler visits: leading (official, DiT's respacing) or "
+                        "trailing (from step 999 down); default: the model's (trailing for v-prediction)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser and decoder (10-75 s per batch size, then faster; "

@@ -45,12 +45,17 @@ class EvalSettings:
     rollout_fps: int = 4
     sampler: str = DEFAULT_SAMPLER_KIND
     steps: int = DEFAULT_SAMPLER_STEPS
+    timestep_spacing: str | None = None  # None: the model's default (WorldModel.default_timestep_spacing)
     batch_size: int = 64
     seed: int = 0
     feedback_modes: tuple = ("latent", "decode")
     rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
     context_noise: float | None = None  # std added to fed-back frames (None: the model's rollout_context_noise)
     extra: dict = field(default_factory=dict)
+
+
+def settings_sampler(wm, settings: EvalSettings):
+    return wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
 
 
 def _batches(n: int, size: int):
@@ -143,7 +148,7 @@ def _other_index(n: int) -> np.ndarray:
 def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
                       retrieval: Retrieval | None = None, progress: bool = True) -> dict:
     ds = TimeEvalDataset(split, horizons=settings.horizons, n=settings.n_one_shot, seed=settings.seed)
-    sampler = wm.sampler(settings.sampler, settings.steps)
+    sampler = settings_sampler(wm, settings)
     per = {k: {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim",
                                "ae_psnr", "ae_ssim", "model_hit", "copy_hit", "ae_hit")} for k in settings.horizons}
     shuffled = {"true_err": [], "shuffled_err": []}
@@ -202,7 +207,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
                       feedback: str, block: int = 1, progress: bool = True) -> dict:
     ds = RolloutEvalDataset(split, fps=settings.rollout_fps, steps=settings.rollout_steps,
                             n=settings.n_rollouts, seed=settings.seed)
-    sampler = wm.sampler(settings.sampler, settings.steps)
+    sampler = settings_sampler(wm, settings)
     rows = {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim")}
     examples, context_noise = None, None
     from tqdm.auto import tqdm
@@ -303,7 +308,9 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
     mean_img = mean_frame(train)
     retrieval = Retrieval(dataset_dir, image_size) if Retrieval.available(dataset_dir) else None
     start = time.time()
-    results = {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}", "dataset": str(dataset_dir),
+    results = {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}",
+               "timestep_spacing": settings_sampler(wm, settings).timestep_spacing,
+               "dataset": str(dataset_dir),
                "mean_frame_dataset": str(train_dataset_dir),
                "precision": wm.precision, "compiled": wm.compiled,
                "psnr_cap_db": PSNR_CAP_DB,

@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from nwm.data import actions as A
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, default_timestep_spacing
 
 FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
 PRECISIONS = ("fp32", "bf16", "auto")
@@ -105,9 +105,15 @@ class WorldModel:
         return cls.from_checkpoint(entry["components"]["world_model"]["path"], device=device, name=entry["name"],
                                    **kwargs)
 
-    def sampler(self, kind: str = DEFAULT_SAMPLER_KIND, steps: int = DEFAULT_SAMPLER_STEPS, eta: float = 0.0) -> Sampler:
-        """A sampler that interprets this model's output as it was trained."""
-        return Sampler(kind, steps, eta, self.diffusion_kwargs)
+    def sampler(self, kind: str = DEFAULT_SAMPLER_KIND, steps: int = DEFAULT_SAMPLER_STEPS, eta: float = 0.0,
+                timestep_spacing: str | None = None) -> Sampler:
+        """A sampler that interprets this model's output as it was trained; ``timestep_spacing`` None takes
+        this model's default (:attr:`default_timestep_spacing`)."""
+        return Sampler(kind, steps, eta, timestep_spacing or self.default_timestep_spacing, self.diffusion_kwargs)
+
+    @property
+    def default_timestep_spacing(self) -> str:
+        return default_timestep_spacing(bool(dict(self.diffusion_kwargs).get("predict_v", False)))
 
     def set_speed(self, *, precision: str = "fp32", compile: bool = False) -> "WorldModel":
         """Choose the fast-path levers (bench/results/levers.json): ``precision`` fp32 | bf16 | auto, and

@@ -70,6 +70,7 @@ class RolloutSpec:
     steps: list                  # (T, 3) metric per-step relative poses
     sampler: str = DEFAULT_SAMPLER_KIND
     sampler_steps: int = DEFAULT_SAMPLER_STEPS
+    timestep_spacing: Optional[str] = None  # None: the model's default (the result records which it took)
     time_skip: int = 1
     block: int = 1
     feedback: str = "latent"
@@ -92,6 +93,7 @@ class RolloutResult:
     poses: np.ndarray            # (P, 3) world poses of the predictions
     step_poses: np.ndarray       # (T, 3) world poses after every step
     pred_steps: np.ndarray       # (P, 3) metric relative pose of each prediction (composed over time skip)
+    timestep_spacing: str = "leading"  # the sampler's, resolved (a session replays with it)
     psnr: list = field(default_factory=list)
     ssim: list = field(default_factory=list)
     spread: list = field(default_factory=list)
@@ -144,6 +146,7 @@ class RolloutResult:
             "start": list(map(float, self.spec.start)), "n_steps": len(self.spec.steps), "n_predictions": p,
             "samples": n, "time_skip": self.spec.time_skip,
             "settings": {"sampler": self.spec.sampler, "steps": self.spec.sampler_steps,
+                         "timestep_spacing": self.timestep_spacing,
                          "time_skip": self.spec.time_skip, "block": self.spec.block, "feedback": self.spec.feedback,
                          "samples": self.spec.samples, "seed": self.spec.seed},
             "poses": np.round(self.poses, 5).tolist(), "step_poses": np.round(self.step_poses, 5).tolist(),
@@ -323,7 +326,7 @@ class Engine:
         n = spec.samples
         lat = wm.encode(T.images_to_tensor(context))[None].expand(n, -1, -1, -1, -1).contiguous()
         steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
-        sampler = wm.sampler(spec.sampler, spec.sampler_steps)
+        sampler = wm.sampler(spec.sampler, spec.sampler_steps, timestep_spacing=spec.timestep_spacing)
         n_pred = len(steps) // spec.time_skip
         frames: list[np.ndarray] = [None] * n_pred
         step_ms: list[float] = []
@@ -360,6 +363,7 @@ class Engine:
             warnings.insert(0, OOD_WARNING)  # the first thing to know about an uploaded image
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
                                poses=poses, step_poses=step_poses, pred_steps=pred_steps,
+                               timestep_spacing=sampler.timestep_spacing,
                                warning=" ".join(w for w in warnings if w) or None,
                                truth_info=truth_info)
         if truth is not None:
@@ -384,11 +388,11 @@ class Engine:
                 "context": context}
 
     def drive_step(self, state: dict, delta: np.ndarray, k: int, sampler: str, sampler_steps: int,
-                   seed: int) -> dict:
+                   seed: int, timestep_spacing: str | None = None) -> dict:
         t0 = time.perf_counter()
         wm = self.wm
         z = wm.predict(state["latents"], torch.as_tensor(delta, dtype=torch.float32)[None], k,
-                       wm.sampler(sampler, sampler_steps), seed=seed + state["t"])
+                       wm.sampler(sampler, sampler_steps, timestep_spacing=timestep_spacing), seed=seed + state["t"])
         frame = T.tensor_to_images(wm.decode(z))[0]
         state["latents"] = torch.cat([state["latents"][:, 1:], z[:, None]], 1)
         state["pose"] = A.compose(state["pose"], np.asarray(delta, np.float64))

@@ -125,7 +125,8 @@ class Explorer:
         seed = settings.get("seed")
         return RolloutSpec(model=self.model_name(), source=source, start=[float(v) for v in start],
                            steps=np.round(steps, 9).tolist(), sampler=settings.get("sampler", DEFAULT_SAMPLER_KIND),
-                           sampler_steps=int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), time_skip=time_skip,
+                           sampler_steps=int(settings.get("steps", DEFAULT_SAMPLER_STEPS)),
+                           timestep_spacing=settings.get("timestep_spacing"), time_skip=time_skip,
                            block=block, feedback=settings.get("feedback", "latent"), samples=samples,
                            seed=int(seed) if seed is not None else fresh_seed())
 
@@ -412,7 +413,8 @@ class Explorer:
 
         def fn(ctx):
             return self.engine.drive_step(state, delta, k, settings.get("sampler", DEFAULT_SAMPLER_KIND),
-                                          int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(seed))
+                                          int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), int(seed),
+                                          settings.get("timestep_spacing"))
         job = self.queue.submit("drive", fn, owner=ws.id,
                                 estimate_s=self.engine.cost_s(1, int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), 1))
         if not job.wait(wait_s) or job.status != "done":
@@ -482,7 +484,8 @@ class Explorer:
     @staticmethod
     def _arm_label(spec: RolloutSpec) -> str:
         block = f" · block {spec.block}" if spec.block > 1 else ""
-        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps · skip {spec.time_skip}{block}"
+        spacing = f" ({spec.timestep_spacing})" if spec.timestep_spacing else ""  # else the model's default
+        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps{spacing} · skip {spec.time_skip}{block}"
 
     @staticmethod
     def _ab_json(results, labels) -> dict:
@@ -533,7 +536,7 @@ class Explorer:
                           actions=[tuple(s) for s in spec.steps],
                           waypoints=[tuple(w) for w in ws.waypoints] if ws is not None and ws.waypoints else None,
                           settings={"sampler": spec.sampler, "steps": spec.sampler_steps,
-                                    "time_skip": spec.time_skip, "block": spec.block, "feedback": spec.feedback,
+                                    "timestep_spacing": result.timestep_spacing, "time_skip": spec.time_skip, "block": spec.block, "feedback": spec.feedback,
                                     "samples": spec.samples, "seed": spec.seed},
                           frame=min(frame, result.n_pred - 1), created=time.time(),
                           frames_sha256=result.frames_digest())

@@ -94,7 +94,7 @@ class PlanningHost:
             lat = wm.encode(context)
             goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
             energy = Energy(wm, goal_image=goal_img, constraints=constraints)  # the default similarity
-            sampler = wm.sampler(settings.sampler, settings.steps)
+            sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
             if kind == "rank":
                 policy = source(context[None], goal_img[None])
                 if horizon < source.horizon:  # a prefix of each proposed path
@@ -186,7 +186,7 @@ class PlanningHost:
                       goal={"x": ws.goal[0], "y": ws.goal[1], "yaw": float(A.wrap_angle(ws.goal[2]))},
                       n=n, horizon=horizon,
                       settings={"sampler": s.get("sampler", DEFAULT_SAMPLER_KIND), "steps": s.get("steps", DEFAULT_SAMPLER_STEPS),
-                                "seed": s.get("seed")},
+                                "timestep_spacing": s.get("timestep_spacing"), "seed": s.get("seed")},
                       forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
                       forbidden_circles=[{"x": c[0], "y": c[1], "radius": c[2]} for c in ws.circles],
                       preset=preset if preset is not None else ws.preset)

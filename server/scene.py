@@ -27,6 +27,8 @@ EYE = 0.5
 WALL_H = 2.0
 MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
 BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered; past the trained time shifts a rollout warns
+MODEL_DEFAULT = "model default"
+SPACING_CHOICES = [MODEL_DEFAULT, "leading", "trailing"]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
 
 
 def select_value(dropdown, value) -> None:
@@ -162,6 +164,7 @@ class ClientView:
         with tabs.add_tab("Model"):
             self.dd_sampler = gui.add_dropdown("Sampler", ["ddim", "ddpm"], initial_value=ex.settings.default_sampler)
             self.sl_steps = gui.add_slider("Denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
+            self.dd_spacing = gui.add_dropdown("Timestep spacing", SPACING_CHOICES, initial_value=MODEL_DEFAULT)
             self.dd_skip = gui.add_dropdown("Time skip", ["1", "2", "4"], initial_value="1")
             self.dd_block = gui.add_dropdown("Predictions per hop", BLOCKS, initial_value="1")
             self.sl_samples = gui.add_slider("Samples", 1, min(16, ex.settings.max_samples), 1, 1)
@@ -265,10 +268,11 @@ class ClientView:
         def settings(e):
             seed = int(self.num_seed.value)
             ex.update_settings(self.ws, sampler=self.dd_sampler.value, steps=int(self.sl_steps.value),
+                               timestep_spacing=None if self.dd_spacing.value == MODEL_DEFAULT else self.dd_spacing.value,
                                time_skip=int(self.dd_skip.value), block=int(self.dd_block.value),
                                samples=int(self.sl_samples.value),
                                seed=None if seed < 0 else seed)
-        for h in (self.dd_sampler, self.sl_steps, self.dd_skip, self.dd_block, self.sl_samples, self.num_seed):
+        for h in (self.dd_sampler, self.sl_steps, self.dd_spacing, self.dd_skip, self.dd_block, self.sl_samples, self.num_seed):
             h.on_update(g(settings))
         self.btn_rollout.on_click(g(lambda e: ex.workspace_rollout(self.ws)))
         self.sl_frame.on_update(g(lambda e: ex.set_frame(self.ws, int(self.sl_frame.value))))
@@ -334,6 +338,7 @@ class ClientView:
             s = self.ws.settings
             arm = lambda model, sampler, steps: {"model": None if model == "(hosted)" else model,
                                                  "settings": {"sampler": sampler, "steps": int(steps),
+                                                              "timestep_spacing": s.get("timestep_spacing"),
                                                               "time_skip": int(s.get("time_skip", 1)),
                                                               "block": int(s.get("block", 1))}}
             ex.workspace_ab(self.ws, arm(self.dd_ab_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
@@ -435,6 +440,7 @@ class ClientView:
             s = ws.settings
             self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
             self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
+            self.dd_spacing.value = s.get("timestep_spacing") or MODEL_DEFAULT
             select_value(self.dd_skip, s.get("time_skip", 1))
             select_value(self.dd_block, s.get("block", 1))
             self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))

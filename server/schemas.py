@@ -44,6 +44,9 @@ class WorldRef(Strict):
 class SamplerSettings(Strict):
     sampler: SamplerKind = DEFAULT_SAMPLER_KIND
     steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
+    timestep_spacing: Optional[Literal["leading", "trailing"]] = Field(
+        None, description="which training steps the sampler visits: leading (official) or trailing (from step "
+                          "999 down); omit for the model's default (trailing for v-prediction)")
     time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
     block: int = Field(1, ge=1, le=16, description="predictions made from one window before they are fed back "
                                                     "(1: each is; b: b times fewer hops through imagined frames)")

@@ -30,7 +30,8 @@ class Workspace:
     start: np.ndarray = field(default_factory=lambda: np.zeros(3))
     waypoints: list = field(default_factory=list)
     speed: float = 1.0
-    settings: dict = field(default_factory=lambda: {"sampler": DEFAULT_SAMPLER_KIND, "steps": DEFAULT_SAMPLER_STEPS, "time_skip": 1,
+    settings: dict = field(default_factory=lambda: {"sampler": DEFAULT_SAMPLER_KIND, "steps": DEFAULT_SAMPLER_STEPS,
+                                                    "timestep_spacing": None, "time_skip": 1,
                                                     "block": 1, "feedback": "latent", "samples": 1, "seed": None})
     upload_id: Optional[str] = None
     use_upload: bool = False

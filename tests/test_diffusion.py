@@ -82,3 +82,23 @@ def test_sampler_interface_is_deterministic_and_validates():
         Sampler("euler", 10)
     with pytest.raises(ValueError):
         Sampler("ddim", 0)
+
+
+def test_trailing_spacing_strides_down_from_the_last_training_step():
+    assert space_timesteps(1000, "trailing2") == {999, 499}
+    assert space_timesteps(1000, "trailing4") == {999, 749, 499, 249}
+    assert space_timesteps(1000, "trailing1000") == set(range(1000))
+    assert space_timesteps(1000, "ddim2") == {0, 500}  # the official (leading) respacing, for contrast
+    with pytest.raises(ValueError):
+        space_timesteps(1000, "trailing0")
+    for spacing, visited in (("leading", [500, 0]), ("trailing", [999, 499])):
+        seen = []
+
+        def model(x, t):
+            seen.append(int(t[0]))
+            return torch.cat([0.1 * x, torch.zeros_like(x)], 1)
+
+        Sampler("ddim", 2, timestep_spacing=spacing).sample(model, torch.ones(1, 4, 2, 2))
+        assert seen == visited  # the model sees original step indices, the first one where sampling starts
+    with pytest.raises(ValueError):
+        Sampler("ddim", 2, timestep_spacing="linspace")

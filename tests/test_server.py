@@ -309,6 +309,20 @@ def test_uploads(client, start):
 
 
 # ---------------------------------------------------------------------------------------------- sessions/export
+def test_timestep_spacing_defaults_to_the_models_and_sessions_record_the_one_used(client, start):
+    default = client.app_state.explorer.engine.wm.default_timestep_spacing
+    other = {"leading": "trailing", "trailing": "leading"}[default]
+    implicit = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 21})).json()["result"]
+    explicit = client.post("/api/rollouts", json=rollout_body(
+        start, settings={**FAST, "seed": 21, "timestep_spacing": other})).json()["result"]
+    assert implicit["settings"]["timestep_spacing"] == default and explicit["settings"]["timestep_spacing"] == other
+    assert implicit["frames_sha256"] != explicit["frames_sha256"]  # other denoising steps, other frames
+    sid = client.post("/api/sessions", json={"rollout_id": implicit["id"]}).json()["id"]
+    assert client.get(f"/api/sessions/{sid}").json()["settings"]["timestep_spacing"] == default
+    bad = rollout_body(start, settings={**FAST, "timestep_spacing": "linspace"})
+    assert client.post("/api/rollouts", json=bad).status_code == 422
+
+
 def test_session_save_replay_exact_and_export(client, start):
     res = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 77})).json()["result"]
     saved = client.post("/api/sessions", json={"rollout_id": res["id"], "name": "demo", "frame": 2}).json()

@@ -144,3 +144,11 @@ def test_compiled_denoiser_matches_eager_and_warms_up(wm):
     sampler = wm.sampler("ddim", 3)
     torch.testing.assert_close(fast.predict(ctx, deltas, 2, sampler, seed=1),
                                wm.predict(ctx, deltas, 2, sampler, seed=1), rtol=1e-3, atol=1e-4)
+
+
+def test_sampler_takes_the_models_default_timestep_spacing_unless_told(wm):
+    assert wm.sampler().timestep_spacing == "leading"  # an epsilon model keeps the official spacing
+    v_model = WorldModel(wm.cdit, wm.autoencoder, device="cpu", diffusion_kwargs={"predict_v": True})
+    assert v_model.sampler().timestep_spacing == "trailing"
+    assert v_model.sampler("ddim", 4, timestep_spacing="leading").diffusion.timestep_map == [0, 250, 500, 750]
+    assert v_model.sampler("ddim", 4).diffusion.timestep_map == [249, 499, 749, 999]

@@ -94,6 +94,7 @@ async function refreshWorkspace() {
   state.wsState = ws;
   $("family").value = ws.world.family; $("map-seed").value = ws.world.seed;
   $("sampler").value = ws.settings.sampler; $("steps").value = ws.settings.steps;
+  $("spacing").value = ws.settings.timestep_spacing ?? "";
   selectValue("time-skip", ws.settings.time_skip); selectValue("block", ws.settings.block ?? 1);
   $("samples").value = ws.settings.samples;
   $("seed").value = ws.settings.seed === null ? "" : ws.settings.seed;
@@ -220,13 +221,14 @@ function followEvents() {
 // ------------------------------------------------------------------------------------- rollouts
 function knobSettings() {
   const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
-  return { sampler: $("sampler").value, steps: parseInt($("steps").value, 10), time_skip: parseInt($("time-skip").value, 10),
+  return { sampler: $("sampler").value, steps: parseInt($("steps").value, 10), timestep_spacing: $("spacing").value || null,
+           time_skip: parseInt($("time-skip").value, 10),
            block: parseInt($("block").value, 10), samples: parseInt($("samples").value, 10), seed };
 }
 async function pushSettings() {
   try { await api("PATCH", `/api/workspaces/${state.ws}`, { settings: knobSettings() }); } catch (e) { toast(e.message, true); }
 }
-["sampler", "steps", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", pushSettings));
+["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", pushSettings));
 $("speed").addEventListener("change", async () => { $("speed-v").textContent = Number($("speed").value).toFixed(1);
   await api("PATCH", `/api/workspaces/${state.ws}`, { speed: parseFloat($("speed").value) }).catch((e) => toast(e.message, true)); });
 $("rollout").addEventListener("click", async () => {
@@ -250,7 +252,7 @@ async function loadRollout(id, frame) {
       el.appendChild(img); }); };
   $("truth-label").textContent = truthLabel(r.truth);
   mk(r.images.pred, "strip-pred"); mk(r.images.truth, "strip-truth"); mk(r.images.diff, "strip-diff"); mk(r.images.context, "strip-context");
-  $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} · skip ${r.time_skip}${r.settings.block > 1 ? ` · ${r.settings.block} per hop` : ""}`;
+  $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} ${r.settings.timestep_spacing} · skip ${r.time_skip}${r.settings.block > 1 ? ` · ${r.settings.block} per hop` : ""}`;
   $("timeline").max = Math.max(r.n_predictions - 1, 0); $("timeline").disabled = false;
   const t = r.timing;
   toast(`${r.n_predictions} predictions, seed ${r.seed}: ${Math.round(t.request_to_last_frame_ms || t.compute_ms)} ms server-side` + (r.warning ? ` — ${r.warning}` : ""), false);
@@ -483,7 +485,7 @@ async function refreshDatasetStart(ws) {
 function abArm(side) {
   const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
   return { model: $(`ab-${side}-model`).value || null, settings: { sampler: $(`ab-${side}-sampler`).value,
-    steps: parseInt($(`ab-${side}-steps`).value, 10), time_skip: parseInt($("time-skip").value, 10),
+    steps: parseInt($(`ab-${side}-steps`).value, 10), timestep_spacing: $(`ab-${side}-spacing`).value || null, time_skip: parseInt($("time-skip").value, 10),
     block: parseInt($("block").value, 10), seed } };
 }
 $("ab-run").addEventListener("click", async () => {

@@ -9,8 +9,15 @@ from .gaussian_diffusion import GaussianDiffusion
 
 def space_timesteps(num_timesteps: int, section_counts) -> set[int]:
     """The steps to keep: "250" (evenly strided over sections), "10,15,20" (per section), "ddim10"
-    (exact integer stride, as DDIM uses)."""
+    (exact integer stride from step 0, as DDIM uses), "trailing10" (evenly strided down from the last step,
+    so sampling starts where training put pure noise: Lin et al. 2024, "Common diffusion noise schedules
+    and sample steps are flawed", Table 2)."""
     if isinstance(section_counts, str):
+        if section_counts.startswith("trailing"):
+            desired_count = int(section_counts[len("trailing"):])
+            if not 1 <= desired_count <= num_timesteps:
+                raise ValueError(f"cannot create {desired_count} trailing steps out of {num_timesteps}")
+            return {round(num_timesteps - i * num_timesteps / desired_count) - 1 for i in range(desired_count)}
         if section_counts.startswith("ddim"):
             desired_count = int(section_counts[len("ddim"):])
             for stride in range(1, num_timesteps):

@@ -7,11 +7,17 @@ from functools import cached_property
 import torch
 
 SAMPLERS = ("ddpm", "ddim")
+TIMESTEP_SPACINGS = ("leading", "trailing")
 
 
 @dataclass(frozen=True)
 class Sampler:
     """``ddpm``: ancestral with the learned variance (official, 250 steps); ``ddim``: eta = 0 by default.
+
+    ``timestep_spacing`` picks which of the 1000 training steps the sampler visits. ``leading`` is DiT's
+    respacing (official): DDIM keeps an integer stride from step 0, so few steps start below the last one
+    (DDIM 2 visits 500 and 0) from pure noise the model was trained to see only at step 999. ``trailing``
+    (a departure) strides down from step 999 instead (DDIM 2 visits 999 and 499).
 
     ``diffusion_kwargs`` are the model's training-time settings (e.g. ``predict_v``) passed to
     ``create_diffusion``, so the sampler interprets the model's output the way it was trained.
@@ -20,18 +26,23 @@ class Sampler:
     kind: str = "ddpm"
     steps: int = 250
     eta: float = 0.0
+    timestep_spacing: str = "leading"
     diffusion_kwargs: tuple = field(default=())  # sorted (key, value) pairs: keeps the dataclass hashable
 
     def __post_init__(self):
         if self.kind not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.kind!r}; choose one of {SAMPLERS}")
-        if not 2 <= self.steps <= 1000:  # one respaced step would be t = 0 only: no denoising from noise
+        if not 2 <= self.steps <= 1000:  # one step has no posterior (and, leading, would be t = 0 only)
             raise ValueError(f"steps must be in 2..1000, got {self.steps}")
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"eta must be in [0, 1], got {self.eta}")
+        if self.timestep_spacing not in TIMESTEP_SPACINGS:
+            raise ValueError(f"unknown timestep spacing {self.timestep_spacing!r}; choose one of {TIMESTEP_SPACINGS}")
 
     @property
     def respacing(self) -> str:
+        if self.timestep_spacing == "trailing":
+            return f"trailing{self.steps}"
         # DDIM prefers an exact integer stride ("ddim10"); fall back to even spacing when none exists.
         if self.kind == "ddim" and any(len(range(0, 1000, s)) == self.steps for s in range(1, 1000)):
             return f"ddim{self.steps}"

@@ -63,6 +63,7 @@ class NavigationSettings:
     goal_offset: int = 8                # frames ahead (2 s at 4 Hz)
     sampler: str = DEFAULT_SAMPLER_KIND
     steps: int = DEFAULT_SAMPLER_STEPS  # denoising steps per prediction
+    timestep_spacing: str | None = None  # None: the model's default
     sample_counts: tuple = (16, 32)     # ranking pools
     rank_repeats: int = 1               # rollouts per policy sample, energies averaged
     similarity: str = DEFAULT_SIMILARITY  # energy similarity (nwm.planning.energy.SIMILARITIES)
@@ -132,7 +133,7 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
     from tqdm.auto import tqdm
     settings = settings or NavigationSettings()
     dataset = PlanningEvalDataset(split, goal_offset=settings.goal_offset, context_size=wm.context_size, n=settings.n)
-    sampler = wm.sampler(settings.sampler, settings.steps)
+    sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
     cem_config = settings.cem_config()
     constraint_config = settings.cem_config(settings.constraint_parameterisation)
     constraints = {kind: C.constraint_from_dict({"kind": kind}) for kind in settings.constraints}
@@ -202,7 +203,8 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         "policy": {"name": policy_source.name, "uses_goal": policy_source.uses_goal,
                    "fallback": policy_source.fallback},
         "forward_baseline": {"step": settings.forward_step, "measured_mean_step": mean_step(split)},
-        "settings": {**asdict(settings), "cem": cem_config.to_dict(), "constraint_cem": constraint_config.to_dict()},
+        "settings": {**asdict(settings), "timestep_spacing": sampler.timestep_spacing, "cem": cem_config.to_dict(),
+                     "constraint_cem": constraint_config.to_dict()},
         "methods": methods, "constraints": constraint_rows, "warnings": warnings,
         "examples": examples, "seconds": time.time() - start,
     }
@@ -321,7 +323,8 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
     best = min(rows, key=lambda name: rows[name]["pos_diff"]["mean"]) if rows else None
     return {"protocol": "paired ranking of one rolled-out pool per example by each similarity", "model": wm.name,
             "policy": policy_source.name, "n": len(dataset), "n_samples": n_samples, "goal_offset": goal_offset,
-            "time_skip": time_skip, "sampler": {"kind": sampler.kind, "steps": sampler.steps},
+            "time_skip": time_skip, "sampler": {"kind": sampler.kind, "steps": sampler.steps,
+                                                   "timestep_spacing": sampler.timestep_spacing},
             "units": f"waypoint spacing ({spacing:g} m)", "similarities": rows,
             "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
 

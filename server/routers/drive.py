@@ -19,7 +19,7 @@ def start(body: DriveStart, ex: ExplorerDep):
     if body.start is not None:
         ex.set_start(ws, body.start.as_list())
     s = body.settings.model_dump()
-    ex.update_settings(ws, **{k: v for k, v in s.items() if k in ("sampler", "steps", "seed")})
+    ex.update_settings(ws, **{k: v for k, v in s.items() if k in ("sampler", "steps", "timestep_spacing", "seed")})
     out = ex.drive_reset(ws)
     return {"workspace": ws.id, **out}
 
