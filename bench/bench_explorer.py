@@ -59,6 +59,7 @@ def main(argv=None) -> int:
             if time.time() > end:
                 raise SystemExit(f"server not ready: {c.get('/api/ready').json()}")
             time.sleep(0.05)
+        out["sampler"]["timestep_spacing"] = app.state.explorer.engine.wm.default_timestep_spacing
         card = c.get("/api/models/current").json()
         out["model"] = {"name": card["name"], "source": card["source"], "trained": card["trained"],
                         "config": {k: card["config"][k] for k in ("cdit_params", "hidden_size", "depth", "latent_size",

@@ -142,12 +142,15 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     print("threads:", threads, flush=True)
     official_frame = timed(lambda: eager.decode(eager.predict(context_of(eager), path[:, 0], 1,
-                                                              eager.sampler("ddpm", OFFICIAL_STEPS), seed=0)))
+                                                              eager.sampler("ddpm", OFFICIAL_STEPS, timestep_spacing="leading"),
+                                                              seed=0)))
     rows["live_drive_frame"]["official_protocol_measured_s"] = round(official_frame, 2)
     out = {"model": fast.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
-           "fast_path": {"sampler": kind, "steps": steps, "feedback": "latent", "compile": True,
+           "fast_path": {"sampler": kind, "steps": steps, "timestep_spacing": sampler.timestep_spacing,
+                         "feedback": "latent", "compile": True,
                          "precision": "auto", "warm_up_s": warm},
-           "official_protocol": {"sampler": "ddpm", "steps": OFFICIAL_STEPS, "feedback": "decode", "compile": False,
+           "official_protocol": {"sampler": "ddpm", "steps": OFFICIAL_STEPS, "timestep_spacing": "leading",
+                                 "feedback": "decode", "compile": False,
                                  "precision": "fp32"},
            "policy": policy_source.name, "peak_gemm_gflops": {k: round(v, 1) for k, v in peak.items()},
            "unit_costs_eager_fp32": {"forward_s": {str(b): round(v, 4) for b, v in units.forward.items()},

@@ -88,6 +88,12 @@ def test_scene_through_proxy_websocket(client):
         assert ws.settings["block"] == 16
         ex.update_settings(ws, block=1)
 
+        # the scene's "Timestep spacing" knob: a named spacing, or the model's default (None in the workspace)
+        view.dd_spacing.value = "leading"
+        wait_for(lambda: ws.settings["timestep_spacing"] == "leading")
+        ex.update_settings(ws, timestep_spacing=None)
+        wait_for(lambda: view.dd_spacing.value == "model default")
+
         # A/B from the scene's own tab: two sampler settings on the drawn path, one seed, both strips shown
         view.sl_ab_steps_a.value, view.dd_ab_sampler_b.value, view.sl_ab_steps_b.value = 2, "ddim", 3
         button = next(m for m in pc.of_type("GuiButtonMessage") if m["props"]["label"].startswith("Compare A/B"))

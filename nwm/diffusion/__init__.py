@@ -5,7 +5,7 @@ from .sampler import TIMESTEP_SPACINGS, Sampler
 
 # The default sampler everywhere (CLI, server, planners, eval), chosen by measurement on the shipped model:
 # the cheapest setting of bench/bench_frontier.py within 0.5 dB PSNR and 5 points of pose retrieval of the
-# best (bench/results/frontier.json). The official protocol is ("ddpm", 250).
+# best (bench/results/frontier.json). The official protocol is ("ddpm", 250) with the leading timestep spacing.
 DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS = "ddim", 2  # embedded-ti at 24,000 steps: DDIM 2 trailing (frontier.json, 2026-12-15)
 
 
