@@ -65,7 +65,8 @@ def main(argv=None) -> int:
                    repeats=1, warmup=0), 2)}
         rows.append(row)
         print(row, flush=True)
-    out = {"model": wm.name, "sampler": {"kind": sampler.kind, "steps": sampler.steps}, "fast_path": True,
+    out = {"model": wm.name, "fast_path": True,
+           "sampler": {"kind": sampler.kind, "steps": sampler.steps, "timestep_spacing": sampler.timestep_spacing},
            "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
            "protocol": f"{args.n} held-out rollouts of {SPAN_FRAMES} frames (2 s) following the true motion, "
                        "latent feedback; the frame at 2 s is the last prediction at every skip",
