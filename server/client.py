@@ -86,10 +86,11 @@ class ExplorerClient:
         return self.get(f"/api/worlds/{family}/{seed}")
 
     def rollout(self, *, world=None, upload_id=None, start, waypoints=None, actions=None, speed=1.0,
-                sampler=DEFAULT_SAMPLER_KIND, steps=DEFAULT_SAMPLER_STEPS, time_skip=1, block=1, samples=1, seed=None, wait=True, wait_s=300.0) -> dict:
+                sampler=DEFAULT_SAMPLER_KIND, steps=DEFAULT_SAMPLER_STEPS, timestep_spacing=None, time_skip=1, block=1,
+                samples=1, seed=None, wait=True, wait_s=300.0) -> dict:
         body = {"start": start, "speed": speed, "wait": wait, "wait_s": wait_s,
-                "settings": {"sampler": sampler, "steps": steps, "time_skip": time_skip, "block": block, "samples": samples,
-                             "seed": seed}}
+                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing,
+                             "time_skip": time_skip, "block": block, "samples": samples, "seed": seed}}
         if world is not None:
             body["world"] = {"family": world[0], "seed": world[1]} if isinstance(world, (tuple, list)) else world
         if upload_id is not None:
@@ -157,17 +158,20 @@ class ExplorerClient:
         info = self.post("/api/export", {"rollout_id": rollout_id, "format": fmt, **kw})
         return self.image(info["url"])
 
-    def rank(self, *, world, start, goal, n=16, horizon=8, seed=None, steps=DEFAULT_SAMPLER_STEPS, sampler=DEFAULT_SAMPLER_KIND, preset=None,
-             forbidden=()) -> dict:
+    def rank(self, *, world, start, goal, n=16, horizon=8, seed=None, steps=DEFAULT_SAMPLER_STEPS,
+             sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, preset=None, forbidden=()) -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n,
-                "horizon": horizon, "settings": {"sampler": sampler, "steps": steps, "seed": seed},
+                "horizon": horizon,
+                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing, "seed": seed},
                 "preset": preset, "forbidden": list(forbidden), "wait": True, "wait_s": 600}
         return self.post("/api/planning/rank", body)["result"]
 
-    def plan(self, *, world, start, goal, n=120, topk=5, iterations=1, repeats=3, horizon=8, seed=None, steps=DEFAULT_SAMPLER_STEPS,
-             sampler=DEFAULT_SAMPLER_KIND, preset=None, forbidden=()) -> dict:
+    def plan(self, *, world, start, goal, n=120, topk=5, iterations=1, repeats=3, horizon=8, seed=None,
+             steps=DEFAULT_SAMPLER_STEPS, sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, preset=None,
+             forbidden=()) -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n, "topk": topk,
                 "iterations": iterations, "repeats": repeats, "horizon": horizon,
-                "settings": {"sampler": sampler, "steps": steps, "seed": seed}, "preset": preset,
+                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing, "seed": seed},
+                "preset": preset,
                 "forbidden": list(forbidden), "wait": True, "wait_s": 600}
         return self.post("/api/planning/cem", body)["result"]

@@ -93,7 +93,7 @@ class RolloutResult:
     poses: np.ndarray            # (P, 3) world poses of the predictions
     step_poses: np.ndarray       # (T, 3) world poses after every step
     pred_steps: np.ndarray       # (P, 3) metric relative pose of each prediction (composed over time skip)
-    timestep_spacing: str = "leading"  # the sampler's, resolved (a session replays with it)
+    timestep_spacing: str        # the sampler's, resolved (a saved session replays with it)
     psnr: list = field(default_factory=list)
     ssim: list = field(default_factory=list)
     spread: list = field(default_factory=list)

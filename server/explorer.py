@@ -536,8 +536,9 @@ class Explorer:
                           actions=[tuple(s) for s in spec.steps],
                           waypoints=[tuple(w) for w in ws.waypoints] if ws is not None and ws.waypoints else None,
                           settings={"sampler": spec.sampler, "steps": spec.sampler_steps,
-                                    "timestep_spacing": result.timestep_spacing, "time_skip": spec.time_skip, "block": spec.block, "feedback": spec.feedback,
-                                    "samples": spec.samples, "seed": spec.seed},
+                                    "timestep_spacing": result.timestep_spacing, "time_skip": spec.time_skip,
+                                    "block": spec.block, "feedback": spec.feedback, "samples": spec.samples,
+                                    "seed": spec.seed},
                           frame=min(frame, result.n_pred - 1), created=time.time(),
                           frames_sha256=result.frames_digest())
 

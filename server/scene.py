@@ -31,6 +31,11 @@ MODEL_DEFAULT = "model default"
 SPACING_CHOICES = [MODEL_DEFAULT, "leading", "trailing"]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
 
 
+def spacing_setting(choice: str) -> str | None:
+    """The workspace's timestep spacing for a menu choice: None leaves it to the model."""
+    return None if choice == MODEL_DEFAULT else choice
+
+
 def select_value(dropdown, value) -> None:
     """Show a value set through the API even when the dropdown does not offer it (instead of showing
     another one, which the next knob change would push back)."""
@@ -268,11 +273,12 @@ class ClientView:
         def settings(e):
             seed = int(self.num_seed.value)
             ex.update_settings(self.ws, sampler=self.dd_sampler.value, steps=int(self.sl_steps.value),
-                               timestep_spacing=None if self.dd_spacing.value == MODEL_DEFAULT else self.dd_spacing.value,
+                               timestep_spacing=spacing_setting(self.dd_spacing.value),
                                time_skip=int(self.dd_skip.value), block=int(self.dd_block.value),
                                samples=int(self.sl_samples.value),
                                seed=None if seed < 0 else seed)
-        for h in (self.dd_sampler, self.sl_steps, self.dd_spacing, self.dd_skip, self.dd_block, self.sl_samples, self.num_seed):
+        for h in (self.dd_sampler, self.sl_steps, self.dd_spacing, self.dd_skip, self.dd_block, self.sl_samples,
+                  self.num_seed):
             h.on_update(g(settings))
         self.btn_rollout.on_click(g(lambda e: ex.workspace_rollout(self.ws)))
         self.sl_frame.on_update(g(lambda e: ex.set_frame(self.ws, int(self.sl_frame.value))))

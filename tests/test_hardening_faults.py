@@ -237,7 +237,7 @@ SAVER = textwrap.dedent("""
                            start=[0.0, 0.0, 0.0], steps=[[0.25, 0.0, 0.0]] * 12, seed=i)
         res = RolloutResult(id="r-000000000000", spec=spec, pred=rng.integers(0, 255, (1, 12, 64, 64, 3), np.uint8),
                             truth=None, context=np.zeros((4, 64, 64, 3), np.uint8), poses=np.zeros((12, 3)),
-                            step_poses=np.zeros((12, 3)), pred_steps=np.zeros((12, 3)))
+                            step_poses=np.zeros((12, 3)), pred_steps=np.zeros((12, 3)), timestep_spacing="leading")
         export_rollout(res, "gif", root / "exports", fps=4, scale=6, truth=False)
         print("saved", i, flush=True)
 """)

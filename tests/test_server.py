@@ -416,6 +416,9 @@ def test_python_client_over_asgi(client, start):
         assert c.wait_ready()["ready"]
         r = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=21)
         assert r["seed"] == 21 and c.image(r["images"]["pred"][0])[:4] == b"\x89PNG"
+        lead = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=21,
+                         timestep_spacing="leading")
+        assert lead["settings"]["timestep_spacing"] == "leading"
         with pytest.raises(ExplorerError) as e:
             c.rollout(world=("castle", 3), start=start, actions=[[0.25, 0, 0]])
         assert e.value.status == 422
