@@ -294,7 +294,8 @@ def _add_model_args(p):
     from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
     p.add_argument("--sampler", choices=["ddim", "ddpm"], default=DEFAULT_SAMPLER_KIND)
     p.add_argument("--sampler-steps", type=int, default=DEFAULT_SAMPLER_STEPS, help="denoising steps "
-                   "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250)")
+                   "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250 with "
+                        "--timestep-spacing leading)")
     p.add_argument("--timestep-spacing", choices=["leading", "trailing"], default=None,
                    help="which training steps the sampler visits: leading (official, DiT's respacing) or "
                         "trailing (from step 999 down); default: the model's (trailing for v-prediction)")

@@ -2,7 +2,7 @@
 
     wm = WorldModel.from_checkpoint("checkpoints/embedded-64/world_model.pt")
     latents = wm.encode(images)                             # (N, ctx, C, h, w)
-    out = wm.rollout(latents, steps, sampler=Sampler("ddim", 10), seed=0)   # steps: metric (N, T, 3)
+    out = wm.rollout(latents, steps, sampler=wm.sampler("ddim", 10), seed=0)   # steps: metric (N, T, 3)
 
 Actions enter here as *metric* relative poses (dx forward, dy left in metres, dyaw in radians) and are
 converted to the official normalised action by ``nwm.data.actions``, so callers never normalise.

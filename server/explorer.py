@@ -459,7 +459,6 @@ class Explorer:
         if not self.ready:
             raise RequestError("The model is still loading; try again in a few seconds.", 503)
         spec_a, spec_b = self.ab_specs(base, a, b)
-        labels = [arm.get("label") or self._arm_label(spec) for arm, spec in ((a, spec_a), (b, spec_b))]
 
         def fn(ctx):
             t0 = time.perf_counter()
@@ -471,6 +470,7 @@ class Explorer:
                     _orig(_k * total + done, 2 * total, f"{'AB'[_k]}: {message}", **data)
                 sub = type("Ctx", (), {"progress": staticmethod(progress), "check": staticmethod(ctx.check)})()
                 results.append(self.engine.rollout(sub, spec))
+            labels = [arm.get("label") or self._arm_label(r) for arm, r in zip((a, b), results)]
             out = self._ab_json(results, labels)
             out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
             with self._ab_lock:
@@ -482,10 +482,12 @@ class Explorer:
                                  on_done=on_done)
 
     @staticmethod
-    def _arm_label(spec: RolloutSpec) -> str:
+    def _arm_label(result) -> str:
+        """What an A/B arm ran: the spacing as resolved, so a model-default arm reads like an explicit one."""
+        spec = result.spec
         block = f" · block {spec.block}" if spec.block > 1 else ""
-        spacing = f" ({spec.timestep_spacing})" if spec.timestep_spacing else ""  # else the model's default
-        return f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps{spacing} · skip {spec.time_skip}{block}"
+        return (f"{spec.model} · {spec.sampler} {spec.sampler_steps} steps ({result.timestep_spacing}) · "
+                f"skip {spec.time_skip}{block}")
 
     @staticmethod
     def _ab_json(results, labels) -> dict:

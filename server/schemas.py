@@ -172,7 +172,7 @@ class SessionSettings(SamplerSettings):
 
 class SessionDoc(Strict):
     """A saved session: everything a replay needs (start, actions, seed, settings)."""
-    version: Literal[1] = 1
+    version: Literal[1, 2] = 2  # 2 records the timestep spacing; 1 predates it (every sampler was leading then)
     name: str = Field("session", max_length=120)
     model: ModelName
     world: Optional[WorldRef] = None
@@ -191,6 +191,12 @@ class SessionDoc(Strict):
     def _one_source(self):
         if sum(x is not None for x in (self.world, self.upload_id, self.dataset)) != 1:
             raise ValueError("a session has exactly one of 'world', 'dataset' or 'upload_id'")
+        return self
+
+    @model_validator(mode="after")
+    def _version_1_sampled_leading(self):
+        if self.version == 1 and self.settings.timestep_spacing is None:
+            self.settings.timestep_spacing = "leading"  # so that it replays the frames it saved
         return self
 
 

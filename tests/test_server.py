@@ -321,6 +321,13 @@ def test_timestep_spacing_defaults_to_the_models_and_sessions_record_the_one_use
     assert client.get(f"/api/sessions/{sid}").json()["settings"]["timestep_spacing"] == default
     bad = rollout_body(start, settings={**FAST, "timestep_spacing": "linspace"})
     assert client.post("/api/rollouts", json=bad).status_code == 422
+    # a version-1 session (saved before the option, when every sampler was leading) replays as leading
+    doc = client.get(f"/api/sessions/{sid}").json()
+    assert doc["version"] == 2
+    old = {**doc, "version": 1, "settings": {k: v for k, v in doc["settings"].items() if k != "timestep_spacing"}}
+    from server.sessions import SessionStore
+    assert SessionStore.parse(json.dumps(old)).settings.timestep_spacing == "leading"
+    assert SessionStore.parse(json.dumps({**old, "version": 2})).settings.timestep_spacing is None  # the model's
 
 
 def test_session_save_replay_exact_and_export(client, start):

@@ -169,6 +169,8 @@ def test_ab_two_sampler_settings_and_two_models(client):
     assert ab["a"]["rollout"]["settings"]["sampler"] == "ddim" and ab["b"]["rollout"]["settings"]["sampler"] == "ddpm"
     assert len(ab["curves"]["psnr_a"]) == len(ab["curves"]["psnr_b"]) == len(ab["curves"]["psnr_a_vs_b"]) == 3
     assert "closer_to_truth" in ab["summary"]
+    spacing = ab["a"]["rollout"]["settings"]["timestep_spacing"]  # the model's default, named in the label
+    assert f"2 steps ({spacing})" in ab["a"]["label"] and f"3 steps ({spacing})" in ab["b"]["label"]
     assert client.get(f"/api/ab/{ab['id']}").json()["id"] == ab["id"]
     for side in ("a", "b"):
         assert client.get(ab[side]["rollout"]["images"]["pred"][0]).status_code == 200

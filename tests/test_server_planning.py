@@ -45,6 +45,7 @@ def test_rank_16_toward_goal(client, start):
     assert r.status_code == 200, r.text
     res = r.json()["result"]
     assert len(res["candidates"]) == 16 and res["seed"] == 3
+    assert res["settings"]["timestep_spacing"] == client.app_state.explorer.engine.wm.default_timestep_spacing
     # the planners' one policy source: the shipped NoMaD when present (else the flagged fallback)
     from nwm.planning.policy import DEFAULT_NOMAD
     assert res["policy"]["fallback"] is (not DEFAULT_NOMAD.is_file())
