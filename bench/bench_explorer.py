@@ -59,7 +59,6 @@ def main(argv=None) -> int:
             if time.time() > end:
                 raise SystemExit(f"server not ready: {c.get('/api/ready').json()}")
             time.sleep(0.05)
-        out["sampler"]["timestep_spacing"] = app.state.explorer.engine.wm.default_timestep_spacing
         card = c.get("/api/models/current").json()
         out["model"] = {"name": card["name"], "source": card["source"], "trained": card["trained"],
                         "config": {k: card["config"][k] for k in ("cdit_params", "hidden_size", "depth", "latent_size",
@@ -92,6 +91,7 @@ def main(argv=None) -> int:
             timing = c.get(f"/api/rollouts/{rid}").json()["timing"]
             server_ms.append(timing.get("request_to_last_frame_ms", res["timing"]["compute_ms"]))
             compute_ms.append(res["timing"]["compute_ms"])
+        out["sampler"]["timestep_spacing"] = res["settings"]["timestep_spacing"]  # as the server resolved it
         out["rollout_8"] = {"predictions": 8, "request_to_last_frame_ms_median": round(statistics.median(server_ms), 1),
                             "request_to_last_frame_ms": [round(v, 1) for v in server_ms],
                             "model_compute_ms_median": round(statistics.median(compute_ms), 1),

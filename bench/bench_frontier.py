@@ -28,7 +28,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, timed, write_result  # noqa: E402
 
-SETTINGS = ([("ddim", s, "leading") for s in (2, 4, 5, 8, 10, 20, 50)] + [("ddim", s, "trailing") for s in (2, 3, 4, 8, 10, 20)]
+SETTINGS = ([("ddim", s, "leading") for s in (2, 4, 5, 8, 10, 20, 50)]
+            + [("ddim", s, "trailing") for s in (2, 3, 4, 8, 10, 20)]
             + [("ddpm", s, "leading") for s in (25, 100, 250)] + [("ddpm", 25, "trailing")])
 OFFICIAL = ("ddpm", 250, "leading")
 PSNR_TOLERANCE_DB, RETRIEVAL_TOLERANCE = 0.5, 0.05
@@ -146,9 +147,9 @@ def main(argv=None) -> int:
     print("chosen default:", chosen, flush=True)
 
     fast = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
-    setting = (chosen["sampler"], chosen["steps"], chosen["timestep_spacing"])
-    warm = fast.warm_up((1, args.n), fast.sampler(*setting[:2], timestep_spacing=setting[2]))
-    fast_row = {"sampler": setting[0], "steps": setting[1], "timestep_spacing": setting[2], "compile": True,
+    kind, steps, spacing = setting = (chosen["sampler"], chosen["steps"], chosen["timestep_spacing"])
+    warm = fast.warm_up((1, args.n), fast.sampler(kind, steps, timestep_spacing=spacing))
+    fast_row = {"sampler": kind, "steps": steps, "timestep_spacing": spacing, "compile": True,
                 "precision": "auto", "compile_warm_up_s": warm, "frame_ms_batch1": round(frame_ms(fast, *setting), 1)}
     fast_row.update(one_shot_quality(fast, test, mean_img, retrieval, *setting, args.n))
     official = next(r for r in rows if (r["sampler"], r["steps"], r["timestep_spacing"]) == OFFICIAL)
@@ -167,7 +168,8 @@ def main(argv=None) -> int:
            "machine_load": machine_load, "protocol": f"one-shot k=4, n={args.n} held-out examples, seed 0",
            "rule": f"cheapest setting within {PSNR_TOLERANCE_DB} dB PSNR and {100 * RETRIEVAL_TOLERANCE:.0f} points "
                    "of retrieval of the best", "rows": rows, "chosen": chosen, "fast_path": fast_row,
-           "official_protocol": {"feedback": "decode", "compile": False, "precision": "fp32", **official}, "fast_vs_official": comparison}
+           "official_protocol": {"feedback": "decode", "compile": False, "precision": "fp32", **official},
+           "fast_vs_official": comparison}
     write_result(args.out, out)
     print(f"wrote {args.out} and {plot(rows, chosen, fast_row, args.png)}")
     return 0

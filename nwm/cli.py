@@ -291,12 +291,12 @@ def _add_model_args(p):
     p.add_argument("--model", default=None, help="shipped model name (default: the manifest's default)")
     p.add_argument("--checkpoint", default=None, help="path to one of our world-model checkpoints instead")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
-    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
     p.add_argument("--sampler", choices=["ddim", "ddpm"], default=DEFAULT_SAMPLER_KIND)
     p.add_argument("--sampler-steps", type=int, default=DEFAULT_SAMPLER_STEPS, help="denoising steps "
                    "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250 with "
                         "--timestep-spacing leading)")
-    p.add_argument("--timestep-spacing", choices=["leading", "trailing"], default=None,
+    p.add_argument("--timestep-spacing", choices=TIMESTEP_SPACINGS, default=None,
                    help="which training steps the sampler visits: leading (official, DiT's respacing) or "
                         "trailing (from step 999 down); default: the model's (trailing for v-prediction)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")

@@ -81,10 +81,9 @@ class PlanningHost:
             raise RequestError(f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
                                f"of at most that (got {horizon}), or plan with CEM.", 422)
         steps_est = ex.engine.cost_s(horizon, settings.steps, n)
-        spacing = settings.timestep_spacing or ex.engine.wm.default_timestep_spacing  # recorded as resolved
         meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
                 "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
-                "settings": settings.model_dump() | {"seed": seed, "timestep_spacing": spacing}}
+                "settings": settings.model_dump() | {"seed": seed}}
         if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
@@ -95,7 +94,8 @@ class PlanningHost:
             lat = wm.encode(context)
             goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
             energy = Energy(wm, goal_image=goal_img, constraints=constraints)  # the default similarity
-            sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=spacing)
+            sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
+            meta["settings"]["timestep_spacing"] = sampler.timestep_spacing  # as resolved by the model that ran
             if kind == "rank":
                 policy = source(context[None], goal_img[None])
                 if horizon < source.horizon:  # a prefix of each proposed path

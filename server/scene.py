@@ -17,7 +17,7 @@ import time
 import cv2
 import numpy as np
 
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
 from server import paths
 from server.explorer import RequestError
 
@@ -28,7 +28,7 @@ WALL_H = 2.0
 MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
 BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered; past the trained time shifts a rollout warns
 MODEL_DEFAULT = "model default"
-SPACING_CHOICES = [MODEL_DEFAULT, "leading", "trailing"]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
+SPACING_CHOICES = [MODEL_DEFAULT, *TIMESTEP_SPACINGS]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
 
 
 def spacing_setting(choice: str) -> str | None:

@@ -5,7 +5,7 @@ import math
 from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
@@ -16,6 +16,7 @@ StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, descripti
 StepYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians per step")]
 Family = Literal["rooms", "yard", "maze"]
 SamplerKind = Literal["ddim", "ddpm"]
+TimestepSpacing = Literal[TIMESTEP_SPACINGS]
 Feedback = Literal["latent", "decode"]
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 MAX_WAYPOINTS = 256
@@ -44,7 +45,7 @@ class WorldRef(Strict):
 class SamplerSettings(Strict):
     sampler: SamplerKind = DEFAULT_SAMPLER_KIND
     steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
-    timestep_spacing: Optional[Literal["leading", "trailing"]] = Field(
+    timestep_spacing: Optional[TimestepSpacing] = Field(
         None, description="which training steps the sampler visits: leading (official) or trailing (from step "
                           "999 down); omit for the model's default (trailing for v-prediction)")
     time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
