@@ -291,8 +291,9 @@ def _add_model_args(p):
     p.add_argument("--model", default=None, help="shipped model name (default: the manifest's default)")
     p.add_argument("--checkpoint", default=None, help="path to one of our world-model checkpoints instead")
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when present)")
-    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
-    p.add_argument("--sampler", choices=["ddim", "ddpm"], default=DEFAULT_SAMPLER_KIND)
+    from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
+    from nwm.world_model import PRECISIONS
+    p.add_argument("--sampler", choices=SAMPLERS, default=DEFAULT_SAMPLER_KIND)
     p.add_argument("--sampler-steps", type=int, default=DEFAULT_SAMPLER_STEPS, help="denoising steps "
                    "(the default was chosen by bench/bench_frontier.py; the official protocol is ddpm 250 with "
                         "--timestep-spacing leading)")
@@ -303,19 +304,16 @@ def _add_model_args(p):
     p.add_argument("--compile", action="store_true",
                    help="torch.compile the denoiser and decoder (10-75 s per batch size, then faster; "
                         "bench/results/levers.json)")
-    p.add_argument("--precision", choices=["fp32", "bf16", "auto"], default="fp32",
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="denoiser precision; auto = bf16 where it measured faster here")
 
 
-# The names of nwm.planning.energy.SIMILARITIES, not imported here so that `nwm --help` stays fast.
-SIMILARITY_CHOICES = ["latent", "ssim", "psnr", "lpips", "dreamsim"]
-
-
 def _add_problem_args(p):
+    from nwm.worlds.maps import FAMILIES
     p.add_argument("--data", default="data/embedded", help="world dataset for --example")
     p.add_argument("--example", type=int, default=None,
                    help="use navigation-eval example I of --data's test split (else a map: --family/--seed)")
-    p.add_argument("--family", default="rooms", help="map family: rooms, yard or maze")
+    p.add_argument("--family", default="rooms", choices=FAMILIES, help="map family")
     p.add_argument("--seed", type=int, default=1_000_000, help="map seed (held-out maps from 1000000)")
     p.add_argument("--start", type=float, nargs=3, default=None, metavar=("X", "Y", "YAW"),
                    help="start pose in metres / radians (default: a random free pose)")
@@ -325,7 +323,8 @@ def _add_problem_args(p):
 
 
 def _add_energy_args(p):
-    p.add_argument("--similarity", default="psnr", choices=SIMILARITY_CHOICES,
+    from nwm.planning.energy import SIMILARITIES
+    p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES),
                    help="energy similarity (default psnr: it ranked best on the embedded world)")
     p.add_argument("--constraint", action="append", default=[],
                    help="constraint kind (e.g. forward_first) or JSON object; repeatable")
@@ -333,13 +332,14 @@ def _add_energy_args(p):
 
 
 def _add_cem_args(p, prefix: str = ""):
+    from nwm.planning.cem import FINAL_CHOICES, PARAMETERISATIONS
     p.add_argument(f"--{prefix}n-candidates", dest="n_candidates", type=int, default=120, help="CEM N (official 120)")
     p.add_argument(f"--{prefix}topk", dest="topk", type=int, default=5)
     p.add_argument(f"--{prefix}iterations", dest="iterations", type=int, default=1)
     p.add_argument(f"--{prefix}repeats", dest="repeats", type=int, default=3, help="rollouts per candidate")
-    p.add_argument(f"--{prefix}parameterisation", dest="parameterisation", choices=["official", "per_step"],
+    p.add_argument(f"--{prefix}parameterisation", dest="parameterisation", choices=PARAMETERISATIONS,
                    default="official")
-    p.add_argument(f"--{prefix}final", dest="final", choices=["mean", "best"], default="mean")
+    p.add_argument(f"--{prefix}final", dest="final", choices=FINAL_CHOICES, default="mean")
     p.add_argument(f"--{prefix}init", dest="cem_init", default="embedded",
                    help="CEM init preset (embedded, recon, scand, sacson, tartan_drive)")
 
@@ -347,6 +347,10 @@ def _add_cem_args(p, prefix: str = ""):
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="nwm", description="Navigation World Models: model, world, explorer.")
     sub = parser.add_subparsers(dest="command", required=True)
+    from nwm.planning.cem import PARAMETERISATIONS
+    from nwm.planning.energy import SIMILARITIES
+    from nwm.world_model import FEEDBACK_MODES
+    from nwm.worlds.maps import FAMILIES
 
     p = sub.add_parser("doctor", help="what is installed and present, and what each absence disables")
     p.set_defaults(func=cmd_doctor)
@@ -382,8 +386,8 @@ def main(argv=None) -> int:
     p.add_argument("--time-skip", type=int, default=1, help="compose this many steps per prediction (Eq. 2)")
     p.add_argument("--block", type=int, default=1, help="predictions per hop from one window before they are fed "
                                                         "back (must divide steps / time skip)")
-    p.add_argument("--feedback", choices=["latent", "decode"], default="latent")
-    p.add_argument("--families", nargs="+", default=["rooms", "yard", "maze"])
+    p.add_argument("--feedback", choices=FEEDBACK_MODES, default="latent")
+    p.add_argument("--families", nargs="+", choices=FAMILIES, default=list(FAMILIES))
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_rollout)
 
@@ -399,7 +403,7 @@ def main(argv=None) -> int:
     p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 4, 8], help="one-shot horizons in frames")
     p.add_argument("--rollout-steps", type=int, default=16)
     p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])
-    p.add_argument("--feedback", nargs="+", default=["latent", "decode"], choices=["latent", "decode"])
+    p.add_argument("--feedback", nargs="+", default=list(FEEDBACK_MODES), choices=FEEDBACK_MODES)
     p.add_argument("--rollout-blocks", type=int, nargs="+", default=[1], metavar="B",
                    help="rollouts that predict B steps per hop from one window before feeding them back "
                         "(1: every step is fed back)")
@@ -412,9 +416,9 @@ def main(argv=None) -> int:
     p.add_argument("--sample-counts", type=int, nargs="+", default=[16, 32], help="--planning: ranking pools")
     p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
     p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
-    p.add_argument("--similarity", default="psnr", choices=SIMILARITY_CHOICES, help="--planning: energy similarity")
+    p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES), help="--planning: energy similarity")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
-    p.add_argument("--constraint-parameterisation", choices=["official", "per_step"], default=None,
+    p.add_argument("--constraint-parameterisation", choices=PARAMETERISATIONS, default=None,
                    help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
     p.add_argument("--plan-time-skip", type=int, default=1, choices=[1, 2, 4, 8],
                    help="--planning: frames per prediction in the planners' rollouts (Eq. 2; 8 = the goal in one shot)")

@@ -28,6 +28,7 @@ from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySpl
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics import psnr, ssim
+from nwm.world_model import FEEDBACK_MODES
 
 RETRIEVAL_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
     (0.5, 0.0, 0.0), (-0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, -0.5, 0.0),
@@ -48,7 +49,7 @@ class EvalSettings:
     timestep_spacing: str | None = None  # None: the model's default (WorldModel.default_timestep_spacing)
     batch_size: int = 64
     seed: int = 0
-    feedback_modes: tuple = ("latent", "decode")
+    feedback_modes: tuple = FEEDBACK_MODES
     rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
     context_noise: float | None = None  # std added to fed-back frames (None: the model's rollout_context_noise)
     extra: dict = field(default_factory=dict)

@@ -87,8 +87,9 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
             await app.state.http.aclose()
 
     app = FastAPI(title="NWM Explorer", version="0.1.0", description=DESCRIPTION, lifespan=lifespan,
-                  openapi_tags=[{"name": t} for t in ("health", "models", "worlds", "datasets", "rollouts", "ab", "jobs", "drive",
-                                                       "workspaces", "planning", "sessions", "export", "auth")])
+                  openapi_tags=[{"name": t} for t in ("health", "options", "models", "worlds", "datasets", "rollouts",
+                                                       "ab", "jobs", "drive", "workspaces", "planning", "sessions",
+                                                       "export", "auth")])
     app.state.settings = settings
     app.state.explorer = explorer
     app.state.scene = None
@@ -137,10 +138,10 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
 
     # ------------------------------------------------------------------ routers
     from server import proxy
-    from server.routers import (ab, auth, datasets, drive, export, health, jobs, models, planning, rollouts,
-                                sessions, workspaces, worlds)
-    for r in (health, auth, models, worlds, datasets, rollouts, ab, jobs, drive, workspaces, planning, sessions,
-              export):
+    from server.routers import (ab, auth, datasets, drive, export, health, jobs, models, options, planning,
+                                rollouts, sessions, workspaces, worlds)
+    for r in (health, auth, options, models, worlds, datasets, rollouts, ab, jobs, drive, workspaces, planning,
+              sessions, export):
         app.include_router(r.router)
     app.include_router(proxy.router)
 

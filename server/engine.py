@@ -211,6 +211,7 @@ class Engine:
         self._speed_up(wm, card)
         self.forward_ms = self._measure_forward()
         self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+        self.card["default_timestep_spacing"] = wm.default_timestep_spacing   # what a request without one gets
 
     def _speed_up(self, wm, card: dict) -> None:
         """The settings' fast-path levers, then one prediction per warm-up batch size (compilation and

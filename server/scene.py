@@ -17,7 +17,8 @@ import time
 import cv2
 import numpy as np
 
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
+from nwm.worlds.maps import FAMILIES
 from server import paths
 from server.explorer import RequestError
 
@@ -167,7 +168,7 @@ class ClientView:
             self.sl_speed = gui.add_slider("Speed (x 0.25 m/frame)", 0.2, 3.0, 0.1, 1.0)
             self.md_path = gui.add_markdown("Click on the ground to add waypoints.")
         with tabs.add_tab("Model"):
-            self.dd_sampler = gui.add_dropdown("Sampler", ["ddim", "ddpm"], initial_value=ex.settings.default_sampler)
+            self.dd_sampler = gui.add_dropdown("Sampler", SAMPLERS, initial_value=ex.settings.default_sampler)
             self.sl_steps = gui.add_slider("Denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
             self.dd_spacing = gui.add_dropdown("Timestep spacing", SPACING_CHOICES, initial_value=MODEL_DEFAULT)
             self.dd_skip = gui.add_dropdown("Time skip", ["1", "2", "4"], initial_value="1")
@@ -182,7 +183,7 @@ class ClientView:
             self.img_curve = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="hallucination meter")
             self.md_metrics = gui.add_markdown("")
         with tabs.add_tab("World"):
-            self.dd_family = gui.add_dropdown("Family", ["rooms", "yard", "maze"], initial_value="rooms")
+            self.dd_family = gui.add_dropdown("Family", FAMILIES, initial_value=FAMILIES[0])
             self.num_mapseed = gui.add_number("Map seed", 0, min=0, max=1_999_999, step=1)
             self.btn_map = gui.add_button("Load map")
             self.btn_start = gui.add_button("Random start")
@@ -227,7 +228,7 @@ class ClientView:
             self.dd_ab_model_a = gui.add_dropdown("A: model", models, initial_value="(hosted)")
             self.sl_ab_steps_a = gui.add_slider("A: denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
             self.dd_ab_model_b = gui.add_dropdown("B: model", models, initial_value="(hosted)")
-            self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", ["ddim", "ddpm"], initial_value="ddpm")
+            self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", SAMPLERS, initial_value="ddpm")
             self.sl_ab_steps_b = gui.add_slider("B: denoising steps", 2, 250, 1, 250)
             self.btn_ab = gui.add_button("Compare A/B on the drawn path")
             self.sl_ab_frame = gui.add_slider("A/B frame", 0, 1, 1, 0, disabled=True)

@@ -5,7 +5,9 @@ import math
 from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, TIMESTEP_SPACINGS
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
+from nwm.world_model import FEEDBACK_MODES
+from nwm.worlds.maps import FAMILIES
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
@@ -14,10 +16,10 @@ Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, descr
 Yaw = Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi, allow_inf_nan=False, description="radians")]
 StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, description="metres per step")]
 StepYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians per step")]
-Family = Literal["rooms", "yard", "maze"]
-SamplerKind = Literal["ddim", "ddpm"]
+Family = Literal[FAMILIES]
+SamplerKind = Literal[SAMPLERS]
 TimestepSpacing = Literal[TIMESTEP_SPACINGS]
-Feedback = Literal["latent", "decode"]
+Feedback = Literal[FEEDBACK_MODES]
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 MAX_WAYPOINTS = 256
 MAX_ZONES = 32  # forbidden rectangles, and as many circles, per request or workspace

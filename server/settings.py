@@ -13,7 +13,8 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
 from nwm.checkpoints import REPO_ROOT
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS
+from nwm.world_model import PRECISIONS
 
 
 class SettingsError(ValueError):
@@ -49,7 +50,7 @@ class Settings(BaseModel):
     compile: bool = Field(False, description="torch.compile the denoiser and decoder (about 2-3x faster here, "
                           "bench/results/levers.json) after a warm-up of ~10-20 s per batch size at start; "
                           "`make serve` turns it on")
-    precision: Literal["fp32", "bf16", "auto"] = Field("auto", description="auto: bf16 where it measured faster")
+    precision: Literal[PRECISIONS] = Field("auto", description="auto: bf16 where it measured faster")
     warm_up_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
         default_factory=lambda: [1, 16, 32], max_length=8,
         description="batch sizes run once at start (drive, rank 16, rank/CEM 32), so no click pays the warm-up")
@@ -61,7 +62,7 @@ class Settings(BaseModel):
     retry_after_s: int = Field(5, ge=1, le=600)
     result_cache: int = Field(64, ge=1, le=10_000, description="Rollout results kept in memory.")
     # Defaults for requests
-    default_sampler: Literal["ddim", "ddpm"] = DEFAULT_SAMPLER_KIND
+    default_sampler: Literal[SAMPLERS] = DEFAULT_SAMPLER_KIND
     default_sampler_steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000,
                                        description="chosen by bench/bench_frontier.py on the shipped model")
     max_rollout_steps: int = Field(64, ge=1, le=512)

@@ -105,6 +105,19 @@ def test_explorer_in_chromium(live):
         wid = page.locator("#ws-badge").text_content().split()[-1]
         view = wait_for(lambda: next((v for v in list(scene.views.values()) if v.ws.id == wid), None), 30, "viser client")
         ws = view.ws
+        # the settings menus list what the API accepts; the knobs' "model default" names the hosted model's spacing
+        from nwm.diffusion import SAMPLERS, TIMESTEP_SPACINGS
+        from nwm.worlds.maps import FAMILIES
+
+        def menu(selector):
+            return page.locator(f"{selector} option").evaluate_all("os => os.map(o => [o.value, o.textContent])")
+        assert [v for v, _ in menu("#spacing")] == ["", *TIMESTEP_SPACINGS] == [v for v, _ in menu("#ab-a-spacing")]
+        page.wait_for_function("document.getElementById('spacing').options[0].textContent.includes('(')")
+        assert menu("#spacing")[0][1] == f"model default ({ex.engine.wm.default_timestep_spacing})"
+        assert [v for v, _ in menu("#sampler")] == list(SAMPLERS) == [v for v, _ in menu("#ab-b-sampler")]
+        assert [v for v, _ in menu("#family")] == list(FAMILIES)
+        assert page.locator("#ab-b-sampler").input_value() == "ddpm"  # the A/B starts as DDIM against DDPM
+        assert page.locator("#sampler").input_value() == ws.settings["sampler"]
         # a known camera: looking down at the start from behind, so clicks near the centre hit the floor nearby
         sx, sy = float(ws.start[0]), float(ws.start[1])
         view.client.camera.position = (sx, sy - 2.5, 6.0)

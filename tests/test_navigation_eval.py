@@ -158,12 +158,6 @@ def test_cli_eval_planning_with_the_trained_policy(tiny_world, tiny_checkpoint, 
     assert all(row["satisfied"] for row in saved["constraints"].values())
 
 
-def test_cli_similarity_choices_are_the_energy_similarities():
-    from nwm.cli import SIMILARITY_CHOICES
-    from nwm.planning.energy import SIMILARITIES
-    assert sorted(SIMILARITY_CHOICES) == sorted(SIMILARITIES)
-
-
 def test_similarity_comparison_is_paired_and_bounded_by_the_oracle(tiny_world, tiny_checkpoint, tmp_path, capsys):
     from nwm.planning.navigation_eval import compare_similarities
     wm = WorldModel.from_checkpoint(tiny_checkpoint, device="cpu")

@@ -328,6 +328,27 @@ def test_timestep_spacing_defaults_to_the_models_and_sessions_record_the_one_use
     from server.sessions import SessionStore
     assert SessionStore.parse(json.dumps(old)).settings.timestep_spacing == "leading"
     assert SessionStore.parse(json.dumps({**old, "version": 2})).settings.timestep_spacing is None  # the model's
+    # the card names the spacing a request without one gets
+    assert client.get("/api/models/current").json()["default_timestep_spacing"] == default
+
+
+def test_options_list_what_the_settings_accept(client, start):
+    from nwm.diffusion import SAMPLERS, TIMESTEP_SPACINGS
+    from nwm.world_model import FEEDBACK_MODES
+    from nwm.worlds.maps import FAMILIES
+    opts = client.get("/api/options").json()
+    assert (opts["samplers"], opts["timestep_spacings"]) == (list(SAMPLERS), list(TIMESTEP_SPACINGS))
+    assert (opts["feedback_modes"], opts["families"]) == (list(FEEDBACK_MODES), list(FAMILIES))
+    assert opts["defaults"] == {"sampler": "ddim", "steps": 2, "timestep_spacing": None}  # the fixture's settings
+    # every listed name is accepted, and a name off the lists is refused
+    for sampler in opts["samplers"]:
+        for spacing in opts["timestep_spacings"]:
+            body = rollout_body(start, actions=[[0.25, 0.0, 0.0]],
+                                settings={"sampler": sampler, "steps": 2, "timestep_spacing": spacing, "seed": 1})
+            assert client.post("/api/rollouts", json=body).status_code == 200, (sampler, spacing)
+    for family in opts["families"]:
+        assert client.get(f"/api/worlds/{family}/3/start").status_code == 200
+    assert client.post("/api/rollouts", json=rollout_body(start, settings={"sampler": "euler"})).status_code == 422
 
 
 def test_session_save_replay_exact_and_export(client, start):

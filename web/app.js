@@ -35,6 +35,7 @@ async function boot() {
   let wid = sessionStorage.getItem("nwm-ws");
   if (!wid) { wid = (await api("POST", "/api/workspaces")).id; sessionStorage.setItem("nwm-ws", wid); }
   state.ws = wid;
+  await loadOptions();
   $("ws-badge").textContent = "workspace " + wid;
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   $("scene").src = `/viser/?websocket=${proto}//${location.host}/viser/ws/${wid}`;
@@ -61,6 +62,22 @@ $("login-form").addEventListener("submit", async (ev) => {
   catch (e) { $("login-msg").textContent = e.message; }
 });
 
+// The menus of settings list what the API accepts (GET /api/options), not a copy kept here.
+async function loadOptions() {
+  const opts = await api("GET", "/api/options");
+  document.querySelectorAll("select[data-options]").forEach((sel) => {
+    sel.innerHTML = "";
+    if (sel.hasAttribute("data-model-default")) sel.add(new Option("model default", ""));
+    opts[sel.dataset.options].forEach((name) => sel.add(new Option(name, name)));
+    sel.value = sel.dataset.initial ?? (sel.dataset.options === "samplers" ? opts.defaults.sampler : sel.options[0].value);
+  });
+}
+// The knobs' "model default" names the hosted model's own spacing, which a request without one gets (the A/B
+// arms may name other models, so theirs stays unnamed).
+function labelModelDefault(card) {
+  const first = $("spacing").options[0];
+  if (first) first.textContent = card.default_timestep_spacing ? `model default (${card.default_timestep_spacing})` : "model default";
+}
 async function loadModels() {
   try { const m = await api("GET", "/api/models"); const sel = $("model-select"); sel.innerHTML = "";
     m.models.forEach((x) => { const o = document.createElement("option"); o.value = x.name; o.textContent = x.name + (x.default ? " (default)" : "");
@@ -80,7 +97,7 @@ async function refreshModel() {
     try { const card = await api("GET", "/api/models/current");
       $("model-badge").textContent = `model: ${card.name}` + (card.trained ? "" : " (untrained)");
       $("warning").hidden = !card.warning; $("warning").textContent = card.warning || "";
-      state.card = card; renderCard(card); return;
+      state.card = card; renderCard(card); labelModelDefault(card); return;
     } catch (e) { await new Promise((r) => setTimeout(r, 300)); }
   }
 }

@@ -1,7 +1,7 @@
 """DiT-style Gaussian diffusion (reference nwm-official §2) and a small sampler interface on top."""
 from . import gaussian_diffusion as gd
 from .respace import SpacedDiffusion, space_timesteps
-from .sampler import TIMESTEP_SPACINGS, Sampler
+from .sampler import SAMPLERS, TIMESTEP_SPACINGS, Sampler
 
 # The default sampler everywhere (CLI, server, planners, eval), chosen by measurement on the shipped model:
 # the cheapest setting of bench/bench_frontier.py within 0.5 dB PSNR and 5 points of pose retrieval of the
@@ -43,4 +43,4 @@ def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, 
 
 
 __all__ = ["create_diffusion", "default_timestep_spacing", "space_timesteps", "SpacedDiffusion", "Sampler",
-           "TIMESTEP_SPACINGS", "gd"]
+           "SAMPLERS", "TIMESTEP_SPACINGS", "gd"]

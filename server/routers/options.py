@@ -1,0 +1,18 @@
+"""The request vocabulary: the names each settings field accepts, read from the schemas' own types so that
+the page's menus list exactly what the API validates (the page has no build step to copy them in)."""
+from typing import get_args
+
+from fastapi import APIRouter
+
+from server.deps import ExplorerDep
+from server.schemas import Family, Feedback, SamplerKind, TimestepSpacing
+
+router = APIRouter(prefix="/api", tags=["options"])
+
+
+@router.get("/options", summary="The names the settings fields accept, and the server's sampler defaults")
+def options(ex: ExplorerDep):
+    return {"samplers": list(get_args(SamplerKind)), "timestep_spacings": list(get_args(TimestepSpacing)),
+            "feedback_modes": list(get_args(Feedback)), "families": list(get_args(Family)),
+            "defaults": {"sampler": ex.settings.default_sampler, "steps": ex.settings.default_sampler_steps,
+                         "timestep_spacing": None}}   # None: each model's own (its card's default_timestep_spacing)
