@@ -1,4 +1,8 @@
-"""Bounded polling for tests that drive a live app: wait until a condition holds, or fail saying what."""
+"""Helpers for tests that drive a live app: bounded polling (wait until a condition holds, or fail saying
+what) and a real uvicorn on loopback (for what a TestClient cannot do: hang up mid-request, a browser)."""
+import contextlib
+import socket
+import threading
 import time
 
 
@@ -19,3 +23,24 @@ def wait_ready(client, timeout: float = 60.0, headers=None) -> dict:
         r = client.get("/api/ready", headers=headers)
         return r.json() if r.status_code == 200 else None
     return wait_for(ready, timeout, "server ready")
+
+
+@contextlib.contextmanager
+def serve_on_loopback(app, ready_timeout: float = 60.0):
+    """Run ``app`` in a uvicorn thread on a free 127.0.0.1 port until its model is ready; yield the port,
+    then stop the server."""
+    import uvicorn
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
+                                           ws="websockets-sansio"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        wait_for(lambda: server.started, 30, "uvicorn start")
+        wait_for(lambda: app.state.explorer.ready, ready_timeout, "model ready")
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(15)

@@ -8,8 +8,6 @@ the page's minimap, exports a GIF, and saves screenshots under docs/screenshots/
 """
 from __future__ import annotations
 
-import socket
-import threading
 import time
 from pathlib import Path
 
@@ -25,33 +23,17 @@ if not Path(CHROMIUM).exists():
 sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
 pytest.importorskip("viser")
 
-from polling import wait_for  # noqa: E402
-
-
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from polling import serve_on_loopback, wait_for  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    import uvicorn
-
     from server.app import create_app
     from server.settings import Settings
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("browser")),
                               default_sampler_steps=2))
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                           ws="websockets-sansio"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    wait_for(lambda: server.started, 30, "uvicorn start")
-    wait_for(lambda: app.state.explorer.ready, 60, "model ready")
-    yield f"http://127.0.0.1:{port}", app
-    server.should_exit = True
-    thread.join(15)
+    with serve_on_loopback(app) as port:
+        yield f"http://127.0.0.1:{port}", app
 
 
 def webgl_notice(page):

@@ -24,6 +24,7 @@ import pytest
 
 pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
+from polling import serve_on_loopback, wait_for  # noqa: E402
 
 from server.app import create_app  # noqa: E402
 from server.jobs import JobQueue  # noqa: E402
@@ -31,16 +32,6 @@ from server.settings import Settings  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
-
-
-def wait_for(pred, timeout=30.0, step=0.02):
-    end = time.time() + timeout
-    while time.time() < end:
-        v = pred()
-        if v:
-            return v
-        time.sleep(step)
-    raise AssertionError("condition not met in time")
 
 
 # ---------------------------------------------------------------------------------------------- the worker
@@ -70,30 +61,13 @@ def test_worker_survives_jobs_that_raise_anything():
 
 
 # ---------------------------------------------------------------------------------------------- disconnect
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """A real uvicorn on loopback (a TestClient cannot disconnect mid-request)."""
-    import uvicorn
+    import httpx
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("live")), viser=False))
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    try:
-        wait_for(lambda: server.started, 30)
-        import httpx
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
-            wait_for(lambda: c.get("/api/ready").status_code == 200, 60, 0.1)
-            yield app, port, c
-    finally:
-        server.should_exit = True
-        thread.join(10)
+    with serve_on_loopback(app) as port, httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+        yield app, port, c
 
 
 def _post_and_hang_up(port, body: dict, after_s: float):

@@ -2,8 +2,6 @@
 proxied WebSocket, CORS, and SSE disconnect -> job cancelled (live uvicorn)."""
 from __future__ import annotations
 
-import socket
-import threading
 import time
 
 import numpy as np
@@ -13,7 +11,7 @@ pytest.importorskip("viser")
 from fastapi.testclient import TestClient  # noqa: E402
 from starlette.websockets import WebSocketDisconnect  # noqa: E402
 
-from polling import wait_for, wait_ready  # noqa: E402
+from polling import serve_on_loopback, wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings, SettingsError  # noqa: E402
 from server.viser_protocol import SUBPROTOCOL, ProtocolClient, click_message, gui_click_message  # noqa: E402
@@ -198,38 +196,20 @@ def test_cors_closed_by_default(client):
     assert "access-control-allow-origin" not in {k.lower() for k in r.headers}
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_sse_disconnect_cancels_job(tmp_path):
     import httpx
-    import uvicorn
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False))
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    try:
-        base = f"http://127.0.0.1:{port}"
-        wait_for(lambda: server.started, 20)
-        with httpx.Client(base_url=base, timeout=30) as c:
-            wait_ready(c)
-            ex = app.state.explorer
+    with serve_on_loopback(app) as port, httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30) as c:
+        ex = app.state.explorer
 
-            def slow(ctx):
-                for i in range(2000):
-                    time.sleep(0.01)
-                    ctx.progress(i, 2000)
-            job = ex.queue.submit("test-slow", slow)
-            with c.stream("GET", f"/api/jobs/{job.id}/events") as s:
-                for line in s.iter_lines():
-                    if line == "event: progress":
-                        break
-            assert job.wait(10), "closing the event stream did not cancel the job"
-            assert job.status == "cancelled"
-    finally:
-        server.should_exit = True
-        thread.join(10)
+        def slow(ctx):
+            for i in range(2000):
+                time.sleep(0.01)
+                ctx.progress(i, 2000)
+        job = ex.queue.submit("test-slow", slow)
+        with c.stream("GET", f"/api/jobs/{job.id}/events") as s:
+            for line in s.iter_lines():
+                if line == "event: progress":
+                    break
+        assert job.wait(10), "closing the event stream did not cancel the job"
+        assert job.status == "cancelled"
