@@ -73,6 +73,15 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
         assert v.dtype == torch.float32
         torch.testing.assert_close(v, ckpt["ema"][k].half().float(), rtol=0, atol=0)
 
+    # a fine-tune of those weights: its manifest row counts the steps behind them too
+    tune_cfg = {**wm_cfg, "run_name": "wm-tune", "from_checkpoint": str(latest),
+                "train": {**wm_cfg["train"], "total_steps": 2}}
+    tuned = world_model.train(tune_cfg, progress=False)
+    entry = ship("tuned", autoencoder=ae_path, world_model=tuned, manifest=manifest)["components"]["world_model"]
+    assert entry["train_steps"] == 4 + 2
+    assert entry["fine_tuned_from"] == {"checkpoint": str(latest), "train_steps": 4, "fine_tune_steps": 2}
+    assert load_checkpoint(manifest.parent / "tuned" / "world_model.pt")["train_steps"] == 6
+
     from nwm.train.plot import plot_log
     assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000
 

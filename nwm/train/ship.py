@@ -15,13 +15,35 @@ from nwm.fileio import atomic_write_bytes
 
 
 def _inference_copy(src: Path, dst: Path, config: dict, half: bool) -> dict:
+    """The EMA weights of ``src`` as ``dst``; its manifest row. ``train_steps`` counts every step behind the
+    weights: a fine-tune's own and those of the checkpoint it started from (``fine_tuned_from``)."""
     ckpt = load_checkpoint(src)
     ema = model_state_dict(ckpt, use_ema=True)
     if half:  # halves the file (history counts against the repository); loading casts back to fp32
         ema = {k: v.half() if v.is_floating_point() else v for k, v in ema.items()}
-    save_checkpoint(dst, model=ema, config=config, train_steps=int(ckpt.get("train_steps", 0)))  # EMA weights as "model"
-    return {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst), "dtype": "float16" if half else "float32",
-            "train_steps": int(ckpt.get("train_steps", 0)), "bytes": dst.stat().st_size}
+    own = int(ckpt.get("train_steps", 0))
+    parent = ckpt.get("config", {}).get("train_config", {}).get("from_checkpoint")
+    behind = steps_behind(ckpt.get("config", {}).get("train_config", {}))
+    steps = own + (behind or 0)
+    save_checkpoint(dst, model=ema, config=config, train_steps=steps)  # EMA weights as "model"
+    row = {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst), "dtype": "float16" if half else "float32",
+           "train_steps": steps, "bytes": dst.stat().st_size}
+    if parent:
+        row["fine_tuned_from"] = {"checkpoint": str(parent), "train_steps": behind, "fine_tune_steps": own}
+    return row
+
+
+def steps_behind(train_config: dict) -> int | None:
+    """Training steps behind a run's starting weights: 0 from scratch; for a fine-tune its ``from_checkpoint``'s
+    steps and, recursively, that one's parents'; None when one of them is no longer on disk."""
+    parent = train_config.get("from_checkpoint")
+    if not parent:
+        return 0
+    if not Path(parent).is_file():
+        return None
+    ckpt = load_checkpoint(parent)
+    before = steps_behind(ckpt.get("config", {}).get("train_config", {}))
+    return None if before is None else before + int(ckpt.get("train_steps", 0))
 
 
 def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | None = None,
