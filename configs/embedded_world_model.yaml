@@ -32,6 +32,7 @@ train:
   lr_schedule: cosine
   warmup: 500
   total_steps: 16000   # ~0.6-1 s per step on one busy core: resumable across sessions
+  stop_at: null        # an absolute step to stop at before total_steps (the schedule still runs to total)
   weight_decay: 0.0
   grad_clip: 10.0
   ema_decay: 0.9995

@@ -119,6 +119,16 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
     torch.testing.assert_close(a, b)  # time shift only: the action cannot change the prediction
 
 
+def test_a_run_stops_at_its_schedules_end_at_stop_at_or_after_max_steps_and_a_finished_one_stays_put():
+    from nwm.train.common import stop_step
+    tc = {"total_steps": 12000}
+    assert stop_step(0, tc) == 12000 and stop_step(0, tc, max_steps=100) == 100
+    assert stop_step(0, {**tc, "stop_at": 4750}) == 4750                    # the schedule still runs to 12,000
+    assert stop_step(4750, {**tc, "stop_at": 4750}, max_steps=10) == 4750   # reached: nothing more to do
+    assert stop_step(9000, {**tc, "stop_at": 4750}) == 9000  # a later run's checkpoint is never trained on
+    assert stop_step(11990, tc, max_steps=100) == 12000
+
+
 def test_context_noise_draws_one_std_per_frame_within_the_bound_and_zero_is_the_official_clean_context():
     from nwm.train.world_model import noisy_context
     x_cond = torch.randn(64, 4, 4, 16, 16)

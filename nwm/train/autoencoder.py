@@ -15,7 +15,8 @@ import torch
 from nwm.checkpoints import save_checkpoint
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
-from nwm.train.common import JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads, update_ema
+from nwm.train.common import (JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads,
+                              stop_step, update_ema)
 from nwm.train.world_model import open_split
 
 
@@ -54,7 +55,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     opt = torch.optim.AdamW(ae.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
     step = resume(latest, log, ae, ema, opt)
     total = tc["total_steps"]
-    stop_at = min(total, step + max_steps) if max_steps else total
+    stop_at = stop_step(step, tc, max_steps)
     rng = np.random.default_rng(tc.get("seed", 0) + step)
     bf16 = bool(tc.get("bf16", False))
     from tqdm.auto import tqdm

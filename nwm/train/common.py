@@ -71,6 +71,15 @@ def add_config_arguments(parser) -> None:
                              "(repeatable; the value is read as YAML)")
 
 
+def stop_step(step: int, train_config: dict, max_steps: int | None = None) -> int:
+    """Where a run resumed at ``step`` stops: the schedule's end (``total_steps``), or before it at
+    ``train.stop_at`` (an absolute step, so a run re-launched past it does nothing) or ``max_steps`` on."""
+    stop = min(train_config["total_steps"], train_config.get("stop_at") or train_config["total_steps"])
+    if max_steps:
+        stop = min(stop, step + max_steps)
+    return max(stop, step)
+
+
 def config_from_args(args) -> dict:
     return with_overrides(load_config(args.config), dict(parse_override(o) for o in args.overrides))
 

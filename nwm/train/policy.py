@@ -20,7 +20,8 @@ from nwm.data.actions import to_local
 from nwm.data.transforms import images_to_tensor
 from nwm.models.nomad import NoMaD
 from nwm.planning.policy import load_nomad_state_dict, waypoints_to_deltas
-from nwm.train.common import JsonlLog, command_line, lr_at, pick_device, resume, set_threads, update_ema
+from nwm.train.common import (JsonlLog, command_line, lr_at, pick_device, resume, set_threads, stop_step,
+                              update_ema)
 from nwm.train.world_model import open_split
 
 MAX_DIST = 20          # distance label of negatives (official max_dist_cat)
@@ -138,7 +139,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
                    "metric_waypoint_spacing": train_split.spacing, "train_config": config}
     goal_mask_prob, alpha = tc.get("goal_mask_prob", 0.5), tc.get("alpha", 1e-4)
     total = tc["total_steps"]
-    stop_at = min(total, step + max_steps) if max_steps else total
+    stop_at = stop_step(step, tc, max_steps)
 
     def save():
         save_checkpoint(latest, model=model.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),

@@ -25,7 +25,7 @@ from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import create_diffusion
 from nwm.models.cdit import CDiT_models
 from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, lr_at, pick_device, resume,
-                              set_threads, update_ema)
+                              set_threads, stop_step, update_ema)
 
 
 def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
@@ -220,7 +220,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
             model, device_ids=[device.index] if device.type == "cuda" else None)
 
     total = tc["total_steps"]
-    stop_at = min(total, step + max_steps) if max_steps else total
+    stop_at = stop_step(step, tc, max_steps)
     ckpt_config = checkpoint_config(config, ae_config, str(Path(config["autoencoder"]).resolve()))
     ckpt_config["metric_waypoint_spacing"] = train_split.spacing
     use_actions = tc.get("use_actions", True)
