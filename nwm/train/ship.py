@@ -22,14 +22,15 @@ def _inference_copy(src: Path, dst: Path, config: dict, half: bool) -> dict:
     if half:  # halves the file (history counts against the repository); loading casts back to fp32
         ema = {k: v.half() if v.is_floating_point() else v for k, v in ema.items()}
     own = int(ckpt.get("train_steps", 0))
-    parent = ckpt.get("config", {}).get("train_config", {}).get("from_checkpoint")
-    behind = steps_behind(ckpt.get("config", {}).get("train_config", {}))
+    train_config = ckpt.get("config", {}).get("train_config", {})
+    behind = steps_behind(train_config)
     steps = own + (behind or 0)
     save_checkpoint(dst, model=ema, config=config, train_steps=steps)  # EMA weights as "model"
     row = {"file": str(dst.relative_to(dst.parent.parent)), "sha256": sha256(dst), "dtype": "float16" if half else "float32",
            "train_steps": steps, "bytes": dst.stat().st_size}
-    if parent:
-        row["fine_tuned_from"] = {"checkpoint": str(parent), "train_steps": behind, "fine_tune_steps": own}
+    if train_config.get("from_checkpoint"):
+        row["fine_tuned_from"] = {"checkpoint": str(train_config["from_checkpoint"]), "train_steps": behind,
+                                  "fine_tune_steps": own}
     return row
 
 
