@@ -339,7 +339,7 @@ def test_options_list_what_the_settings_accept(client, start):
     opts = client.get("/api/options").json()
     assert (opts["samplers"], opts["timestep_spacings"]) == (list(SAMPLERS), list(TIMESTEP_SPACINGS))
     assert (opts["feedback_modes"], opts["families"]) == (list(FEEDBACK_MODES), list(FAMILIES))
-    assert opts["defaults"] == {"sampler": "ddim", "steps": 2, "timestep_spacing": None}  # the fixture's settings
+    assert opts["defaults"] == {"sampler": "ddim", "steps": 2}  # the fixture's settings
     # every listed name is accepted, and a name off the lists is refused
     for sampler in opts["samplers"]:
         for spacing in opts["timestep_spacings"]:

@@ -14,5 +14,5 @@ router = APIRouter(prefix="/api", tags=["options"])
 def options(ex: ExplorerDep):
     return {"samplers": list(get_args(SamplerKind)), "timestep_spacings": list(get_args(TimestepSpacing)),
             "feedback_modes": list(get_args(Feedback)), "families": list(get_args(Family)),
-            "defaults": {"sampler": ex.settings.default_sampler, "steps": ex.settings.default_sampler_steps,
-                         "timestep_spacing": None}}   # None: each model's own (its card's default_timestep_spacing)
+            # The spacing has no server default: each model has its own (its card's default_timestep_spacing).
+            "defaults": {"sampler": ex.settings.default_sampler, "steps": ex.settings.default_sampler_steps}}
