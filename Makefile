@@ -35,19 +35,24 @@ world: install
 # Reproduce the shipped checkpoints: train (hours on a 2-core CPU; resumable: run it again to continue),
 # evaluate and ship them. The world model ran its 16,000-step schedule, continued with the cosine
 # restarted to 24,000 steps (the second train line), then was fine-tuned at a lower rate for 9,000 steps
-# (the last two: a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000).
-WM_TUNE := --set run_name=embedded-wm-cont --set from_checkpoint=runs/embedded-wm/checkpoints/latest.pt \
-	--set latents_dir=runs/embedded-wm --set train.lr=1e-4 --set train.warmup=200
+# (a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000) and again, from that, for 6,000
+# (a cosine to 9,000 for 1,750 steps, then shortened to end at 6,000).
+WM_TUNE_FROM = --set run_name=$(1) --set from_checkpoint=$(2) --set latents_dir=runs/embedded-wm \
+	--set train.lr=1e-4 --set train.warmup=200
+WM_TUNE := $(call WM_TUNE_FROM,embedded-wm-cont,runs/embedded-wm/checkpoints/latest.pt)
+WM_TUNE2 := $(call WM_TUNE_FROM,embedded-wm-cont2,runs/embedded-wm-cont/checkpoints/latest.pt)
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml --set train.total_steps=24000
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE) --set train.total_steps=12000 --set train.stop_at=4750
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE) --set train.total_steps=9000
+	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=9000 --set train.stop_at=1750
+	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=6000
 	$(NWM) train policy configs/embedded_nomad.yaml
-	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont/checkpoints/latest.pt
+	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont2/checkpoints/latest.pt
 	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
-	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont/checkpoints/latest.pt --eval runs/eval-embedded-ti/eval.json
+	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont2/checkpoints/latest.pt --eval runs/eval-embedded-ti/eval.json
 	$(NWM) ship-policy nomad-tiny
 
 # Every user-facing workload on the fast path beside the official protocol (bench/results/suite.json).
