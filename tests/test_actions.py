@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -35,9 +35,12 @@ def test_compose_inverts_relative_pose(origin, target):
 
 @relaxed
 @given(pose, step)
+@example(np.array([0.0, 0.0, -5.387155820125051]), np.array([0.0, 0.0, -math.pi]))  # yaw back as pi - 1e-15
 def test_relative_pose_inverts_compose(origin, delta):
     delta[2] = actions.wrap_angle(delta[2])
-    np.testing.assert_allclose(actions.relative_pose(origin, actions.compose(origin, delta)), delta, atol=1e-9)
+    relative = actions.relative_pose(origin, actions.compose(origin, delta))
+    assert -math.pi <= relative[2] < math.pi
+    assert_same_pose(relative, delta)  # on the circle: headings -pi and pi - 1e-15 are the same
 
 
 @relaxed
