@@ -37,10 +37,13 @@ world: install
 # restarted to 24,000 steps (the second train line), then was fine-tuned at a lower rate for 9,000 steps
 # (a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000) and again, from that, for 6,000
 # (a cosine to 9,000 for 1,750 steps, then shortened to end at 6,000).
-WM_TUNE_FROM = --set run_name=$(1) --set from_checkpoint=$(2) --set latents_dir=runs/embedded-wm \
+latest_of = runs/$(1)/checkpoints/latest.pt
+# a fine-tune run named $(1) that starts from run $(2)'s latest weights
+WM_TUNE_FROM = --set run_name=$(1) --set from_checkpoint=$(call latest_of,$(2)) --set latents_dir=runs/embedded-wm \
 	--set train.lr=1e-4 --set train.warmup=200
-WM_TUNE := $(call WM_TUNE_FROM,embedded-wm-cont,runs/embedded-wm/checkpoints/latest.pt)
-WM_TUNE2 := $(call WM_TUNE_FROM,embedded-wm-cont2,runs/embedded-wm-cont/checkpoints/latest.pt)
+WM_TUNE := $(call WM_TUNE_FROM,embedded-wm-cont,embedded-wm)
+WM_TUNE2 := $(call WM_TUNE_FROM,embedded-wm-cont2,embedded-wm-cont)
+SHIPPED_WM := $(call latest_of,embedded-wm-cont2)
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
@@ -50,9 +53,9 @@ checkpoints: world
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=9000 --set train.stop_at=1750
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=6000
 	$(NWM) train policy configs/embedded_nomad.yaml
-	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont2/checkpoints/latest.pt
+	$(NWM) ship embedded-ti --world-model $(SHIPPED_WM)
 	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
-	$(NWM) ship embedded-ti --world-model runs/embedded-wm-cont2/checkpoints/latest.pt --eval runs/eval-embedded-ti/eval.json
+	$(NWM) ship embedded-ti --world-model $(SHIPPED_WM) --eval runs/eval-embedded-ti/eval.json
 	$(NWM) ship-policy nomad-tiny
 
 # Every user-facing workload on the fast path beside the official protocol (bench/results/suite.json).
