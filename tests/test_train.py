@@ -82,6 +82,14 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     assert entry["fine_tuned_from"] == {"checkpoint": str(latest), "train_steps": 4, "fine_tune_steps": 2}
     assert load_checkpoint(manifest.parent / "tuned" / "world_model.pt")["train_steps"] == 6
 
+    # a fine-tune of a shipped file: its train_steps already count the whole lineage (4 + 2), counted once
+    shipped_file = manifest.parent / "tuned" / "world_model.pt"
+    again_cfg = {**tune_cfg, "run_name": "wm-tune-shipped", "from_checkpoint": str(shipped_file)}
+    again = world_model.train(again_cfg, progress=False)
+    entry = ship("tuned-again", autoencoder=ae_path, world_model=again, manifest=manifest)["components"]["world_model"]
+    assert entry["fine_tuned_from"] == {"checkpoint": str(shipped_file), "train_steps": 6, "fine_tune_steps": 2}
+    assert entry["train_steps"] == 6 + 2
+
     from nwm.train.plot import plot_log
     assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000
 

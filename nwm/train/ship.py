@@ -36,13 +36,16 @@ def _inference_copy(src: Path, dst: Path, config: dict, half: bool) -> dict:
 
 def steps_behind(train_config: dict) -> int | None:
     """Training steps behind a run's starting weights: 0 from scratch; for a fine-tune its ``from_checkpoint``'s
-    steps and, recursively, that one's parents'; None when one of them is no longer on disk."""
+    steps and, recursively, that one's parents'; None when one of them is no longer on disk. A shipped file
+    (no ``ema``: the EMA travels as ``model``) already counts its whole lineage in ``train_steps``."""
     parent = train_config.get("from_checkpoint")
     if not parent:
         return 0
     if not Path(parent).is_file():
         return None
     ckpt = load_checkpoint(parent)
+    if "ema" not in ckpt:
+        return int(ckpt.get("train_steps", 0))
     before = steps_behind(ckpt.get("config", {}).get("train_config", {}))
     return None if before is None else before + int(ckpt.get("train_steps", 0))
 
