@@ -24,7 +24,8 @@ SHIPPED_DIR = REPO_ROOT / "checkpoints"
 MANIFEST = SHIPPED_DIR / "manifest.json"
 _PREFIXES = ("_orig_mod.", "module.")  # torch.compile and DDP wrappers
 SAFE_GLOBALS = [argparse.Namespace]
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$"  # shipped models and datasets: ids, never paths
+_NAME = re.compile(NAME_PATTERN)
 
 
 class CheckpointError(RuntimeError):

@@ -1,6 +1,6 @@
 """The world-model facade: what planners, the server and the CLI call; nobody else touches internals.
 
-    wm = WorldModel.from_checkpoint("checkpoints/embedded-64/world_model.pt")
+    wm = WorldModel.from_checkpoint("checkpoints/embedded-ti/world_model.pt")
     latents = wm.encode(images)                             # (N, ctx, C, h, w)
     out = wm.rollout(latents, steps, sampler=wm.sampler("ddim", 10), seed=0)   # steps: metric (N, T, 3)
 

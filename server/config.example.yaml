@@ -2,7 +2,7 @@
 host: 127.0.0.1          # anything but loopback needs `token`
 port: 8000
 # token: change-me-to-a-long-random-string
-# shipped: embedded-64   # a name from checkpoints/manifest.json (default: the manifest's default)
+# shipped: embedded-ti   # a name from checkpoints/manifest.json (default: the manifest's default)
 # checkpoint: path/to/world_model.pt
 untrained: false
 torch_threads: 1         # 1: two threads ran 11-50x slower on a busy 2-core CPU

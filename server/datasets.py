@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from nwm.checkpoints import NAME_PATTERN
 from nwm.data import actions as A
+from server.schemas import TRAJ_PATTERN
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
-TRAJ_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+NAME_RE = re.compile(NAME_PATTERN)
+TRAJ_RE = re.compile(TRAJ_PATTERN)
 YAW_WEIGHT_M_PER_RAD = 0.5   # nearest recorded frame: distance = |dxy| + 0.5 m per radian of |dyaw|
 
 

@@ -3,17 +3,16 @@ from __future__ import annotations
 
 import asyncio
 import json
-import re
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Path, Request
+from fastapi import Depends, Path, Request
 from fastapi.responses import JSONResponse
 
 from server.explorer import Explorer
 from server.jobs import Job
+from server.schemas import ID_PATTERN
 
-ID_RE = r"^[A-Za-z0-9_-]{1,64}$"
-IdPath = Annotated[str, Path(pattern=ID_RE, max_length=64)]
+IdPath = Annotated[str, Path(pattern=ID_PATTERN, max_length=64)]
 
 
 def get_explorer(request: Request) -> Explorer:
@@ -68,11 +67,3 @@ def job_response(ex: Explorer, job: Job, *, waited: bool):
 def sse(data: dict, event: str | None = None) -> str:
     head = f"event: {event}\n" if event else ""
     return f"{head}data: {json.dumps(data, allow_nan=False, default=str)}\n\n"
-
-
-def not_found(what: str) -> HTTPException:
-    return HTTPException(404, what)
-
-
-def valid_id(value: str) -> bool:
-    return bool(re.match(ID_RE, value))

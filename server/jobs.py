@@ -260,10 +260,6 @@ class JobQueue:
         with self._cv:
             return len(self._pending)
 
-    def cache_get(self, key: str):
-        with self._cv:
-            return self._cache.get(key)
-
     # ------------------------------------------------------------------ worker
     def _loop(self) -> None:
         while True:

@@ -203,9 +203,9 @@ def load_world_model(settings) -> tuple[WorldModel, dict]:
             wm = WorldModel.from_checkpoint(settings.checkpoint, device=device)
         except (CheckpointError, FileNotFoundError, ValueError) as e:
             raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: {e}") from None
-        except KeyError as e:   # torch.load on a garbage file can raise a bare KeyError (a pickle memo miss)
-            raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: it is not a readable PyTorch "
-                                   f"checkpoint (corrupt, or not a checkpoint at all), or lacks entry {e}.") from None
+        except KeyError as e:   # a config without an entry the model needs (a hand-edited or foreign file)
+            raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: its config lacks entry {e}, "
+                                   f"which a model of this code needs.") from None
         except (TypeError, AttributeError) as e:   # a config of the wrong types (a hand-edited or foreign file)
             raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: its config does not describe a "
                                    f"model this code can build ({type(e).__name__}: {e}).") from None

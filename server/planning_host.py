@@ -16,6 +16,7 @@ import numpy as np
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from nwm.data import transforms as T
+from nwm.planning.problem import energy_colours
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
 from server.engine import render_truth
@@ -141,9 +142,10 @@ class PlanningHost:
 
     def _rank_json(self, res, meta) -> dict:
         cands = []
+        colours = energy_colours(res.energies.tolist(), res.feasible.tolist())
         for i in range(len(res.energies)):
             cands.append({"index": i, "energy": self._energy(res.energies[i]), "feasible": bool(res.feasible[i]),
-                          "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
+                          "colour": colours[i], "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
                           "poses": np.round(res.world_poses[i].numpy(), 5).tolist(),
                           "steps": np.round(res.steps[i].numpy(), 6).tolist()})
         note = f"policy: {meta['policy']['name']}"
@@ -161,8 +163,9 @@ class PlanningHost:
                           "feasible": it.feasible.tolist(),
                           "poses": np.round(it.world_poses.numpy(), 4).tolist()})
         last = res.iterations[-1]
+        colours = energy_colours(last.energies.tolist(), last.feasible.tolist())
         cands = [{"index": i, "energy": self._energy(last.energies[i]), "feasible": bool(last.feasible[i]),
-                  "violations": int(last.violations[i]), "poses": np.round(last.world_poses[i].numpy(), 5).tolist(),
+                  "colour": colours[i], "violations": int(last.violations[i]), "poses": np.round(last.world_poses[i].numpy(), 5).tolist(),
                   "steps": np.round(last.steps[i].numpy(), 6).tolist()} for i in range(len(last.energies))]
         plan = {"energy": self._energy(res.energy), "feasible": bool(res.feasible), "source": res.source,
                 "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": np.round(res.steps.numpy(), 6).tolist()}
@@ -227,7 +230,7 @@ class PlanningHost:
 
     # ------------------------------------------------------------------ viser drawing
     def draw(self, view, kind: str, data: dict) -> None:
-        from server.scene import energy_colour, plot_curve
+        from server.scene import plot_curve
         sc = view.client.scene
         if kind == "plan_progress":
             pop = np.asarray(data["population"])
@@ -252,9 +255,6 @@ class PlanningHost:
             sc.remove_by_name("/fan_ends")
         else:
             sc.remove_by_name("/plan/final")
-        es = [c["energy"] for c in res["candidates"]]
-        fin = [e for e in es if e is not None]
-        lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
         root = "/fan" if kind == "rank_done" else "/plan/cands"
         if kind == "plan_done":
             sc.remove_by_name(root)
@@ -262,7 +262,7 @@ class PlanningHost:
         for c in res["candidates"]:
             pts = np.concatenate([start[None, :2], np.asarray(c["poses"])[:, :2]], 0)
             best = c["index"] == res["best"]
-            colour = (255, 215, 0) if best else energy_colour(c["energy"] if c["energy"] is not None else float("inf"), lo, hi)
+            colour = (255, 215, 0) if best else tuple(c["colour"])
             sc.add_spline_catmull_rom(f"{root}/{c['index']}", np.concatenate([pts, np.full((len(pts), 1), 0.1 if best else 0.07)], 1),
                                       thickness=0.08 if best else 0.04, color=colour, curve_type="catmullrom", tension=0.0)
             if kind == "rank_done":   # click the end of a sample to see its rollout
@@ -273,6 +273,9 @@ class PlanningHost:
             pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
             sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),
                                       thickness=0.07, color=(0, 200, 90), curve_type="catmullrom", tension=0.0)
+        es = [c["energy"] for c in res["candidates"]]
+        fin = [e for e in es if e is not None]
+        lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
         order = sorted(range(len(es)), key=lambda i: np.inf if es[i] is None else es[i])
         view.img_energy.image = plot_curve({"energy": ([es[i] if es[i] is not None else hi for i in order],
                                                        (200, 60, 40), lo, hi)},

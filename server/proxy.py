@@ -14,6 +14,8 @@ from fastapi import APIRouter, Request, WebSocket
 from fastapi.responses import JSONResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
+from server.schemas import ID_PATTERN
+
 log = logging.getLogger("nwm.server.proxy")
 router = APIRouter(include_in_schema=False)
 SAFE_PATH = re.compile(r"^[A-Za-z0-9_./-]{0,200}$")
@@ -52,7 +54,7 @@ async def _pump(websocket: WebSocket, workspace: str | None):
         return
     requested = websocket.scope.get("subprotocols") or []
     proto = next((p for p in requested if p.startswith("viser-v")), None)
-    if workspace is not None and not re.match(r"^[A-Za-z0-9_-]{1,64}$", workspace):
+    if workspace is not None and not re.match(ID_PATTERN, workspace):
         await websocket.close(code=1008)
         return
     try:

@@ -108,14 +108,6 @@ def plot_curve(values: dict, width: int = 300, height: int = 120, title: str = "
     return img
 
 
-def energy_colour(e: float, lo: float, hi: float) -> tuple:
-    """Low energy green, high red; infinite (violating) grey."""
-    if not np.isfinite(e):
-        return (150, 150, 150)
-    u = 0.0 if hi <= lo else (e - lo) / (hi - lo)
-    return (int(40 + 215 * u), int(200 - 160 * u), 60)
-
-
 class ClientView:
     """What one viser client sees and can do; bound to one workspace at a time."""
 

@@ -4,14 +4,15 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+from nwm.checkpoints import NAME_PATTERN
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
 from nwm.world_model import FEEDBACK_MODES
 from nwm.worlds.maps import FAMILIES
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
-ModelName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
+ModelName = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
 Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, description="metres")]
 Yaw = Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi, allow_inf_nan=False, description="radians")]
 StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, description="metres per step")]
@@ -24,6 +25,17 @@ Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 MAX_WAYPOINTS = 256
 MAX_ZONES = 32  # forbidden rectangles, and as many circles, per request or workspace
 MAX_ACTIONS = 512
+MAX_SAMPLES = 64  # samples per step
+
+
+def _printable(v: str) -> str:
+    if not v.isprintable():
+        raise ValueError("must be printable text (no control characters)")
+    return v
+
+
+SessionName = Annotated[str, StringConstraints(min_length=1, max_length=120), AfterValidator(_printable)]
+Label = Annotated[str, StringConstraints(max_length=40), AfterValidator(_printable)]
 
 
 class Strict(BaseModel):
@@ -54,12 +66,13 @@ class SamplerSettings(Strict):
     block: int = Field(1, ge=1, le=16, description="predictions made from one window before they are fed back "
                                                     "(1: each is; b: b times fewer hops through imagined frames)")
     feedback: Feedback = "latent"
-    samples: int = Field(1, ge=1, le=64, description="samples per step (their spread is shown)")
+    samples: int = Field(1, ge=1, le=MAX_SAMPLES, description="samples per step (their spread is shown)")
     seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")
 
 
-DatasetName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")]
-TrajName = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")]
+DatasetName = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
+TRAJ_PATTERN = r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$"
+TrajName = Annotated[str, StringConstraints(pattern=TRAJ_PATTERN)]
 
 
 class DatasetRef(Strict):
@@ -176,7 +189,7 @@ class SessionSettings(SamplerSettings):
 class SessionDoc(Strict):
     """A saved session: everything a replay needs (start, actions, seed, settings)."""
     version: Literal[1, 2] = 2  # 2 records the timestep spacing; 1 predates it (every sampler was leading then)
-    name: str = Field("session", max_length=120)
+    name: SessionName = "session"
     model: ModelName
     world: Optional[WorldRef] = None
     upload_id: Optional[Id] = None
@@ -205,15 +218,8 @@ class SessionDoc(Strict):
 
 class SaveSession(Strict):
     rollout_id: Id
-    name: str = Field("session", min_length=1, max_length=120)
+    name: SessionName = "session"
     frame: int = Field(0, ge=0, le=MAX_ACTIONS)
-
-    @field_validator("name")
-    @classmethod
-    def _printable(cls, v: str) -> str:
-        if not v.isprintable():
-            raise ValueError("name must be printable text")
-        return v
 
 
 class SelectModel(Strict):
@@ -284,7 +290,7 @@ class ABArm(Strict):
     """One side of an A/B comparison: a model (default: the hosted one) and sampler settings."""
     model: Optional[ModelName] = None
     settings: SamplerSettings = SamplerSettings()
-    label: str = Field("", max_length=40)
+    label: Label = ""
 
 
 class ABRequest(Strict):

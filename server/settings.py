@@ -12,9 +12,10 @@ from typing import Annotated, Literal, Optional
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
 
-from nwm.checkpoints import REPO_ROOT
+from nwm.checkpoints import NAME_PATTERN, REPO_ROOT
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS
 from nwm.world_model import PRECISIONS
+from server.schemas import MAX_SAMPLES
 
 
 class SettingsError(ValueError):
@@ -43,7 +44,7 @@ class Settings(BaseModel):
                                 description="The CDiT size of the official checkpoint.")
     official_input_size: int = Field(28, ge=4, le=128, description="Latent size of the official model (224/8).")
     # Datasets usable as start frames and replays: name (an id) -> trajectory-folder dataset folder.
-    datasets: dict[Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")],
+    datasets: dict[Annotated[str, StringConstraints(pattern=NAME_PATTERN)],
                    Annotated[str, StringConstraints(min_length=1, max_length=4096)]] = Field(
         default_factory=dict, max_length=32, description="name -> trajectory-folder dataset (names are ids).")
     device: Literal["cpu", "cuda", "auto"] = "cpu"
@@ -66,14 +67,15 @@ class Settings(BaseModel):
     default_sampler_steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000,
                                        description="chosen by bench/bench_frontier.py on the shipped model")
     max_rollout_steps: int = Field(64, ge=1, le=512)
-    max_samples: int = Field(16, ge=1, le=256)
+    max_samples: int = Field(16, ge=1, le=MAX_SAMPLES, description="Samples per step a request may ask for.")
     # Files
     data_dir: str = Field(str(REPO_ROOT / "runs" / "explorer"), max_length=4096)
     log_file: Optional[str] = Field(None, max_length=4096, description="Default: <data_dir>/server.log")
     max_upload_bytes: int = Field(4 << 20, ge=1024, le=64 << 20)
     max_upload_pixels: int = Field(4096 * 4096, ge=64 * 64, le=1 << 28)
     # Web
-    cors_origins: list[str] = Field(default_factory=list, max_length=32, description="Closed by default.")
+    cors_origins: list[Annotated[str, StringConstraints(min_length=1, max_length=512)]] = Field(
+        default_factory=list, max_length=32, description="Closed by default.")
     viser: bool = Field(True, description="Start the viser scene (proxied under /viser/).")
 
     @classmethod

@@ -17,8 +17,9 @@ from typing import Callable, Optional
 
 import numpy as np
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from server.schemas import ID_PATTERN
 
-WS_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+WS_ID = re.compile(ID_PATTERN)
 MAX_EVENTS = 500
 
 
@@ -127,9 +128,3 @@ class Workspaces:
         with self._lock:
             return list(self._items.values())
 
-    def of_viser_client(self, client_id: int) -> Optional[Workspace]:
-        with self._lock:
-            for ws in self._items.values():
-                if client_id in ws.viser_clients:
-                    return ws
-        return None

@@ -115,7 +115,6 @@ def test_worked_normalisation_numbers():
     xy = np.array([[1.0, 0.0], [0.0, 4.0], [5.0, -4.0], [-2.5, 2.0], [64.0, 0.0]])
     expected = np.array([[-1 / 15, 0.0], [-1 / 3, 1.0], [1.0, -1.0], [-1.0, 0.5], [251 / 15, 0.0]])
     np.testing.assert_allclose(actions.normalize_xy(xy), expected, atol=1e-12)
-    assert 251 / 15 == pytest.approx(16.7333333)
     # the notebook's "Forward" [1, 0, 0] is dx = 5 spacing units; a normalised dx of 0 is 1.25 forward
     np.testing.assert_allclose(actions.unnormalize_xy(np.array([[1.0, 0.0], [0.0, 0.0]])),
                                [[5.0, 0.0], [1.25, 0.0]], atol=1e-12)

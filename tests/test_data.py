@@ -384,8 +384,6 @@ def test_official_predefined_index_pickle(split, tmp_path):
     assert all(type(e.curr_time) is int for e in index)
     ds = D.TimeEvalDataset(split, index, horizons=(2, 8))
     assert [item["curr_time"] for item in ds] == [11, 3]
-    D.save_eval_index(tmp_path / "again.pkl", index)
-    assert pickle.loads((tmp_path / "again.pkl").read_bytes()) == [tuple(e) for e in index]
     with pytest.raises(ValueError, match="has 40 frames"):
         D.TimeEvalDataset(split, [D.EvalEntry("turn_left", 35, 1, 8)], horizons=(8,))
     with pytest.raises(ValueError, match="not in the split"):

@@ -46,13 +46,15 @@ def test_respacing_rules():
 
 def test_model_sees_original_step_indices():
     seen = []
-    diffusion = create_diffusion("ddim10")
 
     def model(x, t):
         seen.append(t.tolist())
         return torch.zeros(x.shape[0], 8, *x.shape[2:])
-    diffusion.ddim_sample_loop(model, (1, 4, 2, 2), noise=torch.zeros(1, 4, 2, 2), clip_denoised=False)
+    Sampler("ddim", 10).sample(model, torch.zeros(1, 4, 2, 2))
     assert [s[0] for s in seen] == list(range(900, -1, -100))
+    seen.clear()
+    Sampler("ddim", 2, timestep_spacing="trailing").sample(model, torch.zeros(1, 4, 2, 2))
+    assert [s[0] for s in seen] == [999, 499]
 
 
 def test_velocity_prediction_is_consistent():

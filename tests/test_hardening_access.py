@@ -163,6 +163,8 @@ def _ckpt(tmp_path, name, config, latent=8, truncate=False):
     ("ae-type", {"model": "CDiT-Ti/2", "latent_size": 8, "context_size": 4, "autoencoder": "tiny"}, False,
      "config does not describe"),
     ("no-ae", {"model": "CDiT-Ti/2", "latent_size": 8, "context_size": 4}, False, "names no autoencoder"),
+    ("sd-vae-no-path", {"model": "CDiT-Ti/2", "latent_size": 8, "context_size": 4, "autoencoder": {"kind": "sd-vae"}},
+     False, "its config lacks entry 'path'"),
     ("truncated", {"model": "CDiT-Ti/2"}, True, "truncated or corrupt"),
 ])
 def test_bad_checkpoints_give_clear_errors(tmp_path, name, config, truncate, expect):

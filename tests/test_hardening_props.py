@@ -8,6 +8,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 import torch
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
@@ -101,13 +102,14 @@ def test_pose_accepts_exactly_the_finite_bounded_values(x, y, a):
 
 @relaxed
 @given(any_float, any_float, any_float, any_float)
-def test_rect_needs_finite_ordered_corners(x0, y0, x1, y1):
+def test_rect_accepts_exactly_finite_bounded_ordered_corners(x0, y0, x1, y1):
+    ok = all(math.isfinite(v) and abs(v) <= 1000 for v in (x0, y0, x1, y1)) and x1 > x0 and y1 > y0
     try:
         r = Rect(xmin=x0, ymin=y0, xmax=x1, ymax=y1)
     except ValidationError:
-        return
-    assert all(math.isfinite(v) for v in (r.xmin, r.ymin, r.xmax, r.ymax))
-    assert r.xmax > r.xmin and r.ymax > r.ymin
+        assert not ok
+    else:
+        assert ok and (r.xmin, r.ymin, r.xmax, r.ymax) == (x0, y0, x1, y1)
 
 
 json_leaf = st.one_of(st.none(), st.booleans(), st.integers(-10**12, 10**12), st.floats(allow_nan=False),
@@ -120,13 +122,64 @@ SESSION_KEYS = list(SessionDoc.model_fields)
 
 @relaxed
 @given(st.dictionaries(st.sampled_from(SESSION_KEYS), json_value, max_size=len(SESSION_KEYS)))
-def test_session_documents_either_validate_or_fail_with_a_session_error(doc):
+def test_session_documents_of_random_json_fail_with_a_session_error(doc):
+    try:
+        SessionStore.parse(json.dumps(doc).encode())
+    except SessionError as e:
+        assert e.status == 422 and str(e)
+    else:  # random JSON cannot hold a model name, a start pose, actions, settings and one source
+        raise AssertionError(f"accepted {doc!r}")
+
+
+SOURCES = {"world": {"family": "rooms", "seed": 3}, "upload_id": "abc_123",
+           "dataset": {"name": "embedded", "traj": "maze_0000002_t000", "t": 3}}
+step = st.tuples(st.floats(-5, 5), st.floats(-5, 5), st.floats(-math.pi, math.pi))
+point = st.tuples(coord, coord)
+
+
+@relaxed
+@given(st.sets(st.sampled_from(sorted(SOURCES))), st.none() | st.lists(point, max_size=4),
+       st.none() | st.lists(step, max_size=4), st.dictionaries(st.sampled_from(["bogus", "speed"]), json_value,
+                                                                max_size=1))
+def test_session_documents_validate_exactly_with_one_source_and_valid_actions(sources, waypoints, actions, extra):
+    doc = {"model": "embedded-ti", "start": {"x": 0.5, "y": -1.0, "yaw": 0.2}, "actions": actions,
+           "waypoints": waypoints, "settings": {"seed": 7}, **{k: SOURCES[k] for k in sources}, **extra}
+    ok = (len(sources) == 1 and bool(actions) and
+          all(isinstance(v, float) and 0.1 <= v <= 4.0 for k, v in extra.items() if k == "speed") and
+          "bogus" not in extra)
     try:
         parsed = SessionStore.parse(json.dumps(doc).encode())
     except SessionError as e:
-        assert e.status == 422 and str(e)
+        assert not ok and e.status == 422, str(e)
     else:
-        assert isinstance(parsed, SessionDoc)
+        assert ok and [list(a) for a in parsed.actions] == [list(a) for a in actions]
+        assert parsed.settings.seed == 7 and getattr(parsed, next(iter(sources))) is not None
+
+
+@relaxed
+@given(st.text(max_size=130))
+def test_names_and_labels_are_bounded_printable_text(text):
+    from server.schemas import ABArm, SaveSession
+    ok_name, ok_label = 1 <= len(text) <= 120 and text.isprintable(), len(text) <= 40 and text.isprintable()
+    doc = {"model": "embedded-ti", "start": {"x": 0.0, "y": 0.0}, "actions": [[0.25, 0.0, 0.0]],
+           "settings": {"seed": 1}, "world": {"seed": 1}, "name": text}
+    for ok, build in ((ok_name, lambda: SessionDoc(**doc)), (ok_name, lambda: SaveSession(rollout_id="r1", name=text)),
+                      (ok_label, lambda: ABArm(label=text))):
+        try:
+            build()
+        except ValidationError:
+            assert not ok
+        else:
+            assert ok
+
+
+def test_settings_bound_samples_and_origins():
+    from server.schemas import MAX_SAMPLES
+    from server.settings import Settings
+    assert Settings(max_samples=MAX_SAMPLES).max_samples == MAX_SAMPLES
+    for bad in ({"max_samples": MAX_SAMPLES + 1}, {"cors_origins": ["http://" + "a" * 600]}, {"cors_origins": [""]}):
+        with pytest.raises(ValidationError):
+            Settings(**bad)
 
 
 @relaxed
@@ -139,12 +192,19 @@ def test_session_bytes_from_disk_never_raise_anything_but_session_error(raw):
 
 
 @relaxed
-@given(st.dictionaries(st.sampled_from(list(RolloutRequest.model_fields) + ["bogus"]), json_value, max_size=6))
-def test_rollout_requests_either_validate_or_raise_validation_error(body):
+@given(st.sets(st.sampled_from(sorted(SOURCES))), st.none() | st.lists(point, max_size=4),
+       st.none() | st.lists(step, max_size=4), st.booleans())
+def test_rollout_requests_validate_exactly_with_one_source_and_one_nonempty_path(sources, waypoints, actions, bogus):
+    body = {"waypoints": waypoints, "actions": actions, **{k: SOURCES[k] for k in sources}}
+    if bogus:
+        body["bogus"] = 1
+    ok = len(sources) == 1 and (waypoints is None) != (actions is None) and bool(waypoints or actions) and not bogus
     try:
-        RolloutRequest(**body)
+        request = RolloutRequest(**body)
     except ValidationError:
-        pass
+        assert not ok
+    else:
+        assert ok and (request.waypoints or request.actions)
 
 
 # ------------------------------------------------------------------------------ constraints

@@ -195,10 +195,10 @@ def test_cem_avoids_a_hard_zone_or_says_it_cannot():
                                                                   topk=5, iterations=3, repeats=1,
                                                                   std=(0.05, 0.1, 0.25)), seed=seed)
         report = evaluate(result.steps[None], result.world_poses[None], [zone])
-        assert bool(report.feasible[0]) == result.feasible
-        assert result.feasible or result.message
-        if result.feasible:
-            assert math.isfinite(result.energy)
+        assert result.feasible and bool(report.feasible[0]), (seed, result.message)  # a way round exists
+        assert math.isfinite(result.energy) and result.source in ("mean", "best")
+        if result.source == "best":  # the elites' mean crossed the zone: it says so
+            assert "violates a hard constraint" in result.message
     inside = plan_cem(PoseOnlyModel(), CTX, energy, CEMConfig(n_candidates=8, topk=2, repeats=1),
                       start_pose=(1.0, 0.0, 0.0))
     assert not inside.feasible and inside.source == "least_violating"
@@ -243,12 +243,6 @@ def test_energy_terms_follow_eq_3(wm):
     assert soft(Rollout(latents, poses_of(steps)[0], 0), steps, poses_of(steps)[1]).predicate_penalty.tolist() == [1.5] * 2
 
 
-def test_lpips_similarity_needs_its_weights(tmp_path):
-    from nwm.planning import make_similarity
-    with pytest.raises(FileNotFoundError, match="LPIPS-Alex weights"):
-        make_similarity("lpips", weights=tmp_path / "absent.pt")
-
-
 def test_ranking_sorts_energies_and_picks_the_argmin(wm):
     ctx = torch.randn(1, 4, 4, 16, 16)
     energy = Energy(wm, goal_latent=torch.randn(4, 16, 16), similarity="latent",
@@ -264,12 +258,22 @@ def test_ranking_sorts_energies_and_picks_the_argmin(wm):
     result = rank_policy_samples(wm, ctx, policy, energy, n=5, sampler=wm.sampler("ddim", 2), seed=2,
                                  on_progress=lambda s, d, t: stages.append(s))
     e = result.energies
-    assert torch.all(result.sorted_energies[1:] >= result.sorted_energies[:-1])
+    ordered = e[result.order]
+    assert torch.all(ordered[1:] >= ordered[:-1])
     assert result.best == int(torch.argmin(e)) and result.ranks[result.best] == 0
     assert sorted(result.ranks.tolist()) == list(range(5)) and result.order[-1] == 0 and math.isinf(e[0])
     assert not result.all_rejected and {"sample", "rollout", "score"} <= set(stages)
     assert result.waypoints.shape == (5, 4, 2) and result.rollout.latents.shape[0] == 5
     json.dumps(result.to_dict())
+
+
+def test_energy_colours_are_linear_in_energy_and_grey_when_rejected():
+    from nwm.planning.problem import REJECTED_RGB, energy_colours
+    colours = energy_colours([2.0, 0.0, 1.0, float("inf"), None, 0.5], feasible=[True] * 5 + [False])
+    assert colours[1] == (40, 200, 60) and colours[0] == (255, 40, 60)  # lowest green, highest red
+    assert colours[2] == (147, 120, 60)  # halfway
+    assert colours[3] == colours[4] == colours[5] == REJECTED_RGB  # +inf, None, infeasible
+    assert energy_colours(torch.tensor([3.0, 3.0])) == [(40, 200, 60)] * 2  # all equal: all the best colour
 
 
 def test_dreamsim_and_lpips_say_what_is_missing(tmp_path):

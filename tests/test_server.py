@@ -2,6 +2,7 @@
 cancellation, cache reuse, seed echo, session replay exactness, export, drive, workspaces, viser proxy."""
 from __future__ import annotations
 
+import base64
 import io
 import json
 import threading
@@ -112,7 +113,10 @@ def test_rollout_seed_echo_cache_images(client, start):
     unseeded = rollout_body(start, settings=FAST)
     a = client.post("/api/rollouts", json=unseeded).json()
     b = client.post("/api/rollouts", json=unseeded).json()
-    assert isinstance(a["result"]["seed"], int) and a["cached"] is False and b["cached"] is False
+    assert a["cached"] is False and b["cached"] is False and a["result"]["seed"] != b["result"]["seed"]
+    reseeded = rollout_body(start, settings={**FAST, "seed": a["result"]["seed"]})  # the echoed seed replays it
+    replay = client.post("/api/rollouts", json=reseeded).json()
+    assert replay["result"]["frames_sha256"] == a["result"]["frames_sha256"] != b["result"]["frames_sha256"]
 
 
 def test_rollout_waypoints_samples_time_skip(client, start):
@@ -450,6 +454,45 @@ def test_python_client_over_asgi(client, start):
         with pytest.raises(ExplorerError) as e:
             c.rollout(world=("castle", 3), start=start, actions=[[0.25, 0, 0]])
         assert e.value.status == 422
+
+
+def test_python_client_covers_the_api(client, start):
+    """Every client method against the app: worlds and truth, uploads, async jobs and their events, sessions
+    and their replay, export, live driving and both planners."""
+    from server.client import ExplorerClient
+    with ExplorerClient("http://testserver", transport=client._transport) as c:
+        assert c.health()["status"] == "ok" and c.model()["name"]
+        assert c.start_pose("rooms", 3) == start and c.world("rooms", 3)["family"] == "rooms"
+        truth = c.truth("rooms", 3, [[start["x"], start["y"], start["yaw"]]], size=64)
+        png = base64.b64decode(truth[0])
+        assert len(truth) == 1 and png[:4] == b"\x89PNG"
+        upload = c.upload(png)
+        from_upload = c.rollout(upload_id=upload["upload_id"], start=start, actions=[[0.25, 0, 0]], steps=2, seed=4)
+        assert from_upload["n_predictions"] == 1
+
+        job = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=5, wait=False)
+        events = list(c.events(job["id"]))
+        assert events[-1]["type"] == "result" and c.job(job["id"])["status"] == "done"
+        done = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=5)
+
+        session = c.save_session(done["id"], name="client test")
+        replayed = c.replay(session["id"])
+        assert replayed["frames_sha256"] == done["frames_sha256"]
+        assert c.export(done["id"], "gif")[:6] == b"GIF89a"
+
+        wid = client.post("/api/workspaces").json()["id"]
+        c.drive_start(wid, world=("rooms", 3), start=start, steps=2)
+        stepped = c.drive_step(wid, dx=0.25, dyaw_deg=10)
+        moved = np.hypot(stepped["pose"][0] - start["x"], stepped["pose"][1] - start["y"])
+        assert stepped["t"] == 1 and moved == pytest.approx(0.25, abs=1e-3)
+        assert base64.b64decode(stepped["frame_png"])[:4] == b"\x89PNG"
+
+        goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
+        ranked = c.rank(world=("rooms", 3), start=start, goal=goal, n=4, horizon=4, seed=1, steps=2)
+        assert len(ranked["candidates"]) == 4 and ranked["best"] == ranked["order"][0]
+        planned = c.plan(world=("rooms", 3), start=start, goal=goal, n=6, topk=2, repeats=1, horizon=4, seed=1,
+                         steps=2)
+        assert len(planned["iterations"]) == 1 and len(planned["plan"]["steps"]) == 4
 
 
 def test_config_file_and_cli(tmp_path):

@@ -61,7 +61,7 @@ def test_rank_16_toward_goal(client, start):
     zone = {"xmin": start["x"] - 50, "ymin": start["y"] - 50, "xmax": start["x"] + 50, "ymax": start["y"] + 50}
     res2 = client.post("/api/planning/rank", json={**body, "forbidden": [zone]}).json()["result"]
     assert res2["all_rejected"] and "least-violating" in res2["message"]
-    assert all(c["energy"] is None and not c["feasible"] for c in res2["candidates"])
+    assert all(c["energy"] is None and not c["feasible"] and c["colour"] == [150, 150, 150] for c in res2["candidates"])
     # an action rule: no left turns holds on every sample
     res3 = client.post("/api/planning/rank", json={**body, "preset": "no_left_turns"}).json()["result"]
     assert all(s[2] <= 1e-6 for c in res3["candidates"] for s in c["steps"])
@@ -79,6 +79,13 @@ def test_cem(client, start):
     res = r.json()["result"]
     assert len(res["iterations"]) == 2 and len(res["iterations"][0]["elites"]) == 2
     assert len(res["energy_curve"]) == 2 and len(res["plan"]["steps"]) == 4
+    for curve, it in zip(res["energy_curve"], res["iterations"]):  # elites: the top-k of each population
+        order = np.argsort(it["energies"], kind="stable")
+        assert curve == it["best_energy"] == min(it["energies"]) and it["elites"] == order[:2].tolist()
+    last = res["iterations"][-1]
+    elite_steps = np.array([res["candidates"][i]["steps"] for i in last["elites"]])
+    assert res["plan"]["source"] == "mean" and res["plan"]["feasible"]  # the plan: the last elites' mean
+    np.testing.assert_allclose(res["plan"]["steps"], elite_steps.mean(0), atol=1e-3)
 
 
 def test_workspace_rank_draws_fan_and_candidate_rollout(client):

@@ -383,8 +383,6 @@ async function onPlanEvent(type, d) {
     (viol ? ` · ${viol} violate a constraint (grey)` : "");
   drawEnergyBars(); drawMinimapOverlay(); zoneInfo();
 }
-function energyColour(e, lo, hi) { if (e === null || !isFinite(e)) return "rgb(150,150,150)";
-  const u = hi <= lo ? 0 : (e - lo) / (hi - lo); return `rgb(${40 + 215 * u | 0},${200 - 160 * u | 0},60)`; }
 function drawEnergyBars() {
   const c = $("energy-bars"), g = c.getContext("2d"), W = c.width, H = c.height; g.clearRect(0, 0, W, H);
   const r = state.plan; if (!r) return;
@@ -392,7 +390,7 @@ function drawEnergyBars() {
   const lo = Math.min(...fin), hi = Math.max(...fin), n = es.length, bw = (W - 20) / n;
   const order = es.map((e, i) => i).sort((a, b) => (es[a] ?? 1e30) - (es[b] ?? 1e30));
   order.forEach((i, rank) => { const e = es[i], h = (e === null || !isFinite(e)) ? H - 20 : 10 + (hi <= lo ? 0 : (e - lo) / (hi - lo)) * (H - 40);
-    g.fillStyle = energyColour(e, lo, hi); g.fillRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
+    g.fillStyle = `rgb(${r.candidates[i].colour})`; g.fillRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
     if (i === r.best) { g.strokeStyle = "#000"; g.lineWidth = 2; g.strokeRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h); } });
   g.fillStyle = "#333"; g.font = "10px sans-serif"; g.fillText(`energy (sorted; grey = violates a hard constraint)  lo ${lo.toFixed(3)} hi ${hi.toFixed(3)}`, 10, 10);
 }
@@ -407,9 +405,8 @@ $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: rol
   } catch (e) { $("plan-info").textContent = e.message; }
 });
 function drawFanOnMinimap(g) {
-  const r = state.plan, es = r.candidates.map((k) => k.energy), fin = es.filter((e) => e !== null && isFinite(e));
-  const lo = Math.min(...fin), hi = Math.max(...fin);
-  r.candidates.forEach((k, i) => { g.strokeStyle = energyColour(k.feasible === false ? null : k.energy, lo, hi); g.lineWidth = i === r.best ? 3 : 1;
+  const r = state.plan;
+  r.candidates.forEach((k, i) => { g.strokeStyle = `rgb(${k.colour})`; g.lineWidth = i === r.best ? 3 : 1;
     g.setLineDash(k.feasible === false ? [3, 3] : []); g.beginPath();
     [[r.start[0], r.start[1]], ...k.poses].forEach(([x, y], j) => { const [px, py] = mapPx(x, y); j ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke(); });
   g.setLineDash([]);

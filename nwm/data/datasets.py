@@ -16,7 +16,6 @@ Reference: nwm-official §4.5 (training index and sampling), §4.7 and §7.1 (ti
 """
 from __future__ import annotations
 
-import pickle
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -29,7 +28,7 @@ from nwm.data import actions
 from nwm.data.trajectory_folder import (read_data_config, read_frame, read_poses,
                                         read_traj_names, safe_load_pickle)
 from nwm.data.transforms import frame_transform, images_to_tensor, to_tensor
-from nwm.fileio import atomic_write_bytes
+from nwm.metrics.trajectory import ate
 
 # metric_waypoint_spacing (metres between consecutive 4 Hz frames) of the official data_config.yaml.
 OFFICIAL_WAYPOINT_SPACING = {
@@ -202,11 +201,6 @@ def load_eval_index(path) -> list[EvalEntry]:
                          f"max_goal_offset) tuples): {e}") from e
 
 
-def save_eval_index(path, entries: Sequence[EvalEntry]) -> None:
-    """Write an index in the official pickle format (a list of plain tuples)."""
-    atomic_write_bytes(Path(path), pickle.dumps([tuple(e) for e in entries], protocol=4))
-
-
 def forward_prediction_error(waypoints: np.ndarray) -> float:
     """ATE (RMSE) of the forward-only guess for ``waypoints`` (T, >=2) given in the start frame.
 
@@ -216,7 +210,7 @@ def forward_prediction_error(waypoints: np.ndarray) -> float:
     xy = waypoints[:, :2]
     path = np.cumsum(np.linalg.norm(np.diff(xy, axis=0, prepend=np.zeros((1, 2))), axis=1))  # (T,)
     forward = np.stack([path, np.zeros_like(path)], 1)
-    return float(np.sqrt(np.mean(np.sum((forward - xy) ** 2, axis=1))))
+    return float(ate(forward, xy))
 
 
 def planning_waypoints(split: TrajectorySplit, entry: EvalEntry, goal_offset: int) -> np.ndarray:

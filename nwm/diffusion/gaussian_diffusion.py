@@ -70,10 +70,8 @@ class GaussianDiffusion:
         alphas = 1.0 - betas
         self.alphas_cumprod = np.cumprod(alphas, axis=0)
         self.alphas_cumprod_prev = np.append(1.0, self.alphas_cumprod[:-1])
-        self.alphas_cumprod_next = np.append(self.alphas_cumprod[1:], 0.0)
         self.sqrt_alphas_cumprod = np.sqrt(self.alphas_cumprod)
         self.sqrt_one_minus_alphas_cumprod = np.sqrt(1.0 - self.alphas_cumprod)
-        self.log_one_minus_alphas_cumprod = np.log(1.0 - self.alphas_cumprod)
         self.sqrt_recip_alphas_cumprod = np.sqrt(1.0 / self.alphas_cumprod)
         self.sqrt_recipm1_alphas_cumprod = np.sqrt(1.0 / self.alphas_cumprod - 1)
 
@@ -88,12 +86,6 @@ class GaussianDiffusion:
         self.posterior_mean_coef2 = (1.0 - self.alphas_cumprod_prev) * np.sqrt(alphas) / (1.0 - self.alphas_cumprod)
 
     # ----------------------------------------------------------------------------- forward process
-
-    def q_mean_variance(self, x_start, t):
-        mean = _extract(self.sqrt_alphas_cumprod, t, x_start.shape) * x_start
-        variance = _extract(1.0 - self.alphas_cumprod, t, x_start.shape)
-        log_variance = _extract(self.log_one_minus_alphas_cumprod, t, x_start.shape)
-        return mean, variance, log_variance
 
     def q_sample(self, x_start, t, noise=None):
         """Sample x_t ~ q(x_t | x_0)."""
@@ -193,39 +185,6 @@ class GaussianDiffusion:
                 noise = torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
             mean_pred = mean_pred + nonzero_mask * sigma * noise
         return {"sample": mean_pred, "pred_xstart": out["pred_xstart"]}
-
-    def _loop(self, step, model, shape, noise, clip_denoised, denoised_fn, model_kwargs, device, progress,
-              generator, callback, **step_kwargs):
-        if device is None:
-            device = next(model.parameters()).device if isinstance(model, torch.nn.Module) else "cpu"
-        img = noise if noise is not None else torch.randn(*shape, generator=generator, device=device)
-        indices = list(range(self.num_timesteps))[::-1]
-        if progress:
-            from tqdm.auto import tqdm
-            indices = tqdm(indices)
-        for i in indices:
-            t = torch.full((shape[0],), i, device=device, dtype=torch.long)
-            out = step(model, img, t, clip_denoised=clip_denoised, denoised_fn=denoised_fn,
-                       model_kwargs=model_kwargs, generator=generator, **step_kwargs)
-            img = out["sample"]
-            if callback is not None:
-                callback(i, out)
-        return img
-
-    def p_sample_loop(self, model, shape, noise=None, clip_denoised=True, denoised_fn=None, cond_fn=None,
-                      model_kwargs=None, device=None, progress=False, generator=None, callback=None):
-        """Ancestral sampling from pure noise through every (respaced) step; returns x_0."""
-        if cond_fn is not None:
-            raise NotImplementedError("guidance (cond_fn) is not used by NWM")
-        return self._loop(self.p_sample, model, shape, noise, clip_denoised, denoised_fn, model_kwargs,
-                          device, progress, generator, callback)
-
-    def ddim_sample_loop(self, model, shape, noise=None, clip_denoised=True, denoised_fn=None, cond_fn=None,
-                         model_kwargs=None, device=None, progress=False, eta=0.0, generator=None, callback=None):
-        if cond_fn is not None:
-            raise NotImplementedError("guidance (cond_fn) is not used by NWM")
-        return self._loop(self.ddim_sample, model, shape, noise, clip_denoised, denoised_fn, model_kwargs,
-                          device, progress, generator, callback, eta=eta)
 
     # ----------------------------------------------------------------------------- training
 

@@ -12,9 +12,9 @@ paper's navigation protocol (Table 2, constraints of Table 3) is ``nwm.planning.
 from nwm.planning.cem import CEMConfig, CEMIteration, CEMResult, OFFICIAL_INIT, official_params_to_steps, plan_cem
 from nwm.planning.constraints import (CONSTRAINTS, Constraint, ConstraintReport, ForbiddenCircle, ForbiddenPolygon,
                                       ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
-                                      StraightThenForward, constraint_from_dict, constraints_from_list,
-                                      constraints_to_list, evaluate, forbidden_zones, project, satisfied,
-                                      to_world, violating_steps, violations, waypoints_to_steps)
+                                      StraightThenForward, constraint_from_dict, evaluate, forbidden_zones,
+                                      project, satisfied, to_world, violating_steps, violations,
+                                      waypoints_to_steps)
 from nwm.planning.energy import SIMILARITIES, Energy, EnergyTerms, Similarity, make_similarity, score_candidates
 from nwm.planning.ranking import RankingResult, rank_policy_samples
 
@@ -22,7 +22,7 @@ __all__ = [
     "CEMConfig", "CEMIteration", "CEMResult", "OFFICIAL_INIT", "official_params_to_steps", "plan_cem",
     "CONSTRAINTS", "Constraint", "ConstraintReport", "ForbiddenCircle", "ForbiddenPolygon", "ForwardFirst",
     "LeftRightFirst", "MaxSpeed", "MaxTurnRate", "NoLeftTurns", "StraightThenForward", "constraint_from_dict",
-    "constraints_from_list", "constraints_to_list", "evaluate", "project", "satisfied", "to_world", "violations",
+    "evaluate", "project", "satisfied", "to_world", "violations",
     "violating_steps", "forbidden_zones",
     "waypoints_to_steps", "SIMILARITIES", "Energy", "EnergyTerms", "Similarity", "make_similarity",
     "score_candidates", "RankingResult", "rank_policy_samples",

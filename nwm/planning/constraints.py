@@ -374,14 +374,6 @@ def constraint_from_dict(data: dict) -> Constraint:
     return cls(**kwargs)
 
 
-def constraints_to_list(constraints: Sequence[Constraint]) -> list[dict]:
-    return [c.to_dict() for c in constraints]
-
-
-def constraints_from_list(data: Sequence[dict]) -> list[Constraint]:
-    return [constraint_from_dict(d) for d in data]
-
-
 # ---------------------------------------------------------------------------------------- evaluation
 
 

@@ -23,6 +23,7 @@ import torch
 from nwm.checkpoints import SHIPPED_DIR, check_state_dict, load_checkpoint, model_state_dict, strip_prefixes
 from nwm.data import actions as A
 from nwm.models.nomad import IGNORABLE_KEYS, PRESETS, NoMaD
+from nwm.worlds.explore import MAX_TURN, SPEED_FACTOR_RANGE, WANDER_DECAY, WANDER_STD
 
 DEFAULT_NOMAD = SHIPPED_DIR / "nomad-tiny" / "nomad.pt"  # where a shipped tiny NoMaD is looked for
 
@@ -89,7 +90,6 @@ class RandomSmoothPolicy:
 
     uses_goal, fallback = False, True
     name = "random-smooth fallback (goal-blind)"
-    MAX_TURN = 0.35  # rad per step, as nwm.worlds.explore
 
     def __init__(self, spacing: float, horizon: int = 8):
         self.spacing, self.horizon = float(spacing), int(horizon)
@@ -99,12 +99,13 @@ class RandomSmoothPolicy:
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         randn = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)
-        f = 0.7 + 0.6 * torch.rand(n, generator=generator, dtype=torch.float64)
-        w = (0.15 * randn(n)).clamp(-self.MAX_TURN, self.MAX_TURN)
+        lo, hi = SPEED_FACTOR_RANGE
+        f = lo + (hi - lo) * torch.rand(n, generator=generator, dtype=torch.float64)
+        w = (0.15 * randn(n)).clamp(-MAX_TURN, MAX_TURN)
         steps = []
         for _ in range(self.horizon):
-            f = (f + 0.06 * randn(n)).clamp(0.7, 1.3)
-            w = (0.85 * w + 0.07 * randn(n)).clamp(-self.MAX_TURN, self.MAX_TURN)
+            f = (f + 0.06 * randn(n)).clamp(lo, hi)
+            w = (WANDER_DECAY * w + WANDER_STD * randn(n)).clamp(-MAX_TURN, MAX_TURN)
             d = f * self.spacing
             steps.append(torch.stack([d * torch.cos(w / 2), d * torch.sin(w / 2), w], -1))
         poses = A.integrate(torch.zeros(n, 3, dtype=torch.float64), torch.stack(steps, 1))

@@ -116,19 +116,18 @@ def plan_figure(problem: PlanningProblem, plan_world_poses: np.ndarray, imagined
     return _figure(map_image, tiles, problem.label)
 
 
-def energy_colours(energies: torch.Tensor) -> list[tuple[int, int, int]]:
-    """RGB per candidate by energy rank: green (lowest) to red (highest); rejected (+inf) grey."""
-    e = energies.double()
-    finite = torch.isfinite(e)
-    order = torch.argsort(torch.where(finite, e, torch.full_like(e, float("inf"))))
-    rank = torch.empty_like(order)
-    rank[order] = torch.arange(len(e))
-    span = max(1, int(finite.sum()) - 1)
-    out = []
-    for i in range(len(e)):
-        t = min(1.0, float(rank[i]) / span)
-        out.append((int(255 * t), int(255 * (1 - t)), 40) if bool(finite[i]) else (128, 128, 128))
-    return out
+REJECTED_RGB = (150, 150, 150)
+
+
+def energy_colours(energies, feasible=None) -> list[tuple[int, int, int]]:
+    """RGB per candidate, linear in energy from the lowest (green) to the highest (red) kept one; a rejected
+    candidate (energy +inf or None, or ``feasible`` False) grey. The one scale of the CLI figures, the viser
+    fan and the page's bars and minimap."""
+    e = np.array([np.inf if v is None else float(v) for v in energies], dtype=np.float64)
+    kept = np.isfinite(e) & (np.ones(len(e), bool) if feasible is None else np.asarray(feasible, bool))
+    lo, hi = (e[kept].min(), e[kept].max()) if kept.any() else (0.0, 0.0)
+    u = np.clip((e - lo) / (hi - lo), 0.0, 1.0) if hi > lo else np.zeros(len(e))
+    return [(int(40 + 215 * t), int(200 - 160 * t), 60) if k else REJECTED_RGB for t, k in zip(u, kept)]
 
 
 def rank_figure(problem: PlanningProblem, world_poses: torch.Tensor, energies: torch.Tensor,

@@ -43,10 +43,6 @@ class RankingResult:
     message: str
     seed: int
 
-    @property
-    def sorted_energies(self) -> torch.Tensor:
-        return self.energies[self.order]
-
     def to_dict(self) -> dict:
         energies = [e if math.isfinite(e) else None for e in self.energies.tolist()]
         return {"steps": self.steps.tolist(), "poses": self.poses.tolist(), "world_poses": self.world_poses.tolist(),

@@ -13,7 +13,8 @@ import numpy as np
 import torch
 
 from nwm.checkpoints import save_checkpoint
-from nwm.data.transforms import images_to_tensor, tensor_to_images
+from nwm.data.transforms import images_to_tensor
+from nwm.metrics.image import psnr
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
 from nwm.train.common import (JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads,
                               stop_step, update_ema)
@@ -34,10 +35,9 @@ def measure_scale(ae: TinyAutoencoder, frames: np.ndarray, device, n: int = 2048
 
 @torch.no_grad()
 def reconstruction_psnr(ae, frames: np.ndarray, device, n: int = 512) -> float:
+    """Mean PSNR of the round trip, scored as ``nwm eval`` scores the autoencoder's ceiling."""
     x = images_to_tensor(frames[:n]).to(device)
-    recon = tensor_to_images(ae.decode(ae.encode(x)))
-    mse = np.mean((recon.astype(np.float64) - frames[:n].astype(np.float64)) ** 2, axis=(1, 2, 3))
-    return float(np.mean(10 * np.log10(255.0 ** 2 / np.maximum(mse, 1e-10))))
+    return float(psnr(ae.decode(ae.encode(x)), x).mean())
 
 
 def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:

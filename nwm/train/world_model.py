@@ -22,7 +22,7 @@ from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
-from nwm.diffusion import create_diffusion
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, create_diffusion, default_timestep_spacing
 from nwm.models.cdit import CDiT_models
 from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, lr_at, pick_device, resume,
                               set_threads, stop_step, update_ema)
@@ -158,14 +158,15 @@ def validation_losses(model, diffusion, batch, seed: int = 0) -> dict:
     return out
 
 
-def save_samples(path: Path, ema, autoencoder, sampler_diffusion, batch, n: int = 8, seed: int = 0) -> None:
-    """A PNG of rows (last context frame | ground truth | prediction) from the EMA model."""
+def save_samples(path: Path, ema, autoencoder, sampler: Sampler, batch, n: int = 8, seed: int = 0) -> None:
+    """A PNG of rows (last context frame | ground truth | prediction) from the EMA model, sampled as the
+    explorer samples (the default sampler)."""
     import cv2
     x_cond, x, y, rel_t = (b[:n] for b in batch)
     g = torch.Generator().manual_seed(seed)
     with torch.no_grad():
-        z = sampler_diffusion.ddim_sample_loop(ema, x.shape, noise=torch.randn(x.shape, generator=g),
-                                              clip_denoised=False, model_kwargs=dict(y=y, x_cond=x_cond, rel_t=rel_t))
+        z = sampler.sample(lambda xt, t: ema(xt, t, y=y, x_cond=x_cond, rel_t=rel_t),
+                           torch.randn(x.shape, generator=g), noise=lambda: torch.randn(x.shape, generator=g))
         rows = [autoencoder.decode(x_cond[:, -1]), autoencoder.decode(x), autoencoder.decode(z)]
     grid = np.concatenate([np.concatenate(list(tensor_to_images(r)), 1) for r in rows], 0)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -203,8 +204,11 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     model = build_cdit(config).to(device)
     ema = copy.deepcopy(model).requires_grad_(False).eval()
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
-    diffusion = create_diffusion("", **config.get("diffusion", {}))
-    sample_diffusion = create_diffusion("ddim10", **config.get("diffusion", {}))
+    diffusion_kwargs = config.get("diffusion", {})
+    diffusion = create_diffusion("", **diffusion_kwargs)
+    sampler = Sampler(DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS,
+                      timestep_spacing=default_timestep_spacing(bool(diffusion_kwargs.get("predict_v", False))),
+                      diffusion_kwargs=tuple(sorted(diffusion_kwargs.items())))
     latest = ckpt_dir / "latest.pt"
     step = resume(latest, log, model, ema, opt, gen, verbose=info.is_main)
     if step == 0 and config.get("from_checkpoint"):
@@ -234,7 +238,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     if tc.get("own_context", 0.0) > 0:
         from nwm.world_model import WorldModel
         imagination = WorldModel(ema, autoencoder, metric_waypoint_spacing=train_split.spacing,
-                                 diffusion_kwargs=config.get("diffusion", {}), device=device,
+                                 diffusion_kwargs=diffusion_kwargs, device=device,
                                  precision="bf16" if bf16 else "fp32", use_actions=use_actions)
         imagine = lambda window, steps: imagination.rollout(  # each rank imagines with its own noise
             window, steps, seed=step * max(1, info.world_size) + info.rank).latents
@@ -279,7 +283,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
                 save_checkpoint(ckpt_dir / f"{step:07d}.pt", model=model.state_dict(), ema=ema.state_dict(),
                                 config=ckpt_config, train_steps=step)
         if info.is_main and step % tc.get("sample_every", 2000) == 0:
-            save_samples(run_dir / "samples" / f"{step:07d}.png", ema, autoencoder, sample_diffusion,
+            save_samples(run_dir / "samples" / f"{step:07d}.png", ema, autoencoder, sampler,
                          [b.to(device) for b in val_batch])
     bar.close()
     if info.world_size > 1:

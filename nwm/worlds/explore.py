@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from nwm.data.actions import wrap_angle
 from nwm.worlds.maps import WorldMap
 
 METRIC_WAYPOINT_SPACING = 0.25   # m per frame
@@ -23,6 +24,8 @@ _FAN = np.radians(np.arange(-90, 91, 18))                 # headings probed rela
 _PROBES = np.arange(1, 7) * (LOOK_AHEAD / 6)              # distances probed along each heading
 _STOP_PROBABILITY = 0.012        # per frame
 _GAIN_RANGE = (0.8, 1.6)         # cruise speed / spacing: adapted so the mean step stays ~0.25 m
+SPEED_FACTOR_RANGE = (0.7, 1.3)  # the slowly varying cruise speed factor
+WANDER_DECAY, WANDER_STD = 0.85, 0.07  # the wander turn rate: w <- decay w + N(0, std), rad per frame
 
 
 def free_run(world_map: WorldMap, poses: np.ndarray, radius: float = ROBOT_RADIUS) -> np.ndarray:
@@ -54,8 +57,8 @@ def explore(world_map: WorldMap, n_trajectories: int, steps: int, rng: np.random
     for t in range(steps):
         out[:, t] = pose
         # Slowly varying cruise speed and wander turn rate (Ornstein-Uhlenbeck style).
-        speed_factor = np.clip(speed_factor + 0.1 * (1 - speed_factor) + rng.normal(0, 0.06, n), 0.7, 1.3)
-        wander = np.clip(0.85 * wander + rng.normal(0, 0.07, n), -0.3, 0.3)
+        speed_factor = np.clip(speed_factor + 0.1 * (1 - speed_factor) + rng.normal(0, 0.06, n), *SPEED_FACTOR_RANGE)
+        wander = np.clip(WANDER_DECAY * wander + rng.normal(0, WANDER_STD, n), -0.3, 0.3)
         starting = (stop_left == 0) & (rng.random(n) < _STOP_PROBABILITY)
         stop_left = np.where(starting, rng.integers(2, 9, n), np.maximum(stop_left - 1, 0))
 
@@ -83,5 +86,5 @@ def explore(world_map: WorldMap, n_trajectories: int, steps: int, rng: np.random
         # Slow-downs and stops cost distance: a slow integrator on the cruise speed makes it up.
         gain = np.clip(gain + 0.03 * (METRIC_WAYPOINT_SPACING - speed) / METRIC_WAYPOINT_SPACING, *_GAIN_RANGE)
         pose = np.concatenate([np.where(ok[:, None], new_xy, pose[:, :2]),
-                               ((pose[:, 2] + turn + np.pi) % (2 * np.pi) - np.pi)[:, None]], 1)
+                               wrap_angle(pose[:, 2] + turn)[:, None]], 1)
     return out

@@ -7,14 +7,15 @@ import asyncio
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
+from nwm.checkpoints import NAME_PATTERN
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.engine import png_bytes
 from server.explorer import RequestError
-from server.schemas import DatasetRef, DatasetReplay, WorkspaceReplay
+from server.schemas import TRAJ_PATTERN, DatasetRef, DatasetReplay, WorkspaceReplay
 
 router = APIRouter(prefix="/api", tags=["datasets"])
-NamePath = Path(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$", max_length=64)
-TrajPath = Path(..., pattern=r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$", max_length=128)
+NamePath = Path(..., pattern=NAME_PATTERN, max_length=64)
+TrajPath = Path(..., pattern=TRAJ_PATTERN, max_length=128)
 
 
 def _traj(traj: str) -> str:

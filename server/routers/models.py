@@ -1,6 +1,7 @@
 """Which model is hosted, its card, and the checkpoint switcher (names are ids, never paths)."""
 from fastapi import APIRouter, Path
 
+from nwm.checkpoints import NAME_PATTERN
 from server.deps import ExplorerDep
 from server.explorer import RequestError
 from server.schemas import SelectModel
@@ -31,7 +32,7 @@ def current(ex: ExplorerDep):
 
 
 @router.get("/{name}/card", summary="A model card (config, metrics) without switching to it")
-def card(ex: ExplorerDep, name: str = Path(..., pattern=r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")):
+def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
     from server.model_host import ModelUnavailable, card_of
     try:
         return card_of(name, ex.engine.card, {k: v[1] for k, v in list(ex.engine.extra.items())})

@@ -5,7 +5,7 @@ from fastapi import APIRouter, Query, Request
 
 from server.deps import ExplorerDep, IdPath, job_response
 from server.explorer import RequestError
-from server.schemas import SaveSession, SessionDoc
+from server.schemas import ID_PATTERN, SaveSession, SessionDoc
 from server.sessions import SessionStore
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -17,7 +17,7 @@ def list_sessions(ex: ExplorerDep):
 
 
 @router.post("", summary="Save a rollout as a session (atomic write); returns its id and URL")
-def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=r"^[A-Za-z0-9_-]{1,64}$")):
+def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN)):
     ws = ex.ws(workspace) if workspace else None
     doc = ex.session_of(body.rollout_id, body.name, body.frame, ws)
     sid = ex.sessions.save(doc)
@@ -56,7 +56,7 @@ def delete_session(sid: IdPath, ex: ExplorerDep):
 
 
 @router.post("/{sid}/replay", summary="Replay a session (same frames); into a workspace if given")
-async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=r"^[A-Za-z0-9_-]{1,64}$"),
+async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN),
                  wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     doc: SessionDoc = ex.sessions.load(sid)
     if workspace:
