@@ -73,7 +73,7 @@ def cmd_rollout(args) -> int:
     from nwm.data import actions as A
     from nwm.data.transforms import images_to_tensor
     from nwm.train.common import set_threads
-    from nwm.worlds import explore, make_map, render
+    from nwm.worlds import DATASET_SUPERSAMPLE, explore, make_map, render
     set_threads(args.threads)
     wm = _load_world_model(args)
     rng = np.random.default_rng(args.seed)
@@ -82,7 +82,7 @@ def cmd_rollout(args) -> int:
     for i in range(args.paths):
         world_map = make_map(args.families[i % len(args.families)], 1_000_000 + args.seed * 100 + i)  # held-out seeds
         path = explore(world_map, 1, ctx + args.steps, rng)[0]  # (ctx + T, 3) world poses
-        frames = render(world_map, path, size=wm.autoencoder.image_size, supersample=2)
+        frames = render(world_map, path, size=wm.autoencoder.image_size, supersample=DATASET_SUPERSAMPLE)
         context = wm.encode(images_to_tensor(frames[:ctx])[None])
         steps = torch.from_numpy(A.relative_pose(path[ctx - 1:-1], path[ctx:])).float()[None]
         out = wm.rollout(context, steps, _sampler(args, wm), seed=args.seed + i,

@@ -95,19 +95,10 @@ class Retrieval:
     """Pose retrieval against the oracle's renders (embedded world)."""
 
     def __init__(self, dataset_dir, image_size: int):
-        from nwm.worlds.dataset import map_for_trajectory
+        from nwm.worlds.dataset import map_for_trajectory, oracle_render_settings
         self.dataset_dir, self.image_size, self._maps = Path(dataset_dir), image_size, {}
         self._map_for = map_for_trajectory
-        config_camera = None
-        self.supersample = 2
-        try:
-            from nwm.data.trajectory_folder import read_data_config
-            config = read_data_config(self.dataset_dir / "data_config.yaml")
-            self.supersample = int(config.get("supersample", 2))
-            config_camera = config.get("camera")
-        except (FileNotFoundError, ValueError, KeyError):
-            pass
-        self.camera = config_camera or {}
+        self.render_settings = oracle_render_settings(self.dataset_dir)
 
     @staticmethod
     def available(dataset_dir) -> bool:
@@ -127,9 +118,7 @@ class Retrieval:
 
     def views(self, traj_name, poses) -> torch.Tensor:
         from nwm.worlds.render import render
-        frames = render(self.world_map(traj_name), poses, size=self.image_size,
-                        fov_deg=self.camera.get("fov_deg", 90.0), eye_height=self.camera.get("eye_height", 0.5),
-                        supersample=self.supersample)
+        frames = render(self.world_map(traj_name), poses, size=self.image_size, **self.render_settings)
         return images_to_tensor(frames)
 
     def hits(self, preds: torch.Tensor, traj_names, candidate_poses: np.ndarray) -> np.ndarray:

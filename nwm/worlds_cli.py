@@ -10,6 +10,7 @@ import json
 import time
 
 from nwm.worlds.maps import FAMILIES
+from nwm.worlds.render import DATASET_SUPERSAMPLE
 
 
 def add_world_commands(subparsers) -> None:
@@ -28,7 +29,7 @@ def add_world_commands(subparsers) -> None:
     make.add_argument("--trajectories", type=int, default=20, help="trajectories per map")
     make.add_argument("--steps", type=int, default=100, help="frames per trajectory (4 Hz)")
     make.add_argument("--size", type=int, default=64, help="image size in pixels (square)")
-    make.add_argument("--supersample", type=int, default=2, help="anti-aliasing factor (1 = off)")
+    make.add_argument("--supersample", type=int, default=DATASET_SUPERSAMPLE, help="anti-aliasing factor (1 = off)")
     make.add_argument("--seed", type=int, default=0, help="dataset seed (picks map seeds and trajectories)")
     make.add_argument("--split", choices=("train", "test", "both"), default="both",
                       help="which splits to write")

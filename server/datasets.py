@@ -67,6 +67,9 @@ class _Dataset:
         self.names = sorted({n for v in self.splits.values() for n in v})
         self.split_of = {n: s for s, v in self.splits.items() for n in v}
         self.has_maps = (root / "trajectories.json").is_file()
+        if self.has_maps:
+            from nwm.worlds.dataset import oracle_render_settings
+            self.render_settings = oracle_render_settings(root)
         self._splits: dict[int, object] = {}
         self._maps: dict[str, object] = {}
         self._lock = threading.Lock()
@@ -215,7 +218,7 @@ class DatasetHost:
         m = ds.world_map(traj)
         if m is not None:
             from nwm.worlds import render
-            return render(m, q, size=image_size), {"kind": "oracle", "map": m.name}
+            return render(m, q, size=image_size, **ds.render_settings), {"kind": "oracle", "map": m.name}
         idx, dist = self.nearest(ref, q, image_size)
         return sp.frames.frames(traj, idx), {"kind": "nearest_recorded", "indices": idx.tolist(),
                                              "distance": [round(float(v), 4) for v in dist]}

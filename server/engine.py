@@ -37,8 +37,10 @@ def get_map(family: str, seed: int):
 
 
 def render_truth(family: str, seed: int, poses, size: int = 64) -> np.ndarray:
-    from nwm.worlds import render
-    return render(get_map(family, seed), np.asarray(poses, np.float64).reshape(-1, 3), size=size)
+    """The oracle's frames, anti-aliased as the embedded datasets are (the model's context, goals, truth)."""
+    from nwm.worlds import DATASET_SUPERSAMPLE, render
+    return render(get_map(family, seed), np.asarray(poses, np.float64).reshape(-1, 3), size=size,
+                  supersample=DATASET_SUPERSAMPLE)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
@@ -302,7 +304,9 @@ class Engine:
             return np.repeat(T.resize(image, size)[None], ctx, 0)
         w = source["world"]
         spacing = wm.spacing if wm is not None else self.spacing
-        return render_truth(w["family"], w["seed"], paths.context_poses(start, ctx, spacing), size)
+        from nwm.worlds import approach_poses
+        back = approach_poses(get_map(w["family"], w["seed"]), start, ctx, spacing)
+        return render_truth(w["family"], w["seed"], back, size)
 
     def truth_for(self, source: dict, poses, size: int, replay_times=None):
         """(frames (P, S, S, 3) or None, info): the oracle for a map, the dataset's frames for a dataset."""

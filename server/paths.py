@@ -54,15 +54,6 @@ def steps_to_poses(start, steps) -> np.ndarray:
     return A.integrate(np.asarray(start, np.float64), np.asarray(steps, np.float64))
 
 
-def context_poses(start, context_size: int, spacing: float) -> np.ndarray:
-    """Poses (ctx, 3) of the context frames behind a start pose: the robot came straight towards it
-    at one step per frame, oldest first, the last one the start itself."""
-    start = np.asarray(start, np.float64)
-    back = np.zeros((context_size, 3))
-    back[:, 0] = -spacing * np.arange(context_size - 1, -1, -1)
-    return A.compose(np.broadcast_to(start, back.shape), back)
-
-
 def model_actions(steps, spacing: float) -> np.ndarray:
     """The official normalised action of each metric step (what the model is given per step)."""
     return A.metric_to_action(np.asarray(steps, np.float64), spacing)

@@ -76,12 +76,16 @@ def test_repeated_points_never_give_nan(start, repeats, speed):
 
 
 @relaxed
-@given(start_pose, st.integers(1, 8))
-def test_context_poses_end_at_the_start_and_step_one_spacing(start, ctx):
-    back = paths.context_poses(start, ctx, 0.25)
-    np.testing.assert_allclose(back[-1, :2], start[:2], atol=1e-9)
-    if ctx > 1:
-        np.testing.assert_allclose(np.linalg.norm(np.diff(back[:, :2], axis=0), axis=1), 0.25, atol=1e-9)
+@given(st.integers(0, 10_000), st.integers(1, 8))
+def test_context_poses_end_at_the_start_and_step_one_spacing_or_stand_clear_of_walls(draw, ctx):
+    from nwm.worlds import ROBOT_RADIUS, approach_poses, make_map
+    world = make_map("rooms", 3)
+    start = world.sample_free_poses(1, np.random.default_rng(draw), clearance=ROBOT_RADIUS)[0]
+    back = approach_poses(world, start, ctx, 0.25)
+    np.testing.assert_allclose(back[-1], start, atol=1e-9)
+    assert world.is_free(back[:, :2], ROBOT_RADIUS).all()  # never behind or inside a wall
+    steps = np.linalg.norm(np.diff(back[:, :2], axis=0), axis=1)
+    assert np.allclose(steps, 0.25, atol=1e-9) or np.allclose(steps, 0.0)  # straight in, or standing still
 
 
 # ------------------------------------------------------------------------------ schemas

@@ -13,10 +13,9 @@ import cv2
 import numpy as np
 import torch
 
-from nwm.data import actions as A
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.fileio import atomic_write_bytes
-from nwm.worlds import ROBOT_RADIUS, WorldMap, explore, make_map, render
+from nwm.worlds import DATASET_SUPERSAMPLE, ROBOT_RADIUS, WorldMap, approach_poses, explore, make_map, render
 from nwm.worlds.preview import draw_map
 
 TILE = 128   # pixels per frame in the figures
@@ -36,7 +35,7 @@ class PlanningProblem:
 
 
 def _render(world_map, poses, image_size) -> torch.Tensor:
-    return images_to_tensor(render(world_map, np.asarray(poses).reshape(-1, 3), size=image_size, supersample=2))
+    return images_to_tensor(render(world_map, np.asarray(poses).reshape(-1, 3), size=image_size, supersample=DATASET_SUPERSAMPLE))
 
 
 def problem_on_map(family: str, seed: int, *, start=None, goal=None, context_size: int = 4, goal_offset: int = 8,
@@ -52,10 +51,7 @@ def problem_on_map(family: str, seed: int, *, start=None, goal=None, context_siz
     if start.shape != (3,) or not bool(world_map.is_free(start[None, :2], ROBOT_RADIUS)[0]):
         raise ValueError(f"the start pose {start.tolist()} must be (x, y, yaw) at least {ROBOT_RADIUS} m from "
                          f"walls on {world_map.name} (bounds {world_map.bounds})")
-    back = np.arange(context_size - 1, -1, -1, dtype=np.float64) * -spacing  # oldest first, 0 last
-    approach = A.compose(np.repeat(start[None], context_size, 0), np.stack([back, 0 * back, 0 * back], 1))
-    if not world_map.is_free(approach[:, :2], ROBOT_RADIUS).all():
-        approach = np.repeat(start[None], context_size, 0)
+    approach = approach_poses(world_map, start, context_size, spacing)
     goal = explore(world_map, 1, goal_offset + 1, rng, start_poses=start)[0, -1] if goal is None \
         else np.asarray(goal, np.float64)
     return PlanningProblem(world_map, _render(world_map, approach, image_size), _render(world_map, goal, image_size)[0],
@@ -110,7 +106,7 @@ def plan_figure(problem: PlanningProblem, plan_world_poses: np.ndarray, imagined
     colours = [PATH_RGB["truth"]] * (len(paths) - 1) + [PATH_RGB["plan"]]
     map_image = draw_map(problem.world_map, MAP_SIZE, paths, marks=[problem.start_pose, problem.goal_pose],
                          colours=colours)
-    oracle = render(problem.world_map, plan_world_poses[-1:], size=image_size, supersample=2)[0]
+    oracle = render(problem.world_map, plan_world_poses[-1:], size=image_size, supersample=DATASET_SUPERSAMPLE)[0]
     tiles = [_tile(problem.context_images[-1], "start"), _tile(problem.goal_image, "goal"),
              _tile(imagined_final, "imagined final"), _tile(oracle, "truth at plan's end")]
     return _figure(map_image, tiles, problem.label)

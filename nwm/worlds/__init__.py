@@ -8,17 +8,17 @@ Time: ``FPS`` = 4 frames per second, ``METRIC_WAYPOINT_SPACING`` = 0.25 m per fr
 Maps: ``make_map(family, seed)``; train and held-out maps are disjoint by seed (``split_of``).
 """
 from nwm.worlds.dataset import make_dataset, map_for_trajectory
-from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, explore
+from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, approach_poses, explore
 from nwm.worlds.maps import (FAMILIES, HELDOUT_SEEDS, PALETTE, TRAIN_SEEDS, WorldMap, make_map,
                              split_of)
-from nwm.worlds.render import (EYE_HEIGHT, FOV_DEG, IMAGE_SIZE, WALL_HEIGHT, Camera, cast_columns,
-                               render, render_depth)
+from nwm.worlds.render import (DATASET_SUPERSAMPLE, EYE_HEIGHT, FOV_DEG, IMAGE_SIZE, WALL_HEIGHT, Camera,
+                               cast_columns, render, render_depth)
 
 CAMERA = Camera()  # the default 64x64 camera of the embedded world's datasets
 
 __all__ = [
-    "CAMERA", "Camera", "EYE_HEIGHT", "FAMILIES", "FOV_DEG", "FPS", "HELDOUT_SEEDS", "IMAGE_SIZE",
+    "CAMERA", "Camera", "DATASET_SUPERSAMPLE", "EYE_HEIGHT", "FAMILIES", "FOV_DEG", "FPS", "HELDOUT_SEEDS", "IMAGE_SIZE",
     "METRIC_WAYPOINT_SPACING", "PALETTE", "ROBOT_RADIUS", "TRAIN_SEEDS", "WALL_HEIGHT", "WorldMap",
-    "cast_columns", "explore", "make_dataset", "make_map", "map_for_trajectory", "render",
+    "approach_poses", "cast_columns", "explore", "make_dataset", "make_map", "map_for_trajectory", "render",
     "render_depth", "split_of",
 ]

@@ -23,12 +23,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from nwm.data.trajectory_folder import (write_data_config, write_traj_names,
+from nwm.data.trajectory_folder import (read_data_config, write_data_config, write_traj_names,
                                         write_trajectory)
 from nwm.fileio import atomic_write_bytes
 from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, explore
 from nwm.worlds.maps import FAMILIES, HELDOUT_SEEDS, TRAIN_SEEDS, WorldMap, make_map
-from nwm.worlds.render import WALL_HEIGHT, Camera, render
+from nwm.worlds.render import DATASET_SUPERSAMPLE, EYE_HEIGHT, FOV_DEG, WALL_HEIGHT, Camera, render
 
 DATASET_NAME = "nwm_world"
 SPLITS = {"train": TRAIN_SEEDS, "test": HELDOUT_SEEDS}   # dataset split -> map seed range
@@ -52,7 +52,7 @@ def split_maps(split: str, n_maps: int, seed: int, families=FAMILIES) -> list[tu
 
 def make_dataset(out_dir, families=FAMILIES, n_maps: int = 24, n_test_maps: int = 6,
                  trajectories_per_map: int = 20, steps: int = 100, image_size: int = 64,
-                 seed: int = 0, split: str = "both", supersample: int = 2,
+                 seed: int = 0, split: str = "both", supersample: int = DATASET_SUPERSAMPLE,
                  progress: bool = True) -> dict:
     """Make a dataset under ``out_dir`` (see the module docstring); returns a summary dict.
 
@@ -97,6 +97,18 @@ def make_dataset(out_dir, families=FAMILIES, n_maps: int = 24, n_test_maps: int 
                       maps={name: [f"{f}_{s:07d}" for f, s in maps] for name, maps in plan.items()})
     return {"out_dir": str(out), "trajectories": {k: len(v) for k, v in names.items()},
             "frames": len(traj_to_map) * steps, "maps": {k: len(v) for k, v in plan.items()}}
+
+
+def oracle_render_settings(dataset_dir) -> dict:
+    """How the oracle renders views of a world dataset, as its frames were made: the camera and anti-aliasing
+    of its data_config (the embedded world's defaults where it names none); keyword arguments of ``render``."""
+    try:
+        config = read_data_config(Path(dataset_dir) / "data_config.yaml")
+    except (FileNotFoundError, ValueError, KeyError):
+        config = {}
+    camera = config.get("camera") or {}
+    return {"fov_deg": float(camera.get("fov_deg", FOV_DEG)), "eye_height": float(camera.get("eye_height", EYE_HEIGHT)),
+            "supersample": int(config.get("supersample", DATASET_SUPERSAMPLE))}
 
 
 def map_for_trajectory(dataset_dir, traj_name: str) -> WorldMap:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from nwm.data.actions import wrap_angle
+from nwm.data.actions import compose, wrap_angle
 from nwm.worlds.maps import WorldMap
 
 METRIC_WAYPOINT_SPACING = 0.25   # m per frame
@@ -37,6 +37,20 @@ def free_run(world_map: WorldMap, poses: np.ndarray, radius: float = ROBOT_RADIU
     blocked = ~world_map.is_free(points, radius + 0.05)
     first = np.where(blocked.any(-1), blocked.argmax(-1), len(_PROBES))
     return np.concatenate([[0.0], _PROBES])[first]
+
+
+def approach_poses(world_map: WorldMap, start, context_size: int,
+                   spacing: float = METRIC_WAYPOINT_SPACING) -> np.ndarray:
+    """Poses (ctx, 3) of the context frames behind a start pose, oldest first, the last the start itself: the
+    robot drove straight to it at one ``spacing`` per frame, or stood still there if that approach would
+    cross a wall (a start clicked with its back to one)."""
+    start = np.asarray(start, np.float64)
+    back = np.zeros((context_size, 3))
+    back[:, 0] = -spacing * np.arange(context_size - 1, -1, -1)
+    approach = compose(np.broadcast_to(start, back.shape), back)
+    if not world_map.is_free(approach[:, :2], ROBOT_RADIUS).all():
+        return np.repeat(start[None], context_size, 0)
+    return approach
 
 
 def explore(world_map: WorldMap, n_trajectories: int, steps: int, rng: np.random.Generator,

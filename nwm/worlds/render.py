@@ -30,6 +30,9 @@ FOV_DEG = 90.0
 EYE_HEIGHT = 0.5
 WALL_HEIGHT = 2.0
 IMAGE_SIZE = 64
+# The anti-aliasing the embedded datasets are rendered with: every frame made for a model trained on them
+# (context, goal, truth) uses it too, so that the model sees frames filtered as in training.
+DATASET_SUPERSAMPLE = 2
 
 PANEL_WIDTH = 1.0        # m: light/dark panels along a wall face
 PANEL_DARK = 0.78        # brightness of every other panel
