@@ -159,19 +159,22 @@ class ExplorerClient:
         return self.image(info["url"])
 
     def rank(self, *, world, start, goal, n=16, horizon=8, seed=None, steps=DEFAULT_SAMPLER_STEPS,
-             sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, preset=None, forbidden=()) -> dict:
+             sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, time_skip=1, feedback="latent", preset=None,
+             forbidden=()) -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n,
                 "horizon": horizon,
-                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing, "seed": seed},
+                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing,
+                             "time_skip": time_skip, "feedback": feedback, "seed": seed},
                 "preset": preset, "forbidden": list(forbidden), "wait": True, "wait_s": 600}
         return self.post("/api/planning/rank", body)["result"]
 
     def plan(self, *, world, start, goal, n=120, topk=5, iterations=1, repeats=3, horizon=8, seed=None,
-             steps=DEFAULT_SAMPLER_STEPS, sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, preset=None,
-             forbidden=()) -> dict:
+             steps=DEFAULT_SAMPLER_STEPS, sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, time_skip=1,
+             feedback="latent", preset=None, forbidden=()) -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n, "topk": topk,
                 "iterations": iterations, "repeats": repeats, "horizon": horizon,
-                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing, "seed": seed},
+                "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing,
+                             "time_skip": time_skip, "feedback": feedback, "seed": seed},
                 "preset": preset,
                 "forbidden": list(forbidden), "wait": True, "wait_s": 600}
         return self.post("/api/planning/cem", body)["result"]

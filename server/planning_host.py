@@ -12,13 +12,13 @@ import time
 from collections import OrderedDict
 
 import numpy as np
+from pydantic import ValidationError
 
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from nwm.data import transforms as T
-from nwm.planning.problem import energy_colours
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
+from nwm.planning.problem import energy_colours
 from server.engine import render_truth
 from server.explorer import RequestError, fresh_seed
 
@@ -102,13 +102,15 @@ class PlanningHost:
                 if horizon < source.horizon:  # a prefix of each proposed path
                     policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
                 res = rank_policy_samples(wm, lat, policy, energy, n=n, start_pose=tuple(start), sampler=sampler,
-                                          seed=seed, on_progress=lambda stage, d, t: ctx.progress(
+                                          seed=seed, time_skip=settings.time_skip, feedback=settings.feedback,
+                                          on_progress=lambda stage, d, t: ctx.progress(
                                               {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1,
                                               stage))
                 out = self._rank_json(res, meta)
             else:
                 cfg = CEMConfig(horizon=horizon, n_candidates=n, topk=min(body.topk, n),
-                                iterations=body.iterations, repeats=body.repeats)
+                                iterations=body.iterations, repeats=body.repeats, time_skip=settings.time_skip,
+                                feedback=settings.feedback)
                 def on_iteration(it):
                     ctx.check()
                     if ws is not None:
@@ -176,7 +178,7 @@ class PlanningHost:
 
     # ------------------------------------------------------------------ workspace glue
     def workspace_run(self, ws, kind: str, n: int = 16, preset=None, horizon: int = 8):
-        from server.schemas import PlanRequest, RankRequest
+        from server.schemas import PlanningSettings, PlanRequest, RankRequest
         if ws.goal is None:
             raise RequestError("Set a goal first (Click adds: goal, or 'Goal = end of path').", 422)
         if ws.use_upload:
@@ -189,12 +191,14 @@ class PlanningHost:
                       start={"x": ws.start[0], "y": ws.start[1], "yaw": float(A.wrap_angle(ws.start[2]))},
                       goal={"x": ws.goal[0], "y": ws.goal[1], "yaw": float(A.wrap_angle(ws.goal[2]))},
                       n=n, horizon=horizon,
-                      settings={"sampler": s.get("sampler", DEFAULT_SAMPLER_KIND), "steps": s.get("steps", DEFAULT_SAMPLER_STEPS),
-                                "timestep_spacing": s.get("timestep_spacing"), "seed": s.get("seed")},
+                      settings={k: s[k] for k in PlanningSettings.model_fields if k in s},
                       forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
                       forbidden_circles=[{"x": c[0], "y": c[1], "radius": c[2]} for c in ws.circles],
                       preset=preset if preset is not None else ws.preset)
-        body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
+        try:
+            body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
+        except ValidationError as e:  # e.g. a horizon that is not a multiple of the workspace's time skip
+            raise RequestError("; ".join(err["msg"] for err in e.errors()), 422) from None
         ws.emit("plan_started", kind=kind)
 
         def on_done(job):

@@ -56,18 +56,23 @@ class WorldRef(Strict):
     seed: int = Field(0, ge=0, lt=2_000_000, description="map seed; held-out maps are >= 1_000_000")
 
 
-class SamplerSettings(Strict):
+class PlanningSettings(Strict):
+    """How a planner rolls out each candidate: the sampler, the time skip and the feedback."""
     sampler: SamplerKind = DEFAULT_SAMPLER_KIND
     steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
     timestep_spacing: Optional[TimestepSpacing] = Field(
         None, description="which training steps the sampler visits: leading (official) or trailing (from step "
                           "999 down); omit for the model's default (trailing for v-prediction)")
     time_skip: int = Field(1, ge=1, le=16, description="frames composed into one prediction (Eq. 2)")
+    feedback: Feedback = "latent"
+    seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")
+
+
+class SamplerSettings(PlanningSettings):
+    """A rollout's settings: a planner's, and how many predictions a hop makes and how many samples a step."""
     block: int = Field(1, ge=1, le=16, description="predictions made from one window before they are fed back "
                                                     "(1: each is; b: b times fewer hops through imagined frames)")
-    feedback: Feedback = "latent"
     samples: int = Field(1, ge=1, le=MAX_SAMPLES, description="samples per step (their spread is shown)")
-    seed: Optional[Seed] = Field(None, description="omit for a fresh seed; the response returns it")
 
 
 DatasetName = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
@@ -256,12 +261,19 @@ class RankRequest(Strict):
     goal: Pose
     n: int = Field(16, ge=1, le=128, description="policy samples")
     horizon: int = Field(8, ge=1, le=32)
-    settings: SamplerSettings = SamplerSettings()
+    settings: PlanningSettings = PlanningSettings()
     forbidden: list[Rect] = Field(default_factory=list, max_length=MAX_ZONES)
     forbidden_circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _whole_hops(self):
+        if self.horizon % self.settings.time_skip:
+            raise ValueError(f"the horizon ({self.horizon} steps) must be a multiple of the time skip "
+                             f"({self.settings.time_skip}): each prediction composes that many steps")
+        return self
 
 
 class PlanRequest(RankRequest):

@@ -491,8 +491,9 @@ def test_python_client_covers_the_api(client, start):
         ranked = c.rank(world=("rooms", 3), start=start, goal=goal, n=4, horizon=4, seed=1, steps=2)
         assert len(ranked["candidates"]) == 4 and ranked["best"] == ranked["order"][0]
         planned = c.plan(world=("rooms", 3), start=start, goal=goal, n=6, topk=2, repeats=1, horizon=4, seed=1,
-                         steps=2)
+                         steps=2, time_skip=2)
         assert len(planned["iterations"]) == 1 and len(planned["plan"]["steps"]) == 4
+        assert planned["settings"]["time_skip"] == 2
 
 
 def test_config_file_and_cli(tmp_path):

@@ -88,6 +88,22 @@ def test_cem(client, start):
     np.testing.assert_allclose(res["plan"]["steps"], elite_steps.mean(0), atol=1e-3)
 
 
+def test_planners_roll_out_with_the_requested_time_skip_and_feedback(client, start):
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
+    body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 4, "horizon": 4,
+            "settings": {**FAST, "seed": 2}, "wait": True}
+    plain = client.post("/api/planning/rank", json=body).json()["result"]
+    skip = {**body, "settings": {**FAST, "seed": 2, "time_skip": 2, "feedback": "decode"}}
+    skipped = client.post("/api/planning/rank", json=skip).json()["result"]
+    assert skipped["settings"]["time_skip"] == 2 and skipped["settings"]["feedback"] == "decode"
+    same_paths = [c["steps"] for c in skipped["candidates"]] == [c["steps"] for c in plain["candidates"]]
+    assert same_paths and [c["energy"] for c in skipped["candidates"]] != [c["energy"] for c in plain["candidates"]]
+    cem = client.post("/api/planning/cem", json={**skip, "n": 4, "topk": 2, "iterations": 1}).json()["result"]
+    assert cem["settings"]["time_skip"] == 2 and len(cem["plan"]["steps"]) == 4
+    assert client.post("/api/planning/rank", json={**skip, "horizon": 5}).status_code == 422  # not whole hops
+    assert client.post("/api/planning/rank", json={**body, "settings": {"block": 2}}).status_code == 422
+
+
 def test_workspace_rank_draws_fan_and_candidate_rollout(client):
     ex = client.app_state.explorer
     scene = client.app_state.scene
