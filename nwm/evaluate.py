@@ -27,7 +27,7 @@ from nwm.data import actions as A
 from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
-from nwm.metrics import psnr, ssim
+from nwm.metrics.image import PSNR_CAP_DB, capped_psnr, ssim
 from nwm.world_model import FEEDBACK_MODES
 
 RETRIEVAL_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
@@ -84,11 +84,8 @@ def mean_frame(split: TrajectorySplit, max_frames: int = 4000, seed: int = 0) ->
     return images_to_tensor(frames).mean(0)
 
 
-PSNR_CAP_DB = 60.0  # identical frames (a stopped robot) give inf, which would swamp every mean
-
-
 def _scores(pred, target) -> dict:
-    return {"psnr": psnr(pred, target).clamp(max=PSNR_CAP_DB), "ssim": ssim(pred, target)}
+    return {"psnr": capped_psnr(pred, target), "ssim": ssim(pred, target)}
 
 
 class Retrieval:

@@ -57,9 +57,9 @@ def diff_image(pred: np.ndarray, truth: np.ndarray, gain: float = 2.0) -> np.nda
 
 def image_metrics(pred: np.ndarray, truth: np.ndarray) -> tuple[list[float], list[float]]:
     """PSNR [dB] and SSIM per frame of uint8 (T, H, W, 3) pairs (nwm.metrics.image)."""
-    from nwm.metrics.image import psnr, ssim
+    from nwm.metrics.image import capped_psnr, ssim
     p, t = T.images_to_tensor(pred), T.images_to_tensor(truth)
-    ps = psnr(p, t).clamp(max=99.0)
+    ps = capped_psnr(p, t)
     return [round(float(v), 3) for v in ps], [round(float(v), 4) for v in ssim(p, t)]
 
 

@@ -284,3 +284,14 @@ def test_matches_evo():
                                 rel_delta_tol=0.1, all_pairs=False, align=False).stats["rmse"]
         assert ate(p, g) == pytest.approx(evo_ate, abs=1e-9)
         assert rpe(p, g, use_yaw=use_yaw) == pytest.approx(evo_rpe_value, abs=1e-9)
+
+
+def test_capped_psnr_is_psnr_with_identical_images_at_the_cap():
+    from nwm.metrics.image import PSNR_CAP_DB, capped_psnr, psnr
+    a = torch.rand(3, 3, 8, 8) * 2 - 1
+    b = a.clone()
+    b[1] += 0.1
+    b[2] += 1e-4  # 86 dB: capped too
+    out = capped_psnr(b, a)
+    assert out[0] == out[2] == PSNR_CAP_DB and torch.isinf(psnr(b, a)[0])
+    assert out[1] == pytest.approx(float(psnr(b, a)[1])) and out[1] < PSNR_CAP_DB

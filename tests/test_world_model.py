@@ -152,3 +152,45 @@ def test_sampler_takes_the_models_default_timestep_spacing_unless_told(wm):
     assert v_model.sampler().timestep_spacing == "trailing"
     assert v_model.sampler("ddim", 4, timestep_spacing="leading").diffusion.timestep_map == [0, 250, 500, 750]
     assert v_model.sampler("ddim", 4).diffusion.timestep_map == [249, 499, 749, 999]
+
+
+def test_sd_vae_adapter_samples_reproducibly_and_rebuilds_from_its_config(tmp_path, monkeypatch):
+    """The official SD-VAE through a stand-in diffusers module (no weights here): the posterior sample is
+    seeded, so the same frames encode alike; its config names its folder, so a checkpoint can rebuild it."""
+    import sys
+    import types
+
+    from nwm.models.autoencoder import SD_VAE_SCALE, SDVAE, build_autoencoder
+
+    class Posterior:
+        def __init__(self, mean):
+            self.mean = mean
+
+        def sample(self, generator=None):
+            return self.mean + torch.randn(self.mean.shape, generator=generator)
+
+    class FakeKL(torch.nn.Module):
+        @classmethod
+        def from_pretrained(cls, path, local_files_only):
+            assert local_files_only
+            return cls()
+
+        def encode(self, images):
+            return types.SimpleNamespace(latent_dist=Posterior(images[:, :, ::8, ::8].mean(1, keepdim=True).repeat(1, 4, 1, 1)))
+
+    models = types.ModuleType("diffusers.models")
+    models.AutoencoderKL = FakeKL
+    monkeypatch.setitem(sys.modules, "diffusers", types.ModuleType("diffusers"))
+    monkeypatch.setitem(sys.modules, "diffusers.models", models)
+    (tmp_path / "config.json").write_text("{}")
+    vae = SDVAE(tmp_path)
+    images = torch.rand(2, 3, 16, 16) * 2 - 1
+    first, again = vae.encode(images), vae.encode(images)
+    torch.testing.assert_close(first, again, rtol=0, atol=0)  # one sample, every time
+    mean = SDVAE(tmp_path, sample_posterior=False).encode(images)
+    assert not torch.allclose(first, mean) and mean.shape == (2, 4, 2, 2)
+    other = vae.encode(images, generator=torch.Generator().manual_seed(5))
+    assert not torch.allclose(first, other)
+    torch.testing.assert_close(mean, images[:, :, ::8, ::8].mean(1, keepdim=True).repeat(1, 4, 1, 1) * SD_VAE_SCALE)
+    rebuilt = build_autoencoder(vae.config())
+    assert isinstance(rebuilt, SDVAE) and rebuilt.path == str(tmp_path) and rebuilt.sample_posterior

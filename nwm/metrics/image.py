@@ -12,6 +12,9 @@ from __future__ import annotations
 import torch
 
 DATA_RANGE = 2.0  # [-1, 1]
+# Where a finite PSNR is needed (means over a set, an energy, the page's meter), identical images (a stopped
+# robot, a perfect copy) count as this many dB instead of +inf, which would swamp every mean.
+PSNR_CAP_DB = 60.0
 
 # SSIM constants of Wang et al. (2004), as skimage's structural_similarity(gaussian_weights=True,
 # sigma=1.5, use_sample_covariance=False): an 11-tap Gaussian (radius int(3.5 * 1.5 + 0.5) = 5).
@@ -39,6 +42,11 @@ def psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     average over a set decide how to treat perfect predictions.
     """
     return 10 * torch.log10(DATA_RANGE ** 2 / mse(pred, target))
+
+
+def capped_psnr(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """PSNR per image (N,), identical images at ``PSNR_CAP_DB``."""
+    return psnr(pred, target).clamp(max=PSNR_CAP_DB)
 
 
 def _gaussian_taps(dtype: torch.dtype, device: torch.device) -> torch.Tensor:

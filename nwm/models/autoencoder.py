@@ -105,19 +105,26 @@ class SDVAE(nn.Module):
                 f"No SD-VAE at {path}: expected a local copy of stabilityai/sd-vae-ft-ema "
                 "(config.json and diffusion_pytorch_model.safetensors or .bin).")
         self.vae = AutoencoderKL.from_pretrained(str(path), local_files_only=True)
-        self.sample_posterior = sample_posterior
+        self.path, self.sample_posterior = str(path), sample_posterior
         self.image_size = 224
 
     def encode(self, images, generator=None):
+        """The posterior sample (official), drawn with ``generator``; by default with a fresh one seeded 0,
+        so that the same frames always encode alike (a seeded replay reproduces its frames; the official
+        code draws from the global RNG instead; the SD-VAE's posterior std is small either way)."""
         dist = self.vae.encode(images).latent_dist
-        z = dist.sample(generator=generator) if self.sample_posterior else dist.mean
-        return z * SD_VAE_SCALE
+        if not self.sample_posterior:
+            return dist.mean * SD_VAE_SCALE
+        if generator is None:
+            generator = torch.Generator(device=images.device).manual_seed(0)
+        return dist.sample(generator=generator) * SD_VAE_SCALE
 
     def decode(self, latents):
         return self.vae.decode(latents / SD_VAE_SCALE).sample.clamp(-1, 1)
 
     def config(self) -> dict:
-        return {"kind": "sd-vae", "image_size": self.image_size, "sample_posterior": self.sample_posterior}
+        return {"kind": "sd-vae", "path": self.path, "image_size": self.image_size,
+                "sample_posterior": self.sample_posterior}
 
 
 def reconstruction_loss(recon, target):

@@ -31,9 +31,6 @@ import torch
 from nwm.data import actions as A
 from nwm.planning import constraints as C
 
-PSNR_CAP_DB = 100.0  # identical images have infinite PSNR; the energy must stay finite
-
-
 # ----------------------------------------------------------------------------------- similarities
 
 
@@ -60,8 +57,8 @@ def _ssim_similarity() -> Similarity:
 
 
 def _psnr_similarity() -> Similarity:
-    from nwm.metrics.image import psnr
-    return Similarity("psnr", "pixels", lambda p, g: psnr(p, g.expand_as(p)).clamp(max=PSNR_CAP_DB))
+    from nwm.metrics.image import capped_psnr
+    return Similarity("psnr", "pixels", lambda p, g: capped_psnr(p, g.expand_as(p)))
 
 
 def _lpips_similarity(weights=None) -> Similarity:
