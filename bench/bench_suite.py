@@ -144,7 +144,10 @@ def main(argv=None) -> int:
     official_frame = timed(lambda: eager.decode(eager.predict(context_of(eager), path[:, 0], 1,
                                                               eager.sampler("ddpm", OFFICIAL_STEPS, timestep_spacing="leading"),
                                                               seed=0)))
-    rows["live_drive_frame"]["official_protocol_measured_s"] = round(official_frame, 2)
+    drive = rows["live_drive_frame"]  # one frame: measured outright, so its ratio is against the measurement
+    drive["official_protocol_measured_s"] = round(official_frame, 2)
+    drive["speedup_vs_official"] = round(official_frame / drive["fast_s"], 1)
+    drive["speedup_vs_official_basis"] = "official_protocol_measured_s"
     out = {"model": fast.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
            "fast_path": {"sampler": kind, "steps": steps, "timestep_spacing": sampler.timestep_spacing,
                          "feedback": "latent", "compile": True,

@@ -302,7 +302,7 @@ def _add_model_args(p):
                         "trailing (from step 999 down); default: the model's (trailing for v-prediction)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is safest on a busy CPU)")
     p.add_argument("--compile", action="store_true",
-                   help="torch.compile the denoiser and decoder (10-75 s per batch size, then faster; "
+                   help="torch.compile the denoiser and decoder (5-16 s per batch size here, then faster; "
                         "bench/results/levers.json)")
     p.add_argument("--precision", choices=PRECISIONS, default="fp32",
                    help="denoiser precision; auto = bf16 where it measured faster here")
@@ -328,7 +328,8 @@ def _add_energy_args(p):
                    help="energy similarity (default psnr: it ranked best on the embedded world)")
     p.add_argument("--constraint", action="append", default=[],
                    help="constraint kind (e.g. forward_first) or JSON object; repeatable")
-    p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's samples and rollouts")
+    p.add_argument("--plan-seed", type=int, default=0, help="seed of the planner's samples and rollouts, and of "
+                   "the default start and goal drawn on the map (--start/--goal fix them)")
 
 
 def _add_cem_args(p, prefix: str = ""):

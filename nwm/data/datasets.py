@@ -205,7 +205,9 @@ def forward_prediction_error(waypoints: np.ndarray) -> float:
     """ATE (RMSE) of the forward-only guess for ``waypoints`` (T, >=2) given in the start frame.
 
     The guess moves straight ahead by the true path length at each step, so only the direction is
-    wrong: a straight path scores 0, a turning one more the more it turns.
+    wrong: a straight path scores 0, a turning one more the more it turns. (It selects the navigation set;
+    the Forward row reported on it, ``navigation_eval.forward_baseline``, drives at the nominal speed of
+    one spacing per frame instead, so it is also wrong about speed.)
     """
     xy = waypoints[:, :2]
     path = np.cumsum(np.linalg.norm(np.diff(xy, axis=0, prepend=np.zeros((1, 2))), axis=1))  # (T,)

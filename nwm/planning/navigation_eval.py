@@ -88,7 +88,8 @@ class NavigationSettings:
 
 
 def forward_baseline(horizon: int = 8, step: float = 1.0) -> np.ndarray:
-    """The Forward baseline's poses (T, 3) in spacing units: (k * step, 0, 0), k = 1..T."""
+    """The Forward baseline's poses (T, 3) in spacing units: (k * step, 0, 0), k = 1..T, at the nominal speed
+    (the navigation set is chosen by ``forward_prediction_error``, which moves at each path's true speed)."""
     k = np.arange(1, horizon + 1, dtype=np.float64)
     return np.stack([k * step, np.zeros_like(k), np.zeros_like(k)], 1)
 
