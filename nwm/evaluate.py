@@ -11,12 +11,16 @@ Protocols, on any NWM-format split (the embedded world adds what real data lacks
   prediction (same noise) with another example's action;
 - autoregressive rollouts following ground-truth actions, error per step, with latent feedback and with
   the official decode -> re-encode.
+Every image score is PSNR and SSIM, and LPIPS-Alex and DreamSim wherever their files are present
+(``nwm.metrics.perceptual``; the absent ones are listed under ``skipped_metrics`` with the reason). FID, the
+official code's distribution metric, is not computed: it needs an Inception network this project lacks.
 """
 from __future__ import annotations
 
 import json
 import math
 import time
+from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,6 +32,7 @@ from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySpl
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics.image import PSNR_CAP_DB, capped_psnr, ssim
+from nwm.metrics.perceptual import PERCEPTUAL, available_distances
 from nwm.world_model import FEEDBACK_MODES
 
 RETRIEVAL_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
@@ -52,6 +57,7 @@ class EvalSettings:
     feedback_modes: tuple = FEEDBACK_MODES
     rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
     context_noise: float | None = None  # std added to fed-back frames (None: the model's rollout_context_noise)
+    perceptual: tuple = PERCEPTUAL  # distances reported when their files are here (the others: skipped_metrics)
     extra: dict = field(default_factory=dict)
 
 
@@ -84,8 +90,12 @@ def mean_frame(split: TrajectorySplit, max_frames: int = 4000, seed: int = 0) ->
     return images_to_tensor(frames).mean(0)
 
 
-def _scores(pred, target) -> dict:
-    return {"psnr": capped_psnr(pred, target), "ssim": ssim(pred, target)}
+def _scores(pred, target, distances=None) -> dict:
+    """PSNR and SSIM per image, and each perceptual distance given (``nwm.metrics.perceptual``)."""
+    scores = {"psnr": capped_psnr(pred, target), "ssim": ssim(pred, target)}
+    for name, distance in (distances or {}).items():
+        scores[name] = distance(pred, target).float()
+    return scores
 
 
 class Retrieval:
@@ -133,11 +143,10 @@ def _other_index(n: int) -> np.ndarray:
 
 
 def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
-                      retrieval: Retrieval | None = None, progress: bool = True) -> dict:
+                      retrieval: Retrieval | None = None, progress: bool = True, distances=None) -> dict:
     ds = TimeEvalDataset(split, horizons=settings.horizons, n=settings.n_one_shot, seed=settings.seed)
     sampler = settings_sampler(wm, settings)
-    per = {k: {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim",
-                               "ae_psnr", "ae_ssim", "model_hit", "copy_hit", "ae_hit")} for k in settings.horizons}
+    per = {k: defaultdict(list) for k in settings.horizons}
     shuffled = {"true_err": [], "shuffled_err": []}
     examples = []
     from tqdm.auto import tqdm
@@ -155,9 +164,8 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             copy = batch["context"][:, -1]
             recon = wm.decode(wm.encode(target))
             for name, img in (("model", pred), ("copy", copy), ("mean", mean_img.expand_as(target)), ("ae", recon)):
-                s = _scores(img, target)
-                per[k][f"{name}_psnr"] += s["psnr"].tolist()
-                per[k][f"{name}_ssim"] += s["ssim"].tolist()
+                for metric, values in _scores(img, target, distances).items():
+                    per[k][f"{name}_{metric}"] += values.tolist()
             if retrieval is not None:
                 other = _other_index(n)
                 other_reach = A.compose(last_pose, A.relative_pose(last_pose[other], target_pose[other]))
@@ -191,11 +199,11 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
 
 
 def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
-                      feedback: str, block: int = 1, progress: bool = True) -> dict:
+                      feedback: str, block: int = 1, progress: bool = True, distances=None) -> dict:
     ds = RolloutEvalDataset(split, fps=settings.rollout_fps, steps=settings.rollout_steps,
                             n=settings.n_rollouts, seed=settings.seed)
     sampler = settings_sampler(wm, settings)
-    rows = {m: [] for m in ("model_psnr", "model_ssim", "copy_psnr", "copy_ssim", "mean_psnr", "mean_ssim")}
+    rows = defaultdict(list)
     examples, context_noise = None, None
     from tqdm.auto import tqdm
     bar = tqdm(total=len(ds), desc=f"rollouts ({feedback}, block {block})", disable=not progress)
@@ -215,9 +223,8 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         t = targets.shape[1]
         copy = batch["context"][:, -1:].expand_as(targets)
         for name, img in (("model", frames), ("copy", copy), ("mean", mean_img.expand_as(targets))):
-            s = _scores(flat(img), flat(targets))
-            rows[f"{name}_psnr"].append(s["psnr"].view(n, t))
-            rows[f"{name}_ssim"].append(s["ssim"].view(n, t))
+            for metric, values in _scores(flat(img), flat(targets), distances).items():
+                rows[f"{name}_{metric}"].append(values.view(n, t))
         if examples is None:
             examples = (batch["context"][:4, -1], targets[:4], frames[:4])
         bar.update(n)
@@ -253,6 +260,13 @@ def format_table(results: dict) -> str:
         lines.append(f"  {key:<5} (n={r['n']:3d})  {r['model_psnr']:5.2f} {r['copy_psnr']:5.2f} {r['mean_psnr']:5.2f} "
                      f"{r['ae_psnr']:5.2f}     {r['model_ssim']:.3f} {r['copy_ssim']:.3f} {r['mean_ssim']:.3f} "
                      f"{r['ae_ssim']:.3f}     {hit('model_hit')} {hit('copy_hit')} {hit('ae_hit')}")
+    for key, r in results["one_shot"].items():
+        for metric in PERCEPTUAL:
+            if f"model_{metric}" in r:
+                lines.append(f"  {key:<5} {metric} (lower is better) model/copy/mean/AE  " + " ".join(
+                    f"{r[f'{name}_{metric}']:.3f}" for name in ("model", "copy", "mean", "ae")))
+    for metric, why in results.get("skipped_metrics", {}).items():
+        lines.append(f"  {metric} skipped: {why}")
     sh = results["one_shot"].get("shuffled_actions")
     if sh:
         lines.append(f"  shuffled actions at k={sh['k']}: true nearer {100 * sh['true_nearer_fraction']:.1f}%, "
@@ -264,9 +278,11 @@ def format_table(results: dict) -> str:
         lines.append(f"rollout {ro['steps']} steps at {ro['fps']} fps, {ro['feedback']} feedback{hops} (n={ro['n']}): "
                      f"PSNR per step model / copy / mean")
         for i in range(ro["steps"]):
+            perceptual = "".join(f"   {m} {ps[f'model_{m}'][i]:.3f} / {ps[f'copy_{m}'][i]:.3f} / "
+                                 f"{ps[f'mean_{m}'][i]:.3f}" for m in PERCEPTUAL if f"model_{m}" in ps)
             lines.append(f"  step {i + 1:2d}: {ps['model_psnr'][i]:5.2f} / {ps['copy_psnr'][i]:5.2f} / "
                          f"{ps['mean_psnr'][i]:5.2f}   SSIM {ps['model_ssim'][i]:.3f} / {ps['copy_ssim'][i]:.3f} / "
-                         f"{ps['mean_ssim'][i]:.3f}")
+                         f"{ps['mean_ssim'][i]:.3f}{perceptual}")
     return "\n".join(lines)
 
 
@@ -302,8 +318,9 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
                "precision": wm.precision, "compiled": wm.compiled,
                "psnr_cap_db": PSNR_CAP_DB,
                "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
-    results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress)
-    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress)
+    distances, results["skipped_metrics"] = available_distances(settings.perceptual)
+    results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress, distances)
+    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress, distances)
                            for block in settings.rollout_blocks for fb in settings.feedback_modes]
     results["seconds"] = time.time() - start
     if out_dir is not None:

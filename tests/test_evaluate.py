@@ -101,3 +101,31 @@ def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for
     assert noised["per_step"]["model_psnr"][0] == pytest.approx(clean["per_step"]["model_psnr"][0])  # true context
     assert noised["per_step"]["model_psnr"][1:] != clean["per_step"]["model_psnr"][1:]
     assert "noised by std 0.3" in format_table(runs[None]) and "noised" not in format_table(runs[0.0])
+
+
+def test_perceptual_distances_are_reported_when_present_and_skipped_with_the_reason_when_not(tiny_world, tmp_path,
+                                                                                               monkeypatch):
+    from nwm.metrics import perceptual
+    # LPIPS from a random-weight file of the official layout; DreamSim absent here (package or weights)
+    from nwm.metrics.lpips import TAP_CHANNELS, _alexnet_features
+    weights = tmp_path / "alexnet_lpips.pt"
+    torch.manual_seed(1)
+    state = {f"features.{k}": v for k, v in _alexnet_features().state_dict().items()}
+    state.update({f"lin{i}.model.1.weight": torch.rand(1, c, 1, 1) for i, c in enumerate(TAP_CHANNELS)})
+    torch.save(state, weights)
+    monkeypatch.setitem(perceptual.LOADERS, "lpips", lambda: perceptual.load_lpips(weights))
+    monkeypatch.setitem(perceptual.LOADERS, "dreamsim", lambda: perceptual.load_dreamsim(tmp_path / "no-dreamsim"))
+    torch.manual_seed(0)
+    wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
+    settings = EvalSettings(horizons=(1,), shuffle_horizon=1, n_one_shot=4, n_rollouts=2, rollout_steps=2, steps=2,
+                            batch_size=4, feedback_modes=("latent",))
+    results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
+                       train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
+                       settings=settings, progress=False)
+    k1 = results["one_shot"]["k1"]
+    assert {"model_lpips", "copy_lpips", "mean_lpips", "ae_lpips"} <= set(k1) and "model_dreamsim" not in k1
+    assert k1["copy_lpips"] < k1["mean_lpips"]  # the frame before the target is perceptually nearer than the mean
+    assert len(results["rollouts"][0]["per_step"]["model_lpips"]) == 2
+    assert "dreamsim" in results["skipped_metrics"] and "lpips" not in results["skipped_metrics"]
+    table = format_table(results)
+    assert "lpips (lower is better)" in table and "dreamsim skipped" in table

@@ -61,39 +61,22 @@ def _psnr_similarity() -> Similarity:
     return Similarity("psnr", "pixels", lambda p, g: capped_psnr(p, g.expand_as(p)))
 
 
+def _perceptual_similarity(name: str, **kwargs) -> Similarity:
+    """Minus a perceptual distance of ``nwm.metrics.perceptual`` (its files must be here)."""
+    from nwm.metrics.perceptual import LOADERS
+    try:
+        distance = LOADERS[name](**kwargs)
+    except (FileNotFoundError, ImportError) as e:
+        raise type(e)(f"the {name!r} similarity: {e} Or use 'psnr', 'ssim' or 'latent'.") from None
+    return Similarity(name, "pixels", lambda p, g: -distance(p, g))
+
+
 def _lpips_similarity(weights=None) -> Similarity:
-    from nwm.metrics.lpips import DEFAULT_WEIGHTS, LPIPS, lpips_available
-    path = weights or DEFAULT_WEIGHTS
-    if not lpips_available(path):
-        raise FileNotFoundError(f"the 'lpips' similarity needs the LPIPS-Alex weights at {path}; see "
-                                "nwm/metrics/lpips.py for how to build that file, or use 'ssim' or 'latent'.")
-    net = LPIPS(path)
-    return Similarity("lpips", "pixels", lambda p, g: -net(p, g.to(p.device)))
+    return _perceptual_similarity("lpips", weights=weights)
 
 
 def _dreamsim_similarity(cache_dir=None) -> Similarity:
-    """DreamSim (Fu et al., 2023) through its own package, from weights already in ``cache_dir`` (default
-    ``checkpoints/dreamsim``, the package's ``cache_dir`` layout): nothing is downloaded. Images go in as
-    the package expects them, [0, 1] at 224x224; the similarity is minus its distance."""
-    import importlib.util
-    from pathlib import Path
-
-    from nwm.checkpoints import SHIPPED_DIR
-    cache = Path(cache_dir or SHIPPED_DIR / "dreamsim")
-    if importlib.util.find_spec("dreamsim") is None:
-        raise ImportError("the 'dreamsim' similarity needs the dreamsim package (pip install dreamsim; it also "
-                          "needs a torchvision that imports beside this torch) and its weights in "
-                          f"{cache}; or use 'psnr', 'ssim' or 'latent'.")
-    if not cache.is_dir() or not any(cache.iterdir()):
-        raise FileNotFoundError(f"the 'dreamsim' similarity needs DreamSim's weights in {cache} (the folder "
-                                "dreamsim(pretrained=True, cache_dir=...) fills where it can download); "
-                                "or use 'psnr', 'ssim' or 'latent'.")
-    from dreamsim import dreamsim
-    model, _ = dreamsim(pretrained=True, cache_dir=str(cache), device="cpu")
-    to_input = lambda x: torch.nn.functional.interpolate((x.float() + 1) / 2, size=(224, 224), mode="bicubic",
-                                                         align_corners=False).clamp(0, 1)
-    return Similarity("dreamsim", "pixels", lambda p, g: -model(to_input(p), to_input(g.to(p.device)).expand(
-        p.shape[0], -1, -1, -1)).reshape(-1))
+    return _perceptual_similarity("dreamsim", cache_dir=cache_dir)
 
 
 # The default on the embedded world, by measurement (`nwm eval --planning --compare-similarities`, one pool
