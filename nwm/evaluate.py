@@ -12,8 +12,9 @@ Protocols, on any NWM-format split (the embedded world adds what real data lacks
 - autoregressive rollouts following ground-truth actions, error per step, with latent feedback and with
   the official decode -> re-encode.
 Every image score is PSNR and SSIM, and LPIPS-Alex and DreamSim wherever their files are present
-(``nwm.metrics.perceptual``; the absent ones are listed under ``skipped_metrics`` with the reason). FID, the
-official code's distribution metric, is not computed: it needs an Inception network this project lacks.
+(``nwm.metrics.perceptual``); FID of the predictions against the truth per horizon and per rollout step
+(and of the reconstructions, the ceiling) wherever the Inception weights are (``nwm.metrics.fid``). The
+absent ones are listed under ``skipped_metrics`` with the reason.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySpl
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics.image import PSNR_CAP_DB, capped_psnr, ssim
+from nwm.metrics.fid import FID, FIDWeightsMissing, load_fid_network
 from nwm.metrics.perceptual import PERCEPTUAL, available_distances
 from nwm.world_model import FEEDBACK_MODES
 
@@ -58,6 +60,7 @@ class EvalSettings:
     rollout_blocks: tuple = (1,)  # predictions per feedback hop (WorldModel.rollout's block)
     context_noise: float | None = None  # std added to fed-back frames (None: the model's rollout_context_noise)
     perceptual: tuple = PERCEPTUAL  # distances reported when their files are here (the others: skipped_metrics)
+    fid: bool = True  # FID of the predictions vs the truth per horizon / rollout step, when its weights are here
     extra: dict = field(default_factory=dict)
 
 
@@ -143,10 +146,12 @@ def _other_index(n: int) -> np.ndarray:
 
 
 def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
-                      retrieval: Retrieval | None = None, progress: bool = True, distances=None) -> dict:
+                      retrieval: Retrieval | None = None, progress: bool = True, distances=None,
+                      fid_network=None) -> dict:
     ds = TimeEvalDataset(split, horizons=settings.horizons, n=settings.n_one_shot, seed=settings.seed)
     sampler = settings_sampler(wm, settings)
     per = {k: defaultdict(list) for k in settings.horizons}
+    fids = {k: {name: FID(fid_network) for name in ("model", "ae")} for k in settings.horizons} if fid_network else {}
     shuffled = {"true_err": [], "shuffled_err": []}
     examples = []
     from tqdm.auto import tqdm
@@ -166,6 +171,8 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             for name, img in (("model", pred), ("copy", copy), ("mean", mean_img.expand_as(target)), ("ae", recon)):
                 for metric, values in _scores(img, target, distances).items():
                     per[k][f"{name}_{metric}"] += values.tolist()
+                if name in fids.get(k, {}):
+                    fids[k][name].add(img, target)
             if retrieval is not None:
                 other = _other_index(n)
                 other_reach = A.compose(last_pose, A.relative_pose(last_pose[other], target_pose[other]))
@@ -186,6 +193,8 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
     for k, values in per.items():
         result[f"k{k}"] = {m: float(np.mean(v)) for m, v in values.items() if v}
         result[f"k{k}"]["n"] = len(values["model_psnr"])
+        for name, fid in fids.get(k, {}).items():
+            result[f"k{k}"][f"{name}_fid"] = fid.value()
     true_err, shuf_err = np.asarray(shuffled["true_err"]), np.asarray(shuffled["shuffled_err"])
     if len(true_err):
         result["shuffled_actions"] = {
@@ -199,11 +208,13 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
 
 
 def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settings: EvalSettings,
-                      feedback: str, block: int = 1, progress: bool = True, distances=None) -> dict:
+                      feedback: str, block: int = 1, progress: bool = True, distances=None,
+                      fid_network=None) -> dict:
     ds = RolloutEvalDataset(split, fps=settings.rollout_fps, steps=settings.rollout_steps,
                             n=settings.n_rollouts, seed=settings.seed)
     sampler = settings_sampler(wm, settings)
     rows = defaultdict(list)
+    step_fids = [FID(fid_network) for _ in range(settings.rollout_steps)] if fid_network else []
     examples, context_noise = None, None
     from tqdm.auto import tqdm
     bar = tqdm(total=len(ds), desc=f"rollouts ({feedback}, block {block})", disable=not progress)
@@ -225,11 +236,15 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         for name, img in (("model", frames), ("copy", copy), ("mean", mean_img.expand_as(targets))):
             for metric, values in _scores(flat(img), flat(targets), distances).items():
                 rows[f"{name}_{metric}"].append(values.view(n, t))
+        for i, fid in enumerate(step_fids):
+            fid.add(frames[:, i], targets[:, i])
         if examples is None:
             examples = (batch["context"][:4, -1], targets[:4], frames[:4])
         bar.update(n)
     bar.close()
     per_step = {m: torch.cat(v).mean(0).tolist() for m, v in rows.items()}
+    if step_fids:
+        per_step["model_fid"] = [fid.value() for fid in step_fids]
     return {"feedback": feedback, "block": block, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
             "context_noise": context_noise, "n": len(ds), "per_step": per_step, "_examples": examples}
 
@@ -260,11 +275,14 @@ def format_table(results: dict) -> str:
         lines.append(f"  {key:<5} (n={r['n']:3d})  {r['model_psnr']:5.2f} {r['copy_psnr']:5.2f} {r['mean_psnr']:5.2f} "
                      f"{r['ae_psnr']:5.2f}     {r['model_ssim']:.3f} {r['copy_ssim']:.3f} {r['mean_ssim']:.3f} "
                      f"{r['ae_ssim']:.3f}     {hit('model_hit')} {hit('copy_hit')} {hit('ae_hit')}")
-    for key, r in results["one_shot"].items():
+    horizons = {key: r for key, r in results["one_shot"].items() if key.startswith("k")}
+    for key, r in horizons.items():
         for metric in PERCEPTUAL:
             if f"model_{metric}" in r:
                 lines.append(f"  {key:<5} {metric} (lower is better) model/copy/mean/AE  " + " ".join(
                     f"{r[f'{name}_{metric}']:.3f}" for name in ("model", "copy", "mean", "ae")))
+        if r.get("model_fid") is not None:
+            lines.append(f"  {key:<5} FID (lower is better) model {r['model_fid']:.2f}  AE {r['ae_fid']:.2f}")
     for metric, why in results.get("skipped_metrics", {}).items():
         lines.append(f"  {metric} skipped: {why}")
     sh = results["one_shot"].get("shuffled_actions")
@@ -319,8 +337,14 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
                "psnr_cap_db": PSNR_CAP_DB,
                "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
     distances, results["skipped_metrics"] = available_distances(settings.perceptual)
-    results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress, distances)
-    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress, distances)
+    fid_network = None
+    if settings.fid:
+        try:
+            fid_network = load_fid_network().to(wm.device)
+        except FIDWeightsMissing as e:
+            results["skipped_metrics"]["fid"] = str(e)
+    results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress, distances, fid_network)
+    results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress, distances, fid_network)
                            for block in settings.rollout_blocks for fb in settings.feedback_modes]
     results["seconds"] = time.time() - start
     if out_dir is not None:

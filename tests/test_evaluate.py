@@ -103,8 +103,8 @@ def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for
     assert "noised by std 0.3" in format_table(runs[None]) and "noised" not in format_table(runs[0.0])
 
 
-def test_perceptual_distances_are_reported_when_present_and_skipped_with_the_reason_when_not(tiny_world, tmp_path,
-                                                                                               monkeypatch):
+def test_perceptual_distances_and_fid_are_reported_when_present_and_skipped_with_the_reason_when_not(
+        tiny_world, tmp_path, monkeypatch, live_inception):
     from nwm.metrics import perceptual
     # LPIPS from a random-weight file of the official layout; DreamSim absent here (package or weights)
     from nwm.metrics.lpips import TAP_CHANNELS, _alexnet_features
@@ -115,6 +115,8 @@ def test_perceptual_distances_are_reported_when_present_and_skipped_with_the_rea
     torch.save(state, weights)
     monkeypatch.setitem(perceptual.LOADERS, "lpips", lambda: perceptual.load_lpips(weights))
     monkeypatch.setitem(perceptual.LOADERS, "dreamsim", lambda: perceptual.load_dreamsim(tmp_path / "no-dreamsim"))
+    import nwm.evaluate as E
+    monkeypatch.setattr(E, "load_fid_network", live_inception)  # random weights of the official layout
     torch.manual_seed(0)
     wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
     settings = EvalSettings(horizons=(1,), shuffle_horizon=1, n_one_shot=4, n_rollouts=2, rollout_steps=2, steps=2,
@@ -126,6 +128,8 @@ def test_perceptual_distances_are_reported_when_present_and_skipped_with_the_rea
     assert {"model_lpips", "copy_lpips", "mean_lpips", "ae_lpips"} <= set(k1) and "model_dreamsim" not in k1
     assert k1["copy_lpips"] < k1["mean_lpips"]  # the frame before the target is perceptually nearer than the mean
     assert len(results["rollouts"][0]["per_step"]["model_lpips"]) == 2
-    assert "dreamsim" in results["skipped_metrics"] and "lpips" not in results["skipped_metrics"]
+    assert "dreamsim" in results["skipped_metrics"] and not {"lpips", "fid"} & set(results["skipped_metrics"])
+    assert k1["model_fid"] > 0 and k1["ae_fid"] > 0
+    assert len(results["rollouts"][0]["per_step"]["model_fid"]) == 2
     table = format_table(results)
     assert "lpips (lower is better)" in table and "dreamsim skipped" in table

@@ -295,3 +295,36 @@ def test_capped_psnr_is_psnr_with_identical_images_at_the_cap():
     out = capped_psnr(b, a)
     assert out[0] == out[2] == PSNR_CAP_DB and torch.isinf(psnr(b, a)[0])
     assert out[1] == pytest.approx(float(psnr(b, a)[1])) and out[1] < PSNR_CAP_DB
+
+
+def test_inception_features_have_torchvisions_layout_and_load_its_state_dict(tmp_path, live_inception):
+    from nwm.metrics.fid import FIDWeightsMissing, load_fid_network
+    net = live_inception()
+    # torchvision's inception_v3 (IMAGENET1K_V1) has 27,161,264 parameters; its auxiliary head (768->128 1x1,
+    # 128->768 5x5, each with batch norm, and a 768->1000 linear) and its 2048->1000 classifier are left out
+    aux = 768 * 128 + 2 * 128 + 128 * 768 * 25 + 2 * 768 + 768 * 1000 + 1000
+    assert sum(p.numel() for p in net.parameters()) == 27_161_264 - aux - (2048 * 1000 + 1000)
+    state = {**net.state_dict(), "fc.weight": torch.zeros(1000, 2048), "AuxLogits.conv0.conv.weight": torch.zeros(1)}
+    torch.save(state, tmp_path / "inception.pth")
+    loaded = load_fid_network(tmp_path / "inception.pth")  # the classifier and the auxiliary head are ignored
+    x = torch.rand(3, 3, 64, 64) * 2 - 1
+    features = net(x)
+    torch.testing.assert_close(loaded(x), features)
+    assert features.shape == (3, 2048) and features.std(0).mean() > 1e-3  # alive, and differs between images
+    with pytest.raises(FIDWeightsMissing, match="inception_v3_google"):
+        load_fid_network(tmp_path / "absent.pth")
+
+
+def test_frechet_distance_matches_the_closed_form_and_fid_of_a_set_with_itself_is_zero(live_inception):
+    from nwm.metrics.fid import FID, frechet_distance
+    mu1, mu2 = torch.tensor([0.0, 1.0, 2.0]), torch.tensor([1.0, 1.0, 0.0])
+    v1, v2 = torch.tensor([1.0, 4.0, 9.0]), torch.tensor([4.0, 1.0, 1.0])
+    expected = float(((mu1 - mu2) ** 2).sum() + ((v1.sqrt() - v2.sqrt()) ** 2).sum())  # diagonal Gaussians
+    assert frechet_distance(mu1, torch.diag(v1), mu2, torch.diag(v2)) == pytest.approx(expected, rel=1e-9)
+    fid = FID(live_inception())
+    x = torch.rand(6, 3, 32, 32) * 2 - 1
+    fid.add(x, x)
+    assert abs(fid.value()) < 1e-3
+    other = FID(fid.network)
+    other.add(-x, x)
+    assert other.value() > 1e-2
