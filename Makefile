@@ -35,15 +35,17 @@ world: install
 # Reproduce the shipped checkpoints: train (hours on a 2-core CPU; resumable: run it again to continue),
 # evaluate and ship them. The world model ran its 16,000-step schedule, continued with the cosine
 # restarted to 24,000 steps (the second train line), then was fine-tuned at a lower rate for 9,000 steps
-# (a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000) and again, from that, for 6,000
-# (a cosine to 9,000 for 1,750 steps, then shortened to end at 6,000).
+# (a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000), again, from that, for 6,000
+# (a cosine to 9,000 for 1,750 steps, then shortened to end at 6,000), and a third time, from that, for
+# 8,000 (a cosine to 6,000 for 750 steps, then lengthened to end at 8,000).
 latest_of = runs/$(1)/checkpoints/latest.pt
 # a fine-tune run named $(1) that starts from run $(2)'s latest weights
 WM_TUNE_FROM = --set run_name=$(1) --set from_checkpoint=$(call latest_of,$(2)) --set latents_dir=runs/embedded-wm \
 	--set train.lr=1e-4 --set train.warmup=200
 WM_TUNE := $(call WM_TUNE_FROM,embedded-wm-cont,embedded-wm)
 WM_TUNE2 := $(call WM_TUNE_FROM,embedded-wm-cont2,embedded-wm-cont)
-SHIPPED_WM := $(call latest_of,embedded-wm-cont2)
+WM_TUNE3 := $(call WM_TUNE_FROM,embedded-wm-cont3,embedded-wm-cont2)
+SHIPPED_WM := $(call latest_of,embedded-wm-cont3)
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
@@ -52,6 +54,8 @@ checkpoints: world
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE) --set train.total_steps=9000
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=9000 --set train.stop_at=1750
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=6000
+	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE3) --set train.total_steps=6000 --set train.stop_at=750
+	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE3) --set train.total_steps=8000
 	$(NWM) train policy configs/embedded_nomad.yaml
 	$(NWM) ship embedded-ti --world-model $(SHIPPED_WM)
 	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
