@@ -18,7 +18,7 @@ from pathlib import Path
 import torch
 
 from nwm.data import actions as A
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, default_timestep_spacing
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, default_timestep_spacing, model_sampler
 
 FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
 PRECISIONS = ("fp32", "bf16", "auto")
@@ -109,7 +109,7 @@ class WorldModel:
                 timestep_spacing: str | None = None) -> Sampler:
         """A sampler that interprets this model's output as it was trained; ``timestep_spacing`` None takes
         this model's default (:attr:`default_timestep_spacing`)."""
-        return Sampler(kind, steps, eta, timestep_spacing or self.default_timestep_spacing, self.diffusion_kwargs)
+        return model_sampler(dict(self.diffusion_kwargs), kind, steps, eta, timestep_spacing)
 
     @property
     def default_timestep_spacing(self) -> str:

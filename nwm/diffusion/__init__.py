@@ -17,6 +17,14 @@ def default_timestep_spacing(predict_v: bool) -> str:
     return "trailing" if predict_v else "leading"
 
 
+def model_sampler(diffusion_kwargs: dict, kind: str = DEFAULT_SAMPLER_KIND, steps: int = DEFAULT_SAMPLER_STEPS,
+                  eta: float = 0.0, timestep_spacing: str | None = None) -> Sampler:
+    """A sampler that reads a model's output as it was trained (``diffusion_kwargs``: its training-time
+    ``create_diffusion`` settings); ``timestep_spacing`` None takes that model's default."""
+    spacing = timestep_spacing or default_timestep_spacing(bool(diffusion_kwargs.get("predict_v", False)))
+    return Sampler(kind, steps, eta, spacing, tuple(sorted(diffusion_kwargs.items())))
+
+
 def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, sigma_small=False,
                      predict_xstart=False, learn_sigma=True, rescale_learned_sigmas=False,
                      diffusion_steps=1000, predict_v=False):
@@ -42,5 +50,5 @@ def create_diffusion(timestep_respacing, noise_schedule="linear", use_kl=False, 
                            model_mean_type=mean_type, model_var_type=var_type, loss_type=loss_type)
 
 
-__all__ = ["create_diffusion", "default_timestep_spacing", "space_timesteps", "SpacedDiffusion", "Sampler",
+__all__ = ["create_diffusion", "default_timestep_spacing", "model_sampler", "space_timesteps", "SpacedDiffusion", "Sampler",
            "SAMPLERS", "TIMESTEP_SPACINGS", "gd"]

@@ -22,7 +22,7 @@ from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, create_diffusion, default_timestep_spacing
+from nwm.diffusion import Sampler, create_diffusion, model_sampler
 from nwm.models.cdit import CDiT_models
 from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, lr_at, pick_device, resume,
                               set_threads, stop_step, update_ema)
@@ -206,9 +206,7 @@ def train(config: dict, max_steps: int | None = None, progress: bool = True) -> 
     opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
     diffusion_kwargs = config.get("diffusion", {})
     diffusion = create_diffusion("", **diffusion_kwargs)
-    sampler = Sampler(DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS,
-                      timestep_spacing=default_timestep_spacing(bool(diffusion_kwargs.get("predict_v", False))),
-                      diffusion_kwargs=tuple(sorted(diffusion_kwargs.items())))
+    sampler = model_sampler(diffusion_kwargs)  # the sample PNGs are drawn as the explorer draws
     latest = ckpt_dir / "latest.pt"
     step = resume(latest, log, model, ema, opt, gen, verbose=info.is_main)
     if step == 0 and config.get("from_checkpoint"):
