@@ -151,7 +151,7 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
     ds = TimeEvalDataset(split, horizons=settings.horizons, n=settings.n_one_shot, seed=settings.seed)
     sampler = settings_sampler(wm, settings)
     per = {k: defaultdict(list) for k in settings.horizons}
-    fids = {k: {name: FID(fid_network) for name in ("model", "ae")} for k in settings.horizons} if fid_network else {}
+    fids = {k: FID(fid_network, ("model", "ae")) for k in settings.horizons} if fid_network else {}
     shuffled = {"true_err": [], "shuffled_err": []}
     examples = []
     from tqdm.auto import tqdm
@@ -171,8 +171,8 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             for name, img in (("model", pred), ("copy", copy), ("mean", mean_img.expand_as(target)), ("ae", recon)):
                 for metric, values in _scores(img, target, distances).items():
                     per[k][f"{name}_{metric}"] += values.tolist()
-                if name in fids.get(k, {}):
-                    fids[k][name].add(img, target)
+            if fids:
+                fids[k].add(target, model=pred, ae=recon)
             if retrieval is not None:
                 other = _other_index(n)
                 other_reach = A.compose(last_pose, A.relative_pose(last_pose[other], target_pose[other]))
@@ -193,8 +193,9 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
     for k, values in per.items():
         result[f"k{k}"] = {m: float(np.mean(v)) for m, v in values.items() if v}
         result[f"k{k}"]["n"] = len(values["model_psnr"])
-        for name, fid in fids.get(k, {}).items():
-            result[f"k{k}"][f"{name}_fid"] = fid.value()
+        if fids:
+            for name in fids[k].fakes:
+                result[f"k{k}"][f"{name}_fid"] = fids[k].value(name)
     true_err, shuf_err = np.asarray(shuffled["true_err"]), np.asarray(shuffled["shuffled_err"])
     if len(true_err):
         result["shuffled_actions"] = {
@@ -237,7 +238,7 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             for metric, values in _scores(flat(img), flat(targets), distances).items():
                 rows[f"{name}_{metric}"].append(values.view(n, t))
         for i, fid in enumerate(step_fids):
-            fid.add(frames[:, i], targets[:, i])
+            fid.add(targets[:, i], model=frames[:, i])
         if examples is None:
             examples = (batch["context"][:4, -1], targets[:4], frames[:4])
         bar.update(n)

@@ -323,8 +323,8 @@ def test_frechet_distance_matches_the_closed_form_and_fid_of_a_set_with_itself_i
     assert frechet_distance(mu1, torch.diag(v1), mu2, torch.diag(v2)) == pytest.approx(expected, rel=1e-9)
     fid = FID(live_inception())
     x = torch.rand(6, 3, 32, 32) * 2 - 1
-    fid.add(x, x)
+    fid.add(x, model=x)
     assert abs(fid.value()) < 1e-3
     other = FID(fid.network)
-    other.add(-x, x)
+    other.add(x, model=-x)
     assert other.value() > 1e-2

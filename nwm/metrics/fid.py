@@ -212,20 +212,25 @@ class FeatureStats:
 
 
 class FID:
-    """FID of predictions against the truth over a whole set: ``add(pred, truth)`` per batch, then ``value()``."""
+    """FID against the truth over a whole set, of each named set of images scored against it (e.g. the
+    predictions and the reconstructions): ``add(truth, model=pred, ...)`` per batch, the truth's features
+    computed once for all of them, then ``value(name)``."""
 
-    def __init__(self, network: InceptionFeatures):
-        self.network, self.real, self.fake = network, FeatureStats(), FeatureStats()
+    def __init__(self, network: InceptionFeatures, names=("model",)):
+        self.network, self.real = network, FeatureStats()
+        self.fakes = {name: FeatureStats() for name in names}
 
     @torch.no_grad()
-    def add(self, pred: torch.Tensor, truth: torch.Tensor) -> None:
-        self.fake.add(self.network(pred))
-        self.real.add(self.network(truth.to(pred.device)))
+    def add(self, truth: torch.Tensor, **images: torch.Tensor) -> None:
+        self.real.add(self.network(truth))
+        for name, batch in images.items():
+            self.fakes[name].add(self.network(batch.to(truth.device)))
 
-    def value(self) -> float | None:
-        if min(self.real.n, self.fake.n) < 2:
+    def value(self, name: str = "model") -> float | None:
+        fake = self.fakes[name]
+        if min(self.real.n, fake.n) < 2:
             return None
-        return frechet_distance(*self.real.mean_cov(), *self.fake.mean_cov())
+        return frechet_distance(*self.real.mean_cov(), *fake.mean_cov())
 
 
 def load_fid_network(weights=None) -> InceptionFeatures:
