@@ -37,7 +37,8 @@ world: install
 # restarted to 24,000 steps (the second train line), then was fine-tuned at a lower rate for 9,000 steps
 # (a cosine to 12,000 for 4,750 steps, then shortened to end at 9,000), again, from that, for 6,000
 # (a cosine to 9,000 for 1,750 steps, then shortened to end at 6,000), and a third time, from that, for
-# 8,000 (a cosine to 6,000 for 750 steps, then lengthened to end at 8,000).
+# 8,000 (a cosine to 6,000 for 750 steps, then lengthened to end at 8,000). Last, the autoencoder's decoder
+# is fine-tuned on that world model's rollouts, its encoder (the world model's latents) frozen.
 latest_of = runs/$(1)/checkpoints/latest.pt
 # a fine-tune run named $(1) that starts from run $(2)'s latest weights
 WM_TUNE_FROM = --set run_name=$(1) --set from_checkpoint=$(call latest_of,$(2)) --set latents_dir=runs/embedded-wm \
@@ -46,6 +47,7 @@ WM_TUNE := $(call WM_TUNE_FROM,embedded-wm-cont,embedded-wm)
 WM_TUNE2 := $(call WM_TUNE_FROM,embedded-wm-cont2,embedded-wm-cont)
 WM_TUNE3 := $(call WM_TUNE_FROM,embedded-wm-cont3,embedded-wm-cont2)
 SHIPPED_WM := $(call latest_of,embedded-wm-cont3)
+SHIPPED_AE := $(call latest_of,embedded-decoder)
 checkpoints: world
 	$(NWM) train autoencoder configs/embedded_autoencoder.yaml
 	$(NWM) train world-model configs/embedded_world_model.yaml
@@ -56,10 +58,11 @@ checkpoints: world
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE2) --set train.total_steps=6000
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE3) --set train.total_steps=6000 --set train.stop_at=750
 	$(NWM) train world-model configs/embedded_world_model.yaml $(WM_TUNE3) --set train.total_steps=8000
+	$(NWM) train decoder configs/embedded_decoder.yaml --set world_model=$(SHIPPED_WM)
 	$(NWM) train policy configs/embedded_nomad.yaml
-	$(NWM) ship embedded-ti --world-model $(SHIPPED_WM)
+	$(NWM) ship embedded-ti --autoencoder $(SHIPPED_AE) --world-model $(SHIPPED_WM)
 	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
-	$(NWM) ship embedded-ti --world-model $(SHIPPED_WM) --eval runs/eval-embedded-ti/eval.json
+	$(NWM) ship embedded-ti --autoencoder $(SHIPPED_AE) --world-model $(SHIPPED_WM) --eval runs/eval-embedded-ti/eval.json
 	$(NWM) ship-policy nomad-tiny
 
 # Every user-facing workload on the fast path beside the official protocol (bench/results/suite.json).

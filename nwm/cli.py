@@ -52,6 +52,8 @@ def cmd_train(args) -> int:
         from nwm.train.autoencoder import train
     elif args.what == "world-model":
         from nwm.train.world_model import train
+    elif args.what == "decoder":
+        from nwm.train.decoder import train
     elif args.what == "policy":
         from nwm.train.policy import train
     else:
@@ -101,7 +103,8 @@ def cmd_rollout(args) -> int:
 
 def cmd_ship(args) -> int:
     from nwm.train.ship import ship
-    entry = ship(args.name, autoencoder=Path(args.autoencoder), world_model=Path(args.world_model),
+    world_model = None if args.keep_world_model else Path(args.world_model)
+    entry = ship(args.name, autoencoder=Path(args.autoencoder), world_model=world_model,
                  eval_json=Path(args.eval) if args.eval else None, description=args.description)
     for component, info in entry["components"].items():
         print(f"{component}: {info['file']} ({info['bytes'] / 1e6:.1f} MB, sha256 {info['sha256'][:12]}...)")
@@ -356,8 +359,9 @@ def main(argv=None) -> int:
     p = sub.add_parser("doctor", help="what is installed and present, and what each absence disables")
     p.set_defaults(func=cmd_doctor)
 
-    p = sub.add_parser("train", help="train the autoencoder, the world model or the NoMaD policy, or plot a log")
-    p.add_argument("what", choices=["autoencoder", "world-model", "policy", "plot"])
+    p = sub.add_parser("train", help="train the autoencoder, the world model, the decoder on its predictions or the NoMaD policy, "
+                                           "or plot a log")
+    p.add_argument("what", choices=["autoencoder", "world-model", "decoder", "policy", "plot"])
     p.add_argument("config", help="YAML config, or for `plot` the run's log.jsonl")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
     from nwm.train.common import add_config_arguments
@@ -368,6 +372,9 @@ def main(argv=None) -> int:
     p.add_argument("name", help="model name (an id: letters, digits, '-', '_', '.')")
     p.add_argument("--autoencoder", default="runs/embedded-ae/checkpoints/latest.pt")
     p.add_argument("--world-model", default="runs/embedded-wm/checkpoints/latest.pt")
+    p.add_argument("--keep-world-model", action="store_true",
+                   help="keep the shipped world model and replace only the autoencoder (same encoder, e.g. "
+                        "after `nwm train decoder`)")
     p.add_argument("--eval", default=None, help="eval.json from `nwm eval` to ship as metrics.json")
     p.add_argument("--description", default=None, help="the manifest's description (default: keep the current one)")
     p.set_defaults(func=cmd_ship)

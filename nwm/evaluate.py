@@ -29,7 +29,7 @@ import numpy as np
 import torch
 
 from nwm.data import actions as A
-from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit
+from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit, collate
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics.image import PSNR_CAP_DB, capped_psnr, ssim
@@ -71,15 +71,6 @@ def settings_sampler(wm, settings: EvalSettings):
 def _batches(n: int, size: int):
     for start in range(0, n, size):
         yield slice(start, min(n, start + size))
-
-
-def _collate(dataset, idx: range) -> dict:
-    items = [dataset[i] for i in idx]
-    out = {}
-    for key in items[0]:
-        values = [it[key] for it in items]
-        out[key] = torch.stack(values) if isinstance(values[0], torch.Tensor) else values
-    return out
 
 
 def mean_frame(split: TrajectorySplit, max_frames: int = 4000, seed: int = 0) -> torch.Tensor:
@@ -157,7 +148,7 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
     from tqdm.auto import tqdm
     bar = tqdm(total=len(ds), desc="one-shot", disable=not progress)
     for sl in _batches(len(ds), settings.batch_size):
-        batch = _collate(ds, range(sl.start, sl.stop))
+        batch = collate(ds, range(sl.start, sl.stop))
         n = batch["context"].shape[0]
         context = wm.encode(batch["context"])  # (n, ctx, C, h, w)
         last_pose = batch["context_poses"][:, -1].numpy()
@@ -220,13 +211,10 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
     from tqdm.auto import tqdm
     bar = tqdm(total=len(ds), desc=f"rollouts ({feedback}, block {block})", disable=not progress)
     for sl in _batches(len(ds), settings.batch_size):
-        batch = _collate(ds, range(sl.start, sl.stop))
+        batch = collate(ds, range(sl.start, sl.stop))
         n = batch["context"].shape[0]
         # Per-frame steps of the true path; the rollout composes them per stride (time skip, Eq. 2).
-        span = ds.stride * ds.steps
-        path = np.stack([split.poses[name][c:c + span + 1] for name, c in zip(batch["traj_name"], batch["curr_time"])])
-        steps = torch.from_numpy(A.relative_pose(path[:, :-1], path[:, 1:])).float()  # (n, span, 3)
-        out = wm.rollout(wm.encode(batch["context"]), steps, sampler, seed=settings.seed + sl.start,
+        out = wm.rollout(wm.encode(batch["context"]), batch["frame_steps"], sampler, seed=settings.seed + sl.start,
                          time_skip=ds.stride, block=block, feedback=feedback, context_noise=settings.context_noise)
         context_noise = out.context_noise  # the std the rollout resolved (settings', else the model's)
         frames = out.frames(wm)  # (n, T, 3, H, W)

@@ -7,6 +7,7 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from nwm.data import actions
 from nwm.data import datasets as D
 from nwm.data.trajectory_folder import (UnsafePickleError, safe_load_pickle, write_data_config,
                                         write_traj_names, write_trajectory)
@@ -326,6 +327,12 @@ def test_rollout_eval_dataset_actions_and_official_deltas(split):
         torch.testing.assert_close(item["actions"], expected, atol=1e-5, rtol=0)
         torch.testing.assert_close(item["rel_t"], torch.full((4,), 4 / 128))
         np.testing.assert_allclose(item["target_poses"], TRAJECTORIES[name][curr + 4 * np.arange(1, 5)])
+        # every frame's metric step, composed from the start pose, walks the true path frame by frame
+        assert item["frame_steps"].shape == (16, 3)
+        walked = actions.integrate(torch.from_numpy(TRAJECTORIES[name][curr:curr + 1]).float(), item["frame_steps"][None])[0]
+        true = torch.from_numpy(TRAJECTORIES[name][curr + 1:curr + 17]).float()
+        torch.testing.assert_close(walked[:, :2], true[:, :2], atol=1e-4, rtol=0)
+        torch.testing.assert_close(actions.wrap_angle(walked[:, 2] - true[:, 2]), torch.zeros(16), atol=1e-4, rtol=0)
         # the official deltas: their running sums are the cumulative normalised actions
         cumulative = torch.tensor([expected_action(name, 4 * i) for i in range(1, 5)], dtype=torch.float32)
         torch.testing.assert_close(item["official_deltas"].cumsum(0), cumulative, atol=1e-5, rtol=0)

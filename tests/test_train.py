@@ -1,4 +1,5 @@
 """Training loops on a tiny embedded-world dataset: they run, log, checkpoint, resume, and run under DDP."""
+import json
 import os
 import subprocess
 import sys
@@ -270,3 +271,86 @@ def test_context_noise_levels_fine_tune_from_a_model_without_them_and_tell_the_m
             torch.testing.assert_close(v, before[k])
     wm = WorldModel.from_checkpoint(latest, device="cpu")
     assert wm.cdit.context_noise_embedder is not None and wm.rollout_context_noise == 0.1
+
+
+def _decoder_config(world: Path, runs: Path, steps: int) -> dict:
+    data = _configs(world, runs, steps)[0]["data"]
+    return {"run_name": "decoder", "results_dir": str(runs), "from_checkpoint": str(runs / "ae/checkpoints/latest.pt"),
+            "world_model": str(runs / "wm/checkpoints/latest.pt"), "data": data,
+            "predictions": {"n_rollouts": 2, "n_val_rollouts": 1, "steps": 2, "fps": 4, "batch_size": 2,
+                            "feedback": ["decode", "latent"], "precision": "fp32"},
+            "train": {"batch_size": 4, "lr": 1e-3, "total_steps": steps, "warmup": 1, "prediction_weight": 1.0,
+                      "cycle_weight": 1.0, "log_every": 1, "val_every": 2, "ckpt_every": 2, "threads": 1}}
+
+
+@pytest.mark.slow
+def test_decoder_fine_tune_changes_only_the_decoder_and_ships_under_the_kept_world_model(tiny_world, tmp_path):
+    from nwm.train import autoencoder, decoder, world_model
+    from nwm.train.ship import ship
+    from nwm.checkpoints import CheckpointError
+    ae_cfg, wm_cfg = _configs(tiny_world, tmp_path, steps=2)
+    ae_path = autoencoder.train(ae_cfg, progress=False)
+    wm_path = world_model.train(wm_cfg, progress=False)
+    cfg = _decoder_config(tiny_world, tmp_path, steps=4)
+    latest = decoder.train(cfg, max_steps=2, progress=False)  # stop early, then resume
+    run = tmp_path / "decoder"
+    cached = run / "predictions_train.pt"
+    stored = torch.load(cached, weights_only=True)
+    assert stored["latents"].shape == (2 * 2 * 2, 4, 16, 16)  # rollouts x steps x feedback modes
+    assert stored["targets"].shape == (8, 64, 64, 3) and stored["targets"].dtype == torch.uint8
+    mtime = cached.stat().st_mtime_ns
+    decoder.train(cfg, progress=False)
+    assert cached.stat().st_mtime_ns == mtime  # the resumed run reads the cached rollouts
+    log = read_jsonl(run / "log.jsonl")
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    assert all({"loss", "reconstruction_loss", "prediction_loss", "cycle_loss"} <= set(r) for r in log)
+    assert all(np.isfinite(r["val_prediction_psnr"]) and r["val_psnr"] > 0 for r in log if r["step"] % 2 == 0)
+
+    source, tuned = (load_checkpoint(p)["ema"] for p in (ae_path, latest))
+    assert load_checkpoint(latest)["train_steps"] == 4
+    for k, v in source.items():
+        if k.startswith("decoder.") and v.is_floating_point() and v.dim() > 1:
+            assert not torch.equal(v, tuned[k]), k
+        elif not k.startswith("decoder."):
+            assert torch.equal(v, tuned[k]), k  # the encoder and the latent scale: the world model's latents
+
+    manifest = tmp_path / "shipped" / "manifest.json"
+    ship("tiny", autoencoder=ae_path, world_model=wm_path, manifest=manifest)
+    wm_row = json.loads(manifest.read_text())["models"]["tiny"]["components"]["world_model"]
+    entry = ship("tiny", autoencoder=latest, world_model=None, manifest=manifest)
+    assert entry["components"]["world_model"] == wm_row  # kept as shipped
+    row = entry["components"]["autoencoder"]
+    assert row["train_steps"] == 2 + 4
+    assert row["fine_tuned_from"] == {"checkpoint": str(ae_path), "train_steps": 2, "fine_tune_steps": 4}
+    shipped = load_checkpoint(manifest.parent / "tiny" / "autoencoder.pt")["model"]
+    assert all(torch.equal(shipped[k], tuned[k]) for k in tuned)
+
+    other_cfg = {**ae_cfg, "run_name": "ae-other", "train": {**ae_cfg["train"], "seed": 5}}
+    other = autoencoder.train(other_cfg, progress=False)  # another encoder: the world model's latents would change
+    with pytest.raises(CheckpointError, match="encoder"):
+        ship("tiny", autoencoder=other, world_model=None, manifest=manifest)
+    with pytest.raises(CheckpointError, match="no shipped model"):
+        ship("absent", autoencoder=latest, world_model=None, manifest=manifest)
+
+
+def test_decoder_losses_train_only_the_decoder_and_score_a_true_latent_as_its_reconstruction():
+    from nwm.models.autoencoder import TinyAutoencoder
+    from nwm.train.decoder import decoder_losses
+    torch.manual_seed(0)
+    ae = TinyAutoencoder(64, (8, 16, 32)).requires_grad_(False)
+    ae.decoder.requires_grad_(True)
+    ae.scale.fill_(1.7)
+    frames = torch.rand(3, 3, 64, 64) * 2 - 1
+    with torch.no_grad():
+        true_latents = ae.encode(frames)
+    terms = decoder_losses(ae, frames, true_latents, frames)
+    # a prediction that is the truth's own latent is decoded as the round trip is: the same loss
+    torch.testing.assert_close(terms["prediction"], terms["reconstruction"])
+    sum(terms.values()).backward()
+    assert all(p.grad is None for p in ae.encoder.parameters())
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in ae.decoder.parameters())
+    # the cycle term: how far decode -> re-encode feedback moves a prediction
+    predicted = torch.randn(3, 4, 16, 16)
+    with torch.no_grad():
+        moved = torch.nn.functional.mse_loss(ae.encode(ae.decode(predicted)), predicted)
+        torch.testing.assert_close(decoder_losses(ae, frames, predicted, frames)["cycle"], moved)

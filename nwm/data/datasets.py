@@ -333,6 +333,13 @@ class TrainingDataset(_WindowDataset):
         return item
 
 
+def collate(dataset, indices) -> dict:
+    """Items ``indices`` of an eval dataset as one batch: tensors stacked, other values (names) listed."""
+    items = [dataset[i] for i in indices]
+    return {key: torch.stack([it[key] for it in items]) if isinstance(items[0][key], torch.Tensor)
+            else [it[key] for it in items] for key in items[0]}
+
+
 class _EvalDataset(_WindowDataset):
     """Evaluation examples from an index (predefined, or built with start 3 / stride 8)."""
 
@@ -401,7 +408,9 @@ class RolloutEvalDataset(_EvalDataset):
     Item: context (ctx, 3, S, S), targets (n, 3, S, S) the GT frames curr + stride*i for i = 1..n,
     actions (n, 3) in OUR convention — step i's pose relative to step i-1's pose (step 0 = curr_time),
     normalised: what the model gets when fed autoregressively, exactly as in training — rel_t (n,) =
-    stride/128, context_poses (ctx, 3), target_poses (n, 3), traj_name, curr_time.
+    stride/128, context_poses (ctx, 3), target_poses (n, 3), frame_steps (stride n, 3) the metric pose of
+    every frame after curr_time w.r.t. the one before it (what ``WorldModel.rollout`` takes and composes per
+    stride), traj_name, curr_time.
 
     With ``official_deltas=True`` the item also has ``official_deltas`` (n, 3), the official code's
     quirky deltas (§4.7): first differences of the normalised cumulative relative poses a_i (all in the
@@ -428,12 +437,14 @@ class RolloutEvalDataset(_EvalDataset):
         poses = self.split.poses[entry.traj_name]
         times = entry.curr_time + self.stride * np.arange(self.steps + 1)  # step 0 = curr_time
         path = poses[times]  # (n+1, 3)
+        every_frame = poses[times[0]:times[-1] + 1]  # (stride n + 1, 3)
         item = self._window(entry.traj_name, entry.curr_time)
         item.update(
             targets=self._images(entry.traj_name, times[1:]),
             actions=torch.from_numpy(actions.poses_to_action(path[:-1], path[1:], self.split.spacing)).float(),
             rel_t=torch.full((self.steps,), actions.relative_time(self.stride)),
             target_poses=torch.from_numpy(path[1:]),
+            frame_steps=torch.from_numpy(actions.relative_pose(every_frame[:-1], every_frame[1:])).float(),
         )
         if self.official_deltas:
             cumulative = actions.poses_to_action(path[0], path[1:], self.split.spacing)  # (n, 3) normalised a_i

@@ -55,9 +55,10 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
 
 
 def load_config(path) -> dict:
+    """A training config: every loop's has ``data`` and ``train``; each loop reads its own other sections."""
     import yaml
     config = yaml.safe_load(Path(path).read_text())
-    for section in ("data", "model", "train"):
+    for section in ("data", "train"):
         if section not in config:
             raise ValueError(f"{path}: missing section {section!r}")
     return config

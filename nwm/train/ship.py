@@ -9,8 +9,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from nwm.checkpoints import (MANIFEST, load_checkpoint, model_state_dict, read_manifest, save_checkpoint, sha256,
-                             validate_name)
+import torch
+
+from nwm.checkpoints import (MANIFEST, CheckpointError, load_checkpoint, model_state_dict, read_manifest,
+                             save_checkpoint, sha256, validate_name)
 from nwm.fileio import atomic_write_bytes
 
 
@@ -50,32 +52,54 @@ def steps_behind(train_config: dict) -> int | None:
     return None if before is None else before + int(ckpt.get("train_steps", 0))
 
 
-def ship(name: str, *, autoencoder: Path, world_model: Path, eval_json: Path | None = None,
+def ship(name: str, *, autoencoder: Path, world_model: Path | None, eval_json: Path | None = None,
          description: str | None = None, make_default: bool = True, half: bool = True,
          manifest: Path = MANIFEST) -> dict:
     """``half`` stores the world model's weights in float16 (evaluate the shipped files, not the run's);
-    ``description`` None keeps the one already in the manifest (re-shipping with metrics keeps it)."""
+    ``description`` None keeps the one already in the manifest (re-shipping with metrics keeps it).
+    ``world_model`` None keeps the shipped world model (file and manifest row) and replaces only the
+    autoencoder, which must keep the shipped one's encoder: the latents the world model was trained on."""
     validate_name(name)
     description = _kept_description(manifest, "models", name, description)
     out = manifest.parent / name
     out.mkdir(parents=True, exist_ok=True)
     ae_config = load_checkpoint(autoencoder)["config"]
-    wm_config = dict(load_checkpoint(world_model)["config"])
-    train_config = wm_config.get("train_config", {})
-    ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
-    # The shipped world model names its autoencoder by the shipped file, not the training path.
-    wm_config["autoencoder"] = {**ae_config["autoencoder"], "path": "autoencoder.pt"}
-    wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config, half=half)
+    if world_model is None:
+        kept = read_manifest(manifest).get("models", {}).get(name)
+        if kept is None:
+            raise CheckpointError(f"no shipped model {name!r} whose world model could be kept")
+        wm_component, train_config = kept["components"]["world_model"], kept["train_config"]
+        if sha256(out / "world_model.pt") != wm_component["sha256"]:
+            raise CheckpointError(f"{out / 'world_model.pt'} is not the file the manifest ships as {name!r}")
+        check_same_encoder(out / "autoencoder.pt", Path(autoencoder))
+        ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
+    else:
+        wm_config = dict(load_checkpoint(world_model)["config"])
+        train_config = wm_config.get("train_config", {})
+        ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
+        # The shipped world model names its autoencoder by the shipped file, not the training path.
+        wm_config["autoencoder"] = {**ae_config["autoencoder"], "path": "autoencoder.pt"}
+        wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config, half=half)
+        wm_component["config"] = {k: v for k, v in wm_config.items() if k != "train_config"}
     entry = {
         "description": description,
         "components": {"autoencoder": {**ae_component, "config": ae_config["autoencoder"]},
-                       "world_model": {**wm_component, "config": {k: v for k, v in wm_config.items()
-                                                                  if k != "train_config"}}},
+                       "world_model": wm_component},
         "trained_on": train_config.get("data", {}),
         "train_config": train_config,
     }
     _register(manifest, "models", name, entry, eval_json, make_default=make_default)
     return entry
+
+
+def check_same_encoder(shipped: Path, replacement: Path) -> None:
+    """Refuse an autoencoder whose encoder (or latent scale) differs from the shipped one's."""
+    old, new = (model_state_dict(load_checkpoint(p), use_ema=True) for p in (shipped, replacement))
+    encoder = [k for k in old if k.startswith("encoder.") or k == "scale"]
+    changed = [k for k in encoder if k not in new or not torch.equal(old[k], new[k])]
+    if changed:
+        raise CheckpointError(f"{replacement} changes the encoder of {shipped} ({changed[0]}, ...): the world "
+                              "model was trained on that encoder's latents; ship a new world model with it")
 
 
 def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, description: str | None = None,
