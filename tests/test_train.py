@@ -295,7 +295,7 @@ def test_decoder_fine_tune_changes_only_the_decoder_and_ships_under_the_kept_wor
     latest = decoder.train(cfg, max_steps=2, progress=False)  # stop early, then resume
     run = tmp_path / "decoder"
     cached = run / "predictions_train.pt"
-    stored = torch.load(cached, weights_only=True)
+    stored = torch.load(cached, weights_only=True)["contents"]
     assert stored["latents"].shape == (2 * 2 * 2, 4, 16, 16)  # rollouts x steps x feedback modes
     assert stored["targets"].shape == (8, 64, 64, 3) and stored["targets"].dtype == torch.uint8
     mtime = cached.stat().st_mtime_ns

@@ -1,4 +1,4 @@
-"""What every training loop shares: distributed set-up, EMA, LR schedule, JSONL log, resume."""
+"""What every training loop shares: distributed set-up, EMA, LR schedule, JSONL log, resume, disk caches."""
 from __future__ import annotations
 
 import json
@@ -115,6 +115,20 @@ def resume(latest: Path, log: "JsonlLog", model, ema, opt, generator: torch.Gene
     if verbose:
         print(f"resumed from {latest} at step {step}")
     return step
+
+
+def keyed_cache(path: Path | None, key: str, make):
+    """``make()``'s tensors (a dict), stored at ``path`` under ``key`` and read back while the key is the
+    same, e.g. the identity of the weights and settings that made them (``path`` None: never stored)."""
+    from nwm.checkpoints import atomic_torch_save
+    if path is not None and path.is_file():
+        stored = torch.load(path, weights_only=True)
+        if stored.get("key") == key:
+            return stored["contents"]
+    contents = make()
+    if path is not None:
+        atomic_torch_save({"key": key, "contents": contents}, path)
+    return contents
 
 
 def with_overrides(config: dict, overrides: dict) -> dict:

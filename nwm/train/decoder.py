@@ -32,8 +32,8 @@ from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.metrics.image import psnr
 from nwm.models.autoencoder import reconstruction_loss
 from nwm.train.autoencoder import all_frames, reconstruction_psnr
-from nwm.train.common import (JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads,
-                              stop_step, update_ema)
+from nwm.train.common import (JsonlLog, command_line, ema_decay_at, keyed_cache, lr_at, pick_device, resume,
+                              set_threads, stop_step, update_ema)
 from nwm.train.world_model import open_split
 from nwm.world_model import FEEDBACK_MODES, WorldModel
 
@@ -79,14 +79,11 @@ def collect_predictions(wm: WorldModel, split: TrajectorySplit, settings: dict, 
 
 def cached_predictions(path: Path, key: str, make) -> Predictions:
     """``make()``'s predictions, stored at ``path`` under ``key`` (the world model's and settings' identity)."""
-    if path.is_file():
-        stored = torch.load(path, weights_only=True)
-        if stored.get("key") == key:
-            return Predictions(stored["latents"], stored["targets"].numpy())
-    preds = make()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"key": key, "latents": preds.latents, "targets": torch.from_numpy(preds.targets)}, path)
-    return preds
+    def stored():
+        preds = make()
+        return {"latents": preds.latents, "targets": torch.from_numpy(preds.targets)}
+    contents = keyed_cache(path, key, stored)
+    return Predictions(contents["latents"], contents["targets"].numpy())
 
 
 def decoder_losses(autoencoder, real: torch.Tensor, predicted: torch.Tensor, predicted_truth: torch.Tensor,

@@ -71,16 +71,15 @@ def ship(name: str, *, autoencoder: Path, world_model: Path | None, eval_json: P
         wm_component, train_config = kept["components"]["world_model"], kept["train_config"]
         if sha256(out / "world_model.pt") != wm_component["sha256"]:
             raise CheckpointError(f"{out / 'world_model.pt'} is not the file the manifest ships as {name!r}")
-        check_same_encoder(out / "autoencoder.pt", Path(autoencoder))
-        ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
+        check_same_encoder(out / "autoencoder.pt", Path(autoencoder))  # before the new file replaces it
     else:
         wm_config = dict(load_checkpoint(world_model)["config"])
         train_config = wm_config.get("train_config", {})
-        ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
         # The shipped world model names its autoencoder by the shipped file, not the training path.
         wm_config["autoencoder"] = {**ae_config["autoencoder"], "path": "autoencoder.pt"}
         wm_component = _inference_copy(Path(world_model), out / "world_model.pt", wm_config, half=half)
         wm_component["config"] = {k: v for k, v in wm_config.items() if k != "train_config"}
+    ae_component = _inference_copy(Path(autoencoder), out / "autoencoder.pt", ae_config, half=False)
     entry = {
         "description": description,
         "components": {"autoencoder": {**ae_component, "config": ae_config["autoencoder"]},

@@ -24,8 +24,8 @@ from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import Sampler, create_diffusion, model_sampler
 from nwm.models.cdit import CDiT_models
-from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, lr_at, pick_device, resume,
-                              set_threads, stop_step, update_ema)
+from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, keyed_cache, lr_at,
+                              pick_device, resume, set_threads, stop_step, update_ema)
 
 
 def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
@@ -38,21 +38,16 @@ def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
 def encode_split(split: TrajectorySplit, autoencoder, device, batch: int = 256, cache: Path | None = None,
                  key: str = "") -> dict[str, torch.Tensor]:
     """Latents (T, C, h, w) per trajectory, in float16 to halve the memory; cached on disk by ``key``."""
-    if cache is not None and cache.is_file():
-        stored = torch.load(cache, weights_only=True)
-        if stored.get("key") == key:
-            return stored["latents"]
-    from tqdm.auto import tqdm
-    latents = {}
-    for name in tqdm(split.names, desc="encoding frames", unit="traj"):
-        frames = split.frames.frames(name, range(split.length(name)))
-        out = [autoencoder.encode(images_to_tensor(frames[i:i + batch]).to(device)).half().cpu()
-               for i in range(0, len(frames), batch)]
-        latents[name] = torch.cat(out)
-    if cache is not None:
-        from nwm.checkpoints import atomic_torch_save
-        atomic_torch_save({"key": key, "latents": latents}, cache)
-    return latents
+    def encode():
+        from tqdm.auto import tqdm
+        latents = {}
+        for name in tqdm(split.names, desc="encoding frames", unit="traj"):
+            frames = split.frames.frames(name, range(split.length(name)))
+            out = [autoencoder.encode(images_to_tensor(frames[i:i + batch]).to(device)).half().cpu()
+                   for i in range(0, len(frames), batch)]
+            latents[name] = torch.cat(out)
+        return latents
+    return keyed_cache(cache, key, encode)
 
 
 class LatentBatches:
