@@ -4,7 +4,8 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, Optional
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, StringConstraints, field_validator, model_validator
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, StringConstraints, field_validator,
+                      model_validator)
 from nwm.checkpoints import NAME_PATTERN
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
 from nwm.world_model import FEEDBACK_MODES
@@ -17,6 +18,9 @@ Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, descr
 Yaw = Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi, allow_inf_nan=False, description="radians")]
 StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, description="metres per step")]
 StepYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians per step")]
+# Strict: a JSON number (integers too), never a boolean coerced to 1.0.
+Speed = Annotated[float, Strict(), Field(ge=0.1, le=4.0, allow_inf_nan=False,
+                                         description="x metric_waypoint_spacing per frame")]
 Family = Literal[FAMILIES]
 SamplerKind = Literal[SAMPLERS]
 TimestepSpacing = Literal[TIMESTEP_SPACINGS]
@@ -105,7 +109,7 @@ class RolloutRequest(Strict):
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
     actions: Optional[list[tuple[StepLen, StepLen, StepYaw]]] = Field(
         None, max_length=MAX_ACTIONS, description="metric per-step relative poses (dx fwd, dy left [m], dyaw [rad])")
-    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False, description="x metric_waypoint_spacing per frame")
+    speed: Speed = 1.0
     settings: SamplerSettings = SamplerSettings()
     wait: bool = Field(False, description="block until done (up to wait_s) and return the result")
     wait_s: float = Field(60.0, ge=0.0, le=600.0, allow_inf_nan=False)
@@ -133,7 +137,7 @@ class TruthRequest(Strict):
 class PathRequest(Strict):
     start: Pose
     waypoints: list[tuple[Coord, Coord]] = Field(..., min_length=1, max_length=MAX_WAYPOINTS)
-    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    speed: Speed = 1.0
     time_skip: int = Field(1, ge=1, le=16)
     block: int = Field(1, ge=1, le=16, description="the path is cut to whole hops of time skip x block frames")
 
@@ -167,7 +171,7 @@ class WorkspaceUpdate(Strict):
     world: Optional[WorldRef] = None
     start: Optional[Pose] = None
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
-    speed: Optional[float] = Field(None, ge=0.1, le=4.0, allow_inf_nan=False)
+    speed: Optional[Speed] = None
     settings: Optional[SamplerSettings] = None
     upload_id: Optional[Id] = None
     use_upload: Optional[bool] = None
@@ -202,7 +206,7 @@ class SessionDoc(Strict):
     start: Pose
     actions: list[tuple[StepLen, StepLen, StepYaw]] = Field(..., min_length=1, max_length=MAX_ACTIONS)
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
-    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    speed: Speed = 1.0
     settings: SessionSettings
     frame: int = Field(0, ge=0, le=MAX_ACTIONS)
     created: float = Field(0.0, ge=0, le=1e11, allow_inf_nan=False)
@@ -315,7 +319,7 @@ class ABRequest(Strict):
     actions: Optional[list[tuple[StepLen, StepLen, StepYaw]]] = Field(None, max_length=MAX_ACTIONS)
     replay_steps: Optional[int] = Field(None, ge=1, le=MAX_ACTIONS,
                                         description="with 'dataset': replay this many recorded steps")
-    speed: float = Field(1.0, ge=0.1, le=4.0, allow_inf_nan=False)
+    speed: Speed = 1.0
     a: ABArm = ABArm()
     b: ABArm = ABArm()
     wait: bool = False

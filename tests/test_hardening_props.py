@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
@@ -145,11 +145,14 @@ point = st.tuples(coord, coord)
 @given(st.sets(st.sampled_from(sorted(SOURCES))), st.none() | st.lists(point, max_size=4),
        st.none() | st.lists(step, max_size=4), st.dictionaries(st.sampled_from(["bogus", "speed"]), json_value,
                                                                 max_size=1))
+@example({"dataset"}, None, [(0.0, 0.0, 0.0)], {"speed": True})  # a boolean is not a speed (pydantic would make it 1.0)
+@example({"dataset"}, None, [(0.0, 0.0, 0.0)], {"speed": 2})     # a JSON integer is
 def test_session_documents_validate_exactly_with_one_source_and_valid_actions(sources, waypoints, actions, extra):
     doc = {"model": "embedded-ti", "start": {"x": 0.5, "y": -1.0, "yaw": 0.2}, "actions": actions,
            "waypoints": waypoints, "settings": {"seed": 7}, **{k: SOURCES[k] for k in sources}, **extra}
     ok = (len(sources) == 1 and bool(actions) and
-          all(isinstance(v, float) and 0.1 <= v <= 4.0 for k, v in extra.items() if k == "speed") and
+          all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0.1 <= v <= 4.0
+              for k, v in extra.items() if k == "speed") and
           "bogus" not in extra)
     try:
         parsed = SessionStore.parse(json.dumps(doc).encode())
