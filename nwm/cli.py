@@ -18,8 +18,9 @@ def doctor_report() -> list[tuple[str, bool, str]]:
     cuda = torch.cuda.is_available()
     rows.append(("CUDA device", cuda, torch.cuda.get_device_name(0) if cuda else
                  "CPU only: official CDiT-XL/2 sampling will be very slow; the embedded model is fine"))
-    rows.append(("bf16 on this CPU", torch.backends.mkldnn.is_available(),
-                 "bf16 autocast for training and inference" if torch.backends.mkldnn.is_available() else "fp32 only"))
+    from nwm.precision import probe
+    bf16 = probe("cuda" if cuda else "cpu")
+    rows.append(("bf16 faster than fp32 here (precision auto)", bf16.worth_timing, bf16.summary()))
     has_diffusers = importlib.util.find_spec("diffusers") is not None
     rows.append(("diffusers", has_diffusers, "SD-VAE adapter" if has_diffusers else
                  "no SD-VAE: official checkpoints cannot decode; pip install 'nwm-explorer[sdvae]'"))

@@ -17,15 +17,16 @@ from pathlib import Path
 
 import torch
 
+from nwm import precision
 from nwm.data import actions as A
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, default_timestep_spacing, model_sampler
 
 FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
 PRECISIONS = ("fp32", "bf16", "auto")
-# "auto": bf16 autocast on CUDA, with a compiled denoiser (frozen weights are packed for AMX once), and
-# in eager mode on CPU from this batch size up: eager bf16 repacks the weights on every call, which made
-# batch 1 slower than fp32 here (bench/results/levers.json).
-BF16_MIN_BATCH_CPU = 8
+# "auto" times one denoiser forward in each precision per batch-size bucket (powers of two up to this):
+# bf16 is 1.3-2.6x faster than fp32 on a CPU with avx512_bf16 and 20-50x slower on one that emulates it
+# (nwm.precision; bench/results/precision.json), so nothing is assumed.
+AUTO_PRECISION_MAX_BUCKET = 128
 
 
 @dataclass
@@ -121,6 +122,7 @@ class WorldModel:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision, self.compiled = precision, bool(compile)
+        self._bf16_by_bucket: dict[int, bool] = {}
         self._forward = self._compile(self.cdit.forward_with_context) if compile else self.cdit.forward_with_context
         self._decode = self._compile(self.autoencoder.decode) if compile else self.autoencoder.decode
         return self
@@ -136,9 +138,31 @@ class WorldModel:
         return torch.compile(fn, dynamic=False, options={"freezing": True})
 
     def uses_bf16(self, batch: int) -> bool:
-        if self.precision == "auto":
-            return self.device.type == "cuda" or self.compiled or batch >= BF16_MIN_BATCH_CPU
-        return self.precision == "bf16"
+        if self.precision != "auto":
+            return self.precision == "bf16"
+        bucket = min(1 << (max(int(batch), 1) - 1).bit_length(), AUTO_PRECISION_MAX_BUCKET)
+        if bucket not in self._bf16_by_bucket:
+            self._bf16_by_bucket[bucket] = self._bf16_measures_faster(bucket)
+        return self._bf16_by_bucket[bucket]
+
+    def precision_choices(self) -> dict:
+        """What "auto" chose so far, per batch-size bucket, and the op-level probe behind it."""
+        return {"precision": self.precision, "probe": precision.probe(self.device.type).as_json(),
+                "bf16_by_batch_bucket": {str(b): v for b, v in sorted(self._bf16_by_bucket.items())}}
+
+    @torch.no_grad()
+    def _bf16_measures_faster(self, batch: int) -> bool:
+        """One eager denoiser forward at ``batch`` in fp32 and in bf16 (skipped where the op-level probe
+        already rules bf16 out). Eager bf16 re-casts weights per call, so a compiled model only gains."""
+        if not precision.probe(self.device.type).worth_timing:
+            return False
+        c, h = self.cdit.in_channels, self.cdit.input_size
+        x, t = torch.zeros(batch, c, h, h, device=self.device), torch.zeros(batch, dtype=torch.long, device=self.device)
+        y = torch.zeros(batch, 3, device=self.device) if self.use_actions else None
+        rel_t = torch.zeros(batch, device=self.device)
+        tokens = self.cdit.embed_context(torch.zeros(batch, self.context_size, c, h, h, device=self.device))
+        forward = lambda: self.cdit.forward_with_context(x, t, y, tokens, rel_t)
+        return precision.speedup(forward, self.device.type) >= precision.CHOOSE_SPEEDUP
 
     def _autocast(self, batch: int):
         if not self.uses_bf16(batch):

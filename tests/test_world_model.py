@@ -115,14 +115,37 @@ def test_context_noise_rollout_noises_each_fed_back_frame_and_marks_it_for_the_m
         wm.rollout(ctx, steps, sampler, context_noise=0.1)  # a model not trained for it
 
 
-def test_precision_rule_and_validation(wm):
+def test_auto_precision_follows_measurement(wm, monkeypatch):
+    from nwm import precision
     assert not wm.uses_bf16(64)  # the default is fp32 everywhere
-    auto = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
-    assert not auto.uses_bf16(1) and auto.uses_bf16(32)  # small eager bf16 GEMMs are slower on CPU
-    compiled = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto", compile=True)
-    assert compiled.uses_bf16(1)  # frozen, packed weights make bf16 pay at batch 1 too
+    timed = []
+    monkeypatch.setattr(precision, "speedup", lambda fn, device: timed.append(fn) or model_speedup)
+    # A CPU that emulates bf16 (the op-level probe 46x slower): fp32 at every batch, no model is timed.
+    monkeypatch.setattr(precision, "probe", lambda device: precision.Bf16Probe("cpu", 0.02, 0.03))
+    model_speedup = 2.0
+    slow_cpu = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
+    assert not any(slow_cpu.uses_bf16(n) for n in (1, 16, 120)) and not timed
+    # A CPU with native bf16: one forward timed per batch bucket, bf16 only where it measured faster.
+    monkeypatch.setattr(precision, "probe", lambda device: precision.Bf16Probe("cpu", 1.6, 1.5))
+    fast_cpu = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
+    assert fast_cpu.uses_bf16(16) and fast_cpu.uses_bf16(9) and len(timed) == 1  # 9 and 16 share a bucket
+    model_speedup = 0.9
+    assert not fast_cpu.uses_bf16(1) and len(timed) == 2
+    assert fast_cpu.precision_choices()["bf16_by_batch_bucket"] == {"1": False, "16": True}
+    timed[0]()  # what was timed is a real denoiser forward at that batch
     with pytest.raises(ValueError, match="precision"):
         WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="fp16")
+
+
+def test_precision_probe_and_training_setting():
+    from nwm import precision
+    result = precision.probe("cpu")
+    assert result.gemm_speedup > 0 and result.conv_speedup > 0
+    assert precision.resolve_bf16("auto", "cpu")[0] == result.pays
+    assert precision.resolve_bf16(False, "cpu") == (False, "bf16: false in the config")
+    with pytest.raises(ValueError, match="auto"):
+        precision.resolve_bf16("yes", "cpu")
+    assert precision.cpu_info().model and "cpu" in precision.machine_json()
 
 
 def test_bf16_prediction_stays_near_fp32(wm):
