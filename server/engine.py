@@ -5,9 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import secrets
-import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Optional
@@ -20,11 +18,14 @@ from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
+from server.cache import BoundedCache
 from server.jobs import JobError
 
 OOD_WARNING = ("Unknown environment: this image is out of the training distribution (the model was trained "
                "on the embedded world), so expect the imagined frames to drift. The context is this image "
                "repeated 4 times; there is no ground truth.")
+MAX_UPLOADS = 32
+MAX_KEPT_MODELS = 2  # besides the hosted one: an A/B partner and the model switched away from
 
 
 @lru_cache(maxsize=32)
@@ -163,29 +164,6 @@ class RolloutResult:
         }
 
 
-class ResultStore:
-    """Recent rollout results by id (bounded, LRU)."""
-
-    def __init__(self, capacity: int = 64):
-        self.capacity = capacity
-        self._items: OrderedDict[str, object] = OrderedDict()
-        self._lock = threading.Lock()
-
-    def put(self, result) -> None:
-        with self._lock:
-            self._items[result.id] = result
-            self._items.move_to_end(result.id)
-            while len(self._items) > self.capacity:
-                self._items.popitem(last=False)
-
-    def get(self, rid: str):
-        with self._lock:
-            item = self._items.get(rid)
-            if item is not None:
-                self._items.move_to_end(rid)
-            return item
-
-
 class Engine:
     """Owns the model (loaded in the worker thread), the uploads and the results."""
 
@@ -193,20 +171,22 @@ class Engine:
         self.settings = settings
         self.wm = None
         self.card: dict = {}
-        self.results = ResultStore(settings.result_cache)
-        self.uploads: OrderedDict[str, np.ndarray] = OrderedDict()
+        self.results: BoundedCache[str, RolloutResult] = BoundedCache(settings.result_cache)
+        self.uploads: BoundedCache[str, np.ndarray] = BoundedCache(MAX_UPLOADS)
         self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
         from server.datasets import DatasetHost
         self.datasets = DatasetHost(getattr(settings, "datasets", None))
-        self.extra: OrderedDict[str, tuple] = OrderedDict()   # other loaded models (A/B, switch back): name -> (wm, card)
+        # other loaded models (A/B, switch back): name -> (wm, card)
+        self.extra: BoundedCache[str, tuple] = BoundedCache(MAX_KEPT_MODELS)
 
     # ------------------------------------------------------------------ model
     def load(self, name: str | None = None) -> None:
         from server.model_host import load_named, load_world_model
         if self.wm is not None and self.card.get("name"):
             self._keep(self.card["name"], self.wm, self.card)
-        if name and name in self.extra:
-            wm, card = self.extra.pop(name)
+        kept = self.extra.pop(name) if name else None
+        if kept is not None:
+            wm, card = kept
         else:
             wm, card = load_named(name) if name else load_world_model(self.settings)
         self.wm, self.card = wm, card
@@ -232,25 +212,22 @@ class Engine:
             wm.set_speed(precision=s.precision, compile=s.compile)
 
     def _keep(self, name: str, wm, card: dict) -> None:
-        self.extra[name] = (wm, card)
-        self.extra.move_to_end(name)
-        while len(self.extra) > 2:
-            self.extra.popitem(last=False)
+        self.extra.put(name, (wm, card))
 
     def loaded_names(self) -> list[str]:
-        return [n for n in ([self.card.get("name")] + list(self.extra)) if n]
+        return [n for n in ([self.card.get("name")] + self.extra.keys()) if n]
 
     def model_for(self, name: str | None):
         """The model named ``name`` (the hosted one, a kept one, or loaded now and kept): runs in the worker."""
         if not name or name == self.card.get("name"):
             return self.wm
-        if name not in self.extra:
+        kept = self.extra.get(name)
+        if kept is None:
             from server.model_host import load_named
-            wm, card = load_named(name)
-            self._apply_speed(wm)  # A/B on equal terms
-            self._keep(name, wm, card)
-        self.extra.move_to_end(name)
-        return self.extra[name][0]
+            kept = load_named(name)
+            self._apply_speed(kept[0])  # A/B on equal terms
+            self._keep(name, *kept)
+        return kept[0]
 
     def _measure_forward(self) -> float:
         wm = self.wm
@@ -285,9 +262,7 @@ class Engine:
     # ------------------------------------------------------------------ uploads
     def add_upload(self, image: np.ndarray) -> str:
         uid = "up-" + secrets.token_hex(6)
-        self.uploads[uid] = image
-        while len(self.uploads) > 32:
-            self.uploads.popitem(last=False)
+        self.uploads.put(uid, image)
         return uid
 
     def context_images(self, source: dict, start, wm=None) -> np.ndarray:
@@ -300,7 +275,7 @@ class Engine:
             image = self.uploads.get(source["upload_id"])
             if image is None:
                 raise JobError(f"No uploaded image {source['upload_id']!r}: upload it again (uploads are kept "
-                               "in memory, the 32 most recent).", 404)
+                               f"in memory, the {MAX_UPLOADS} most recent).", 404)
             return np.repeat(T.resize(image, size)[None], ctx, 0)
         w = source["world"]
         spacing = wm.spacing if wm is not None else self.spacing
@@ -353,7 +328,7 @@ class Engine:
         poses = A.compose(np.broadcast_to(start, rel.shape), rel)
         prev = np.concatenate([start[None], poses[:-1]], 0)
         pred_steps = A.relative_pose(prev, poses)
-        card = self.card if wm is self.wm else self.extra.get(spec.model, (None, {}))[1]
+        card = self.card if wm is self.wm else (self.extra.get(spec.model) or (None, {}))[1]
         warnings = [] if card.get("trained", True) else [card.get("warning")]
         if spec.block * spec.time_skip > wm.max_time_shift:
             warnings.append(f"Time shifts beyond training: this rollout predicts up to {spec.block * spec.time_skip} "
@@ -382,7 +357,7 @@ class Engine:
         total = (time.perf_counter() - t_start) * 1000
         result.timing = {"compute_ms": round(total, 2), "per_prediction_ms": step_ms,
                          "spacing": wm.spacing, "forward_ms_batch1": round(self.forward_ms, 3)}
-        self.results.put(result)
+        self.results.put(result.id, result)
         return result
 
     # ------------------------------------------------------------------ live drive

@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import logging
 import secrets
-import threading
 import time
-from collections import OrderedDict
 from typing import Optional
 
 import numpy as np
@@ -15,6 +13,7 @@ import numpy as np
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.data import actions as A
 from server import paths
+from server.cache import BoundedCache
 from server.engine import Engine, RolloutSpec
 from server.jobs import Job, JobError, JobQueue
 from server.schemas import SessionDoc
@@ -22,6 +21,7 @@ from server.sessions import SessionStore
 from server.workspace import Workspace, Workspaces
 
 log = logging.getLogger("nwm.server")
+MAX_AB_RESULTS = 32
 
 
 def path_unit(settings: dict) -> int:
@@ -52,8 +52,7 @@ class Explorer:
         self.exports_dir = settings.data_path / "exports"
         self.scene = None            # server.scene.ExplorerScene when viser runs
         self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
-        self.ab_results: "OrderedDict[str, dict]" = OrderedDict()
-        self._ab_lock = threading.Lock()
+        self.ab_results: BoundedCache[str, dict] = BoundedCache(MAX_AB_RESULTS)
         self.started = time.time()
 
     # ------------------------------------------------------------------ lifecycle
@@ -184,7 +183,7 @@ class Explorer:
     def result_of(self, job: Job):
         result = job.result
         if result is not None and hasattr(result, "id"):
-            self.engine.results.put(result)   # a cache hit re-registers an evicted result
+            self.engine.results.put(result.id, result)   # a cache hit re-registers an evicted result
         return result
 
     # ------------------------------------------------------------------ workspaces
@@ -473,10 +472,7 @@ class Explorer:
             labels = [arm.get("label") or self._arm_label(r) for arm, r in zip((a, b), results)]
             out = self._ab_json(results, labels)
             out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
-            with self._ab_lock:
-                self.ab_results[out["id"]] = out
-                while len(self.ab_results) > 32:
-                    self.ab_results.popitem(last=False)
+            self.ab_results.put(out["id"], out)
             return out
         return self.queue.submit("ab", fn, owner=owner, estimate_s=self.estimate(spec_a) + self.estimate(spec_b),
                                  on_done=on_done)

@@ -20,6 +20,8 @@ from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
+from server.cache import BoundedCache
+
 log = logging.getLogger("nwm.server.jobs")
 
 TERMINAL = ("done", "error", "cancelled", "timeout")
@@ -128,8 +130,7 @@ class JobQueue:
         self._pending: deque[Job] = deque()
         self._jobs: OrderedDict[str, Job] = OrderedDict()
         self._history = history
-        self._cache: OrderedDict[str, Any] = OrderedDict()
-        self._cache_size = cache_size
+        self._cache: BoundedCache[str, Any] = BoundedCache(cache_size)
         self._inflight: dict[str, Job] = {}
         self._cv = threading.Condition()
         self._running: Optional[Job] = None
@@ -182,10 +183,10 @@ class JobQueue:
                       estimate_s=float(estimate_s), timeout_s=float(timeout_s or self.timeout_s))
             if on_done is not None:
                 job.on_done.append(on_done)
-            if cache_key is not None and cache_key in self._cache:
-                self._cache.move_to_end(cache_key)
+            cached = self._cache.get(cache_key) if cache_key is not None else None
+            if cached is not None:
                 self.stats["cache_hits"] += 1
-                job.result, job.cached, job.status, job.progress = self._cache[cache_key], True, "done", 1.0
+                job.result, job.cached, job.status, job.progress = cached, True, "done", 1.0
                 job.started = job.finished = time.time()
                 job.emit("done", cached=True)
                 self._remember(job)
@@ -302,11 +303,8 @@ class JobQueue:
                 rate = elapsed / job.estimate_s
                 old = self._rate.get(job.kind)
                 self._rate[job.kind] = rate if old is None else 0.7 * old + 0.3 * rate
-            with self._cv:
-                if job.cache_key is not None:
-                    self._cache[job.cache_key] = result
-                    while len(self._cache) > self._cache_size:
-                        self._cache.popitem(last=False)
+            if job.cache_key is not None:
+                self._cache.put(job.cache_key, result)
             self._finish(job, "done")
 
     def _finish(self, job: Job, state: str, error: str | None = None, code: int = 422) -> None:

@@ -9,7 +9,6 @@ import math
 import secrets
 import threading
 import time
-from collections import OrderedDict
 
 import numpy as np
 from pydantic import ValidationError
@@ -19,6 +18,7 @@ from nwm.data import transforms as T
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
 from nwm.planning.problem import energy_colours
+from server.cache import BoundedCache
 from server.engine import render_truth
 from server.explorer import RequestError, fresh_seed
 
@@ -30,11 +30,14 @@ PRESETS = {
     "speed_limit": ("Speed limit 0.2 m/step", lambda: [MaxSpeed(0.2)]),
     "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
 }
+MAX_RESULTS = 32
+
+
 class PlanningHost:
     def __init__(self, explorer):
         self.explorer = explorer
         self._policy_source = None
-        self.results: OrderedDict[str, dict] = OrderedDict()
+        self.results: BoundedCache[str, dict] = BoundedCache(MAX_RESULTS)
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ data
@@ -52,14 +55,7 @@ class PlanningHost:
         return out + forbidden_zones(forbidden, circles)
 
     def get(self, pid: str):
-        with self._lock:
-            return self.results.get(pid)
-
-    def _put(self, result: dict) -> None:
-        with self._lock:
-            self.results[result["id"]] = result
-            while len(self.results) > 32:
-                self.results.popitem(last=False)
+        return self.results.get(pid)
 
     # ------------------------------------------------------------------ jobs
     def submit(self, kind: str, body, ws=None, on_done=None):
@@ -123,7 +119,7 @@ class PlanningHost:
                                                                         f"iteration {it + 1}"))
                 out = self._plan_json(res, meta)
             out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
-            self._put(out)
+            self.results.put(out["id"], out)
             return out
         return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=steps_est * (1 if kind == "rank" else
                                body.iterations * body.repeats), on_done=on_done)

@@ -11,12 +11,12 @@ import re
 import secrets
 import threading
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from server.cache import BoundedCache
 from server.schemas import ID_PATTERN
 
 WS_ID = re.compile(ID_PATTERN)
@@ -98,33 +98,21 @@ class Workspaces:
     """All workspaces (bounded: the least recently touched are dropped)."""
 
     def __init__(self, capacity: int = 128, factory: Callable[[str], Workspace] | None = None):
-        self.capacity = capacity
-        self._items: OrderedDict[str, Workspace] = OrderedDict()
-        self._lock = threading.Lock()
+        self._items: BoundedCache[str, Workspace] = BoundedCache(capacity)
         self.factory = factory or (lambda wid: Workspace(wid))
 
     @staticmethod
     def valid(wid: str) -> bool:
         return isinstance(wid, str) and bool(WS_ID.match(wid))
 
-    def get(self, wid: str, create: bool = True) -> Optional[Workspace]:
+    def get(self, wid: str) -> Workspace:
+        """The workspace ``wid``, made on first use."""
         if not self.valid(wid):
             raise ValueError(f"workspace id {wid!r} is not valid: 1-64 letters, digits, '-' or '_'")
-        with self._lock:
-            ws = self._items.get(wid)
-            if ws is None and create:
-                ws = self.factory(wid)
-                self._items[wid] = ws
-                while len(self._items) > self.capacity:
-                    self._items.popitem(last=False)
-            if ws is not None:
-                self._items.move_to_end(wid)
-            return ws
+        return self._items.get_or_create(wid, self.factory)
 
     def new_id(self) -> str:
         return "ws-" + secrets.token_hex(6)
 
     def all(self) -> list[Workspace]:
-        with self._lock:
-            return list(self._items.values())
-
+        return self._items.values()

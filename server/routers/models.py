@@ -19,7 +19,7 @@ def list_models(ex: ExplorerDep):
     known = {r["name"] for r in rows}
     for name in ex.engine.loaded_names():     # e.g. the --official or --checkpoint model given at start
         if name not in known:
-            card = ex.engine.card if name == ex.engine.card.get("name") else ex.engine.extra[name][1]
+            card = ex.engine.card if name == ex.engine.card.get("name") else ex.engine.extra.get(name)[1]
             rows.append({"name": name, "source": card.get("source", "checkpoint"), "default": False, "loaded": True})
     return {"current": ex.engine.card.get("name"), "models": rows}
 
@@ -35,7 +35,7 @@ def current(ex: ExplorerDep):
 def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
     from server.model_host import ModelUnavailable, card_of
     try:
-        return card_of(name, ex.engine.card, {k: v[1] for k, v in list(ex.engine.extra.items())})
+        return card_of(name, ex.engine.card, {k: v[1] for k, v in ex.engine.extra.items()})
     except ModelUnavailable as e:
         raise RequestError(f"{e} Available: {sorted(ex.known_models())}.", 404) from None
 
