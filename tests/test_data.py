@@ -13,6 +13,7 @@ from nwm.data.trajectory_folder import (UnsafePickleError, safe_load_pickle, wri
                                         write_traj_names, write_trajectory)
 from nwm.data.transforms import (center_crop_aspect, images_to_tensor, notebook_transform, official_transform,
                                  resize, tensor_to_images, to_tensor, to_uint8)
+from nwm.planning import navigation_set as N
 
 torch.set_num_threads(1)
 
@@ -351,15 +352,15 @@ def test_rollout_eval_dataset_actions_and_official_deltas(split):
 def test_planning_eval_keeps_the_least_forward_predictable(split):
     candidates = D.build_eval_index(split, 8, goal_offsets=(8, 8))
     turning = [e for e in candidates if e.traj_name.startswith("turn")]
-    ds = D.PlanningEvalDataset(split, n=len(turning))
+    ds = N.PlanningEvalDataset(split, n=len(turning))
     assert ds.index == turning
-    few = D.least_forward_predictable(split, candidates, 3)
+    few = N.least_forward_predictable(split, candidates, 3)
     assert len(few) == 3 and set(few) <= set(turning)
     item = ds[0]
     curr = item["curr_time"]
     assert item["goal"].shape == (3, SIZE, SIZE) and frame_ids(item["goal"])[0] == curr + 8
     assert item["forward_error"] > 0.5
-    every = D.PlanningEvalDataset(split, n=None)
+    every = N.PlanningEvalDataset(split, n=None)
     straight = next(item for item in every if item["traj_name"] == "straight_b")
     units = SPEED / SPACING
     expected = np.stack([units * np.arange(1, 9), np.zeros(8), np.zeros(8)], 1)
@@ -377,9 +378,9 @@ def test_planning_eval_keeps_the_least_forward_predictable(split):
 
 def test_forward_prediction_error():
     straight = np.stack([np.arange(1.0, 9), np.zeros(8), np.zeros(8)], 1)
-    assert D.forward_prediction_error(straight) == 0
+    assert N.forward_prediction_error(straight) == 0
     sideways = np.stack([np.zeros(8), np.arange(1.0, 9), np.zeros(8)], 1)  # same path length, 90 degrees off
-    assert D.forward_prediction_error(sideways) == pytest.approx(math.sqrt(2) * math.sqrt(np.mean(np.arange(1, 9) ** 2)))
+    assert N.forward_prediction_error(sideways) == pytest.approx(math.sqrt(2) * math.sqrt(np.mean(np.arange(1, 9) ** 2)))
 
 
 def test_official_predefined_index_pickle(split, tmp_path):

@@ -11,8 +11,10 @@ Items are dicts of tensors (images float32 in [-1, 1], actions float32, world po
 trajectory name and ``curr_time`` (the index of the last context frame), so they collate with the
 default ``DataLoader`` collate.
 
-Reference: nwm-official §4.5 (training index and sampling), §4.7 and §7.1 (time and rollout eval),
-§6.1 (planning eval), paper-notes "Navigation evaluation set".
+The planning eval's examples (§6.1) start from :func:`build_eval_index` too, but the rule that picks
+them scores trajectories, so they live above the metrics, in :mod:`nwm.planning.navigation_set`.
+
+Reference: nwm-official §4.5 (training index and sampling), §4.7 and §7.1 (time and rollout eval).
 """
 from __future__ import annotations
 
@@ -28,7 +30,6 @@ from nwm.data import actions
 from nwm.data.trajectory_folder import (read_data_config, read_frame, read_poses,
                                         read_traj_names, safe_load_pickle)
 from nwm.data.transforms import frame_transform, images_to_tensor, to_tensor
-from nwm.metrics.trajectory import ate
 
 # metric_waypoint_spacing (metres between consecutive 4 Hz frames) of the official data_config.yaml.
 OFFICIAL_WAYPOINT_SPACING = {
@@ -201,38 +202,6 @@ def load_eval_index(path) -> list[EvalEntry]:
                          f"max_goal_offset) tuples): {e}") from e
 
 
-def forward_prediction_error(waypoints: np.ndarray) -> float:
-    """ATE (RMSE) of the forward-only guess for ``waypoints`` (T, >=2) given in the start frame.
-
-    The guess moves straight ahead by the true path length at each step, so only the direction is
-    wrong: a straight path scores 0, a turning one more the more it turns. (It selects the navigation set;
-    the Forward row reported on it, ``navigation_eval.forward_baseline``, drives at the nominal speed of
-    one spacing per frame instead, so it is also wrong about speed.)
-    """
-    xy = waypoints[:, :2]
-    path = np.cumsum(np.linalg.norm(np.diff(xy, axis=0, prepend=np.zeros((1, 2))), axis=1))  # (T,)
-    forward = np.stack([path, np.zeros_like(path)], 1)
-    return float(ate(forward, xy))
-
-
-def planning_waypoints(split: TrajectorySplit, entry: EvalEntry, goal_offset: int) -> np.ndarray:
-    """Poses of frames curr+1..curr+goal_offset relative to curr_time: (T, 3), dx dy in spacing units."""
-    poses = split.poses[entry.traj_name]
-    future = poses[entry.curr_time + 1:entry.curr_time + goal_offset + 1]  # (T, 3)
-    return actions.to_spacing_units(actions.relative_pose(poses[entry.curr_time], future), split.spacing)
-
-
-def least_forward_predictable(split: TrajectorySplit, entries: Sequence[EvalEntry], n: int,
-                              goal_offset: int = 8) -> list[EvalEntry]:
-    """The paper's navigation-set rule: keep the ``n`` entries that moving forward predicts worst.
-
-    Ties keep index order; the result is in index order.
-    """
-    errors = np.array([forward_prediction_error(planning_waypoints(split, e, goal_offset)) for e in entries])
-    keep = np.sort(np.argsort(-errors, kind="stable")[:n])
-    return [entries[i] for i in keep]
-
-
 class _WindowDataset(Dataset):
     """A dataset of windows (context frames up to curr_time) over a :class:`TrajectorySplit`."""
 
@@ -340,8 +309,9 @@ def collate(dataset, indices) -> dict:
             else [it[key] for it in items] for key in items[0]}
 
 
-class _EvalDataset(_WindowDataset):
-    """Evaluation examples from an index (predefined, or built with start 3 / stride 8)."""
+class EvalDataset(_WindowDataset):
+    """Evaluation examples from an index (predefined, or built with start 3 / stride 8); each protocol's
+    dataset subclasses it with its ``__getitem__``."""
 
     def __init__(self, split: TrajectorySplit, index: Sequence[EvalEntry], context_size: int,
                  len_traj_pred: int):
@@ -362,7 +332,7 @@ class _EvalDataset(_WindowDataset):
         return len(self.index)
 
 
-class TimeEvalDataset(_EvalDataset):
+class TimeEvalDataset(EvalDataset):
     """One-shot prediction at several horizons (paper's time eval, §7.1).
 
     ``horizons`` are in frames: the official 1, 2, 4, 8, 16 s at 4 fps are k = 4, 8, 16, 32, 64 (the
@@ -399,7 +369,7 @@ class TimeEvalDataset(_EvalDataset):
         return item
 
 
-class RolloutEvalDataset(_EvalDataset):
+class RolloutEvalDataset(EvalDataset):
     """Autoregressive rollouts following the ground-truth path (paper's rollout eval at 1 and 4 fps).
 
     Steps are ``stride = 4 / fps`` frames apart; ``steps`` defaults to 16 s worth (16 at 1 fps, 64 at
@@ -450,46 +420,4 @@ class RolloutEvalDataset(_EvalDataset):
             cumulative = actions.poses_to_action(path[0], path[1:], self.split.spacing)  # (n, 3) normalised a_i
             item["official_deltas"] = torch.from_numpy(
                 np.diff(cumulative, axis=0, prepend=np.zeros((1, 3)))).float()
-        return item
-
-
-class PlanningEvalDataset(_EvalDataset):
-    """Goal-conditioned navigation examples (§6.1): reach the frame ``goal_offset`` frames ahead.
-
-    Without a predefined index (the official navigation_eval.pkl), candidates come from
-    :func:`build_eval_index` (start 3, stride 8) and the paper's rule picks the ``n`` that moving straight
-    forward predicts worst (:func:`least_forward_predictable`), since forward motion otherwise dominates.
-
-    Item: context (ctx, 3, S, S), goal (3, S, S) the frame at curr+goal_offset, gt_waypoints (T, 3) the
-    poses of frames curr+1..curr+T relative to curr_time, (dx, dy) in waypoint-spacing units plus wrapped
-    dyaw (the official gt_actions, what ATE/RPE compare with), gt_steps (T, 3) each step relative to the
-    previous one in the same units, goal_pose (3,) = gt_waypoints[-1], forward_error () the example's
-    forward-only ATE, context_poses (ctx, 3), target_poses (T, 3) world poses, traj_name, curr_time.
-    """
-
-    def __init__(self, split: TrajectorySplit, index: Sequence[EvalEntry] | None = None, *,
-                 goal_offset: int = 8, context_size: int = 4, n: int | None = 100):
-        self.goal_offset = goal_offset
-        if index is None:
-            index = build_eval_index(split, goal_offset, context_size=context_size,
-                                     goal_offsets=(goal_offset, goal_offset))
-            if n is not None:
-                index = least_forward_predictable(split, index, n, goal_offset)
-        super().__init__(split, index, context_size, goal_offset)
-
-    def __getitem__(self, i: int) -> dict:
-        entry = self.index[i]
-        poses = self.split.poses[entry.traj_name]
-        path = poses[entry.curr_time:entry.curr_time + self.goal_offset + 1]  # (T+1, 3), path[0] = curr
-        waypoints = planning_waypoints(self.split, entry, self.goal_offset)
-        item = self._window(entry.traj_name, entry.curr_time)
-        item.update(
-            goal=to_tensor(self.split.frames.frames(entry.traj_name, [entry.curr_time + self.goal_offset])[0]),
-            gt_waypoints=torch.from_numpy(waypoints),
-            gt_steps=torch.from_numpy(
-                actions.to_spacing_units(actions.relative_pose(path[:-1], path[1:]), self.split.spacing)),
-            goal_pose=torch.from_numpy(waypoints[-1]),
-            forward_error=torch.tensor(forward_prediction_error(waypoints)),
-            target_poses=torch.from_numpy(path[1:]),
-        )
         return item

@@ -1,7 +1,7 @@
 """``nwm eval --planning``: the paper's goal-conditioned navigation protocol (Table 2) and its constraint
 table (Table 3), on the test split of any NWM-format dataset (the embedded world's held-out maps).
 
-Examples: :class:`~nwm.data.datasets.PlanningEvalDataset` — 4 context frames, the goal is the frame 8
+Examples: :class:`~nwm.planning.navigation_set.PlanningEvalDataset` — 4 context frames, the goal is the frame 8
 ahead (2 s), and the ``n`` (default 100) examples that moving straight forward predicts worst are kept.
 Every method returns 8 poses relative to the last context frame; they are scored against the true
 poses of frames curr+1..curr+8 in waypoint-spacing units (the official units: divided by the dataset's
@@ -45,12 +45,13 @@ import numpy as np
 import torch
 
 from nwm.data import actions as A
-from nwm.data.datasets import PlanningEvalDataset, TrajectorySplit
+from nwm.data.datasets import TrajectorySplit
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.metrics import ate, pos_diff_norm, rpe, yaw_diff_norm
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
 from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed
+from nwm.planning.navigation_set import PlanningEvalDataset
 from nwm.planning.ranking import rank_policy_samples
 
 PAPER_CONSTRAINTS = ("forward_first", "left_right_first", "straight_then_forward")
@@ -89,7 +90,8 @@ class NavigationSettings:
 
 def forward_baseline(horizon: int = 8, step: float = 1.0) -> np.ndarray:
     """The Forward baseline's poses (T, 3) in spacing units: (k * step, 0, 0), k = 1..T, at the nominal speed
-    (the navigation set is chosen by ``forward_prediction_error``, which moves at each path's true speed)."""
+    (the navigation set is chosen by :func:`~nwm.planning.navigation_set.forward_prediction_error`, which
+    moves at each path's true speed)."""
     k = np.arange(1, horizon + 1, dtype=np.float64)
     return np.stack([k * step, np.zeros_like(k), np.zeros_like(k)], 1)
 
@@ -181,18 +183,8 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         examples.append({"traj_name": item["traj_name"], "curr_time": int(item["curr_time"]),
                          "forward_error": float(item["forward_error"]), "gt": gts[-1].tolist(),
                          "preds": {m: preds[m][-1].tolist() for m in labels}})
-    gt = np.stack(gts)
-    methods = {}
-    for m, label in labels.items():
-        errors = trajectory_errors(np.stack(preds[m]), gt)
-        for k, ex in enumerate(examples):
-            ex.setdefault("errors", {})[m] = {name: float(v[k]) for name, v in errors.items()}
-        methods[m] = {"label": label, **{name: mean_se(v) for name, v in errors.items()}}
-    constraint_rows = {kind: {"label": kind, "constraint": c.to_dict(), "rel_du": mean_se(constrained[kind]["du"]),
-                              "rel_dphi": mean_se(constrained[kind]["dphi"]),
-                              "satisfied": all(constrained[kind]["satisfied"]),
-                              "satisfied_fraction": float(np.mean(constrained[kind]["satisfied"]))}
-                       for kind, c in constraints.items()}
+    methods = _method_rows(labels, preds, np.stack(gts), examples)
+    constraint_rows = _constraint_rows(constraints, constrained)
     warnings = []
     if policy_source.fallback:
         warnings.append(f"no NoMaD checkpoint: the policy rows use '{policy_source.name}', which never sees the "
@@ -209,6 +201,26 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         "methods": methods, "constraints": constraint_rows, "warnings": warnings,
         "examples": examples, "seconds": time.time() - start,
     }
+
+
+def _method_rows(labels: dict[str, str], preds: dict[str, list], gt: np.ndarray, examples: list[dict]) -> dict:
+    """Each method's mean ± se of every error over the examples; each example gets its own errors."""
+    methods = {}
+    for m, label in labels.items():
+        errors = trajectory_errors(np.stack(preds[m]), gt)
+        for k, ex in enumerate(examples):
+            ex.setdefault("errors", {})[m] = {name: float(v[k]) for name, v in errors.items()}
+        methods[m] = {"label": label, **{name: mean_se(v) for name, v in errors.items()}}
+    return methods
+
+
+def _constraint_rows(constraints: dict, constrained: dict[str, dict[str, list]]) -> dict:
+    """Each constraint's Rel. du and Rel. dphi (mean ± se) and how often its plans satisfied it."""
+    return {kind: {"label": kind, "constraint": c.to_dict(), "rel_du": mean_se(constrained[kind]["du"]),
+                   "rel_dphi": mean_se(constrained[kind]["dphi"]),
+                   "satisfied": all(constrained[kind]["satisfied"]),
+                   "satisfied_fraction": float(np.mean(constrained[kind]["satisfied"]))}
+            for kind, c in constraints.items()}
 
 
 def format_navigation_table(results: dict) -> str:

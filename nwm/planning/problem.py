@@ -60,9 +60,10 @@ def problem_on_map(family: str, seed: int, *, start=None, goal=None, context_siz
 
 def problem_from_dataset(dataset_dir, index: int, *, context_size: int = 4, goal_offset: int = 8,
                          image_size: int = 64, n: int = 100) -> PlanningProblem:
-    """Example ``index`` of the navigation evaluation set (:class:`~nwm.data.datasets.PlanningEvalDataset`,
-    the ``n`` least forward-predictable examples) of a world dataset's test split."""
-    from nwm.data.datasets import PlanningEvalDataset, TrajectorySplit
+    """Example ``index`` of the navigation evaluation set (the ``n`` least forward-predictable examples,
+    :class:`~nwm.planning.navigation_set.PlanningEvalDataset`) of a world dataset's test split."""
+    from nwm.data.datasets import TrajectorySplit
+    from nwm.planning.navigation_set import PlanningEvalDataset
     from nwm.worlds import map_for_trajectory
     root = Path(dataset_dir)
     split = TrajectorySplit.open(root, root / "splits" / "test", data_config=root / "data_config.yaml",
