@@ -8,14 +8,18 @@ The ratio column compares each config with CDiT-Ti/2 at the same batch, measured
 from __future__ import annotations
 
 import argparse
-import json
+import sys
 import platform
 import time
 from pathlib import Path
 
 import torch
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout
+
 from nwm.models.cdit import CDiT_models
+from bench.costs import write_result  # noqa: E402
 
 
 def time_forward(model, batch: int, latent: int, context: int, repeats: int = 5) -> float:
@@ -52,7 +56,7 @@ def main():
     result = {"threads": args.threads, "torch": torch.__version__, "machine": platform.machine(),
               "statistic": "best of 5 after warm-up", "results": rows}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
+    write_result(args.out, result)
     for r in rows:
         print(f"{r['model']:10s} B={r['batch']:2d}  {r['params'] / 1e6:5.2f}M params  {r['ms_per_forward']:8.2f} ms/forward"
               f"  {r['ms_per_sample']:6.2f} ms/sample  x{r['ratio_vs_Ti2']}")

@@ -4,7 +4,6 @@ Prints a table and writes bench/results/renderer.json. Run: .venv/bin/python ben
 """
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -17,6 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))  # run from a ch
 import numpy as np  # noqa: E402
 
 from nwm.worlds import FAMILIES, make_map, render  # noqa: E402
+from bench.costs import write_result  # noqa: E402
 
 BATCH, SIZE, REPEATS, CALLS = 16, 64, 5, 10
 
@@ -50,7 +50,7 @@ def main() -> dict:
               "results": results}
     out = Path(__file__).resolve().parent / "results" / "renderer.json"
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2) + "\n")
+    write_result(out, report)
     print(f"wrote {out}")
     return report
 

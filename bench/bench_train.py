@@ -7,14 +7,19 @@ Same model, same batch, same run; the ratio is fp32 time / bf16 time (>1: bf16 i
 from __future__ import annotations
 
 import argparse
+import sys
 import json
 import time
 from pathlib import Path
 
 import torch
 
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout
+
 from nwm.diffusion import create_diffusion
 from nwm.models.cdit import CDiT_models
+from bench.costs import write_result  # noqa: E402
 
 
 def step_seconds(model, diffusion, batch, bf16: bool, repeats: int) -> float:
@@ -53,7 +58,7 @@ def main(argv=None):
     result = {"model": args.model, "batch": args.batch, "threads": 1, "statistic": "best step after warm-up",
               "fp32_s_per_step": round(fp32, 3), "bf16_s_per_step": round(bf16, 3), "bf16_speedup": round(fp32 / bf16, 2)}
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=1))
+    write_result(args.out, result)
     print(json.dumps(result))
 
 

@@ -90,9 +90,11 @@ class MachineLoad:
 
 
 def write_result(path, result: dict) -> Path:
-    """A bench's JSON result, its folder made if needed."""
+    """A bench's JSON result, its folder made if needed, with the CPU model and its precision flags
+    (machines of one kind differ: bf16 is 2x faster than fp32 on one and 46x slower on another)."""
     import json
+    from nwm.precision import machine_json
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=1))
+    path.write_text(json.dumps({"machine_info": machine_json(), **result}, indent=1))
     return path

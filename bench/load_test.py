@@ -28,6 +28,9 @@ from pathlib import Path
 import httpx
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))  # run from a checkout
+
+from bench.costs import write_result  # noqa: E402
 KINDS = ("rollout", "rank", "truth")
 
 
@@ -213,13 +216,9 @@ def main(argv=None) -> int:
                 proc.kill()
     result["model"] = args.shipped or "untrained-tiny"
     result["machine"] = {"cpus": os.cpu_count(), "note": args.note}
-    text = json.dumps(result, indent=1)
-    if args.out == "-":
-        print(text)
-    else:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(text + "\n")
-        print(text)
+    if args.out != "-":
+        write_result(args.out, result)
+    print(json.dumps(result, indent=1))
     return 0
 
 

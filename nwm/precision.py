@@ -11,6 +11,7 @@ and every "auto" (inference in :class:`nwm.world_model.WorldModel`, training's `
 from __future__ import annotations
 
 import functools
+import os
 import platform
 import time
 from dataclasses import dataclass
@@ -33,14 +34,20 @@ class CpuInfo:
     model: str
     flags: tuple[str, ...]   # those of PRECISION_FLAGS this CPU reports
     capability: str          # the widest vector ISA torch dispatches to here
+    onednn_max_isa: str | None = None  # ONEDNN_MAX_CPU_ISA, which can keep oneDNN off native bf16
 
     def as_json(self) -> dict:
         return {"model": self.model, "precision_flags": list(self.flags), "torch_capability": self.capability,
-                "native_bf16": self.native_bf16}
+                "native_bf16": self.native_bf16, "onednn_max_cpu_isa": self.onednn_max_isa}
 
     @property
     def native_bf16(self) -> bool:
         return bool({"avx512_bf16", "amx_bf16"} & set(self.flags))
+
+    def describe(self) -> str:
+        flags = ", ".join(f for f in ("avx512_bf16", "amx_bf16") if f in self.flags) or "no avx512_bf16/amx_bf16"
+        limit = f"; oneDNN limited to {self.onednn_max_isa}" if self.onednn_max_isa else ""
+        return f"{self.model} ({flags}{limit})"
 
 
 @functools.cache
@@ -56,7 +63,8 @@ def cpu_info() -> CpuInfo:
             elif key.strip() == "flags":
                 flags = set(value.split())
     capability = torch.backends.cpu.get_cpu_capability()
-    return CpuInfo(model, tuple(f for f in PRECISION_FLAGS if f in flags), capability)
+    return CpuInfo(model, tuple(f for f in PRECISION_FLAGS if f in flags), capability,
+                   os.environ.get("ONEDNN_MAX_CPU_ISA"))
 
 
 def machine_json() -> dict:
@@ -85,8 +93,7 @@ class Bf16Probe:
         if self.device == "cuda":
             where = torch.cuda.get_device_name(0)
         else:
-            info = cpu_info()
-            where = f"{info.model} ({', '.join(f for f in ('avx512_bf16', 'amx_bf16') if f in info.flags) or 'no avx512_bf16/amx_bf16'})"
+            where = cpu_info().describe()
         verdict = ("auto picks bf16 where a model forward measures faster" if self.worth_timing
                    else "auto picks fp32")
         return (f"bf16 GEMM {self.gemm_speedup:.2f}x, conv {self.conv_speedup:.2f}x the speed of fp32 on "
@@ -97,7 +104,7 @@ class Bf16Probe:
                 "conv_speedup": round(self.conv_speedup, 3), "training_bf16": self.pays, "summary": self.summary()}
 
 
-def best_seconds(fn, repeats: int = 3) -> float:
+def best_seconds(fn, repeats: int) -> float:
     """The fastest of ``repeats`` calls after one warm-up call (first calls pay for allocation and packing)."""
     fn()
     best = float("inf")
@@ -108,14 +115,14 @@ def best_seconds(fn, repeats: int = 3) -> float:
     return best
 
 
-def speedup(fn, device: str = "cpu") -> float:
-    """fp32 seconds / bf16-autocast seconds of ``fn`` on ``device`` (> 1: bf16 is faster)."""
+def speedup(fn, device: str = "cpu", repeats: int = 3) -> float:
+    """fp32 seconds / bf16-autocast seconds of ``fn`` on ``device``, best of ``repeats`` (> 1: bf16 is faster)."""
     def run(bf16: bool):
         with torch.no_grad(), torch.autocast(device, dtype=torch.bfloat16, enabled=bf16):
             fn()
         if device == "cuda":
             torch.cuda.synchronize()
-    return best_seconds(lambda: run(False)) / best_seconds(lambda: run(True))
+    return best_seconds(lambda: run(False), repeats) / best_seconds(lambda: run(True), repeats)
 
 
 @functools.cache

@@ -23,10 +23,11 @@ from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, Sampler, 
 
 FEEDBACK_MODES = ("latent", "decode")  # "decode" is the official decode -> re-encode
 PRECISIONS = ("fp32", "bf16", "auto")
-# "auto" times one denoiser forward in each precision per batch-size bucket (powers of two up to this):
+# "auto" times one denoiser forward in each precision per batch-size bucket (powers of two up to this; a
+# larger batch follows the last bucket, where bf16 gains only grow, and timing it would cost seconds):
 # bf16 is 1.3-2.6x faster than fp32 on a CPU with avx512_bf16 and 20-50x slower on one that emulates it
 # (nwm.precision; bench/results/precision.json), so nothing is assumed.
-AUTO_PRECISION_MAX_BUCKET = 128
+AUTO_PRECISION_MAX_BUCKET = 16
 
 
 @dataclass
@@ -162,7 +163,7 @@ class WorldModel:
         rel_t = torch.zeros(batch, device=self.device)
         tokens = self.cdit.embed_context(torch.zeros(batch, self.context_size, c, h, h, device=self.device))
         forward = lambda: self.cdit.forward_with_context(x, t, y, tokens, rel_t)
-        return precision.speedup(forward, self.device.type) >= precision.CHOOSE_SPEEDUP
+        return precision.speedup(forward, self.device.type, repeats=2) >= precision.CHOOSE_SPEEDUP
 
     def _autocast(self, batch: int):
         if not self.uses_bf16(batch):

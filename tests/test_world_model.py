@@ -119,7 +119,7 @@ def test_auto_precision_follows_measurement(wm, monkeypatch):
     from nwm import precision
     assert not wm.uses_bf16(64)  # the default is fp32 everywhere
     timed = []
-    monkeypatch.setattr(precision, "speedup", lambda fn, device: timed.append(fn) or model_speedup)
+    monkeypatch.setattr(precision, "speedup", lambda fn, device, repeats=3: timed.append(fn) or model_speedup)
     # A CPU that emulates bf16 (the op-level probe 46x slower): fp32 at every batch, no model is timed.
     monkeypatch.setattr(precision, "probe", lambda device: precision.Bf16Probe("cpu", 0.02, 0.03))
     model_speedup = 2.0
@@ -128,7 +128,8 @@ def test_auto_precision_follows_measurement(wm, monkeypatch):
     # A CPU with native bf16: one forward timed per batch bucket, bf16 only where it measured faster.
     monkeypatch.setattr(precision, "probe", lambda device: precision.Bf16Probe("cpu", 1.6, 1.5))
     fast_cpu = WorldModel(wm.cdit, wm.autoencoder, device="cpu", precision="auto")
-    assert fast_cpu.uses_bf16(16) and fast_cpu.uses_bf16(9) and len(timed) == 1  # 9 and 16 share a bucket
+    assert fast_cpu.uses_bf16(16) and fast_cpu.uses_bf16(9) and fast_cpu.uses_bf16(120)
+    assert len(timed) == 1  # 9, 16 and 120 share the last bucket
     model_speedup = 0.9
     assert not fast_cpu.uses_bf16(1) and len(timed) == 2
     assert fast_cpu.precision_choices()["bf16_by_batch_bucket"] == {"1": False, "16": True}
