@@ -1,20 +1,19 @@
-import os
 from pathlib import Path
 
 import pytest
 import torch
 
-# One intra-op thread: two threads collapse when anything else uses a core (reference cpu-budget §6).
+# One intra-op thread: two threads collapse when anything else uses a core (docs/design.md, Threads).
 torch.set_num_threads(1)
 
-REFERENCE = Path(os.environ.get("NWM_REFERENCE", Path(__file__).resolve().parents[2] / "shared" / "reference"))
-VECTORS = REFERENCE / "vectors"
+# Made by running the official NWM code with random weights (docs/design.md, Reference vectors): the
+# parity tests reproduce them to 1e-5. Committed, so a fresh clone runs them.
+VECTORS = Path(__file__).resolve().parent / "fixtures" / "reference_vectors"
 
 
 @pytest.fixture(scope="session")
 def vectors_dir():
-    if not VECTORS.is_dir():
-        pytest.skip(f"reference vectors not found at {VECTORS} (set NWM_REFERENCE)")
+    assert VECTORS.is_dir(), f"reference vectors missing at {VECTORS}"
     return VECTORS
 
 
