@@ -213,3 +213,36 @@ def test_sse_disconnect_cancels_job(tmp_path):
                     break
         assert job.wait(10), "closing the event stream did not cancel the job"
         assert job.status == "cancelled"
+
+
+def test_plan_tab_offers_the_planners_presets_by_name(client):
+    """The Constraint dropdown's options are the presets' names (dicts made the browser's Plan tab throw
+    "Each option must have value property" and blank the scene); choosing one sets the workspace's preset."""
+    ex, scene, wid = client.app_state.explorer, client.app_state.scene, "tab-presets"
+    presets = ex.planner.presets()
+    names = [p["name"] for p in presets]
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        pc = ProtocolClient(sock)
+        pc.handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == wid), None))
+        ws = ex.workspaces.get(wid)
+        assert tuple(view.dd_preset.options) == ("none", *names)
+        # what the browser receives: the dropdown, then its options once the planner's presets are known
+        pc.read_until(lambda m: m.get("type") == "GuiDropdownMessage" and m["props"]["label"] == "Constraint")
+        dropdown = next(m for m in pc.of_type("GuiDropdownMessage") if m["props"]["label"] == "Constraint")
+        is_options_update = lambda m: (m.get("type") == "GuiUpdateMessage" and m["uuid"] == dropdown["uuid"]
+                                       and "options" in m["updates"])
+        if not any(map(is_options_update, pc.messages)):
+            pc.read_until(is_options_update)
+        sent = [dropdown["props"]["options"]] + [m["updates"]["options"] for m in pc.messages if is_options_update(m)]
+        assert all(isinstance(o, str) for options in sent for o in options)
+        assert list(sent[-1]) == ["none", *names]
+        chosen = presets[1]
+        view.dd_preset.value = chosen["name"]          # as a selection in the browser (runs the callback)
+        assert ws.preset == chosen["name"]
+        assert [c.to_dict() for c in ex.planner.constraints(ws.preset, [])] == chosen["constraints"]
+        view.dd_preset.value = "none"
+        assert ws.preset is None
+        ws.preset = chosen["name"]
+        view.attach(ws)                                 # a view (re)attached shows the workspace's preset
+        assert view.dd_preset.value == chosen["name"]

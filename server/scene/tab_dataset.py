@@ -1,0 +1,74 @@
+"""The Dataset tab: start from a recorded frame of a configured dataset, replay a recorded trajectory;
+and that trajectory drawn on the ground with its start frame."""
+from __future__ import annotations
+
+import numpy as np
+
+from server.scene import draw
+from server.scene.base import ViewBase, log
+
+NO_DATASET = "(none configured)"
+
+
+class DatasetTab(ViewBase):
+    def build_dataset_tab(self) -> None:
+        gui, ex = self.client.gui, self.explorer
+        names = ex.engine.datasets.names()
+        self.dd_dataset = gui.add_dropdown("Dataset", names or [NO_DATASET], initial_value=(names or [NO_DATASET])[0])
+        self.dd_traj = gui.add_dropdown("Trajectory", ["-"], initial_value="-")
+        self.dd_dataset.on_update(self.guarded(self.list_trajectories))
+        try:
+            self.list_trajectories()
+        except Exception:  # noqa: BLE001 - a broken dataset is reported when it is used
+            log.debug("dataset listing failed", exc_info=True)
+        self.num_t = gui.add_number("Start frame t", 3, min=0, max=1_000_000, step=1)
+        self.btn_dstart = gui.add_button("Start from this frame")
+
+        @self.btn_dstart.on_click
+        @self.guarded
+        def _(event) -> None:
+            ex.set_dataset_start(self.ws, self.dd_dataset.value, self.dd_traj.value, int(self.num_t.value))
+
+        sl_replay = gui.add_slider("Replay steps", 1, 32, 1, 8)
+
+        @gui.add_button("Replay recorded trajectory").on_click
+        @self.guarded
+        def _(event) -> None:
+            ex.workspace_replay(self.ws, int(sl_replay.value))
+
+        @gui.add_button("Back to a map start").on_click
+        @self.guarded
+        def _(event) -> None:
+            ex.clear_dataset(self.ws)
+
+        self.md_dataset = gui.add_markdown("Datasets are configured in the server settings (`datasets:`)."
+                                           if not names else "Pick a trajectory and a frame.")
+
+    def list_trajectories(self, event=None) -> None:
+        """Offer the chosen dataset's trajectories."""
+        ex = self.explorer
+        name = self.dd_dataset.value
+        if name not in ex.engine.datasets.names():
+            return
+        rows = ex.dataset_call(ex.engine.datasets.trajectories, name, None, 0, 200, ex.engine.image_size)
+        opts = [r["name"] for r in rows["trajectories"]] or ["-"]
+        with self.synced():
+            self.dd_traj.options = opts
+            self.dd_traj.value = opts[0]
+
+    def draw_dataset(self) -> None:
+        """The recorded trajectory of a dataset start (grey), and its start frame on a frustum."""
+        ws, ex = self.ws, self.explorer
+        self.client.scene.remove_by_name("/dataset")
+        ref = ws.dataset
+        if not ref:
+            return
+        dh = ex.engine.datasets
+        info = ex.dataset_call(dh.trajectory, ref["name"], ref["traj"], ex.engine.image_size)
+        t = int(ref["t"])
+        frame = ex.dataset_call(dh.frames, ref, [t], ex.engine.image_size)[0]
+        draw.draw_recorded(self.client.scene, np.asarray(info["poses"]), t, frame)
+        truth = "the oracle's render of its map" if info["map"] else "the nearest recorded frame"
+        self.md_dataset.content = (f"Start: `{ref['name']}` / `{ref['traj']}` frame **{t}** of {info['length']} "
+                                   f"({info['split']}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
+                                   f"{truth}.")

@@ -1,0 +1,166 @@
+"""The Model tab: the sampler knobs (the workspace's settings), the cost of a rollout, "Roll out", and the
+rollout itself: its progress, its frustums, the timeline and the frame and metrics at the scrubbed step."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
+from server import paths
+from server.scene import draw
+from server.scene.base import ViewBase
+
+BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered; past the trained time shifts a rollout warns
+MODEL_DEFAULT = "model default"
+SPACING_CHOICES = [MODEL_DEFAULT, *TIMESTEP_SPACINGS]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
+
+
+def spacing_setting(choice: str) -> str | None:
+    """The workspace's timestep spacing for a menu choice: None leaves it to the model."""
+    return None if choice == MODEL_DEFAULT else choice
+
+
+def select_value(dropdown, value) -> None:
+    """Show a value set through the API even when the dropdown does not offer it (instead of showing
+    another one, which the next knob change would push back)."""
+    value = str(value)
+    if value not in dropdown.options:
+        dropdown.options = sorted({*dropdown.options, value}, key=int)
+    dropdown.value = value
+
+
+class ModelTab(ViewBase):
+    def build_model_tab(self) -> None:
+        gui, ex = self.client.gui, self.explorer
+        self.frustums: dict[int, object] = {}
+        self.dd_sampler = gui.add_dropdown("Sampler", SAMPLERS, initial_value=ex.settings.default_sampler)
+        self.sl_steps = gui.add_slider("Denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
+        self.dd_spacing = gui.add_dropdown("Timestep spacing", SPACING_CHOICES, initial_value=MODEL_DEFAULT)
+        self.dd_skip = gui.add_dropdown("Time skip", ["1", "2", "4"], initial_value="1")
+        self.dd_block = gui.add_dropdown("Predictions per hop", BLOCKS, initial_value="1")
+        self.sl_samples = gui.add_slider("Samples", 1, min(16, ex.settings.max_samples), 1, 1)
+        self.num_seed = gui.add_number("Seed (-1 = fresh)", -1, min=-1, max=2**31 - 1, step=1)
+
+        @self.guarded
+        def settings_changed(event) -> None:
+            seed = int(self.num_seed.value)
+            ex.update_settings(self.ws, sampler=self.dd_sampler.value, steps=int(self.sl_steps.value),
+                               timestep_spacing=spacing_setting(self.dd_spacing.value),
+                               time_skip=int(self.dd_skip.value), block=int(self.dd_block.value),
+                               samples=int(self.sl_samples.value),
+                               seed=None if seed < 0 else seed)
+        for knob in (self.dd_sampler, self.sl_steps, self.dd_spacing, self.dd_skip, self.dd_block, self.sl_samples,
+                     self.num_seed):
+            knob.on_update(settings_changed)
+
+        self.md_cost = gui.add_markdown("")
+
+        @gui.add_button("Roll out", color="blue").on_click
+        @self.guarded
+        def _(event) -> None:
+            ex.workspace_rollout(self.ws)
+
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+        self.sl_frame = gui.add_slider("Timeline", 0, 1, 1, 0, disabled=True)
+
+        @self.sl_frame.on_update
+        @self.guarded
+        def _(event) -> None:
+            ex.set_frame(self.ws, int(self.sl_frame.value))
+
+        self.img_view = gui.add_image(np.zeros((64, 192, 3), np.uint8), label="imagined | truth | difference")
+        self.img_curve = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="hallucination meter")
+        self.md_metrics = gui.add_markdown("")
+
+    def sync_model(self) -> None:
+        s = self.ws.settings
+        self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
+        self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
+        self.dd_spacing.value = s.get("timestep_spacing") or MODEL_DEFAULT
+        select_value(self.dd_skip, s.get("time_skip", 1))
+        select_value(self.dd_block, s.get("block", 1))
+        self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))
+        self.num_seed.value = -1 if s.get("seed") is None else int(s["seed"])
+
+    def update_cost(self) -> None:
+        ws, ex = self.ws, self.explorer
+        n, cost = ex.path_cost(ws)
+        block = int(ws.settings.get("block", 1))
+        self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions"
+                                f"{f' in hops of {block}' if block > 1 else ''} × "
+                                f"{ws.settings.get('steps')} denoising steps × {ws.settings.get('samples')} samples "
+                                f"({ex.engine.forward_ms:.0f} ms per forward at batch 1).")
+
+    # ------------------------------------------------------------------ the rollout's events
+    def on_rollout_started(self, data: dict) -> None:
+        self.clear_rollout()
+        self.progress.visible = True
+        self.progress.value = 0.0
+        self.md_status.content = f"Rolling out {data.get('n')} predictions (seed {data.get('seed')})…"
+
+    def on_rollout_frame(self, data: dict) -> None:
+        self.progress.value = min(100.0, 100.0 * (data["step"] + 1) / max(int(data["n"]), 1))
+
+    def on_rollout_done(self, data: dict) -> None:
+        self.progress.visible = False
+        self.draw_rollout()
+
+    def on_rollout_failed(self, data: dict) -> None:
+        self.progress.visible = False
+        self.md_status.content = f"Rollout {data.get('status')}: {data.get('error')}"
+
+    # ------------------------------------------------------------------ drawing
+    def current_rollout(self):
+        ws = self.ws
+        return self.explorer.engine.results.get(ws.rollout_id) if ws.rollout_id else None
+
+    def clear_rollout(self) -> None:
+        self.client.scene.remove_by_name("/rollout")
+        self.frustums = {}
+        self.sl_frame.disabled = True
+
+    def draw_rollout(self) -> None:
+        ex, ws = self.explorer, self.ws
+        result = self.current_rollout()
+        if result is None:
+            return
+        self.clear_rollout()
+        with self.client.atomic():
+            self.frustums = draw.draw_rollout(self.client.scene, result)
+            for i, frustum in self.frustums.items():
+                self.clickable(frustum, lambda i=i: ex.set_frame(ws, i))
+        with self.synced():
+            self.sl_frame.max = max(result.n_pred - 1, 1)
+            self.sl_frame.value = min(ws.frame, result.n_pred - 1)
+            self.sl_frame.disabled = False
+        if result.psnr:
+            self.img_curve.image = draw.plot_curve({
+                "psnr": (result.psnr, (220, 60, 40), 5.0, 35.0),
+                "ssim": ([s * 30 + 5 for s in result.ssim], (40, 90, 220), 5.0, 35.0)},
+                title="PSNR (red, 5-35 dB), SSIM (blue, 0-1) per step")
+        t = result.timing
+        self.md_status.content = (f"Rollout `{result.id}` seed **{result.spec.seed}**: {result.n_pred} predictions in "
+                                  f"{t.get('request_to_last_frame_ms', t.get('compute_ms', 0)):.0f} ms"
+                                  + (f"  \n⚠ {result.warning}" if result.warning else ""))
+        self.show_frame()
+
+    def show_frame(self) -> None:
+        result = self.current_rollout()
+        if result is None:
+            return
+        i = min(self.ws.frame, result.n_pred - 1)
+        draw.highlight_frustum(self.frustums, i)
+        tiles = [result.pred[0, i]]
+        if result.truth is not None:
+            tiles += [result.truth[i], result.image("diff", i)]
+        self.img_view.image = draw.tiles_x3(tiles)
+        with self.synced():
+            self.sl_frame.value = i
+        d = result.pred_steps[i]
+        a = paths.model_actions(d, self.explorer.engine.spacing)
+        m = f"PSNR {result.psnr[i]:.1f} dB, SSIM {result.ssim[i]:.3f}" if result.psnr else "no truth (unknown environment)"
+        spread = f", spread {result.spread[i]:.1f}" if result.spread else ""
+        self.md_metrics.content = (f"**Step {i + 1}/{result.n_pred}** — action dx {d[0]:+.2f} m, dy {d[1]:+.2f} m, "
+                                   f"dyaw {math.degrees(d[2]):+.0f}°  (model: {a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})"
+                                   f"  \n{m}{spread}")

@@ -1,0 +1,64 @@
+"""The Plan tab: rank policy samples toward the goal, plan with CEM under a constraint preset, clear the
+forbidden zones, roll out a candidate; the planner (``server.planning_host``) draws the fans and
+populations and fills this tab's energy plot and text."""
+from __future__ import annotations
+
+import numpy as np
+
+from server.scene.base import ViewBase
+
+NO_PRESET = "none"
+
+
+class PlanTab(ViewBase):
+    def build_plan_tab(self) -> None:
+        gui, ex = self.client.gui, self.explorer
+        sl_n = gui.add_slider("Policy samples", 4, 64, 1, 16)
+        self.dd_preset = gui.add_dropdown("Constraint", [NO_PRESET], initial_value=NO_PRESET)
+
+        @self.dd_preset.on_update
+        @self.guarded
+        def _(event) -> None:
+            self.ws.preset = None if self.dd_preset.value == NO_PRESET else self.dd_preset.value
+
+        def plan_button(label: str, kind: str) -> None:
+            @gui.add_button(label).on_click
+            @self.guarded
+            def _(event) -> None:
+                if ex.planner is None:
+                    raise RuntimeError("Planning is not available in this build yet (nwm.planning is missing).")
+                ex.planner.workspace_run(self.ws, kind, n=int(sl_n.value))
+        plan_button("Rank samples toward goal", "rank")
+        plan_button("Plan (CEM)", "plan")
+
+        @gui.add_button("Clear forbidden zones").on_click
+        @self.guarded
+        def _(event) -> None:
+            self.ws.forbidden, self.ws.circles = [], []
+            self.ws.emit("forbidden", zones=[], circles=[])
+
+        num_cand = gui.add_number("Show candidate #", 0, min=0, max=255, step=1)
+
+        @gui.add_button("Roll out candidate #").on_click
+        @self.guarded
+        def _(event) -> None:
+            if ex.planner is None:
+                raise RuntimeError("Planning is not available in this build yet.")
+            ex.planner.rollout_candidate(self.ws, int(num_cand.value))
+
+        self.img_energy = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="energies")
+        self.md_plan = gui.add_markdown("Set a goal (Click adds: goal), then rank or plan.")
+
+    def sync_plan(self) -> None:
+        """Offer the planner's presets by name (it may start after this view) and show the workspace's."""
+        if self.explorer.planner is None:
+            return
+        options = (NO_PRESET, *(p["name"] for p in self.explorer.planner.presets()))
+        if tuple(self.dd_preset.options) != options:
+            self.dd_preset.options = options
+        self.dd_preset.value = self.ws.preset or NO_PRESET
+
+    def draw_planning(self, kind: str, data: dict) -> None:
+        planner = self.explorer.planner
+        if planner is not None:
+            planner.draw(self, kind, data)
