@@ -8,6 +8,7 @@ from __future__ import annotations
 import logging
 import logging.handlers
 import math
+import secrets
 from contextlib import asynccontextmanager
 from pathlib import Path
 
@@ -17,10 +18,9 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from server.explorer import Explorer, RequestError
-from server.jobs import QueueFull
+from server.errors import ExplorerError
+from server.explorer import Explorer
 from server.middleware import AccessMiddleware
-from server.sessions import SessionError
 from server.settings import Settings
 
 WEB = Path(__file__).resolve().parent.parent / "web"
@@ -94,7 +94,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
     app.state.explorer = explorer
     app.state.scene = None
 
-    # ------------------------------------------------------------------ errors: clear 4xx, never 500
+    # ------------------------------------------------------------------ errors: clear 4xx; a bug is a 500 with an id
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
         errors = [{"loc": [_clean(p) for p in e.get("loc", ())], "msg": _clean(e.get("msg")), "type": e.get("type")}
@@ -102,18 +102,11 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
         text = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors[:5])
         return JSONResponse({"detail": f"Invalid request: {text}", "errors": errors}, status_code=422)
 
-    @app.exception_handler(RequestError)
-    async def _request_error(request: Request, exc: RequestError):
+    @app.exception_handler(ExplorerError)
+    async def _explorer_error(request: Request, exc: ExplorerError):
+        # 503 (the model loading, the queue full) says when to come back
         headers = {"Retry-After": str(settings.retry_after_s)} if exc.status == 503 else None
         return JSONResponse({"detail": str(exc)}, status_code=exc.status, headers=headers)
-
-    @app.exception_handler(SessionError)
-    async def _session_error(request: Request, exc: SessionError):
-        return JSONResponse({"detail": str(exc)}, status_code=exc.status)
-
-    @app.exception_handler(QueueFull)
-    async def _full(request: Request, exc: QueueFull):
-        return JSONResponse({"detail": str(exc)}, status_code=503, headers={"Retry-After": str(exc.retry_after)})
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(request: Request, exc: StarletteHTTPException):
@@ -132,9 +125,11 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception):
-        log.exception("unexpected error on %s %s", request.method, request.url.path)
-        return JSONResponse({"detail": f"The request could not be processed ({type(exc).__name__}: {exc}); "
-                                       "check its values. The server log has details."}, status_code=422)
+        error_id = "e-" + secrets.token_hex(6)
+        log.error("unexpected error %s on %s %s", error_id, request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"detail": f"The server failed on this request ({type(exc).__name__}); this is its bug, "
+                                       f"not the request's. Report error id {error_id} (the server log has the "
+                                       "traceback).", "error_id": error_id}, status_code=500)
 
     # ------------------------------------------------------------------ routers
     from server import proxy

@@ -19,18 +19,11 @@ import numpy as np
 from nwm.checkpoints import NAME_PATTERN
 from nwm.data import actions as A
 from server.schemas import TRAJ_PATTERN
+from server.errors import ExplorerError
 
 NAME_RE = re.compile(NAME_PATTERN)
 TRAJ_RE = re.compile(TRAJ_PATTERN)
 YAW_WEIGHT_M_PER_RAD = 0.5   # nearest recorded frame: distance = |dxy| + 0.5 m per radian of |dyaw|
-
-
-class DatasetError(LookupError):
-    """A dataset, trajectory or frame that does not exist or cannot be used (-> 4xx with this message)."""
-
-    def __init__(self, message: str, status: int = 404):
-        super().__init__(message)
-        self.status = status
 
 
 class _Dataset:
@@ -39,8 +32,8 @@ class _Dataset:
         from nwm.data.trajectory_folder import read_data_config, read_traj_names
         self.name, self.root = name, root
         if not root.is_dir():
-            raise DatasetError(f"Dataset {name!r} is configured at {root}, which is not a folder; make it with "
-                               "`nwm world make --out DIR` or fix the server config.", 409)
+            raise ExplorerError(409, f"Dataset {name!r} is configured at {root}, which is not a folder; make it with "
+                               "`nwm world make --out DIR` or fix the server config.")
         config = {}
         cfg_path = root / "data_config.yaml"
         if cfg_path.is_file():
@@ -63,7 +56,7 @@ class _Dataset:
             if names:
                 self.splits["all"] = names
         if not self.splits:
-            raise DatasetError(f"Dataset {name!r} at {root} holds no trajectories (<traj>/traj_data.pkl).", 409)
+            raise ExplorerError(409, f"Dataset {name!r} at {root} holds no trajectories (<traj>/traj_data.pkl).")
         self.names = sorted({n for v in self.splits.values() for n in v})
         self.split_of = {n: s for s, v in self.splits.items() for n in v}
         self.has_maps = (root / "trajectories.json").is_file()
@@ -109,7 +102,7 @@ class DatasetHost:
 
     def get(self, name: str) -> _Dataset:
         if not isinstance(name, str) or not NAME_RE.match(name) or name not in self.folders:
-            raise DatasetError(f"No dataset named {name!r}; configured: {self.names() or 'none'} "
+            raise ExplorerError(404, f"No dataset named {name!r}; configured: {self.names() or 'none'} "
                                "(datasets are set in the server config: `datasets: {name: folder}`).")
         with self._lock:
             if name not in self._open:
@@ -118,7 +111,7 @@ class DatasetHost:
 
     def check_traj(self, ds: _Dataset, traj: str) -> str:
         if not isinstance(traj, str) or not TRAJ_RE.match(traj) or traj not in ds.split_of:
-            raise DatasetError(f"Dataset {ds.name!r} has no trajectory {traj!r}.")
+            raise ExplorerError(404, f"Dataset {ds.name!r} has no trajectory {traj!r}.")
         return traj
 
     # ------------------------------------------------------------------ listings
@@ -133,14 +126,14 @@ class DatasetHost:
         for name in self.names():
             try:
                 out.append(self.info(name))
-            except DatasetError as e:
+            except ExplorerError as e:
                 out.append({"name": name, "error": str(e)})
         return out
 
     def trajectories(self, name: str, split: str | None, offset: int, limit: int, image_size: int) -> dict:
         ds = self.get(name)
         if split is not None and split not in ds.splits:
-            raise DatasetError(f"Dataset {name!r} has no split {split!r}; it has {sorted(ds.splits)}.")
+            raise ExplorerError(404, f"Dataset {name!r} has no split {split!r}; it has {sorted(ds.splits)}.")
         names = ds.splits[split] if split else ds.names
         sp = ds.split(image_size)
         rows = []
@@ -170,7 +163,7 @@ class DatasetHost:
         poses = sp.poses[traj]
         t = int(ref.get("t", 0))
         if not 0 <= t < len(poses):
-            raise DatasetError(f"Trajectory {traj!r} has frames 0..{len(poses) - 1}; there is no frame {t}.", 422)
+            raise ExplorerError(422, f"Trajectory {traj!r} has frames 0..{len(poses) - 1}; there is no frame {t}.")
         return ds, sp, traj, t, poses
 
     def frames(self, ref: dict, times, image_size: int) -> np.ndarray:
@@ -191,8 +184,8 @@ class DatasetHost:
         """The recorded per-frame relative poses (n, 3) from frame t on (nwm.data.actions)."""
         _, _, traj, t, poses = self.resolve(ref, image_size)
         if t + n >= len(poses):
-            raise DatasetError(f"Trajectory {traj!r} has {len(poses)} frames: from frame {t} at most "
-                               f"{len(poses) - 1 - t} steps can be replayed, not {n}.", 422)
+            raise ExplorerError(422, f"Trajectory {traj!r} has {len(poses)} frames: from frame {t} at most "
+                               f"{len(poses) - 1 - t} steps can be replayed, not {n}.")
         seg = poses[t:t + n + 1]
         return A.relative_pose(seg[:-1], seg[1:])
 

@@ -19,7 +19,7 @@ from nwm.data import transforms as T
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
 from server.cache import BoundedCache
-from server.jobs import JobError
+from server.errors import ExplorerError
 
 OOD_WARNING = ("Unknown environment: this image is out of the training distribution (the model was trained "
                "on the embedded world), so expect the imagined frames to drift. The context is this image "
@@ -34,7 +34,7 @@ def get_map(family: str, seed: int):
     try:
         return make_map(family, int(seed))
     except ValueError as e:
-        raise JobError(str(e), 404) from None
+        raise ExplorerError(404, str(e)) from None
 
 
 def render_truth(family: str, seed: int, poses, size: int = 64) -> np.ndarray:
@@ -274,8 +274,8 @@ class Engine:
         if "upload_id" in source:
             image = self.uploads.get(source["upload_id"])
             if image is None:
-                raise JobError(f"No uploaded image {source['upload_id']!r}: upload it again (uploads are kept "
-                               f"in memory, the {MAX_UPLOADS} most recent).", 404)
+                raise ExplorerError(404, f"No uploaded image {source['upload_id']!r}: upload it again (uploads are kept "
+                               f"in memory, the {MAX_UPLOADS} most recent).")
             return np.repeat(T.resize(image, size)[None], ctx, 0)
         w = source["world"]
         spacing = wm.spacing if wm is not None else self.spacing
@@ -300,7 +300,7 @@ class Engine:
         t_start = time.perf_counter()
         steps = np.asarray(spec.steps, np.float64).reshape(-1, 3)
         if len(steps) % spec.time_skip:
-            raise JobError(f"time skip {spec.time_skip} must divide the number of steps {len(steps)}")
+            raise ExplorerError(422, f"time skip {spec.time_skip} must divide the number of steps {len(steps)}")
         start = np.asarray(spec.start, np.float64)
         context = self.context_images(spec.source, start, wm)
         n = spec.samples

@@ -15,7 +15,8 @@ from nwm.data import actions as A
 from server import paths
 from server.cache import BoundedCache
 from server.engine import Engine, RolloutSpec
-from server.jobs import Job, JobError, JobQueue
+from server.errors import ExplorerError
+from server.jobs import Job, JobQueue
 from server.schemas import SessionDoc
 from server.sessions import SessionStore
 from server.workspace import Workspace, Workspaces
@@ -29,12 +30,7 @@ def path_unit(settings: dict) -> int:
     return int(settings.get("time_skip", 1)) * int(settings.get("block", 1))
 
 
-class RequestError(ValueError):
-    """The request cannot be served as given (-> 4xx with this message)."""
-
-    def __init__(self, message: str, status: int = 422):
-        super().__init__(message)
-        self.status = status
+RequestError = ExplorerError  # the viser scene's name for it, until the scene moves to server.errors
 
 
 def fresh_seed() -> int:
@@ -88,38 +84,35 @@ class Explorer:
         time_skip, block = int(settings.get("time_skip", 1)), int(settings.get("block", 1))
         samples = int(settings.get("samples", 1))
         if samples > self.settings.max_samples:
-            raise RequestError(f"samples = {samples} is more than this server allows "
+            raise ExplorerError(422, f"samples = {samples} is more than this server allows "
                                f"({self.settings.max_samples}).")
         start = np.asarray(start, np.float64)
         if "dataset" in source:
             ref = source["dataset"]
-            start = self.dataset_call(self.engine.datasets.start_pose, ref, self.engine.image_size)
+            start = self.engine.datasets.start_pose(ref, self.engine.image_size)
             source = {"dataset": {"name": ref["name"], "traj": ref["traj"], "t": int(ref["t"]),
                                   **({"replay": True} if ref.get("replay") else {})}}
         start[2] = A.wrap_angle(start[2])
         if "world" in source:
             from server.engine import get_map
             w = source["world"]
-            try:
-                get_map(w["family"], int(w["seed"]))
-            except JobError as e:
-                raise RequestError(str(e), 404) from None
+            get_map(w["family"], int(w["seed"]))
         if waypoints is not None:
             unit = path_unit(settings)
             steps, _ = self.path_steps(start, waypoints, speed, settings)
             if len(steps) == 0:
-                raise RequestError(f"The drawn path is shorter than one step ({self.engine.spacing * speed:.2f} m"
+                raise ExplorerError(422, f"The drawn path is shorter than one step ({self.engine.spacing * speed:.2f} m"
                                    f"{' x ' + str(unit) + ' (time skip x block)' if unit > 1 else ''}): add "
                                    "waypoints further away.")
         else:
             steps = np.asarray(actions, np.float64).reshape(-1, 3)
             if len(steps) % time_skip:
-                raise RequestError(f"time skip {time_skip} must divide the number of actions ({len(steps)}).")
+                raise ExplorerError(422, f"time skip {time_skip} must divide the number of actions ({len(steps)}).")
             if (len(steps) // time_skip) % block:
-                raise RequestError(f"block {block} must divide the number of predictions "
+                raise ExplorerError(422, f"block {block} must divide the number of predictions "
                                    f"({len(steps) // time_skip}).")
         if len(steps) // time_skip > self.settings.max_rollout_steps:
-            raise RequestError(f"{len(steps) // time_skip} predictions is more than this server allows "
+            raise ExplorerError(422, f"{len(steps) // time_skip} predictions is more than this server allows "
                                f"({self.settings.max_rollout_steps}); shorten the path.")
         seed = settings.get("seed")
         return RolloutSpec(model=self.model_name(), source=source, start=[float(v) for v in start],
@@ -131,12 +124,8 @@ class Explorer:
 
     @staticmethod
     def dataset_call(fn, *args, **kwargs):
-        """Call a DatasetHost method, turning its lookup errors into clear 4xx answers."""
-        from server.datasets import DatasetError
-        try:
-            return fn(*args, **kwargs)
-        except DatasetError as e:
-            raise RequestError(str(e), e.status) from None
+        """Call a DatasetHost method (the viser scene's way, until it calls the host itself)."""
+        return fn(*args, **kwargs)
 
     def dataset_replay_spec(self, ref: dict, n_steps: int, settings: dict, model: str | None = None) -> RolloutSpec:
         """Replay the recorded motion of a dataset trajectory from frame ``t``: the recorded per-frame
@@ -144,7 +133,7 @@ class Explorer:
         to whole hops of the settings' block (at least one)."""
         ts, block = int(settings.get("time_skip", 1)), int(settings.get("block", 1))
         n_steps = max(n_steps // block, 1) * block
-        steps = self.dataset_call(self.engine.datasets.recorded_steps, ref, n_steps * ts, self.engine.image_size)
+        steps = self.engine.datasets.recorded_steps(ref, n_steps * ts, self.engine.image_size)
         spec = self.spec_from(source={"dataset": {**ref, "replay": True}}, start=[0.0, 0.0, 0.0],
                               actions=steps.tolist(), settings=settings)
         if model:
@@ -166,7 +155,7 @@ class Explorer:
                        on_frame=None, on_done=None) -> Job:
         """Queue a rollout. Only seeded requests are cached (an unseeded one got a fresh seed)."""
         if not self.ready:
-            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+            raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
 
         def fn(ctx):
             if on_frame is not None:
@@ -191,14 +180,11 @@ class Explorer:
         try:
             return self.workspaces.get(wid)
         except ValueError as e:
-            raise RequestError(str(e), 400) from None
+            raise ExplorerError(400, str(e)) from None
 
     def set_world(self, ws: Workspace, family: str, seed: int) -> None:
         from server.engine import get_map
-        try:
-            get_map(family, int(seed))
-        except JobError as e:
-            raise RequestError(str(e), 404) from None
+        get_map(family, int(seed))
         with ws.lock:
             ws.family, ws.seed = family, int(seed)
             ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
@@ -213,8 +199,8 @@ class Explorer:
         the oracle's render), otherwise the truth is the nearest recorded frame."""
         dh = self.engine.datasets
         ref = {"name": name, "traj": traj, "t": int(t)}
-        pose = self.dataset_call(dh.start_pose, ref, self.engine.image_size)
-        world = self.dataset_call(dh.world_of, ref)
+        pose = dh.start_pose(ref, self.engine.image_size)
+        world = dh.world_of(ref)
         with ws.lock:
             if world is not None and world.family in ("rooms", "yard", "maze") and 0 <= int(world.seed) < 2_000_000:
                 ws.family, ws.seed = world.family, int(world.seed)
@@ -237,7 +223,7 @@ class Explorer:
         """Replay the recorded motion of the workspace's dataset trajectory from its start frame."""
         with ws.lock:
             if not ws.dataset:
-                raise RequestError("Pick a dataset start frame first (a dataset, a trajectory and a frame).", 409)
+                raise ExplorerError(409, "Pick a dataset start frame first (a dataset, a trajectory and a frame).")
             ref, settings = dict(ws.dataset), dict(ws.settings)
         spec = self.dataset_replay_spec(ref, n_steps, settings)
         with ws.lock:
@@ -263,7 +249,7 @@ class Explorer:
         from server.schemas import MAX_WAYPOINTS
         with ws.lock:
             if len(ws.waypoints) >= MAX_WAYPOINTS:
-                raise RequestError(f"at most {MAX_WAYPOINTS} waypoints")
+                raise ExplorerError(422, f"at most {MAX_WAYPOINTS} waypoints")
             ws.waypoints.append([float(xy[0]), float(xy[1])])
         ws.emit("waypoints", reason="add", count=len(ws.waypoints))
 
@@ -284,29 +270,29 @@ class Explorer:
         try:
             schema(**dict(zip(fields, shape)))
         except ValidationError as e:
-            raise RequestError(f"not a forbidden {'zone' if rect is not None else 'circle'}: "
+            raise ExplorerError(422, f"not a forbidden {'zone' if rect is not None else 'circle'}: "
                                f"{e.errors()[0]['msg']}") from None
         with ws.lock:
             shapes = ws.forbidden if rect is not None else ws.circles
             if len(shapes) >= MAX_ZONES:
-                raise RequestError(f"at most {MAX_ZONES} forbidden {'zones' if rect is not None else 'circles'}")
+                raise ExplorerError(422, f"at most {MAX_ZONES} forbidden {'zones' if rect is not None else 'circles'}")
             shapes.append(shape)
         ws.emit("forbidden", zones=ws.forbidden, circles=ws.circles)
 
     def move_waypoint(self, ws: Workspace, i: int, xy) -> None:
         with ws.lock:
             if not 0 <= i < len(ws.waypoints):
-                raise RequestError(f"no waypoint #{i} (there are {len(ws.waypoints)})", 404)
+                raise ExplorerError(404, f"no waypoint #{i} (there are {len(ws.waypoints)})")
             ws.waypoints[i] = [float(xy[0]), float(xy[1])]
         ws.emit("waypoints", reason="move", index=i, count=len(ws.waypoints))
 
     def delete_waypoint(self, ws: Workspace, i: int | None = None) -> None:
         with ws.lock:
             if not ws.waypoints:
-                raise RequestError("there are no waypoints to delete", 404)
+                raise ExplorerError(404, "there are no waypoints to delete")
             i = len(ws.waypoints) - 1 if i is None else i
             if not 0 <= i < len(ws.waypoints):
-                raise RequestError(f"no waypoint #{i} (there are {len(ws.waypoints)})", 404)
+                raise ExplorerError(404, f"no waypoint #{i} (there are {len(ws.waypoints)})")
             ws.waypoints.pop(i)
         ws.emit("waypoints", reason="delete", index=i, count=len(ws.waypoints))
 
@@ -352,7 +338,7 @@ class Explorer:
     def workspace_rollout(self, ws: Workspace) -> Job:
         with ws.lock:
             if not ws.waypoints:
-                raise RequestError("Draw a path first: click at least one waypoint on the ground.")
+                raise ExplorerError(422, "Draw a path first: click at least one waypoint on the ground.")
             settings = dict(ws.settings)
             spec = self.spec_from(source=ws.source, start=ws.start.copy(), waypoints=list(ws.waypoints),
                                   speed=ws.speed, settings=settings)
@@ -392,7 +378,7 @@ class Explorer:
             return state
         job = self.queue.submit("drive_reset", fn, owner=ws.id, estimate_s=0.05)
         if not job.wait(wait_s) or job.status != "done":
-            raise RequestError(job.error or "drive reset did not finish in time", job.error_status or 422)
+            raise ExplorerError(job.error_status or 422, job.error or "drive reset did not finish in time")
         with ws.lock:
             ws.drive = job.result
         ws.emit("drive", t=0, pose=start.tolist())
@@ -417,7 +403,7 @@ class Explorer:
         job = self.queue.submit("drive", fn, owner=ws.id,
                                 estimate_s=self.engine.cost_s(1, int(settings.get("steps", DEFAULT_SAMPLER_STEPS)), 1))
         if not job.wait(wait_s) or job.status != "done":
-            raise RequestError(job.error or "drive step did not finish in time", job.error_status or 422)
+            raise ExplorerError(job.error_status or 422, job.error or "drive step did not finish in time")
         out = dict(job.result)
         out["latency_ms"] = round((time.perf_counter() - t0) * 1000, 2)
         out["seed"] = int(seed)
@@ -440,7 +426,7 @@ class Explorer:
         for arm in (a, b):
             model = arm.get("model")
             if model and model not in known:
-                raise RequestError(f"No model named {model!r}; available: {sorted(known)}.", 404)
+                raise ExplorerError(404, f"No model named {model!r}; available: {sorted(known)}.")
             settings = dict(arm.get("settings") or {})
             if settings.get("seed") is None:
                 settings["seed"] = seed
@@ -456,7 +442,7 @@ class Explorer:
 
     def submit_ab(self, base: dict, a: dict, b: dict, owner: Optional[str] = None, on_done=None) -> Job:
         if not self.ready:
-            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+            raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
         spec_a, spec_b = self.ab_specs(base, a, b)
 
         def fn(ctx):
@@ -508,7 +494,7 @@ class Explorer:
     def workspace_ab(self, ws: Workspace, a: dict, b: dict) -> Job:
         with ws.lock:
             if not ws.waypoints:
-                raise RequestError("Draw a path first: click at least one waypoint on the ground.")
+                raise ExplorerError(422, "Draw a path first: click at least one waypoint on the ground.")
             base = {"source": ws.source, "start": ws.start.copy(), "waypoints": list(ws.waypoints), "speed": ws.speed}
         ws.emit("ab_started")
 
@@ -524,8 +510,8 @@ class Explorer:
                    ws: Optional[Workspace] = None) -> SessionDoc:
         result = self.engine.results.get(rollout_id)
         if result is None:
-            raise RequestError(f"No rollout {rollout_id!r} (results are kept in memory, the most recent "
-                               f"{self.settings.result_cache}); run it again.", 404)
+            raise ExplorerError(404, f"No rollout {rollout_id!r} (results are kept in memory, the most recent "
+                               f"{self.settings.result_cache}); run it again.")
         spec = result.spec
         src = spec.source
         return SessionDoc(name=name, model=spec.model, world=src.get("world"), upload_id=src.get("upload_id"),
@@ -542,8 +528,8 @@ class Explorer:
 
     def spec_of_session(self, doc: SessionDoc) -> RolloutSpec:
         if doc.model != self.model_name():
-            raise RequestError(f"session was made with model {doc.model!r} but this server hosts "
-                               f"{self.model_name()!r}; select that model first (POST /api/models/select).", 409)
+            raise ExplorerError(409, f"session was made with model {doc.model!r} but this server hosts "
+                               f"{self.model_name()!r}; select that model first (POST /api/models/select).")
         source = ({"world": doc.world.model_dump()} if doc.world else
                   {"dataset": doc.dataset.model_dump()} if doc.dataset else {"upload_id": doc.upload_id})
         return self.spec_from(source=source, start=doc.start.as_list(), actions=[list(a) for a in doc.actions],
@@ -557,7 +543,7 @@ class Explorer:
             elif doc.dataset:
                 ws.use_upload = False
                 ws.dataset = {k: v for k, v in doc.dataset.model_dump().items() if k != "replay"}
-                world = self.dataset_call(self.engine.datasets.world_of, ws.dataset)
+                world = self.engine.datasets.world_of(ws.dataset)
                 if world is not None and world.family in ("rooms", "yard", "maze"):
                     ws.family, ws.seed = world.family, int(world.seed)
             else:

@@ -3,7 +3,7 @@ cancelled, time out, and identical seeded requests reuse cached results.
 
     queue = JobQueue(capacity=8, timeout_s=300, torch_threads=1)
     queue.start(init=lambda: load_model())          # runs in the worker thread
-    job = queue.submit("rollout", fn, cache_key=key, estimate_s=2.0)   # QueueFull when full
+    job = queue.submit("rollout", fn, cache_key=key, estimate_s=2.0)   # ExplorerError(503) when full
     job.wait(30); job.status, job.result
 
 ``fn(ctx)`` runs in the worker; it calls ``ctx.progress(done, total, **data)`` which raises
@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Optional
 
 from server.cache import BoundedCache
+from server.errors import ExplorerError
 
 log = logging.getLogger("nwm.server.jobs")
 
@@ -35,18 +36,6 @@ class JobTimeout(Exception):
     pass
 
 
-class QueueFull(Exception):
-    def __init__(self, capacity: int, retry_after: int):
-        super().__init__(f"The model queue is full ({capacity} jobs waiting); try again in {retry_after} s.")
-        self.retry_after = retry_after
-
-
-class JobError(Exception):
-    """An error raised inside a job that is the request's fault (reported as 4xx by the API)."""
-
-    def __init__(self, message: str, status: int = 422):
-        super().__init__(message)
-        self.status = status
 
 
 @dataclass
@@ -201,7 +190,8 @@ class JobQueue:
                 return shared
             if len(self._pending) >= self.capacity:
                 self.stats["rejected_full"] += 1
-                raise QueueFull(self.capacity, self.retry_after_s)
+                raise ExplorerError(503, f"The model queue is full ({self.capacity} jobs waiting); try again in "
+                                         f"{self.retry_after_s} s.")
             self._pending.append(job)
             if cache_key is not None:
                 self._inflight[cache_key] = job
@@ -291,11 +281,13 @@ class JobQueue:
             self._finish(job, "cancelled", error="cancelled")
         except JobTimeout:
             self._finish(job, "timeout", error=f"the job ran past its {job.timeout_s:g} s limit", code=408)
-        except JobError as e:
+        except ExplorerError as e:
             self._finish(job, "error", error=str(e), code=e.status)
         except BaseException as e:  # noqa: BLE001 - a failing job (even sys.exit) must leave the worker healthy
-            log.exception("job %s (%s) failed", job.id, job.kind)
-            self._finish(job, "error", error=f"{type(e).__name__}: {e}", code=422)
+            error_id = "e-" + secrets.token_hex(6)
+            log.exception("unexpected error %s in job %s (%s)", error_id, job.id, job.kind)
+            self._finish(job, "error", code=500, error=f"the server failed ({type(e).__name__}: {e}); this is its "
+                                                       f"bug, not the request's: report error id {error_id}")
         else:
             job.result = result
             elapsed = time.time() - job.started

@@ -20,7 +20,8 @@ from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSp
 from nwm.planning.problem import energy_colours
 from server.cache import BoundedCache
 from server.engine import render_truth
-from server.explorer import RequestError, fresh_seed
+from server.errors import ExplorerError
+from server.explorer import fresh_seed
 
 PRESETS = {
     "forward_first": ("Forward first, then sideways (Table 3)", lambda: [ForwardFirst()]),
@@ -50,7 +51,7 @@ class PlanningHost:
         out = []
         if preset:
             if preset not in PRESETS:
-                raise RequestError(f"unknown constraint preset {preset!r}; choose one of {sorted(PRESETS)}", 422)
+                raise ExplorerError(422, f"unknown constraint preset {preset!r}; choose one of {sorted(PRESETS)}")
             out += PRESETS[preset][1]()
         return out + forbidden_zones(forbidden, circles)
 
@@ -62,7 +63,7 @@ class PlanningHost:
         """Queue a ranking (``rank``) or CEM plan (``plan``) from a request body (schemas.RankRequest/PlanRequest)."""
         ex = self.explorer
         if not ex.ready:
-            raise RequestError("The model is still loading; try again in a few seconds.", 503)
+            raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
         world = body.world.model_dump()
         start = np.array(body.start.as_list(), np.float64)
         goal = np.array(body.goal.as_list(), np.float64)
@@ -75,8 +76,8 @@ class PlanningHost:
         n = body.n
         source = self.policy_source() if kind == "rank" else None
         if source is not None and horizon > source.horizon:
-            raise RequestError(f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
-                               f"of at most that (got {horizon}), or plan with CEM.", 422)
+            raise ExplorerError(422, f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
+                               f"of at most that (got {horizon}), or plan with CEM.")
         steps_est = ex.engine.cost_s(horizon, settings.steps, n)
         meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
                 "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
@@ -176,12 +177,12 @@ class PlanningHost:
     def workspace_run(self, ws, kind: str, n: int = 16, preset=None, horizon: int = 8):
         from server.schemas import PlanningSettings, PlanRequest, RankRequest
         if ws.goal is None:
-            raise RequestError("Set a goal first (Click adds: goal, or 'Goal = end of path').", 422)
+            raise ExplorerError(422, "Set a goal first (Click adds: goal, or 'Goal = end of path').")
         if ws.use_upload:
-            raise RequestError("Planning needs a map (the goal's view is rendered from it), not an uploaded image.")
-        if ws.dataset is not None and self.explorer.dataset_call(self.explorer.engine.datasets.world_of, ws.dataset) is None:
-            raise RequestError("Planning needs a map (the goal's view is rendered from it); this workspace starts "
-                               "from a frame of a dataset without one. Choose a world start to plan.", 422)
+            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it), not an uploaded image.")
+        if ws.dataset is not None and self.explorer.engine.datasets.world_of(ws.dataset) is None:
+            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it); this workspace starts "
+                               "from a frame of a dataset without one. Choose a world start to plan.")
         s = ws.settings
         common = dict(world={"family": ws.family, "seed": ws.seed},
                       start={"x": ws.start[0], "y": ws.start[1], "yaw": float(A.wrap_angle(ws.start[2]))},
@@ -194,7 +195,7 @@ class PlanningHost:
         try:
             body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
         except ValidationError as e:  # e.g. a horizon that is not a multiple of the workspace's time skip
-            raise RequestError("; ".join(err["msg"] for err in e.errors()), 422) from None
+            raise ExplorerError(422, "; ".join(err["msg"] for err in e.errors())) from None
         ws.emit("plan_started", kind=kind)
 
         def on_done(job):
@@ -213,12 +214,12 @@ class PlanningHost:
         pid = which or ws.rank_id or ws.plan_id
         res = self.get(pid) if pid else None
         if res is None:
-            raise RequestError("Rank samples or plan first.", 404)
+            raise ExplorerError(404, "Rank samples or plan first.")
         if index == -1 and "plan" in res:
             steps = res["plan"]["steps"]
         else:
             if not 0 <= index < len(res["candidates"]):
-                raise RequestError(f"no candidate #{index} (there are {len(res['candidates'])})", 404)
+                raise ExplorerError(404, f"no candidate #{index} (there are {len(res['candidates'])})")
             steps = res["candidates"][index]["steps"]
         ex = self.explorer
         spec = ex.spec_from(source={"world": res["world"]}, start=res["start"], actions=steps,

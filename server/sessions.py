@@ -16,15 +16,10 @@ from pydantic import ValidationError
 
 from nwm.data.trajectory_folder import atomic_write_bytes
 from server.schemas import SessionDoc
+from server.errors import ExplorerError
 
 SESSION_ID = re.compile(r"^s-[0-9a-f]{12}$")
 MAX_SESSION_BYTES = 1 << 20
-
-
-class SessionError(ValueError):
-    def __init__(self, message: str, status: int = 400):
-        super().__init__(message)
-        self.status = status
 
 
 class SessionStore:
@@ -33,8 +28,8 @@ class SessionStore:
 
     def _path(self, sid: str) -> Path:
         if not isinstance(sid, str) or not SESSION_ID.match(sid):
-            raise SessionError(f"session id {sid!r} is not valid: ids look like 's-' + 12 hex digits "
-                               "(they are ids, never paths).", 400)
+            raise ExplorerError(400, f"session id {sid!r} is not valid: ids look like 's-' + 12 hex digits "
+                               "(they are ids, never paths).")
         return self.root / f"{sid}.json"
 
     def save(self, doc: SessionDoc) -> str:
@@ -47,10 +42,10 @@ class SessionStore:
     def load(self, sid: str) -> SessionDoc:
         path = self._path(sid)
         if not path.is_file():
-            raise SessionError(f"No saved session {sid!r}.", 404)
+            raise ExplorerError(404, f"No saved session {sid!r}.")
         raw = path.read_bytes()
         if len(raw) > MAX_SESSION_BYTES:
-            raise SessionError(f"session {sid} is larger than {MAX_SESSION_BYTES} bytes; refusing it.", 422)
+            raise ExplorerError(422, f"session {sid} is larger than {MAX_SESSION_BYTES} bytes; refusing it.")
         return self.parse(raw, sid)
 
     @staticmethod
@@ -58,14 +53,14 @@ class SessionStore:
         try:
             data = json.loads(raw)
         except (ValueError, UnicodeDecodeError) as e:
-            raise SessionError(f"{what} is not valid JSON: {e}", 422) from None
+            raise ExplorerError(422, f"{what} is not valid JSON: {e}") from None
         if not isinstance(data, dict):
-            raise SessionError(f"{what} must be a JSON object", 422)
+            raise ExplorerError(422, f"{what} must be a JSON object")
         try:
             return SessionDoc(**data)
         except ValidationError as e:
             msgs = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors()[:8])
-            raise SessionError(f"{what} is not a valid session: {msgs}", 422) from None
+            raise ExplorerError(422, f"{what} is not a valid session: {msgs}") from None
 
     def list(self, limit: int = 200) -> list[dict]:
         if not self.root.is_dir():
@@ -77,7 +72,7 @@ class SessionStore:
                 continue
             try:
                 doc = self.load(sid)
-            except SessionError:
+            except ExplorerError:
                 continue
             rows.append({"id": sid, "name": doc.name, "model": doc.model, "created": doc.created,
                          "steps": len(doc.actions), "seed": doc.settings.seed,

@@ -147,6 +147,32 @@ class _FullDisk:
         return Torn(f)
 
 
+def test_a_server_bug_answers_500_with_an_error_id_not_422(tmp_path, monkeypatch, caplog):
+    """A route or a job that raises something unexpected is the server's fault: 500 with an error id that the
+    log names beside the traceback, never a 422 that blames the request."""
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False))
+    ex = app.state.explorer
+    with TestClient(app, raise_server_exceptions=False) as c:
+        wait_for(lambda: c.get("/api/ready").status_code == 200, 60)
+
+        def broken(*args, **kwargs):
+            raise RuntimeError("a bug in the server")
+        monkeypatch.setattr(ex.engine.datasets, "listing", broken)
+        monkeypatch.setattr(ex.engine, "rollout", broken)
+        with caplog.at_level("ERROR", logger="nwm.server"):
+            route = c.get("/api/datasets")
+            body = {"world": {"family": "rooms", "seed": 3}, "start": {"x": 0.0, "y": 0.0},
+                    "actions": [[0.25, 0.0, 0.0]], "settings": {"steps": 2, "seed": 1}, "wait": True}
+            job = c.post("/api/rollouts", json=body)
+        assert route.status_code == 500, route.text
+        error_id = route.json()["error_id"]
+        assert error_id.startswith("e-") and error_id in route.json()["detail"]
+        assert any(error_id in r.getMessage() and r.exc_info and "a bug in the server" in str(r.exc_info[1])
+                   for r in caplog.records)
+        assert job.status_code == 500 and "error id e-" in job.json()["detail"], job.text
+        assert c.get("/api/ready").status_code == 200
+
+
 def test_full_disk_during_session_save_and_export_fails_cleanly(tmp_path, monkeypatch):
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False, retry_after_s=3))
     with TestClient(app) as c:

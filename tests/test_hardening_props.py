@@ -22,7 +22,8 @@ from nwm.planning.constraints import CONSTRAINTS, Constraint
 from nwm.planning.energy import poses_of
 from server import paths
 from server.schemas import Pose, Rect, RolloutRequest, SessionDoc
-from server.sessions import SessionError, SessionStore
+from server.errors import ExplorerError
+from server.sessions import SessionStore
 
 torch.set_num_threads(1)
 relaxed = settings(deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow])
@@ -129,7 +130,7 @@ SESSION_KEYS = list(SessionDoc.model_fields)
 def test_session_documents_of_random_json_fail_with_a_session_error(doc):
     try:
         SessionStore.parse(json.dumps(doc).encode())
-    except SessionError as e:
+    except ExplorerError as e:
         assert e.status == 422 and str(e)
     else:  # random JSON cannot hold a model name, a start pose, actions, settings and one source
         raise AssertionError(f"accepted {doc!r}")
@@ -156,7 +157,7 @@ def test_session_documents_validate_exactly_with_one_source_and_valid_actions(so
           "bogus" not in extra)
     try:
         parsed = SessionStore.parse(json.dumps(doc).encode())
-    except SessionError as e:
+    except ExplorerError as e:
         assert not ok and e.status == 422, str(e)
     else:
         assert ok and [list(a) for a in parsed.actions] == [list(a) for a in actions]
@@ -194,7 +195,7 @@ def test_settings_bound_samples_and_origins():
 def test_session_bytes_from_disk_never_raise_anything_but_session_error(raw):
     try:
         SessionStore.parse(raw)
-    except SessionError as e:
+    except ExplorerError as e:
         assert e.status == 422
 
 

@@ -6,7 +6,7 @@ import asyncio
 from fastapi import APIRouter, Query
 
 from server.deps import ExplorerDep, IdPath, job_response
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import ABRequest, WorkspaceAB
 
 router = APIRouter(prefix="/api", tags=["ab"])
@@ -28,7 +28,7 @@ async def ab(body: ABRequest, ex: ExplorerDep):
 def ab_result(ab_id: IdPath, ex: ExplorerDep):
     out = ex.ab_results.get(ab_id)
     if out is None:
-        raise RequestError(f"No A/B result {ab_id!r} (the 32 most recent are kept).", 404)
+        raise ExplorerError(404, f"No A/B result {ab_id!r} (the 32 most recent are kept).")
     return out
 
 

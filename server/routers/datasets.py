@@ -10,7 +10,7 @@ from fastapi.responses import Response
 from nwm.checkpoints import NAME_PATTERN
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.engine import png_bytes
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import TRAJ_PATTERN, DatasetRef, DatasetReplay, WorkspaceReplay
 
 router = APIRouter(prefix="/api", tags=["datasets"])
@@ -20,7 +20,7 @@ TrajPath = Path(..., pattern=TRAJ_PATTERN, max_length=128)
 
 def _traj(traj: str) -> str:
     if ".." in traj:
-        raise RequestError("a trajectory name is an id, not a path", 404)
+        raise ExplorerError(404, "a trajectory name is an id, not a path")
     return traj
 
 
@@ -31,27 +31,27 @@ def list_datasets(ex: ExplorerDep):
 
 @router.get("/datasets/{name}", summary="One dataset")
 def dataset_info(ex: ExplorerDep, name: str = NamePath):
-    return ex.dataset_call(ex.engine.datasets.info, name)
+    return ex.engine.datasets.info(name)
 
 
 @router.get("/datasets/{name}/trajectories", summary="A page of a dataset's trajectories (optionally one split)")
 def trajectories(ex: ExplorerDep, name: str = NamePath,
                  split: str | None = Query(None, pattern=r"^[A-Za-z0-9_.-]{1,64}$"),
                  offset: int = Query(0, ge=0, le=1_000_000), limit: int = Query(50, ge=1, le=500)):
-    return ex.dataset_call(ex.engine.datasets.trajectories, name, split, offset, limit, ex.engine.image_size)
+    return ex.engine.datasets.trajectories(name, split, offset, limit, ex.engine.image_size)
 
 
 @router.get("/datasets/{name}/trajectories/{traj}", summary="A trajectory: its recorded poses and frame URLs")
 def trajectory(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
-    return ex.dataset_call(ex.engine.datasets.trajectory, name, _traj(traj), ex.engine.image_size)
+    return ex.engine.datasets.trajectory(name, _traj(traj), ex.engine.image_size)
 
 
 @router.get("/datasets/{name}/trajectories/{traj}/frames/{t}.png", summary="One recorded frame (model size)")
 def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = Path(..., ge=0, le=1_000_000)):
     dh = ex.engine.datasets
     ref = {"name": name, "traj": _traj(traj), "t": t}
-    ex.dataset_call(dh.resolve, ref, ex.engine.image_size)
-    img = ex.dataset_call(dh.frames, ref, [t], ex.engine.image_size)[0]
+    dh.resolve(ref, ex.engine.image_size)
+    img = dh.frames(ref, [t], ex.engine.image_size)[0]
     return Response(png_bytes(img), media_type="image/png", headers={"cache-control": "max-age=3600"})
 
 
@@ -60,7 +60,7 @@ def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = 
 async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
     ref = {"name": name, "traj": _traj(traj), "t": body.t}
     if body.model and body.model not in ex.known_models():
-        raise RequestError(f"No model named {body.model!r}; available: {sorted(ex.known_models())}.", 404)
+        raise ExplorerError(404, f"No model named {body.model!r}; available: {sorted(ex.known_models())}.")
     spec = ex.dataset_replay_spec(ref, body.steps, body.settings.model_dump(), model=body.model)
     job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
     if body.wait:

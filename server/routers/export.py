@@ -5,7 +5,7 @@ from fastapi import APIRouter, Path
 from fastapi.responses import FileResponse
 
 from server.deps import ExplorerDep, IdPath
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import ExportRequest
 
 router = APIRouter(prefix="/api", tags=["export"])
@@ -17,8 +17,8 @@ def _export(ex, rollout_id, fmt, fps=4.0, scale=4, truth=True):
     from server.export import export_rollout
     result = ex.engine.results.get(rollout_id)
     if result is None:
-        raise RequestError(f"No rollout {rollout_id!r} to export (the {ex.settings.result_cache} most recent "
-                           "are kept); run it again.", 404)
+        raise ExplorerError(404, f"No rollout {rollout_id!r} to export (the {ex.settings.result_cache} most recent "
+                           "are kept); run it again.")
     return export_rollout(result, fmt, ex.exports_dir, fps, scale, truth)
 
 
@@ -32,7 +32,7 @@ def export(body: ExportRequest, ex: ExplorerDep):
 @router.get("/rollouts/{rollout_id}/export.{fmt}", summary="Download a rollout as GIF or mp4 directly")
 def export_direct(rollout_id: IdPath, fmt: str, ex: ExplorerDep):
     if fmt not in MEDIA:
-        raise RequestError("format must be gif or mp4", 404)
+        raise ExplorerError(404, "format must be gif or mp4")
     path = _export(ex, rollout_id, fmt)
     return FileResponse(path, media_type=MEDIA[fmt], filename=path.name)
 
@@ -40,8 +40,8 @@ def export_direct(rollout_id: IdPath, fmt: str, ex: ExplorerDep):
 @router.get("/exports/{name}", summary="A written export file (by its name, never a path)")
 def get_export(ex: ExplorerDep, name: str = Path(..., max_length=80)):
     if not EXPORT_NAME.match(name):
-        raise RequestError(f"{name!r} is not an export name.", 404)
+        raise ExplorerError(404, f"{name!r} is not an export name.")
     path = ex.exports_dir / name
     if not path.is_file():
-        raise RequestError(f"No export {name!r}.", 404)
+        raise ExplorerError(404, f"No export {name!r}.")
     return FileResponse(path, media_type=MEDIA[name.rsplit(".", 1)[1]], filename=name)

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
 from server.deps import ExplorerDep, IdPath, job_json, sse
-from server.explorer import RequestError
+from server.errors import ExplorerError
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 
@@ -14,7 +14,7 @@ router = APIRouter(prefix="/api/jobs", tags=["jobs"])
 def _job(ex, job_id):
     job = ex.queue.get(job_id)
     if job is None:
-        raise RequestError(f"No job {job_id!r}.", 404)
+        raise ExplorerError(404, f"No job {job_id!r}.")
     return job
 
 

@@ -3,7 +3,7 @@ from fastapi import APIRouter, Path
 
 from nwm.checkpoints import NAME_PATTERN
 from server.deps import ExplorerDep
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import SelectModel
 
 router = APIRouter(prefix="/api/models", tags=["models"])
@@ -27,7 +27,7 @@ def list_models(ex: ExplorerDep):
 @router.get("/current", summary="The model card of the hosted model (config, metrics, warnings)")
 def current(ex: ExplorerDep):
     if not ex.engine.card:
-        raise RequestError("The model is still loading; try again in a few seconds.", 503)
+        raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
     return ex.engine.card
 
 
@@ -37,17 +37,17 @@ def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
     try:
         return card_of(name, ex.engine.card, {k: v[1] for k, v in ex.engine.extra.items()})
     except ModelUnavailable as e:
-        raise RequestError(f"{e} Available: {sorted(ex.known_models())}.", 404) from None
+        raise ExplorerError(404, f"{e} Available: {sorted(ex.known_models())}.") from None
 
 
 @router.post("/select", summary="Switch the hosted model (runs in the worker; queued like any job)")
 def select(body: SelectModel, ex: ExplorerDep):
     names = ex.known_models()
     if body.name not in names:
-        raise RequestError(f"No model named {body.name!r}; available: {sorted(names)}.", 404)
+        raise ExplorerError(404, f"No model named {body.name!r}; available: {sorted(names)}.")
     job = ex.queue.submit("load_model", lambda ctx: ex.engine.load(body.name), estimate_s=5.0)
     if not job.wait(300) or job.status != "done":
-        raise RequestError(f"Could not load {body.name!r}: {job.error}", 422)
+        raise ExplorerError(422, f"Could not load {body.name!r}: {job.error}")
     for ws in ex.workspaces.all():
         ws.emit("model", name=ex.engine.card.get("name"))
     return ex.engine.card

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import MAX_ZONES, Circle, PlanRequest, RankRequest, Rect
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
@@ -14,7 +14,7 @@ router = APIRouter(prefix="/api/planning", tags=["planning"])
 
 def _planner(ex):
     if ex.planner is None:
-        raise RequestError("Planning is not available in this build (nwm.planning is not installed yet).", 409)
+        raise ExplorerError(409, "Planning is not available in this build (nwm.planning is not installed yet).")
     return ex.planner
 
 
@@ -43,7 +43,7 @@ async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
 def result(plan_id: IdPath, ex: ExplorerDep):
     out = _planner(ex).get(plan_id)
     if out is None:
-        raise RequestError(f"No planning result {plan_id!r}.", 404)
+        raise ExplorerError(404, f"No planning result {plan_id!r}.")
     return out
 
 
@@ -77,7 +77,7 @@ def ws_plan(wid: IdPath, body: WorkspacePlan, ex: ExplorerDep):
 @router.post("/workspaces/{wid}/candidates/{index}/rollout", summary="Roll out one candidate (-1: the CEM plan)")
 def ws_candidate(wid: IdPath, index: int, ex: ExplorerDep):
     if not -1 <= index <= 255:
-        raise RequestError("candidate index out of range", 422)
+        raise ExplorerError(422, "candidate index out of range")
     job = _planner(ex).rollout_candidate(ex.ws(wid), index)
     return job_response(ex, job, waited=False)
 

@@ -8,7 +8,7 @@ from fastapi.responses import Response
 
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.engine import OOD_WARNING
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import RolloutRequest
 
 router = APIRouter(prefix="/api", tags=["rollouts"])
@@ -35,7 +35,7 @@ async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request
 def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
     result = ex.engine.results.get(rollout_id)
     if result is None:
-        raise RequestError(f"No rollout {rollout_id!r} (the {ex.settings.result_cache} most recent are kept).", 404)
+        raise ExplorerError(404, f"No rollout {rollout_id!r} (the {ex.settings.result_cache} most recent are kept).")
     return result.to_json()
 
 
@@ -43,17 +43,17 @@ def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
 def rollout_image(rollout_id: IdPath, kind: str, index: int, ex: ExplorerDep,
                   sample: int = Query(0, ge=0, le=255)):
     if kind not in KINDS:
-        raise RequestError(f"image kind must be one of {KINDS}", 404)
+        raise ExplorerError(404, f"image kind must be one of {KINDS}")
     result = ex.engine.results.get(rollout_id)
     if result is None:
-        raise RequestError(f"No rollout {rollout_id!r}.", 404)
+        raise ExplorerError(404, f"No rollout {rollout_id!r}.")
     limit = len(result.context) if kind == "context" else result.n_pred
     if not 0 <= index < limit or sample >= result.pred.shape[0]:
-        raise RequestError(f"no {kind} frame {index} (sample {sample}) in rollout {rollout_id}", 404)
+        raise ExplorerError(404, f"no {kind} frame {index} (sample {sample}) in rollout {rollout_id}")
     try:
         data = result.image_png(kind, index, sample)
     except KeyError:
-        raise RequestError(f"rollout {rollout_id} has no {kind} frames (unknown environment: no truth)", 404) from None
+        raise ExplorerError(404, f"rollout {rollout_id} has no {kind} frames (unknown environment: no truth)") from None
     return Response(data, media_type="image/png", headers={"cache-control": "max-age=3600"})
 
 
@@ -66,25 +66,25 @@ async def upload(request: Request, ex: ExplorerDep):
     limit = ex.settings.max_upload_bytes
     raw = await request.body()
     if len(raw) == 0:
-        raise RequestError("The upload is empty: send the image file as the request body.", 400)
+        raise ExplorerError(400, "The upload is empty: send the image file as the request body.")
     if len(raw) > limit:
-        raise RequestError(f"The upload is {len(raw)} bytes; the limit is {limit}.", 413)
+        raise ExplorerError(413, f"The upload is {len(raw)} bytes; the limit is {limit}.")
     Image.MAX_IMAGE_PIXELS = ex.settings.max_upload_pixels
     try:
         img = Image.open(io.BytesIO(raw))
         if img.format not in ("PNG", "JPEG", "WEBP", "BMP", "GIF"):
-            raise RequestError(f"Unsupported image type {img.format}; send PNG, JPEG or WebP.", 415)
+            raise ExplorerError(415, f"Unsupported image type {img.format}; send PNG, JPEG or WebP.")
         w, h = img.size
         if w * h > ex.settings.max_upload_pixels or w < 8 or h < 8:
-            raise RequestError(f"The image is {w}x{h}; it must have between 64 and "
-                               f"{ex.settings.max_upload_pixels} pixels.", 413)
+            raise ExplorerError(413, f"The image is {w}x{h}; it must have between 64 and "
+                               f"{ex.settings.max_upload_pixels} pixels.")
         img.draft("RGB", (256, 256))
         arr = np.asarray(img.convert("RGB"), dtype=np.uint8)
-    except RequestError:
+    except ExplorerError:
         raise
     except Image.DecompressionBombError:
-        raise RequestError("The image decompresses to too many pixels; refusing it.", 413) from None
+        raise ExplorerError(413, "The image decompresses to too many pixels; refusing it.") from None
     except Exception as e:  # noqa: BLE001 - not an image, truncated, ...
-        raise RequestError(f"The upload is not a readable image ({type(e).__name__}).", 415) from None
+        raise ExplorerError(415, f"The upload is not a readable image ({type(e).__name__}).") from None
     uid = ex.engine.add_upload(arr)
     return {"upload_id": uid, "width": int(arr.shape[1]), "height": int(arr.shape[0]), "warning": OOD_WARNING}

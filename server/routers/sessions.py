@@ -4,7 +4,7 @@ import asyncio
 from fastapi import APIRouter, Query, Request
 
 from server.deps import ExplorerDep, IdPath, job_response
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.schemas import ID_PATTERN, SaveSession, SessionDoc
 from server.sessions import SessionStore
 
@@ -30,7 +30,7 @@ def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Que
 async def validate(request: Request):
     raw = await request.body()
     if len(raw) > (1 << 20):
-        raise RequestError("session documents are at most 1 MiB", 413)
+        raise ExplorerError(413, "session documents are at most 1 MiB")
     doc = SessionStore.parse(raw, "the uploaded session")
     return {"valid": True, "session": doc.model_dump()}
 
@@ -39,7 +39,7 @@ async def validate(request: Request):
 async def import_session(request: Request, ex: ExplorerDep):
     raw = await request.body()
     if len(raw) > (1 << 20):
-        raise RequestError("session documents are at most 1 MiB", 413)
+        raise ExplorerError(413, "session documents are at most 1 MiB")
     doc = SessionStore.parse(raw, "the uploaded session")
     sid = ex.sessions.save(doc)
     return {"id": sid, "url": f"/?session={sid}&frame={doc.frame}"}

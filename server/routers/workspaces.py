@@ -6,6 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
+from server.errors import ExplorerError
 from server.deps import ExplorerDep, IdPath, job_response, sse
 from server.schemas import PointBody, SelectFrame, WaypointsBody, WorkspaceUpdate
 
@@ -39,8 +40,7 @@ def update_workspace(wid: IdPath, body: WorkspaceUpdate, ex: ExplorerDep):
         ex.update_settings(ws, **body.settings.model_dump())
     if body.upload_id is not None:
         if ex.engine.uploads.get(body.upload_id) is None:
-            from server.explorer import RequestError
-            raise RequestError(f"No uploaded image {body.upload_id!r}.", 404)
+            raise ExplorerError(404, f"No uploaded image {body.upload_id!r}.")
         ws.upload_id = body.upload_id
     if body.use_upload is not None:
         ws.use_upload = bool(body.use_upload and ws.upload_id)

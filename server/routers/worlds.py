@@ -9,8 +9,7 @@ from fastapi.responses import Response
 from server import paths
 from server.deps import ExplorerDep
 from server.engine import get_map, png_bytes, render_truth
-from server.explorer import RequestError
-from server.jobs import JobError
+from server.errors import ExplorerError
 from server.schemas import Family, PathRequest, TruthRequest
 
 router = APIRouter(prefix="/api", tags=["worlds"])
@@ -18,10 +17,7 @@ SeedPath = Path(..., ge=0, lt=2_000_000)
 
 
 def _map(family, seed):
-    try:
-        return get_map(family, seed)
-    except JobError as e:
-        raise RequestError(str(e), 404) from None
+    return get_map(family, seed)
 
 
 @router.get("/worlds", summary="Map families, seed ranges and the camera")
