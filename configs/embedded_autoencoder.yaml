@@ -18,7 +18,7 @@ train:
   total_steps: 1500
   ema_decay: 0.999
   ema_warmup: true  # (1+s)/(10+s) ramp: a 1.5k-step run must not keep the random init in its average
-  bf16: true        # measured 2x faster than fp32 for these convs on this CPU (AMX)
+  bf16: auto        # bf16 autocast only where this machine runs it faster than fp32 (nwm.precision)
   threads: 1
   log_every: 50
   val_every: 250

@@ -14,7 +14,7 @@ data:
   image_size: 64
 predictions:           # rollouts along true paths, as nwm eval's (16 steps at 4 fps, default sampler)
   n_rollouts: 1200     # windows of the training maps, each rolled out with every feedback mode: 38,400 frames
-  n_val_rollouts: 64   # of the test split's maps, for the log's val_prediction_psnr
+  n_val_rollouts: 64   # of the test split's maps, for the log's test_prediction_psnr
   steps: 16
   fps: 4
   feedback: [decode, latent]
@@ -30,7 +30,7 @@ train:
   prediction_weight: 0.0   # decoded prediction vs the true frame (measured, not shipped: it trades one-shot PSNR for late-rollout PSNR)
   cycle_weight: 1.0        # re-encoded decoded prediction vs the prediction
   ema_decay: 0.99
-  bf16: true
+  bf16: auto           # bf16 autocast only where this machine runs it faster than fp32 (nwm.precision)
   threads: 1
   log_every: 50
   val_every: 250

@@ -25,7 +25,7 @@ train:
   goal_mask_prob: 0.5
   alpha: 1.0e-4         # weight of the distance loss
   ema_power: 0.75       # diffusers EMAModel(power=0.75), as NoMaD
-  ema_max_decay: 0.9999
+  ema_decay: 0.9999     # the cap of that warm-up (EMAModel max_value)
   threads: 1
   log_every: 50
   val_every: 500

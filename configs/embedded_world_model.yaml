@@ -40,7 +40,7 @@ train:
   context_noise: 0.0   # official 0: clean context; > 0 noises each context frame (std ~ U(0, value)) in training
   own_context: 0.0    # official 0: true context; p > 0 ends a step's windows in the model's own rollout with p
   own_context_frames: 4  # ... of 1..this many frames (EMA model, default sampler, latent feedback)
-  bf16: true
+  bf16: auto           # bf16 autocast only where this machine runs it faster than fp32 (nwm.precision)
   threads: 1
   use_actions: true
   log_every: 50

@@ -55,7 +55,7 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     assert ckpt["train_steps"] == 4 and set(ckpt) >= {"model", "ema", "opt", "config", "train_steps"}
     log = read_jsonl(tmp_path / "wm" / "log.jsonl")
     assert [r["step"] for r in log] == [1, 2, 3, 4]
-    assert all("val_loss" in r and "val_loss_shuffled" in r for r in log if r["step"] % 2 == 0)
+    assert all("test_loss" in r and "test_loss_shuffled" in r for r in log if r["step"] % 2 == 0)
     assert (tmp_path / "wm" / "samples" / "0000002.png").is_file()
 
     from nwm.world_model import WorldModel
@@ -129,12 +129,14 @@ def test_unlabeled_video_mode_trains_without_the_action_term(tiny_world, tmp_pat
 
 
 def test_a_run_stops_at_its_schedules_end_at_stop_at_or_after_max_steps_and_a_finished_one_stays_put():
+    from dataclasses import replace
     from nwm.train.common import stop_step
-    tc = {"total_steps": 12000}
+    from nwm.train.config import TrainConfig
+    tc = TrainConfig(batch_size=1, lr=1e-3, total_steps=12000)
     assert stop_step(0, tc) == 12000 and stop_step(0, tc, max_steps=100) == 100
-    assert stop_step(0, {**tc, "stop_at": 4750}) == 4750                    # the schedule still runs to 12,000
-    assert stop_step(4750, {**tc, "stop_at": 4750}, max_steps=10) == 4750   # reached: nothing more to do
-    assert stop_step(9000, {**tc, "stop_at": 4750}) == 9000  # a later run's checkpoint is never trained on
+    assert stop_step(0, replace(tc, stop_at=4750)) == 4750                    # the schedule still runs to 12,000
+    assert stop_step(4750, replace(tc, stop_at=4750), max_steps=10) == 4750   # reached: nothing more to do
+    assert stop_step(9000, replace(tc, stop_at=4750)) == 9000  # a later run's checkpoint is never trained on
     assert stop_step(11990, tc, max_steps=100) == 12000
 
 
@@ -304,7 +306,7 @@ def test_decoder_fine_tune_changes_only_the_decoder_and_ships_under_the_kept_wor
     log = read_jsonl(run / "log.jsonl")
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     assert all({"loss", "reconstruction_loss", "prediction_loss", "cycle_loss"} <= set(r) for r in log)
-    assert all(np.isfinite(r["val_prediction_psnr"]) and r["val_psnr"] > 0 for r in log if r["step"] % 2 == 0)
+    assert all(np.isfinite(r["test_prediction_psnr"]) and r["test_psnr"] > 0 for r in log if r["step"] % 2 == 0)
 
     source, tuned = (load_checkpoint(p)["ema"] for p in (ae_path, latest))
     assert load_checkpoint(latest)["train_steps"] == 4
@@ -354,3 +356,114 @@ def test_decoder_losses_train_only_the_decoder_and_score_a_true_latent_as_its_re
     with torch.no_grad():
         moved = torch.nn.functional.mse_loss(ae.encode(ae.decode(predicted)), predicted)
         torch.testing.assert_close(decoder_losses(ae, frames, predicted, frames)["cycle"], moved)
+
+
+SHIPPED = {"autoencoder": "embedded_autoencoder", "world_model": "embedded_world_model",
+           "decoder": "embedded_decoder", "policy": "embedded_nomad"}
+
+
+@pytest.mark.parametrize("trainer", sorted(SHIPPED))
+def test_a_config_key_no_trainer_reads_is_refused_with_the_key_and_the_file(trainer, tmp_path):
+    import importlib
+    from nwm.train.common import load_config
+    from nwm.train.config import ConfigError
+    train = importlib.import_module(f"nwm.train.{trainer}").train
+    config = yaml.safe_load((REPO / "configs" / f"{SHIPPED[trainer]}.yaml").read_text())
+    config["train"]["ema_decy"] = 0.9  # a typo: it must not train silently at the default
+    path = tmp_path / "typo.yaml"
+    path.write_text(yaml.safe_dump(config))
+    with pytest.raises(ConfigError, match=rf"{path}: unknown key train\.ema_decy"):
+        train(load_config(path), progress=False)
+    config["train"].pop("ema_decy")
+    config["train"]["lr"] = "fast"
+    with pytest.raises(ConfigError, match=r"the config: train\.lr must be float, got 'fast'"):
+        train(config, progress=False)  # a dict not read from a file
+    del config["train"]["lr"]
+    with pytest.raises(ConfigError, match=r"missing key train\.lr"):
+        train(config, progress=False)
+
+
+@pytest.mark.parametrize("trainer", sorted(SHIPPED))
+def test_the_shipped_configs_parse_with_their_recipes_defaults(trainer):
+    import importlib
+    from nwm.train.common import load_config
+    from nwm.train.config import parse_config
+    module = importlib.import_module(f"nwm.train.{trainer}")
+    schema = {"autoencoder": "AutoencoderConfig", "world_model": "WorldModelConfig", "decoder": "DecoderConfig",
+              "policy": "PolicyConfig"}[trainer]
+    config = parse_config(load_config(REPO / "configs" / f"{SHIPPED[trainer]}.yaml"), getattr(module, schema))
+    assert config.train.bf16 == (False if trainer == "policy" else "auto")
+    # the EMA each recipe trained its shipped weights with
+    assert (config.train.ema_decay, config.train.ema_warmup, config.train.ema_power) == {
+        "autoencoder": (0.999, True, None), "world_model": (0.9995, True, None), "decoder": (0.99, False, None),
+        "policy": (0.9999, False, 0.75)}[trainer]
+    assert config.train.grad_clip == (10.0 if trainer in ("world_model", "policy") else None)
+
+
+def test_ema_decay_schedules_match_the_official_the_ramped_and_nomads():
+    from dataclasses import replace
+    from nwm.train.common import ema_decay_at
+    from nwm.train.config import TrainConfig
+    official = TrainConfig(batch_size=1, lr=1e-3, total_steps=10, ema_decay=0.9999)
+    assert ema_decay_at(1, official) == ema_decay_at(5000, official) == 0.9999
+    ramped = replace(official, ema_warmup=True)
+    for s in (0, 1, 10, 100_000):  # after the optimiser step that had s steps before it: (1 + s) / (10 + s)
+        assert ema_decay_at(s + 1, ramped) == pytest.approx(min(0.9999, (1 + s) / (10 + s)))
+    nomad = replace(official, ema_power=0.75)
+    for n in (1, 2, 100, 10**7):  # diffusers EMAModel(power=0.75) after n optimiser steps
+        assert ema_decay_at(n, nomad) == pytest.approx(min(0.9999, 1 - (1 + n) ** -0.75))
+
+
+def _trainer_config(trainer: str, world: Path, runs: Path, steps: int) -> dict:
+    if trainer == "autoencoder":
+        return _configs(world, runs, steps)[0]
+    config = yaml.safe_load((REPO / "configs" / "embedded_nomad.yaml").read_text())
+    config["data"] = _configs(world, runs, steps)[0]["data"]
+    config["results_dir"] = str(runs)
+    config["train"].update(batch_size=4, total_steps=steps, warmup=1, log_every=1, val_every=2, ckpt_every=2)
+    return config
+
+
+@pytest.mark.parametrize("trainer", ["autoencoder", "policy"])
+def test_the_shared_loop_resumes_at_the_checkpoints_step_and_updates_the_ema(trainer, tiny_world, tmp_path):
+    import importlib
+    from nwm.train.common import lr_at
+    from nwm.train.config import TrainConfig
+    train = importlib.import_module(f"nwm.train.{trainer}").train
+    config = _trainer_config(trainer, tiny_world, tmp_path, steps=4)
+    latest = train(config, max_steps=2, progress=False)
+    first = load_checkpoint(latest)
+    assert first["train_steps"] == 2 and {"model", "ema", "opt", "config"} <= set(first)
+    moved = [k for k, v in first["ema"].items() if v.is_floating_point() and not torch.equal(v, first["model"][k])]
+    assert moved  # the EMA is its own average, not a copy of the weights
+    train(config, progress=False)  # resumes at step 2, runs 3 and 4
+    last = load_checkpoint(latest)
+    assert last["train_steps"] == 4
+    assert any(not torch.equal(first["ema"][k], last["ema"][k]) for k in moved)  # and kept averaging
+    log = read_jsonl(tmp_path / config["run_name"] / "log.jsonl")
+    assert [r["step"] for r in log] == [1, 2, 3, 4]
+    tc = config["train"]
+    schedule = TrainConfig(batch_size=1, lr=tc["lr"], total_steps=4, warmup=tc.get("warmup", 100),
+                           lr_schedule=tc.get("lr_schedule", "cosine"))
+    assert [r["lr"] for r in log] == pytest.approx([lr_at(s, schedule) for s in range(4)])  # step 3 at lr_at(2)
+    assert [("bf16" in r) for r in log] == [True, False, True, False]  # said once per session, at its start
+    assert all(("test_psnr" if trainer == "autoencoder" else "test_loss") in r for r in log[1::2])
+
+
+@pytest.mark.parametrize("probe, uses_bf16", [((0.02, 0.03), False), ((2.0, 1.5), True)])
+def test_bf16_auto_trains_in_the_precision_nwm_precision_measures_faster(probe, uses_bf16, tiny_world, tmp_path,
+                                                                         monkeypatch):
+    import nwm.precision
+    from nwm.precision import Bf16Probe
+    from nwm.train import autoencoder
+    monkeypatch.setattr(nwm.precision, "probe", lambda device="cpu": Bf16Probe("cpu", *probe))
+    autocasts = []
+    real_autocast = torch.autocast
+    monkeypatch.setattr(torch, "autocast", lambda *args, **kwargs: autocasts.append(kwargs.get("enabled", True))
+                        or real_autocast(*args, **kwargs))
+    config = _configs(tiny_world, tmp_path, steps=1)[0]
+    config["train"]["bf16"] = "auto"
+    autoencoder.train(config, progress=False)
+    assert autocasts == [uses_bf16]  # one training step, in the measured precision
+    record, = read_jsonl(tmp_path / "ae" / "log.jsonl")
+    assert record["bf16"] is uses_bf16 and f"bf16 GEMM {probe[0]:.2f}x" in record["bf16_why"]

@@ -6,19 +6,17 @@ that scaled latents have unit variance (the role SD-VAE's 0.18215 plays), and st
 from __future__ import annotations
 
 import copy
-import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nwm.checkpoints import save_checkpoint
 from nwm.data.transforms import images_to_tensor
 from nwm.metrics.image import psnr
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
-from nwm.train.common import (JsonlLog, command_line, ema_decay_at, lr_at, pick_device, resume, set_threads,
-                              stop_step, update_ema)
-from nwm.train.world_model import open_split
+from nwm.train.common import Run, Trainer, command_line, open_split, start_run, train_loop
+from nwm.train.config import RunConfig, TrainConfig, parse_config
 
 
 def all_frames(split) -> np.ndarray:
@@ -40,61 +38,63 @@ def reconstruction_psnr(ae, frames: np.ndarray, device, n: int = 512) -> float:
     return float(psnr(ae.decode(ae.encode(x)), x).mean())
 
 
+@dataclass(frozen=True, kw_only=True)
+class AutoencoderModelConfig:
+    channels: tuple[int, ...] = (32, 64, 128)
+    latent_channels: int = 4
+
+
+@dataclass(frozen=True, kw_only=True)
+class AutoencoderTrainConfig(TrainConfig):
+    # a short run from scratch (1.5k steps): cosine with warm-up, no clipping, and a faster EMA that ramps
+    # in, so that the average does not keep the random initialisation
+    lr_schedule: str = "cosine"
+    warmup: int = 100
+    grad_clip: float | None = None
+    ema_decay: float = 0.999
+    ema_warmup: bool = True
+
+
+@dataclass(frozen=True, kw_only=True)
+class AutoencoderConfig(RunConfig):
+    model: AutoencoderModelConfig = field(default_factory=AutoencoderModelConfig)
+    train: AutoencoderTrainConfig
+
+
+class AutoencoderTrainer(Trainer):
+    """Random frames of the training split; the test split's every 7th frame scores the round trip."""
+    desc = "train autoencoder"
+
+    def __init__(self, config: AutoencoderConfig, run: Run):
+        self.config, self.run = config, run
+        self.frames = all_frames(open_split(config.data, "train"))
+        self.test_frames = all_frames(open_split(config.data, "test"))[::7]
+        self.model = TinyAutoencoder(config.data.image_size, config.model.channels,
+                                     config.model.latent_channels).to(run.device)
+        self.ema = copy.deepcopy(self.model).requires_grad_(False)
+
+    def begin(self, step: int) -> None:
+        self.rng = np.random.default_rng(self.config.train.seed + step)
+
+    def loss(self, step: int):
+        x = images_to_tensor(self.frames[self.rng.integers(0, len(self.frames), self.config.train.batch_size)])
+        x = x.to(self.run.device)
+        with self.run.autocast():
+            recon = self.model.decode_unscaled(self.model.encode_unscaled(x))
+        return reconstruction_loss(recon.float(), x), {}
+
+    def evaluate(self) -> dict[str, float]:
+        return {"test_psnr": reconstruction_psnr(self.ema, self.test_frames, self.run.device)}
+
+    def checkpoint_config(self) -> dict:
+        self.ema.scale.fill_(measure_scale(self.ema, self.frames, self.run.device))
+        return {"autoencoder": self.ema.config()}
+
+
 def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
-    tc, data, mc = config["train"], config["data"], config["model"]
-    set_threads(tc.get("threads", 1))
-    device = pick_device(tc.get("device"))
-    run_dir = Path(config.get("results_dir", "runs")) / config["run_name"]
-    latest = run_dir / "checkpoints" / "latest.pt"
-    log = JsonlLog(run_dir / "log.jsonl")
-    frames = all_frames(open_split(data, "train"))
-    val_frames = all_frames(open_split(data, "test"))[::7]
-    ae = TinyAutoencoder(data["image_size"], tuple(mc.get("channels", (32, 64, 128))),
-                         mc.get("latent_channels", 4)).to(device)
-    ema = copy.deepcopy(ae).requires_grad_(False)
-    opt = torch.optim.AdamW(ae.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
-    step = resume(latest, log, ae, ema, opt)
-    total = tc["total_steps"]
-    stop_at = stop_step(step, tc, max_steps)
-    rng = np.random.default_rng(tc.get("seed", 0) + step)
-    bf16 = bool(tc.get("bf16", False))
-    from tqdm.auto import tqdm
-    bar = tqdm(total=stop_at, initial=step, desc="train autoencoder", disable=not progress)
-    t_last, losses = time.time(), []
-
-    def save():
-        ema.scale.fill_(measure_scale(ema, frames, device))
-        save_checkpoint(latest, model=ae.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
-                        config={"autoencoder": ema.config()}, train_steps=step)
-
-    while step < stop_at:
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, base_lr=tc["lr"], total_steps=total, schedule=tc.get("lr_schedule", "cosine"),
-                                warmup=tc.get("warmup", 100))
-        x = images_to_tensor(frames[rng.integers(0, len(frames), tc["batch_size"])]).to(device)
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            recon = ae.decode_unscaled(ae.encode_unscaled(x))
-        loss = reconstruction_loss(recon.float(), x)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        update_ema(ema, ae, ema_decay_at(step, tc.get("ema_decay", 0.999), tc.get("ema_warmup", True)))
-        step += 1
-        losses.append(loss.item())
-        bar.update(1)
-        if step % tc.get("log_every", 50) == 0:
-            now = time.time()
-            record = dict(step=step, loss=float(np.mean(losses)), sec_per_step=(now - t_last) / len(losses))
-            if step % tc.get("val_every", 500) == 0:
-                record["val_psnr"] = reconstruction_psnr(ema, val_frames, device)
-            log.write(**record)
-            bar.set_postfix(loss=f"{record['loss']:.4f}")
-            t_last, losses = now, []
-        if step % tc.get("ckpt_every", 250) == 0:
-            save()
-    save()
-    bar.close()
-    return latest
+    config = parse_config(config, AutoencoderConfig)
+    run = start_run(config)
+    return train_loop(AutoencoderTrainer(config, run), run, config.train, max_steps, progress)
 
 
 def main(argv=None):

@@ -1,4 +1,6 @@
-"""What every training loop shares: distributed set-up, EMA, LR schedule, JSONL log, resume, disk caches."""
+"""What every training loop shares: :func:`train_loop` (the step loop, LR schedule, clipping, EMA, JSONL log,
+test-split evaluation, checkpoints and resume) that each trainer drives through a :class:`Trainer`, plus
+distributed set-up, config loading and overrides, and disk caches."""
 from __future__ import annotations
 
 import json
@@ -8,10 +10,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.distributed as dist
 
+from nwm import precision
+from nwm.data.datasets import TrajectorySplit
 from nwm.fileio import atomic_write_bytes
+from nwm.train.config import DataConfig, RunConfig, TrainConfig
 
 
 @dataclass
@@ -41,10 +47,189 @@ def pick_device(name: str | None) -> torch.device:
     return torch.device(name)
 
 
-def ema_decay_at(step: int, decay: float, warmup: bool) -> float:
-    """The official EMA uses a constant decay; with ``warmup`` the decay ramps as (1 + s) / (10 + s), so a
-    short run's average does not keep a large share of the random initialisation (0.9999^2000 = 82 %)."""
-    return min(decay, (1 + step) / (10 + step)) if warmup else decay
+@dataclass
+class Run:
+    """Where a training run writes and what it runs on, with the precision chosen for it and why."""
+    dir: Path
+    device: torch.device
+    dist: DistInfo
+    log: "JsonlLog"
+    bf16: bool
+    bf16_why: str
+
+    @property
+    def latest(self) -> Path:
+        return self.dir / "checkpoints" / "latest.pt"
+
+    def autocast(self):
+        """bf16 autocast when the run chose it (the trainers keep their losses in fp32 outside it)."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.bf16)
+
+
+def open_split(data: DataConfig, split: str, preload: bool = True) -> TrajectorySplit:
+    """The ``split`` ("train" or "test") of a config's dataset."""
+    return TrajectorySplit.open(data.root, getattr(data, f"{split}_split"), dataset_name=data.dataset_name,
+                                data_config=data.data_config, image_size=data.image_size, preload=preload,
+                                progress=True)
+
+
+def start_run(config: RunConfig, distributed: bool = False) -> Run:
+    """Threads, device (one GPU per rank under torchrun when ``distributed``), log and precision of a run;
+    ``train.bf16`` true | false | "auto" is resolved here, once, and said (printed and logged)."""
+    set_threads(config.train.threads)
+    device = pick_device(config.train.device)
+    info = init_distributed(device) if distributed else DistInfo()
+    if distributed and device.type == "cuda":
+        device = torch.device("cuda", info.local_rank)
+        torch.cuda.set_device(device)
+    bf16, why = precision.resolve_bf16(config.train.bf16, device)
+    if info.is_main:
+        print(f"training in {'bf16' if bf16 else 'fp32'}: {why}")
+    return Run(config.run_dir, device, info, JsonlLog(config.run_dir / "log.jsonl", enabled=info.is_main), bf16, why)
+
+
+class Trainer:
+    """What :func:`train_loop` asks of one model's training: its modules, a step's loss, its test-split
+    metrics and checkpoint config. The loop owns everything else."""
+    desc = "train"                                  # the progress bar's label
+    model: torch.nn.Module                          # the trained weights (checkpoint "model")
+    ema: torch.nn.Module                            # their average (checkpoint "ema")
+    generator: torch.Generator | None = None        # the batch generator, checkpointed as "rng" when there is one
+
+    def parameters(self):
+        """What the optimiser trains."""
+        return self.model.parameters()
+
+    def averaged(self) -> tuple[torch.nn.Module, torch.nn.Module]:
+        """(EMA module, trained module) pairs the EMA averages."""
+        return self.ema, self.model
+
+    def load_state(self, module: torch.nn.Module, state: dict) -> None:
+        module.load_state_dict(state)
+
+    def begin(self, step: int) -> None:
+        """Called once the run has resumed at ``step`` (0: a fresh start), before its first step."""
+
+    def loss(self, step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """Step ``step``'s loss to minimise, and the terms to log beside it."""
+        raise NotImplementedError
+
+    def evaluate(self) -> dict[str, float]:
+        """Metrics of the EMA weights on the test split, logged every ``train.val_every`` steps."""
+        return {}
+
+    def checkpoint_config(self) -> dict:
+        """The checkpoint's plain-dict ``config``, after any last touch the weights need before saving."""
+        raise NotImplementedError
+
+    def after_step(self, step: int) -> None:
+        """Anything periodic beside the log and checkpoints (sample images), on the main process."""
+
+
+def train_loop(trainer: Trainer, run: Run, train: TrainConfig, max_steps: int | None = None,
+               progress: bool = True) -> Path:
+    """Train (or resume from ``latest.pt``) to the stop step: AdamW on the LR schedule, gradient clipping,
+    EMA, a JSONL record every ``log_every`` steps (test-split metrics every ``val_every``), a checkpoint
+    every ``ckpt_every``; the stop step is logged, evaluated and checkpointed too. Returns ``latest.pt``."""
+    from tqdm.auto import tqdm
+    opt = torch.optim.AdamW(trainer.parameters(), lr=train.lr, weight_decay=train.weight_decay)
+    step = resume(run.latest, run.log, trainer, opt, verbose=run.dist.is_main)
+    trainer.begin(step)
+    stop = stop_step(step, train, max_steps)
+    bar = tqdm(total=stop, initial=step, desc=trainer.desc, disable=not (progress and run.dist.is_main))
+    window = LossWindow()
+    said = {"bf16": run.bf16, "bf16_why": run.bf16_why}  # with the session's first record only
+    while step < stop:
+        lr = lr_at(step, train)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        loss, terms = trainer.loss(step)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = (None if train.grad_clip is None
+                     else torch.nn.utils.clip_grad_norm_(trainer.parameters(), train.grad_clip))
+        opt.step()
+        step += 1
+        update_ema(*trainer.averaged(), ema_decay_at(step, train))
+        window.add(loss.item(), terms)
+        bar.update(1)
+        if not run.dist.is_main:
+            continue
+        if step % train.log_every == 0 or step == stop:
+            record = {"step": step, **window.means(), "lr": lr}
+            if grad_norm is not None:
+                record["grad_norm"] = float(grad_norm)
+            if step % train.val_every == 0 or step == stop:
+                record.update(trainer.evaluate())
+            run.log.write(**record, **said)
+            said = {}
+            bar.set_postfix(loss=f"{record['loss']:.4f}")
+        if step % train.ckpt_every == 0 or step == stop:
+            save(run, trainer, opt, step, train.keep_every)
+        trainer.after_step(step)
+    bar.close()
+    return run.latest
+
+
+class LossWindow:
+    """The loss and its terms since the last log record: their means and the seconds a step took."""
+
+    def __init__(self):
+        self.rows, self.since = [], time.time()
+
+    def add(self, loss: float, terms: dict[str, float]) -> None:
+        self.rows.append({"loss": loss, **terms})
+
+    def means(self) -> dict[str, float]:
+        """The window's means, then a fresh window."""
+        now = time.time()
+        out = {key: float(np.mean([row[key] for row in self.rows])) for key in self.rows[0]}
+        out["sec_per_step"] = (now - self.since) / len(self.rows)
+        self.rows, self.since = [], now
+        return out
+
+
+def save(run: Run, trainer: Trainer, opt, step: int, keep_every: int | None = None) -> None:
+    """``latest.pt`` (weights, EMA, optimiser, config, step, the batch generator's state) and, every
+    ``keep_every`` steps, a numbered copy of the weights alone."""
+    from nwm.checkpoints import save_checkpoint
+    config = trainer.checkpoint_config()
+    weights = dict(model=trainer.model.state_dict(), ema=trainer.ema.state_dict(), config=config, train_steps=step)
+    rng = {} if trainer.generator is None else {"rng": trainer.generator.get_state()}
+    save_checkpoint(run.latest, opt=opt.state_dict(), **weights, **rng)
+    if keep_every and step % keep_every == 0:
+        save_checkpoint(run.latest.parent / f"{step:07d}.pt", **weights)
+
+
+def resume(latest: Path, log: "JsonlLog", trainer: Trainer, opt, verbose: bool = True) -> int:
+    """Continue from ``latest`` when it exists, as the official train.py does: weights, EMA, optimiser and
+    batch generator restored, the log cut back to the checkpoint's step. Returns that step (0: a fresh start)."""
+    from nwm.checkpoints import load_checkpoint
+    if not latest.is_file():
+        return 0
+    ckpt = load_checkpoint(latest)
+    trainer.load_state(trainer.model, ckpt["model"])
+    trainer.load_state(trainer.ema, ckpt["ema"])
+    opt.load_state_dict(ckpt["opt"])
+    step = int(ckpt["train_steps"])
+    log.truncate_after(step)
+    if trainer.generator is not None and "rng" in ckpt:
+        trainer.generator.set_state(ckpt["rng"])
+    if verbose:
+        print(f"resumed from {latest} at step {step}")
+    return step
+
+
+def ema_decay_at(step: int, train: TrainConfig) -> float:
+    """The EMA decay after optimiser step ``step`` (1, 2, ...). The official EMA keeps ``ema_decay`` from the
+    start; ``ema_warmup`` ramps it as (1 + s) / (10 + s) over the s = step - 1 steps before, so a short
+    run's average does not keep a large share of the random init (0.9999^2000 = 82 %); ``ema_power`` is
+    diffusers' EMAModel warm-up, 1 - (1 + step)^-power, as NoMaD trains. Both capped at ``ema_decay``."""
+    if train.ema_power is not None:
+        return min(train.ema_decay, 1 - (1 + step) ** -train.ema_power)
+    if train.ema_warmup:
+        return min(train.ema_decay, step / (9 + step))
+    return train.ema_decay
 
 
 @torch.no_grad()
@@ -54,14 +239,36 @@ def update_ema(ema_model: torch.nn.Module, model: torch.nn.Module, decay: float)
         ema_params[name].mul_(decay).add_(param.detach(), alpha=1 - decay)
 
 
+def lr_at(step: int, train: TrainConfig) -> float:
+    """``constant`` (official: no warm-up, no decay) or ``cosine`` (warm-up, then decay to 5 %)."""
+    base_lr, warmup = train.lr, train.warmup
+    if train.lr_schedule == "constant":
+        return base_lr
+    if train.lr_schedule != "cosine":
+        raise ValueError(f"unknown lr schedule {train.lr_schedule!r} (use 'constant' or 'cosine')")
+    if step < warmup:
+        return base_lr * (step + 1) / warmup
+    progress = min(1.0, (step - warmup) / max(1, train.total_steps - warmup))
+    return base_lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def stop_step(step: int, train: TrainConfig, max_steps: int | None = None) -> int:
+    """Where a run resumed at ``step`` stops: the schedule's end (``total_steps``), or before it at
+    ``train.stop_at`` (an absolute step, so a run re-launched past it does nothing) or ``max_steps`` on."""
+    stop = min(train.total_steps, train.stop_at or train.total_steps)
+    if max_steps:
+        stop = min(stop, step + max_steps)
+    return max(stop, step)
+
+
 def load_config(path) -> dict:
-    """A training config: every loop's has ``data`` and ``train``; each loop reads its own other sections."""
+    """A training config as read from YAML, with the file's name (``config_file``) for error messages;
+    each trainer builds its typed config from it (:func:`nwm.train.config.parse_config`)."""
     import yaml
     config = yaml.safe_load(Path(path).read_text())
-    for section in ("data", "train"):
-        if section not in config:
-            raise ValueError(f"{path}: missing section {section!r}")
-    return config
+    if not isinstance(config, dict):
+        raise ValueError(f"{path}: a training config is a YAML mapping (key: value lines)")
+    return {**config, "config_file": str(path)}
 
 
 def add_config_arguments(parser) -> None:
@@ -70,15 +277,6 @@ def add_config_arguments(parser) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a config entry, e.g. --set diffusion.predict_v=false --set run_name=eps "
                              "(repeatable; the value is read as YAML)")
-
-
-def stop_step(step: int, train_config: dict, max_steps: int | None = None) -> int:
-    """Where a run resumed at ``step`` stops: the schedule's end (``total_steps``), or before it at
-    ``train.stop_at`` (an absolute step, so a run re-launched past it does nothing) or ``max_steps`` on."""
-    stop = min(train_config["total_steps"], train_config.get("stop_at") or train_config["total_steps"])
-    if max_steps:
-        stop = min(stop, step + max_steps)
-    return max(stop, step)
 
 
 def config_from_args(args) -> dict:
@@ -93,28 +291,6 @@ def command_line(train, description: str, argv=None) -> None:
     add_config_arguments(parser)
     args = parser.parse_args(argv)
     train(config_from_args(args), max_steps=args.max_steps)
-
-
-def resume(latest: Path, log: "JsonlLog", model, ema, opt, generator: torch.Generator | None = None,
-           load_state=None, verbose: bool = True) -> int:
-    """Continue from ``latest`` when it exists, as the official train.py does: weights, EMA, optimiser and
-    data generator restored, the log cut back to the checkpoint's step. Returns that step (0: a fresh start).
-    ``load_state(module, state_dict)`` defaults to ``module.load_state_dict``."""
-    from nwm.checkpoints import load_checkpoint
-    if not latest.is_file():
-        return 0
-    load_state = load_state or (lambda module, state: module.load_state_dict(state))
-    ckpt = load_checkpoint(latest)
-    load_state(model, ckpt["model"])
-    load_state(ema, ckpt["ema"])
-    opt.load_state_dict(ckpt["opt"])
-    step = int(ckpt["train_steps"])
-    log.truncate_after(step)
-    if generator is not None and "rng" in ckpt:
-        generator.set_state(ckpt["rng"])
-    if verbose:
-        print(f"resumed from {latest} at step {step}")
-    return step
 
 
 def keyed_cache(path: Path | None, key: str, make):
@@ -161,18 +337,6 @@ def parse_override(text: str) -> tuple[str, object]:
         except ValueError:
             pass
     return key.strip(), value
-
-
-def lr_at(step: int, *, base_lr: float, total_steps: int, schedule: str, warmup: int) -> float:
-    """``constant`` (official: no warm-up, no decay) or ``cosine`` (warm-up, then decay to 5 %)."""
-    if schedule == "constant":
-        return base_lr
-    if schedule != "cosine":
-        raise ValueError(f"unknown lr schedule {schedule!r} (use 'constant' or 'cosine')")
-    if step < warmup:
-        return base_lr * (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total_steps - warmup))
-    return base_lr * (0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress)))
 
 
 class JsonlLog:

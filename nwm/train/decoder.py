@@ -19,23 +19,54 @@ starts from is the official-style baseline.
 from __future__ import annotations
 
 import copy
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from nwm.checkpoints import load_autoencoder, save_checkpoint, sha256
+from nwm.checkpoints import load_autoencoder, sha256
 from nwm.data.datasets import RolloutEvalDataset, TrajectorySplit, collate
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.metrics.image import psnr
 from nwm.models.autoencoder import reconstruction_loss
-from nwm.train.autoencoder import all_frames, reconstruction_psnr
-from nwm.train.common import (JsonlLog, command_line, ema_decay_at, keyed_cache, lr_at, pick_device, resume,
-                              set_threads, stop_step, update_ema)
-from nwm.train.world_model import open_split
+from nwm.train.autoencoder import AutoencoderTrainConfig, all_frames, reconstruction_psnr
+from nwm.train.common import Run, Trainer, command_line, keyed_cache, open_split, start_run, train_loop
+from nwm.train.config import RunConfig, parse_config
 from nwm.world_model import FEEDBACK_MODES, WorldModel
+
+
+@dataclass(frozen=True, kw_only=True)
+class PredictionsConfig:
+    """The rollouts the decoder learns from: along true paths, as nwm eval's."""
+    n_rollouts: int                  # windows of the training maps
+    n_val_rollouts: int              # windows of the test split's maps, for the log's test_prediction_psnr
+    steps: int = 16
+    fps: int = 4
+    feedback: tuple[str, ...] = FEEDBACK_MODES   # each window is rolled out with every one of these
+    batch_size: int = 32
+    precision: str = "auto"          # the world model's inference precision
+    seed: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecoderTrainConfig(AutoencoderTrainConfig):
+    # the autoencoder's recipe, for a short fine-tune of trained weights: a shorter warm-up, and a fast
+    # EMA from the start (there is no random initialisation to forget)
+    warmup: int = 50
+    ema_decay: float = 0.99
+    ema_warmup: bool = False
+    prediction_weight: float         # decoded prediction vs the true frame at its pose
+    cycle_weight: float              # re-encoded decoded prediction vs the prediction
+
+
+@dataclass(frozen=True, kw_only=True)
+class DecoderConfig(RunConfig):
+    from_checkpoint: str             # the autoencoder the world model was trained with
+    world_model: str                 # whose rollouts the decoder learns to decode
+    predictions: PredictionsConfig
+    train: DecoderTrainConfig
 
 
 class Predictions:
@@ -54,18 +85,16 @@ class Predictions:
 
 
 @torch.no_grad()
-def collect_predictions(wm: WorldModel, split: TrajectorySplit, settings: dict, seed: int,
+def collect_predictions(wm: WorldModel, split: TrajectorySplit, settings: PredictionsConfig, n_rollouts: int,
                         progress: bool = True) -> Predictions:
-    """Rollouts of ``settings["steps"]`` at ``settings["fps"]`` from ``settings["n_rollouts"]`` windows of
-    ``split``, each with every feedback mode in ``settings["feedback"]``, with the default sampler."""
-    ds = RolloutEvalDataset(split, fps=settings.get("fps", 4), steps=settings.get("steps", 16),
-                            n=settings["n_rollouts"], seed=seed)
-    sampler, batch_size = wm.sampler(), settings.get("batch_size", 32)
+    """Rollouts of ``settings.steps`` at ``settings.fps`` from ``n_rollouts`` windows of ``split``, each with
+    every feedback mode in ``settings.feedback``, with the default sampler."""
+    ds = RolloutEvalDataset(split, fps=settings.fps, steps=settings.steps, n=n_rollouts, seed=settings.seed)
+    sampler, batch_size, seed = wm.sampler(), settings.batch_size, settings.seed
     latents, targets = [], []
     from tqdm.auto import tqdm
-    modes = settings.get("feedback", list(FEEDBACK_MODES))
-    bar = tqdm(total=len(ds) * len(modes), desc="world-model rollouts", disable=not progress)
-    for feedback in modes:
+    bar = tqdm(total=len(ds) * len(settings.feedback), desc="world-model rollouts", disable=not progress)
+    for feedback in settings.feedback:
         for start in range(0, len(ds), batch_size):
             batch = collate(ds, range(start, min(len(ds), start + batch_size)))
             out = wm.rollout(wm.encode(batch["context"]), batch["frame_steps"], sampler, seed=seed + start,
@@ -105,7 +134,7 @@ def decoder_losses(autoencoder, real: torch.Tensor, predicted: torch.Tensor, pre
 
 @torch.no_grad()
 def prediction_psnr(autoencoder, preds: Predictions, device, batch: int = 512) -> float:
-    """Mean PSNR of the decoded predictions against the true frames (held-out maps: ``val_prediction_psnr``)."""
+    """Mean PSNR of the decoded predictions against the true frames (the test split's: ``test_prediction_psnr``)."""
     scores = []
     for start in range(0, len(preds), batch):
         z, x = preds.batch(slice(start, start + batch))
@@ -113,77 +142,60 @@ def prediction_psnr(autoencoder, preds: Predictions, device, batch: int = 512) -
     return float(torch.cat(scores).mean())
 
 
-def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
-    tc, data, pc = config["train"], config["data"], config["predictions"]
-    set_threads(tc.get("threads", 1))
-    device = pick_device(tc.get("device"))
-    run_dir = Path(config.get("results_dir", "runs")) / config["run_name"]
-    latest = run_dir / "checkpoints" / "latest.pt"
-    log = JsonlLog(run_dir / "log.jsonl")
+class DecoderTrainer(Trainer):
+    """The decoder alone, on true frames and the world model's predictions; the encoder stays frozen."""
+    desc = "fine-tune decoder"
 
-    source = Path(config["from_checkpoint"])  # the autoencoder the world model was trained with
-    ae, ae_config = load_autoencoder(source, device)
-    wm = WorldModel.from_checkpoint(config["world_model"], autoencoder=copy.deepcopy(ae), device=device,
-                                    precision=pc.get("precision", "auto"))
-    train_split, val_split = open_split(data, "train"), open_split(data, "test")
-    key = f"{sha256(config['world_model'])}:{sha256(source)}:{sorted(pc.items())}"
-    preds = cached_predictions(run_dir / "predictions_train.pt", key,
-                               lambda: collect_predictions(wm, train_split, pc, seed=pc.get("seed", 0),
-                                                           progress=progress))
-    val_preds = cached_predictions(run_dir / "predictions_test.pt", key,
-                                   lambda: collect_predictions(wm, val_split, {**pc, "n_rollouts": pc["n_val_rollouts"]},
-                                                               seed=pc.get("seed", 0), progress=progress))
-    del wm
-    frames, val_frames = all_frames(train_split), all_frames(val_split)[::7]
+    def __init__(self, config: DecoderConfig, raw: dict, run: Run, progress: bool = True):
+        self.config, self.raw, self.run, pc = config, raw, run, config.predictions
+        self.model, self.ae_config = load_autoencoder(config.from_checkpoint, run.device)
+        wm = WorldModel.from_checkpoint(config.world_model, autoencoder=copy.deepcopy(self.model),
+                                        device=run.device, precision=pc.precision)
+        train_split, test_split = open_split(config.data, "train"), open_split(config.data, "test")
+        # the YAML's own entries, as the key has always read them: a default added later keeps the caches
+        key = f"{sha256(config.world_model)}:{sha256(config.from_checkpoint)}:{sorted(raw['predictions'].items())}"
+        predictions = lambda split, n: lambda: collect_predictions(wm, split, pc, n, progress)
+        self.predictions = cached_predictions(config.run_dir / "predictions_train.pt", key,
+                                              predictions(train_split, pc.n_rollouts))
+        self.test_predictions = cached_predictions(config.run_dir / "predictions_test.pt", key,
+                                                   predictions(test_split, pc.n_val_rollouts))
+        self.frames, self.test_frames = all_frames(train_split), all_frames(test_split)[::7]
+        self.model.requires_grad_(False).decoder.requires_grad_(True)
+        self.model.train()
+        self.ema = copy.deepcopy(self.model).requires_grad_(False).eval()
+        tc = config.train
+        self.weights = {"reconstruction": 1.0, "prediction": tc.prediction_weight, "cycle": tc.cycle_weight}
 
-    ae.requires_grad_(False).decoder.requires_grad_(True)
-    ae.train()
-    ema = copy.deepcopy(ae).requires_grad_(False).eval()
-    opt = torch.optim.AdamW(ae.decoder.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
-    step = resume(latest, log, ae, ema, opt)
-    total, stop_at = tc["total_steps"], stop_step(step, tc, max_steps)
-    weights = {"reconstruction": 1.0, "prediction": tc["prediction_weight"], "cycle": tc["cycle_weight"]}
-    rng = np.random.default_rng(tc.get("seed", 0) + step)
-    from tqdm.auto import tqdm
-    bar = tqdm(total=stop_at, initial=step, desc="fine-tune decoder", disable=not progress)
-    t_last, history = time.time(), []
+    def parameters(self):
+        return self.model.decoder.parameters()
 
-    def save():
-        config_out = {"autoencoder": ae_config, "train_config": config}
-        save_checkpoint(latest, model=ae.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
-                        config=config_out, train_steps=step)
-
-    while step < stop_at:
-        for group in opt.param_groups:
-            group["lr"] = lr_at(step, base_lr=tc["lr"], total_steps=total, schedule=tc.get("lr_schedule", "cosine"),
-                                warmup=tc.get("warmup", 50))
-        real = images_to_tensor(frames[rng.integers(0, len(frames), tc["batch_size"])]).to(device)
-        predicted, truth = preds.batch(rng.integers(0, len(preds), tc["batch_size"]))
-        terms = decoder_losses(ae, real, predicted.to(device), truth.to(device), bf16=bool(tc.get("bf16", False)))
-        loss = sum(weights[name] * value for name, value in terms.items())
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+    def averaged(self):
         # the decoder only: averaging the frozen encoder with itself would still move it by rounding
-        update_ema(ema.decoder, ae.decoder, ema_decay_at(step, tc.get("ema_decay", 0.99), tc.get("ema_warmup", False)))
-        step += 1
-        history.append({"loss": loss.item(), **{f"{name}_loss": value.item() for name, value in terms.items()}})
-        bar.update(1)
-        if step % tc.get("log_every", 50) == 0:
-            now = time.time()
-            record = {"step": step, **{key: float(np.mean([h[key] for h in history])) for key in history[0]},
-                      "sec_per_step": (now - t_last) / len(history)}
-            if step % tc.get("val_every", 250) == 0:
-                record["val_psnr"] = reconstruction_psnr(ema, val_frames, device)
-                record["val_prediction_psnr"] = prediction_psnr(ema, val_preds, device)
-            log.write(**record)
-            bar.set_postfix(loss=f"{record['loss']:.4f}")
-            t_last, history = now, []
-        if step % tc.get("ckpt_every", 250) == 0:
-            save()
-    save()
-    bar.close()
-    return latest
+        return self.ema.decoder, self.model.decoder
+
+    def begin(self, step: int) -> None:
+        self.rng = np.random.default_rng(self.config.train.seed + step)
+
+    def loss(self, step: int):
+        batch_size, device = self.config.train.batch_size, self.run.device
+        real = images_to_tensor(self.frames[self.rng.integers(0, len(self.frames), batch_size)]).to(device)
+        predicted, truth = self.predictions.batch(self.rng.integers(0, len(self.predictions), batch_size))
+        terms = decoder_losses(self.model, real, predicted.to(device), truth.to(device), bf16=self.run.bf16)
+        loss = sum(self.weights[name] * value for name, value in terms.items())
+        return loss, {f"{name}_loss": value.item() for name, value in terms.items()}
+
+    def evaluate(self) -> dict[str, float]:
+        return {"test_psnr": reconstruction_psnr(self.ema, self.test_frames, self.run.device),
+                "test_prediction_psnr": prediction_psnr(self.ema, self.test_predictions, self.run.device)}
+
+    def checkpoint_config(self) -> dict:
+        return {"autoencoder": self.ae_config, "train_config": self.raw}
+
+
+def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
+    typed = parse_config(config, DecoderConfig)
+    run = start_run(typed)
+    return train_loop(DecoderTrainer(typed, config, run, progress), run, typed.train, max_steps, progress)
 
 
 def main(argv=None):

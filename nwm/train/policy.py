@@ -4,25 +4,23 @@ Per step: a batch of NoMaD samples (context C+1 frames, a goal 0..20 frames ahea
 the next T normalised per-step deltas); the goal is masked for a Bernoulli(goal_mask_prob) share; loss =
 alpha x distance MSE + (1 - alpha) x action-masked eps MSE. AdamW, the official EMA (diffusers
 ``EMAModel`` power 0.75: decay 1 - (1 + step)^-0.75, capped), resume from ``latest.pt``, a JSONL log and a
-validation loss on a fixed batch of the test split. Checkpoints hold ``model``, ``ema``, ``opt``,
+loss on a fixed batch of the test split (``test_loss``). Checkpoints hold ``model``, ``ema``, ``opt``,
 ``train_steps``, ``rng`` and a ``config`` that :func:`nwm.planning.policy.load_nomad` rebuilds the model from.
 """
 from __future__ import annotations
 
-import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nwm.checkpoints import save_checkpoint
 from nwm.data.actions import to_local
 from nwm.data.transforms import images_to_tensor
 from nwm.models.nomad import NoMaD
 from nwm.planning.policy import load_nomad_state_dict, waypoints_to_deltas
-from nwm.train.common import (JsonlLog, command_line, lr_at, pick_device, resume, set_threads, stop_step,
-                              update_ema)
-from nwm.train.world_model import open_split
+from nwm.train.common import Run, Trainer, command_line, open_split, start_run, train_loop
+from nwm.train.config import ConfigError, RunConfig, TrainConfig, parse_config
 
 MAX_DIST = 20          # distance label of negatives (official max_dist_cat)
 ACTION_MIN_DIST = 3    # action_mask: MIN < distance < MAX_DIST (official action min/max_dist_cat)
@@ -97,93 +95,85 @@ def nomad_loss(model: NoMaD, batch: dict, goal_mask_prob: float = 0.5, alpha: fl
     return alpha * dist_loss + (1 - alpha) * diffusion_loss, {"dist": dist_loss.item(), "diffusion": diffusion_loss.item()}
 
 
-def nomad_ema_decay(step: int, max_decay: float = 0.9999, power: float = 0.75) -> float:
-    """diffusers 0.11 ``EMAModel(power=0.75)``, as NoMaD trains: 1 - (1 + step)^-power, capped."""
-    return min(1 - (1 + step) ** -power, max_decay)
-
-
 def _batch(data: NoMaDDataset, batch_size: int, generator: torch.Generator) -> dict:
     idx = torch.randint(len(data), (batch_size,), generator=generator).tolist()
     return torch.utils.data.default_collate([data[i] for i in idx])
 
 
-def build_nomad(config: dict) -> NoMaD:
-    model = dict(config["model"])
+@dataclass(frozen=True, kw_only=True)
+class PolicyTrainConfig(TrainConfig):
+    weight_decay: float = 0.01       # the AdamW default, as the official NoMaD code leaves it
+    ema_power: float | None = 0.75   # diffusers EMAModel(power=0.75), as NoMaD trains
+    goal_mask_prob: float = 0.5
+    alpha: float = 1e-4              # weight of the distance loss
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.bf16 is not False:
+            raise ConfigError(f"train.bf16 is {self.bf16!r}, but the policy trains in fp32 only: leave it out")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PolicyConfig(RunConfig):
+    model: dict = field(default_factory=dict)  # preset (default "tiny") and any of its settings to override
+    train: PolicyTrainConfig
+
+
+def build_nomad(model: dict) -> NoMaD:
+    model = dict(model)
     preset = model.pop("preset", "tiny")
     return NoMaD(preset, **{k: tuple(v) if isinstance(v, list) else v for k, v in model.items()})
 
 
+class PolicyTrainer(Trainer):
+    """NoMaD's objective on random samples of the training split; a fixed test-split batch scores the EMA."""
+    desc = "train policy"
+
+    def __init__(self, config: PolicyConfig, raw: dict, run: Run):
+        self.config, self.run, tc = config, run, config.train
+        torch.manual_seed(tc.seed)
+        self.model = build_nomad(config.model).to(run.device)
+        self.ema = build_nomad(config.model).to(run.device).requires_grad_(False).eval()
+        self.ema.load_state_dict(self.model.state_dict())
+        if config.data.image_size != self.model.config["image_size"]:
+            raise ValueError(f"data.image_size {config.data.image_size} differs from the model's "
+                             f"{self.model.config['image_size']}: set one to the other")
+        self.generator = torch.Generator().manual_seed(tc.seed)
+        train_split, test_split = open_split(config.data, "train"), open_split(config.data, "test")
+        make = lambda split: NoMaDDataset(split, self.model.context_size, self.model.len_traj_pred, seed=tc.seed)
+        self.train_data = make(train_split)
+        self.test_batch = {k: v.to(run.device) for k, v in
+                           _batch(make(test_split), min(32, tc.batch_size), torch.Generator().manual_seed(1234)).items()}
+        self.ckpt_config = {**{k: list(v) if isinstance(v, tuple) else v for k, v in self.model.config.items()},
+                            "metric_waypoint_spacing": train_split.spacing, "train_config": raw}
+        self.model.train()
+
+    def load_state(self, module, state) -> None:
+        load_nomad_state_dict(module, state)
+
+    def loss(self, step: int):
+        tc = self.config.train
+        self.train_data.set_epoch(step // max(1, len(self.train_data) // tc.batch_size))
+        batch = {k: v.to(self.run.device) for k, v in _batch(self.train_data, tc.batch_size, self.generator).items()}
+        loss, terms = nomad_loss(self.model, batch, tc.goal_mask_prob, tc.alpha, generator=self.generator)
+        return loss, {"dist_loss": terms["dist"], "diffusion_loss": terms["diffusion"]}
+
+    @torch.no_grad()
+    def evaluate(self) -> dict[str, float]:
+        tc = self.config.train
+        test, _ = nomad_loss(self.ema, self.test_batch, tc.goal_mask_prob, tc.alpha,  # fixed noise and goal
+                             generator=torch.Generator().manual_seed(0))          # masks: comparable across steps
+        return {"test_loss": test.item()}
+
+    def checkpoint_config(self) -> dict:
+        return self.ckpt_config
+
+
 def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
     """Train (or resume) the policy a config describes; returns ``<results_dir>/<run_name>/checkpoints/latest.pt``."""
-    tc, data = config["train"], config["data"]
-    set_threads(tc.get("threads", 1))
-    device = pick_device(tc.get("device"))
-    run_dir = Path(config.get("results_dir", "runs")) / config["run_name"]
-    latest = run_dir / "checkpoints" / "latest.pt"
-    log = JsonlLog(run_dir / "log.jsonl")
-    torch.manual_seed(tc.get("seed", 0))
-    model, ema = build_nomad(config).to(device), build_nomad(config).to(device).requires_grad_(False).eval()
-    ema.load_state_dict(model.state_dict())
-    if data["image_size"] != model.config["image_size"]:
-        raise ValueError(f"data.image_size {data['image_size']} differs from the model's "
-                         f"{model.config['image_size']}: set one to the other")
-    opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.01))
-    gen = torch.Generator().manual_seed(tc.get("seed", 0))
-    step = resume(latest, log, model, ema, opt, gen, load_state=load_nomad_state_dict)
-
-    train_split, val_split = open_split(data, "train"), open_split(data, "test")
-    make = lambda split: NoMaDDataset(split, model.context_size, model.len_traj_pred, seed=tc.get("seed", 0))
-    train_data = make(train_split)
-    val_batch = _batch(make(val_split), min(32, tc["batch_size"]), torch.Generator().manual_seed(1234))
-    ckpt_config = {**{k: list(v) if isinstance(v, tuple) else v for k, v in model.config.items()},
-                   "metric_waypoint_spacing": train_split.spacing, "train_config": config}
-    goal_mask_prob, alpha = tc.get("goal_mask_prob", 0.5), tc.get("alpha", 1e-4)
-    total = tc["total_steps"]
-    stop_at = stop_step(step, tc, max_steps)
-
-    def save():
-        save_checkpoint(latest, model=model.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
-                        config=ckpt_config, train_steps=step, rng=gen.get_state())
-
-    from tqdm.auto import tqdm
-    bar = tqdm(total=stop_at, initial=step, desc="train policy", disable=not progress)
-    t_last, losses, parts = time.time(), [], []
-    model.train()
-    while step < stop_at:
-        lr = lr_at(step, base_lr=tc["lr"], total_steps=total, schedule=tc.get("lr_schedule", "constant"),
-                   warmup=tc.get("warmup", 0))
-        for group in opt.param_groups:
-            group["lr"] = lr
-        train_data.set_epoch(step // max(1, len(train_data) // tc["batch_size"]))
-        batch = {k: v.to(device) for k, v in _batch(train_data, tc["batch_size"], gen).items()}
-        loss, terms = nomad_loss(model, batch, goal_mask_prob, alpha, generator=gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.get("grad_clip", 10.0))
-        opt.step()
-        step += 1
-        update_ema(ema, model, nomad_ema_decay(step, tc.get("ema_max_decay", 0.9999), tc.get("ema_power", 0.75)))
-        losses.append(loss.item())
-        parts.append(terms)
-        bar.update(1)
-        if step % tc.get("log_every", 50) == 0 or step == stop_at:
-            now = time.time()
-            record = dict(step=step, loss=float(np.mean(losses)), lr=lr, grad_norm=float(grad_norm),
-                          dist_loss=float(np.mean([p["dist"] for p in parts])),
-                          diffusion_loss=float(np.mean([p["diffusion"] for p in parts])),
-                          sec_per_step=(now - t_last) / len(losses))
-            if step % tc.get("val_every", 500) == 0 or step == stop_at:
-                with torch.no_grad():  # fixed noise and goal masks: comparable across steps
-                    val, _ = nomad_loss(ema, {k: v.to(device) for k, v in val_batch.items()}, goal_mask_prob,
-                                        alpha, generator=torch.Generator().manual_seed(0))
-                record["val_loss"] = val.item()
-            log.write(**record)
-            bar.set_postfix(loss=f"{record['loss']:.4f}")
-            t_last, losses, parts = now, [], []
-        if step % tc.get("ckpt_every", 250) == 0 or step == stop_at:
-            save()
-    bar.close()
-    return latest
+    typed = parse_config(config, PolicyConfig)
+    run = start_run(typed)
+    return train_loop(PolicyTrainer(typed, config, run), run, typed.train, max_steps, progress)
 
 
 def main(argv=None):

@@ -3,7 +3,7 @@
 Per step: ``batch_size`` context windows, each with ``goals_per_obs`` targets at random time shifts;
 the context latents are repeated per goal (x_cond (B*G, ctx, C, h, w)); loss = MSE + VLB. AdamW, gradient
 clipping, EMA, optional bf16 autocast, resume from ``latest.pt``, a JSONL log, periodic sample PNGs,
-and validation losses with the true and with shuffled actions (the gap says whether the model uses
+and test-split losses with the true and with shuffled actions (the gap says whether the model uses
 the action at all). Launch with ``nwm train world-model CONFIG`` or ``torchrun ... -m nwm.train.world_model``.
 
 Departure (named, measured): frames are encoded once by the autoencoder and training reads latents,
@@ -12,26 +12,20 @@ which equals the official per-step encoding for a deterministic autoencoder.
 from __future__ import annotations
 
 import copy
-import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_state_dict, save_checkpoint, sha256
+from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_state_dict, sha256
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
 from nwm.diffusion import Sampler, create_diffusion, model_sampler
 from nwm.models.cdit import CDiT_models
-from nwm.train.common import (JsonlLog, command_line, ema_decay_at, init_distributed, keyed_cache, lr_at,
-                              pick_device, resume, set_threads, stop_step, update_ema)
-
-
-def open_split(data: dict, split: str, preload: bool = True) -> TrajectorySplit:
-    return TrajectorySplit.open(data["root"], data[f"{split}_split"], dataset_name=data.get("dataset_name"),
-                                data_config=data.get("data_config"), image_size=data["image_size"],
-                                preload=preload, progress=True)
+from nwm.train.common import Run, Trainer, command_line, keyed_cache, open_split, start_run, train_loop
+from nwm.train.config import DataConfig, RunConfig, TrainConfig, parse_config, parse_section
 
 
 @torch.no_grad()
@@ -119,35 +113,74 @@ def noisy_context(x_cond: torch.Tensor, max_std: float, generator: torch.Generat
     return x_cond + (std[..., None, None, None] * noise).to(x_cond.device), std.to(x_cond.device)
 
 
-def build_cdit(config: dict) -> torch.nn.Module:
-    model = config["model"]
-    return CDiT_models[model["name"]](context_size=config["data"]["context_size"],
-                                      input_size=model["latent_size"], in_channels=model.get("latent_channels", 4),
-                                      context_noise_embedding=model.get("context_noise_embedding", False))
+@dataclass(frozen=True, kw_only=True)
+class CDiTConfig:
+    name: str                              # a key of CDiT_models, e.g. "CDiT-Ti/2"
+    latent_size: int
+    latent_channels: int = 4
+    context_noise_embedding: bool = False  # official: absent; true embeds each context frame's noise std
+    rollout_context_noise: float = 0.0     # with it: the std a rollout adds to the frames it feeds back
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldModelDataConfig(DataConfig):
+    context_size: int
+    goals_per_obs: int
+    min_offset: int
+    max_offset: int
+    len_traj_pred: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldModelTrainConfig(TrainConfig):
+    keep_every: int | None = 5000   # milestones of a long run, to choose among on validation maps
+    sample_every: int = 2000        # a PNG of EMA predictions on the test batch
+    use_actions: bool = True        # false: unlabeled video, the time shift alone conditions
+    context_noise: float = 0.0      # see noisy_context
+    own_context: float = 0.0        # see imagined_frames
+    own_context_frames: int = 4
+
+
+@dataclass(frozen=True, kw_only=True)
+class WorldModelConfig(RunConfig):
+    autoencoder: str                       # the autoencoder checkpoint whose latents the model learns
+    model: CDiTConfig
+    data: WorldModelDataConfig
+    train: WorldModelTrainConfig
+    diffusion: dict = field(default_factory=dict)  # create_diffusion's settings
+    latents_dir: str | None = None         # runs with one autoencoder may share a latent cache (default: the run's)
+    from_checkpoint: str | None = None     # a fresh run starts from these (EMA) weights
+
+
+def build_cdit(model: CDiTConfig, context_size: int) -> torch.nn.Module:
+    return CDiT_models[model.name](context_size=context_size, input_size=model.latent_size,
+                                   in_channels=model.latent_channels,
+                                   context_noise_embedding=model.context_noise_embedding)
 
 
 def checkpoint_config(config: dict, ae_config: dict, ae_path: str) -> dict:
-    """The plain-dict config stored in our checkpoints: enough to rebuild the model for inference."""
-    return {"model": config["model"]["name"], "latent_size": config["model"]["latent_size"],
-            "latent_channels": config["model"].get("latent_channels", 4),
-            "context_noise_embedding": config["model"].get("context_noise_embedding", False),
-            "rollout_context_noise": config["model"].get("rollout_context_noise", 0.0),
+    """The plain-dict config stored in our checkpoints: enough to rebuild the model for inference. ``config``
+    is the run's YAML dict, stored whole as ``train_config``."""
+    model = parse_section(config["model"], CDiTConfig, "model.")
+    return {"model": model.name, "latent_size": model.latent_size, "latent_channels": model.latent_channels,
+            "context_noise_embedding": model.context_noise_embedding,
+            "rollout_context_noise": model.rollout_context_noise,
             "context_size": config["data"]["context_size"], "image_size": config["data"]["image_size"],
             "metric_waypoint_spacing": None, "diffusion": config.get("diffusion", {}),
-            "use_actions": config["train"].get("use_actions", True),
+            "use_actions": config["train"].get("use_actions", WorldModelTrainConfig.use_actions),
             "autoencoder": {**ae_config, "path": ae_path}, "train_config": config}
 
 
 @torch.no_grad()
-def validation_losses(model, diffusion, batch, seed: int = 0) -> dict:
-    """Loss on a fixed batch with the true actions and with actions shuffled across examples."""
+def test_losses(model, diffusion, batch, seed: int = 0) -> dict:
+    """Loss on a fixed batch (of the test split) with the true actions and with actions shuffled across examples."""
     x_cond, x, y, rel_t = batch
     g = torch.Generator().manual_seed(seed)
     t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), generator=g)
     noise = torch.randn(x.shape, generator=g)
     perm = torch.roll(torch.arange(x.shape[0]), 1)  # every example gets another's action
     out = {}
-    for label, actions in (("val_loss", y), ("val_loss_shuffled", y[perm])):
+    for label, actions in (("test_loss", y), ("test_loss_shuffled", y[perm])):
         terms = diffusion.training_losses(model, x, t, dict(y=actions, x_cond=x_cond, rel_t=rel_t), noise=noise)
         out[label] = terms["mse"].mean().item()
     return out
@@ -169,117 +202,95 @@ def save_samples(path: Path, ema, autoencoder, sampler: Sampler, batch, n: int =
                                         cv2.COLOR_RGB2BGR))
 
 
-def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
-    tc, data = config["train"], config["data"]
-    set_threads(tc.get("threads", 1))
-    device = pick_device(tc.get("device"))
-    info = init_distributed(device)
-    if device.type == "cuda":
-        device = torch.device("cuda", info.local_rank)
-        torch.cuda.set_device(device)
-    run_dir = Path(config.get("results_dir", "runs")) / config["run_name"]
-    ckpt_dir = run_dir / "checkpoints"
-    log = JsonlLog(run_dir / "log.jsonl", enabled=info.is_main)
+class WorldModelTrainer(Trainer):
+    """The official objective on latent batches; the test split's fixed batch scores the EMA with true and
+    with shuffled actions, and draws the sample PNGs."""
+    desc = "train world model"
 
-    autoencoder, ae_config = load_autoencoder(config["autoencoder"], device)
-    train_split, val_split = open_split(data, "train"), open_split(data, "test")
-    ae_key = sha256(config["autoencoder"])
-    latents_dir = Path(config.get("latents_dir") or run_dir)  # runs with one autoencoder may share a cache
-    train_latents = encode_split(train_split, autoencoder, device, cache=latents_dir / "latents_train.pt",
-                                 key=f"{ae_key}:{len(train_split.names)}")
-    val_latents = encode_split(val_split, autoencoder, device, cache=latents_dir / "latents_test.pt",
-                               key=f"{ae_key}:{len(val_split.names)}")
-    make_ds = lambda split: TrainingDataset(split, context_size=data["context_size"],
-                                            len_traj_pred=data["len_traj_pred"], min_offset=data["min_offset"],
-                                            max_offset=data["max_offset"], goals_per_obs=data["goals_per_obs"])
-    gen = torch.Generator().manual_seed(tc.get("seed", 0) * max(1, info.world_size) + info.rank)
-    batches = LatentBatches(make_ds(train_split), train_latents, gen)
-    val_batch = LatentBatches(make_ds(val_split), val_latents, torch.Generator().manual_seed(1234)).sample(32)
+    def __init__(self, config: WorldModelConfig, raw: dict, run: Run):
+        self.config, self.run = config, run
+        info, data = run.dist, config.data
+        self.autoencoder, ae_config = load_autoencoder(config.autoencoder, run.device)
+        train_split, test_split = open_split(data, "train"), open_split(data, "test")
+        self.spacing = train_split.spacing
+        make_ds = lambda split: TrainingDataset(split, context_size=data.context_size,
+                                                len_traj_pred=data.len_traj_pred, min_offset=data.min_offset,
+                                                max_offset=data.max_offset, goals_per_obs=data.goals_per_obs)
+        self.generator = torch.Generator().manual_seed(config.train.seed * max(1, info.world_size) + info.rank)
+        self.batches = LatentBatches(make_ds(train_split), self.latents(train_split, "train"), self.generator)
+        test_batches = LatentBatches(make_ds(test_split), self.latents(test_split, "test"),
+                                     torch.Generator().manual_seed(1234))
+        self.test_batch = [b.to(run.device) for b in test_batches.sample(32)]
+        self.model = build_cdit(config.model, data.context_size).to(run.device)
+        self.ema = copy.deepcopy(self.model).requires_grad_(False).eval()
+        self.diffusion = create_diffusion("", **config.diffusion)
+        self.sampler = model_sampler(config.diffusion)  # the sample PNGs are drawn as the explorer draws
+        self.ckpt_config = {**checkpoint_config(raw, ae_config, str(Path(config.autoencoder).resolve())),
+                            "metric_waypoint_spacing": train_split.spacing}
 
-    model = build_cdit(config).to(device)
-    ema = copy.deepcopy(model).requires_grad_(False).eval()
-    opt = torch.optim.AdamW(model.parameters(), lr=tc["lr"], weight_decay=tc.get("weight_decay", 0.0))
-    diffusion_kwargs = config.get("diffusion", {})
-    diffusion = create_diffusion("", **diffusion_kwargs)
-    sampler = model_sampler(diffusion_kwargs)  # the sample PNGs are drawn as the explorer draws
-    latest = ckpt_dir / "latest.pt"
-    step = resume(latest, log, model, ema, opt, gen, verbose=info.is_main)
-    if step == 0 and config.get("from_checkpoint"):
-        state = model_state_dict(load_checkpoint(config["from_checkpoint"]), use_ema=True)
-        if model.context_noise_embedder is not None:  # from a model without one: it starts at its zero init
-            fresh = {k: v for k, v in model.state_dict().items() if k.startswith("context_noise_embedder.")}
+    def latents(self, split: TrajectorySplit, name: str) -> dict[str, torch.Tensor]:
+        cache_dir = Path(self.config.latents_dir or self.config.run_dir)
+        return encode_split(split, self.autoencoder, self.run.device, cache=cache_dir / f"latents_{name}.pt",
+                            key=f"{sha256(self.config.autoencoder)}:{len(split.names)}")
+
+    def begin(self, step: int) -> None:
+        if step == 0 and self.config.from_checkpoint:
+            self.start_from(self.config.from_checkpoint)
+        self.network = self.model
+        if self.run.dist.world_size > 1:
+            self.network = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.run.device.index] if self.run.device.type == "cuda" else None)
+        self.imagination = None
+        if self.config.train.own_context > 0:
+            from nwm.world_model import WorldModel
+            self.imagination = WorldModel(self.ema, self.autoencoder, metric_waypoint_spacing=self.spacing,
+                                          diffusion_kwargs=self.config.diffusion, device=self.run.device,
+                                          precision="bf16" if self.run.bf16 else "fp32",
+                                          use_actions=self.config.train.use_actions)
+
+    def start_from(self, path: str) -> None:
+        """A fine-tune's first weights: another run's EMA (an absent context-noise embedder keeps its zero init)."""
+        state = model_state_dict(load_checkpoint(path), use_ema=True)
+        if self.model.context_noise_embedder is not None:
+            fresh = {k: v for k, v in self.model.state_dict().items() if k.startswith("context_noise_embedder.")}
             state = {**fresh, **state}
-        load_into(model, state, "CDiT")
-        ema.load_state_dict(model.state_dict())
-    ddp_model = model
-    if info.world_size > 1:
-        ddp_model = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
+        load_into(self.model, state, "CDiT")
+        self.ema.load_state_dict(self.model.state_dict())
 
-    total = tc["total_steps"]
-    stop_at = stop_step(step, tc, max_steps)
-    ckpt_config = checkpoint_config(config, ae_config, str(Path(config["autoencoder"]).resolve()))
-    ckpt_config["metric_waypoint_spacing"] = train_split.spacing
-    use_actions = tc.get("use_actions", True)
-    bf16 = bool(tc.get("bf16", False))
-
-    def model_fn(x, t, **kwargs):  # bf16 inside the network only; the losses stay in fp32
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bf16):
-            return ddp_model(x, t, **kwargs).float()
-
-    imagine = None
-    if tc.get("own_context", 0.0) > 0:
-        from nwm.world_model import WorldModel
-        imagination = WorldModel(ema, autoencoder, metric_waypoint_spacing=train_split.spacing,
-                                 diffusion_kwargs=diffusion_kwargs, device=device,
-                                 precision="bf16" if bf16 else "fp32", use_actions=use_actions)
-        imagine = lambda window, steps: imagination.rollout(  # each rank imagines with its own noise
+    def loss(self, step: int):
+        tc, device, info = self.config.train, self.run.device, self.run.dist
+        imagine = lambda window, steps: self.imagination.rollout(  # each rank imagines with its own noise
             window, steps, seed=step * max(1, info.world_size) + info.rank).latents
-
-    from tqdm.auto import tqdm
-    bar = tqdm(total=stop_at, initial=step, desc="train world model", disable=not (progress and info.is_main))
-    t_last, losses = time.time(), []
-    while step < stop_at:
-        lr = lr_at(step, base_lr=tc["lr"], total_steps=total, schedule=tc.get("lr_schedule", "constant"),
-                   warmup=tc.get("warmup", 0))
-        for group in opt.param_groups:
-            group["lr"] = lr
-        imagined = imagined_frames(tc.get("own_context", 0.0), tc.get("own_context_frames", 4), gen)
-        x_cond, x, y, rel_t = (b.to(device) for b in batches.sample(tc["batch_size"], imagined, imagine))
-        x_cond, context_std = noisy_context(x_cond, tc.get("context_noise", 0.0), gen)
-        t = torch.randint(0, diffusion.num_timesteps, (x.shape[0],), device=device)
-        kwargs = dict(y=y if use_actions else None, x_cond=x_cond, rel_t=rel_t)
-        if model.context_noise_embedder is not None:
+        imagined = imagined_frames(tc.own_context, tc.own_context_frames, self.generator)
+        x_cond, x, y, rel_t = (b.to(device) for b in self.batches.sample(tc.batch_size, imagined, imagine))
+        x_cond, context_std = noisy_context(x_cond, tc.context_noise, self.generator)
+        t = torch.randint(0, self.diffusion.num_timesteps, (x.shape[0],), device=device)
+        kwargs = dict(y=y if tc.use_actions else None, x_cond=x_cond, rel_t=rel_t)
+        if self.model.context_noise_embedder is not None:
             kwargs["context_noise"] = context_std
-        opt.zero_grad(set_to_none=True)
-        loss = diffusion.training_losses(model_fn, x, t, kwargs)["loss"].mean()
-        loss.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.get("grad_clip", 10.0))
-        opt.step()
-        update_ema(ema, model, ema_decay_at(step, tc.get("ema_decay", 0.9999), tc.get("ema_warmup", False)))
-        step += 1
-        losses.append(loss.item())
-        bar.update(1)
-        if info.is_main and step % tc.get("log_every", 50) == 0:
-            now = time.time()
-            record = dict(step=step, loss=float(np.mean(losses)), lr=lr, grad_norm=float(grad_norm),
-                          sec_per_step=(now - t_last) / len(losses))
-            if step % tc.get("val_every", 500) == 0:
-                record.update(validation_losses(ema, diffusion, [b.to(device) for b in val_batch]))
-            log.write(**record)
-            bar.set_postfix(loss=f"{record['loss']:.4f}")
-            t_last, losses = now, []
-        if info.is_main and (step % tc.get("ckpt_every", 500) == 0 or step == stop_at):
-            save_checkpoint(latest, model=model.state_dict(), ema=ema.state_dict(), opt=opt.state_dict(),
-                            config=ckpt_config, train_steps=step, rng=gen.get_state())
-            if step % tc.get("keep_every", 5000) == 0:
-                save_checkpoint(ckpt_dir / f"{step:07d}.pt", model=model.state_dict(), ema=ema.state_dict(),
-                                config=ckpt_config, train_steps=step)
-        if info.is_main and step % tc.get("sample_every", 2000) == 0:
-            save_samples(run_dir / "samples" / f"{step:07d}.png", ema, autoencoder, sampler,
-                         [b.to(device) for b in val_batch])
-    bar.close()
-    if info.world_size > 1:
+        return self.diffusion.training_losses(self.network_fn, x, t, kwargs)["loss"].mean(), {}
+
+    def network_fn(self, x, t, **kwargs):
+        with self.run.autocast():  # bf16 inside the network only; the losses stay in fp32
+            return self.network(x, t, **kwargs).float()
+
+    def evaluate(self) -> dict[str, float]:
+        return test_losses(self.ema, self.diffusion, self.test_batch)
+
+    def checkpoint_config(self) -> dict:
+        return self.ckpt_config
+
+    def after_step(self, step: int) -> None:
+        if step % self.config.train.sample_every == 0:
+            save_samples(self.config.run_dir / "samples" / f"{step:07d}.png", self.ema, self.autoencoder,
+                         self.sampler, self.test_batch)
+
+
+def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
+    typed = parse_config(config, WorldModelConfig)
+    run = start_run(typed, distributed=True)
+    latest = train_loop(WorldModelTrainer(typed, config, run), run, typed.train, max_steps, progress)
+    if run.dist.world_size > 1:
         torch.distributed.destroy_process_group()
     return latest
 
