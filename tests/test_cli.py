@@ -1,5 +1,6 @@
 """The `nwm` command's parts that need no trained model."""
-from nwm.cli import doctor_report, main
+from nwm.cli import main
+from nwm.doctor_cli import doctor_report
 
 
 def test_doctor_reports_every_component_with_what_its_absence_disables(capsys):

@@ -1,0 +1,149 @@
+"""`nwm rollout` and `nwm eval`: the world model's rollouts along held-out paths, and its evaluation
+protocols (one-shot, rollout, and with --planning the navigation protocol)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
+from nwm.planning.cem import PARAMETERISATIONS
+from nwm.planning.energy import SIMILARITIES
+from nwm.planning_cli import add_cem_args, cem_overrides
+from nwm.world_model import FEEDBACK_MODES
+from nwm.worlds.maps import FAMILIES
+
+
+def add_rollout_command(subparsers) -> None:
+    p = subparsers.add_parser("rollout", help="roll the world model out along held-out paths; write a PNG")
+    add_model_args(p)
+    p.add_argument("--out", default="docs/rollout.png")
+    p.add_argument("--paths", type=int, default=4, help="number of held-out paths (rows)")
+    p.add_argument("--steps", type=int, default=8, help="frames per path")
+    p.add_argument("--time-skip", type=int, default=1, help="compose this many steps per prediction (Eq. 2)")
+    p.add_argument("--block", type=int, default=1, help="predictions per hop from one window before they are fed "
+                                                        "back (must divide steps / time skip)")
+    p.add_argument("--feedback", choices=FEEDBACK_MODES, default="latent")
+    p.add_argument("--families", nargs="+", choices=FAMILIES, default=list(FAMILIES))
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=run_rollout)
+
+
+def run_rollout(args) -> int:
+    """Roll the model out along exploration paths of held-out maps; write truth vs imagination rows."""
+    import numpy as np
+    import torch
+    from nwm.data import actions as A
+    from nwm.data.transforms import images_to_tensor
+    from nwm.worlds import DATASET_SUPERSAMPLE, explore, make_map, render
+    wm = load_world_model(args)
+    rng = np.random.default_rng(args.seed)
+    rows = []
+    ctx = wm.context_size
+    for i in range(args.paths):
+        world_map = make_map(args.families[i % len(args.families)], 1_000_000 + args.seed * 100 + i)  # held-out seeds
+        path = explore(world_map, 1, ctx + args.steps, rng)[0]  # (ctx + T, 3) world poses
+        frames = render(world_map, path, size=wm.autoencoder.image_size, supersample=DATASET_SUPERSAMPLE)
+        context = wm.encode(images_to_tensor(frames[:ctx])[None])
+        steps = torch.from_numpy(A.relative_pose(path[ctx - 1:-1], path[ctx:])).float()[None]
+        out = wm.rollout(context, steps, sampler_from_args(args, wm), seed=args.seed + i,
+                         time_skip=args.time_skip, block=args.block, feedback=args.feedback)
+        pred = out.frames(wm)[0]
+        truth = frames[ctx - 1 + args.time_skip::args.time_skip]
+        rows.append((frames[ctx - 1], truth, pred))
+    from nwm.evaluate import rollout_grid_png
+    last = torch.stack([images_to_tensor(r[0][None])[0] for r in rows])
+    truth = torch.stack([images_to_tensor(r[1]) for r in rows])
+    pred = torch.stack([r[2] for r in rows])
+    print(f"wrote {rollout_grid_png(args.out, {'_examples': (last, truth, pred)})} "
+          f"(rows: truth, imagination; model {wm.name})")
+    return 0
+
+
+def add_eval_command(subparsers) -> None:
+    p = subparsers.add_parser("eval", help="one-shot, pose-retrieval, shuffled-action and rollout protocols "
+                                           "(table + JSON)")
+    add_model_args(p)
+    p.add_argument("--data", default="data/embedded", help="an NWM-format dataset folder with splits/{train,test}")
+    p.add_argument("--out", default="runs/eval", help="folder for eval.json and rollouts.png")
+    p.add_argument("--train-data", default=None, help="the dataset whose splits/train gives the mean-frame baseline "
+                                                      "(default: --data; e.g. data/embedded for a validation world "
+                                                      "made with `nwm world make --split test --seed 7`)")
+    p.add_argument("--n", type=int, default=500, help="one-shot examples")
+    p.add_argument("--n-rollouts", type=int, default=150)
+    p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 4, 8], help="one-shot horizons in frames")
+    p.add_argument("--rollout-steps", type=int, default=16)
+    p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])
+    p.add_argument("--feedback", nargs="+", default=list(FEEDBACK_MODES), choices=FEEDBACK_MODES)
+    p.add_argument("--rollout-blocks", type=int, nargs="+", default=[1], metavar="B",
+                   help="rollouts that predict B steps per hop from one window before feeding them back "
+                        "(1: every step is fed back)")
+    p.add_argument("--context-noise", type=float, default=None, metavar="STD",
+                   help="noise std added to each fed-back frame, for a model trained with context-noise levels "
+                        "(default: the checkpoint's rollout_context_noise, 0 unless it was trained for it)")
+    p.add_argument("--planning", action="store_true",
+                   help="run the planning protocol instead (paper Table 2 + constraints); writes navigation.json")
+    p.add_argument("--planning-n", type=int, default=100, help="--planning: examples (least forward-predictable)")
+    p.add_argument("--sample-counts", type=int, nargs="+", default=[16, 32], help="--planning: ranking pools")
+    p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
+    p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
+    p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES), help="--planning: energy similarity")
+    p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
+    p.add_argument("--constraint-parameterisation", choices=PARAMETERISATIONS, default=None,
+                   help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
+    p.add_argument("--plan-time-skip", type=int, default=1, choices=[1, 2, 4, 8],
+                   help="--planning: frames per prediction in the planners' rollouts (Eq. 2; 8 = the goal in one shot)")
+    p.add_argument("--compare-similarities", action="store_true",
+                   help="with --planning: rank one rolled-out pool per example by every similarity instead "
+                        "(which S ranks best); writes similarities_skip<N>.json")
+    add_cem_args(p, prefix="cem-")
+    p.set_defaults(func=run_eval)
+
+
+def run_eval(args) -> int:
+    from nwm.evaluate import EvalSettings, evaluate, format_table
+    wm = load_world_model(args)
+    root = Path(args.data)
+    if args.planning:
+        return _eval_planning(args, wm, root)
+    settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
+                            steps=args.sampler_steps, timestep_spacing=args.timestep_spacing,
+                            horizons=tuple(args.horizons),
+                            rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
+                            feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
+                            context_noise=args.context_noise)
+    train_root = Path(args.train_data or root)
+    results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
+                       train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
+                       train_data_config=train_root / "data_config.yaml",
+                       data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
+                       settings=settings, out_dir=args.out)
+    print(format_table(results))
+    print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
+    return 0
+
+
+def _eval_planning(args, wm, root: Path) -> int:
+    """`nwm eval --planning`: the paper's Table 2 / Table 3 protocol (nwm.planning.navigation_eval)."""
+    from nwm.planning.navigation_eval import NavigationSettings, format_navigation_table, run_navigation_eval
+    if args.compare_similarities:
+        return _compare_similarities(args, wm, root)
+    settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
+                                  timestep_spacing=args.timestep_spacing,
+                                  sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
+                                  similarity=args.similarity, cem=cem_overrides(args), seed=args.plan_seed,
+                                  constraint_parameterisation=args.constraint_parameterisation,
+                                  time_skip=args.plan_time_skip)
+    results = run_navigation_eval(wm, root, policy=args.policy, settings=settings, out_dir=args.out)
+    print(format_navigation_table(results))
+    print(f"wrote {results['path']}")
+    return 0
+
+
+def _compare_similarities(args, wm, root: Path) -> int:
+    from nwm.planning.navigation_eval import format_similarity_table, run_similarity_comparison
+    results = run_similarity_comparison(wm, root, policy=args.policy, out_dir=args.out, n=args.planning_n,
+                                        n_samples=max(args.sample_counts), seed=args.plan_seed,
+                                        sampler=sampler_from_args(args, wm),
+                                        time_skip=args.plan_time_skip)
+    print(format_similarity_table(results))
+    print(f"wrote {results['path']}")
+    return 0
