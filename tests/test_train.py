@@ -381,6 +381,9 @@ def test_a_config_key_no_trainer_reads_is_refused_with_the_key_and_the_file(trai
     del config["train"]["lr"]
     with pytest.raises(ConfigError, match=r"missing key train\.lr"):
         train(config, progress=False)
+    config["train"].update(lr=1e-3, lr_schedule="linear")
+    with pytest.raises(ConfigError, match=r"train\.lr_schedule must be 'constant' or 'cosine', got 'linear'"):
+        train(config, progress=False)
 
 
 @pytest.mark.parametrize("trainer", sorted(SHIPPED))

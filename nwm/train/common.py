@@ -244,8 +244,6 @@ def lr_at(step: int, train: TrainConfig) -> float:
     base_lr, warmup = train.lr, train.warmup
     if train.lr_schedule == "constant":
         return base_lr
-    if train.lr_schedule != "cosine":
-        raise ValueError(f"unknown lr schedule {train.lr_schedule!r} (use 'constant' or 'cosine')")
     if step < warmup:
         return base_lr * (step + 1) / warmup
     progress = min(1.0, (step - warmup) / max(1, train.total_steps - warmup))

@@ -33,7 +33,7 @@ class DataConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class TrainConfig:
-    """The knobs :func:`nwm.train.common.train_loop` reads; defaults are the official NWM recipe's."""
+    """The knobs :func:`nwm.train.common.train_loop` reads; defaults are the official NWM recipe's where it has one."""
     batch_size: int
     lr: float
     total_steps: int                    # the lr schedule's length
@@ -55,6 +55,8 @@ class TrainConfig:
     keep_every: int | None = None       # also keep a numbered copy of the weights every this many steps
 
     def __post_init__(self):
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"train.lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
         if self.ema_warmup and self.ema_power is not None:
             raise ConfigError("train.ema_warmup and train.ema_power are two EMA warm-ups: set one of them")
 
