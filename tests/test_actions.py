@@ -111,7 +111,7 @@ def test_wrap_angle_range(a):
 
 
 def test_worked_normalisation_numbers():
-    # x: (x + 2.5) / 7.5 * 2 - 1; y: (y + 4) / 8 * 2 - 1   (reference §4.5)
+    # x: (x + 2.5) / 7.5 * 2 - 1; y: (y + 4) / 8 * 2 - 1   (docs/design.md, Actions)
     xy = np.array([[1.0, 0.0], [0.0, 4.0], [5.0, -4.0], [-2.5, 2.0], [64.0, 0.0]])
     expected = np.array([[-1 / 15, 0.0], [-1 / 3, 1.0], [1.0, -1.0], [-1.0, 0.5], [251 / 15, 0.0]])
     np.testing.assert_allclose(actions.normalize_xy(xy), expected, atol=1e-12)

@@ -136,7 +136,7 @@ def test_train_policy_logs_resumes_and_loads_as_a_policy(trained_policy):
     assert ckpt["train_steps"] == 4 and set(ckpt) >= {"model", "ema", "opt", "config", "rng"}
     log = read_jsonl(trained_policy.parent.parent / "log.jsonl")
     assert [r["step"] for r in log] == [1, 2, 3, 4]
-    assert all(np.isfinite(r["loss"]) for r in log) and "val_loss" in log[2]
+    assert all(np.isfinite(r["loss"]) for r in log) and "test_loss" in log[2]  # the policy loop scores splits/test
     source = load_policy(trained_policy, spacing=0.25)
     assert isinstance(source, NoMaDPolicy) and not source.fallback
     policy = source(torch.rand(1, 4, 3, 64, 64) * 2 - 1, torch.rand(1, 3, 64, 64) * 2 - 1)

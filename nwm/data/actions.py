@@ -1,6 +1,6 @@
 """Pose <-> action conversions: the one owner of the NWM action convention.
 
-Conventions (DESIGN §2, reference nwm-official §4.5):
+Conventions (docs/design.md: Actions, Training windows):
 - A pose is (x, y, yaw) in the world frame, yaw counter-clockwise from +x, in radians.
 - The action towards a target pose is that pose relative to the last context pose, in its frame
   (dx forward, dy left), dx and dy divided by the dataset's ``metric_waypoint_spacing``, then min-max

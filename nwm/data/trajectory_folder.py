@@ -1,13 +1,13 @@
 """The NWM / NoMaD trajectory-folder format: read and write, safely.
 
-Layout (reference nwm-official §4.1, §4.4)::
+Layout (docs/design.md, Data files and splits)::
 
     <root>/<traj>/0.jpg, 1.jpg, ..., T-1.jpg
     <root>/<traj>/traj_data.pkl        {"position": (T, 2) float, "yaw": (T,) float}
     <split_dir>/traj_names.txt         one trajectory folder name per line
 
 The official files are pickles; they are read with a restricted unpickler that admits only numpy
-arrays and scalars and plain Python containers, never arbitrary objects (DESIGN §2).
+arrays and scalars and plain Python containers, never arbitrary objects (docs/design.md, Checkpoints).
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Image normalisation and resizing: the one owner of how frames become model tensors.
 
-Conventions (DESIGN §2, reference nwm-official §3):
+Conventions (docs/design.md: Images; Autoencoder and images):
 - At the edges (files, web) an image is uint8 RGB of shape (H, W, 3), a numpy array.
 - Inside, an image is a float32 tensor (3, H, W), or (N, 3, H, W) batched, with pixels in [-1, 1]:
   ``ToTensor`` then ``Normalize(0.5, 0.5)`` as the official code does. uint8 -> float -> uint8 is exact.

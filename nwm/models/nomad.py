@@ -1,6 +1,6 @@
 """NoMaD: a goal-masked diffusion policy (Sridhar et al., 2023), re-implemented with the official layout.
 
-Reference: nomad-official §1 (architecture), §2 (actions), §4 (checkpoint keys), §10 (re-implementation).
+Reference: docs/design.md, NoMaD architecture, NoMaD actions, NoMaD checkpoints, NoMaD quirks.
 
     obs frames (B, C+1, 3, H, W) --obs_encoder (shared per frame)--> C+1 tokens  \
     [current obs | goal] (B, 6, H, W) --goal_encoder (early fusion)--> 1 token   -- + sinusoidal PE
@@ -12,7 +12,7 @@ Reference: nomad-official §1 (architecture), §2 (actions), §4 (checkpoint key
         -> waypoints (T, 2) in spacing units, robot frame at the current obs (x forward, y left)
 
 Presets: ``official`` (EfficientNet-B0 x2 with GroupNorm, d = 256, 96x96, C = 3; its state dict matches
-``reference/vectors/nomad_state_dict_keys.txt`` key for key and shape for shape, so the released
+``tests/fixtures/reference_vectors/nomad_state_dict_keys.txt`` key for key and shape for shape, so the released
 ``nomad.pth`` loads strictly) and ``tiny`` (four stride-2 conv blocks per encoder, d = 128, 2 layers,
 64x64: same interface, trainable on this CPU).
 
@@ -25,7 +25,7 @@ and for any even input (96 -> 48 -> 24 -> 12 -> 6 -> 3).
 Images enter as float tensors in [-1, 1] (the project's convention) and are resized to the preset's
 size and ImageNet-normalised inside (:meth:`NoMaD.preprocess`), as the official pipeline feeds them.
 
-This module is pure torch (DESIGN §1: ``nwm/models`` imports nothing else of ``nwm``). Its sampler returns
+This module is pure torch (docs/design.md, Layout: ``nwm/models`` imports nothing else of ``nwm``). Its sampler returns
 the diffusion's raw output, normalised per-step deltas; what uses the project's action convention lives
 elsewhere: unit conversions, the policy interface and checkpoint loading in :mod:`nwm.planning.policy`,
 the dataset, loss and training loop in :mod:`nwm.train.policy` (``nwm train policy CONFIG``).
@@ -301,7 +301,7 @@ class ConditionalUnet1D(nn.Module):
         self.diffusion_step_encoder = nn.Sequential(
             SinusoidalPosEmb(step_embed_dim), nn.Linear(step_embed_dim, step_embed_dim * 4), nn.Mish(),
             nn.Linear(step_embed_dim * 4, step_embed_dim))
-        # both up levels upsample: the library's is_last test never fires there (reference §1.3)
+        # both up levels upsample: the library's is_last test never fires there (docs/design.md, NoMaD architecture)
         self.up_modules = nn.ModuleList([
             nn.ModuleList([block(o * 2, i), block(i, i), Upsample1d(i)])
             for i, o in reversed(in_out[1:])])

@@ -371,6 +371,6 @@ def read_jsonl(path) -> list[dict]:
 
 
 def set_threads(num_threads: int | None) -> None:
-    """Pin torch's intra-op threads; on a busy 2-core box one thread is the safe choice (cpu-budget §6)."""
+    """Pin torch's intra-op threads; on a busy 2-core box one thread is the safe choice (docs/design.md, Threads)."""
     if num_threads:
         torch.set_num_threads(int(num_threads))

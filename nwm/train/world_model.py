@@ -1,4 +1,4 @@
-"""Train a CDiT world model with the official objective (reference nwm-official §2, §4.5-4.6, §5).
+"""Train a CDiT world model with the official objective (docs/design.md: Diffusion, Training windows, Training recipe and checkpoint format).
 
 Per step: ``batch_size`` context windows, each with ``goals_per_obs`` targets at random time shifts;
 the context latents are repeated per goal (x_cond (B*G, ctx, C, h, w)); loss = MSE + VLB. AdamW, gradient

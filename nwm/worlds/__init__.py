@@ -1,4 +1,4 @@
-"""The embedded procedural world (DESIGN §3): maps, a batched renderer, exploration trajectories and
+"""The embedded procedural world (docs/design.md, The embedded world): maps, a batched renderer, exploration trajectories and
 datasets in the NWM trajectory-folder format, with the ground truth at any pose (the oracle).
 
 Oracle: ``render(world_map, poses)`` -> uint8 (B, 64, 64, 3) frames from poses (x, y, yaw) [m, rad].

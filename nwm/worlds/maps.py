@@ -1,11 +1,11 @@
 """Procedural maps of the embedded world: wall faces, solid blocks and pillars on the ground plane.
 
-A map is a 2D plan in metres (world frame, DESIGN §2): walls are solid axis-aligned rectangles
+A map is a 2D plan in metres (world frame, docs/design.md, Poses): walls are solid axis-aligned rectangles
 (``solids``) whose visible boundary is a list of wall faces (``segments``, x0 y0 x1 y1), each face
 with a colour index into ``PALETTE``; pillars are vertical cylinders (x, y, radius) with a lower and
 an upper colour. Everything stands on the floor and is ``WALL_HEIGHT`` tall (see ``render``).
 
-Learnability at 64x64 decides the look (reference/prototype-lessons.md): no fine textures; every
+Learnability at 64x64 decides the look (docs/design.md, Learnability): no fine textures; every
 wall face carries one of a few clearly different saturated colours, faces of one place differ from
 each other, pillars are big and two-coloured, so that places can be told apart.
 
