@@ -51,7 +51,8 @@ def waypoint_spacing(dataset_name: str | None = None, data_config: dict | None =
                      f"that has it (official datasets: {sorted(OFFICIAL_WAYPOINT_SPACING)})")
 
 
-def _check_action_stats(data_config: dict, path) -> None:
+def check_action_stats(data_config: dict, path) -> None:
+    """ValueError unless a dataset's settings have the official action_stats (or none)."""
     # actions.py hard-codes the official stats; a config that says otherwise must not pass silently.
     stats = data_config.get("action_stats")
     if stats is not None and (tuple(stats["min"]) != actions.ACTION_MIN or tuple(stats["max"]) != actions.ACTION_MAX):
@@ -145,7 +146,7 @@ class TrajectorySplit:
         config = {}
         if data_config is not None:
             config = read_data_config(data_config, dataset_name)
-            _check_action_stats(config, data_config)
+            check_action_stats(config, data_config)
         names_path = Path(split_dir) / names_file
         if not names_path.is_file():
             raise FileNotFoundError(f"the split has no names file {names_path}; list the trajectory folders "

@@ -109,12 +109,40 @@ def write_data_config(path, name: str, metric_waypoint_spacing: float, **extra) 
     atomic_write_bytes(Path(path), yaml.safe_dump(config, sort_keys=False).encode())
 
 
+class DataConfigError(ValueError):
+    """A data_config.yaml that cannot give one dataset's settings: not a mapping, no such dataset, or several."""
+
+
+# Top-level keys of the official data_config.yaml that all its datasets share; every other key is a dataset.
+SHARED_DATA_CONFIG_KEYS = ("action_stats",)
+
+
 def read_data_config(path, name: str | None = None) -> dict:
+    """The settings of dataset ``name`` in a data_config.yaml (docs/design.md, Data layout).
+
+    Three shapes are read: the official one (top-level ``action_stats`` shared by one section per dataset: the
+    section, with the shared ``action_stats`` filled in unless it has its own), the project's own (one section
+    holding its own ``action_stats``) and a single dataset's flat file (``metric_waypoint_spacing`` at the top,
+    which ``name`` cannot pick among). ``name`` may be left out when the file has one dataset.
+    """
     config = yaml.safe_load(Path(path).read_text())
+    if not isinstance(config, dict):
+        raise DataConfigError(f"{path} must be a mapping of dataset sections (key: value lines), got {config!r}")
+    if "metric_waypoint_spacing" in config:
+        return config
+    shared = {key: config[key] for key in SHARED_DATA_CONFIG_KEYS if key in config}
+    datasets = sorted(key for key in config if key not in shared)
+    shared_note = (f" (top-level keys {', '.join(shared)} are shared settings, not datasets)" if shared else "")
     if name is None:
-        if len(config) != 1:
-            raise ValueError(f"{path} holds datasets {sorted(config)}; name one")
-        name = next(iter(config))
-    if name not in config:
-        raise KeyError(f"dataset {name!r} is not in {path} (it has {sorted(config)})")
-    return config[name]
+        if len(datasets) != 1:
+            found = f"has datasets {datasets}" if datasets else "has no dataset section"
+            raise DataConfigError(f"{path} {found}{shared_note}; name one with --dataset "
+                                  "(data.dataset_name in a training config)")
+        name = datasets[0]
+    if name not in datasets:
+        raise DataConfigError(f"dataset {name!r} is not in {path}: it has datasets {datasets}{shared_note}")
+    section = config[name]
+    if not isinstance(section, dict):
+        raise DataConfigError(f"{path}: dataset {name!r} must be a section (key: value lines, e.g. "
+                              f"metric_waypoint_spacing: 0.25), got {section!r}")
+    return {**shared, **section}

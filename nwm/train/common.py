@@ -16,6 +16,7 @@ import torch.distributed as dist
 
 from nwm import precision
 from nwm.data.datasets import TrajectorySplit
+from nwm.data.source import DataSource
 from nwm.fileio import atomic_write_bytes
 from nwm.train.config import DataConfig, RunConfig, TrainConfig
 
@@ -68,9 +69,9 @@ class Run:
 
 def open_split(data: DataConfig, split: str, preload: bool = True) -> TrajectorySplit:
     """The ``split`` ("train" or "test") of a config's dataset."""
-    return TrajectorySplit.open(data.root, getattr(data, f"{split}_split"), dataset_name=data.dataset_name,
-                                data_config=data.data_config, image_size=data.image_size, preload=preload,
-                                progress=True)
+    source = DataSource.from_options(data.root, data.splits, data.dataset_name, data.data_config)
+    return source.open_split(split, split_dir=getattr(data, f"{split}_split"), image_size=data.image_size,
+                             preload=preload)
 
 
 def start_run(config: RunConfig, distributed: bool = False) -> Run:

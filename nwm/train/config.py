@@ -22,13 +22,14 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True, kw_only=True)
 class DataConfig:
-    """A trajectory-folder dataset: where it is, its two splits and the frame size."""
-    root: str
-    train_split: str
-    test_split: str
+    """A trajectory-folder dataset (:class:`nwm.data.source.DataSource`'s options) and the frame size."""
+    root: str                           # the data folder: <traj>/<i>.jpg, <traj>/traj_data.pkl
     image_size: int
-    data_config: str | None = None
-    dataset_name: str | None = None
+    splits: str | None = None           # the folder holding train/ and test/ (default <root>/splits)
+    train_split: str | None = None      # a train split folder elsewhere than <splits>/train
+    test_split: str | None = None       # a test split folder elsewhere than <splits>/test
+    data_config: str | None = None      # default <root>/data_config.yaml where it exists
+    dataset_name: str | None = None     # the data config's section (needed when it has several)
 
 
 @dataclass(frozen=True, kw_only=True)

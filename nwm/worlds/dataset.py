@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from nwm.data.trajectory_folder import (read_data_config, write_data_config, write_traj_names,
+from nwm.data.trajectory_folder import (DataConfigError, read_data_config, write_data_config, write_traj_names,
                                         write_trajectory)
 from nwm.fileio import atomic_write_bytes
 from nwm.worlds.explore import FPS, METRIC_WAYPOINT_SPACING, ROBOT_RADIUS, explore
@@ -103,8 +103,8 @@ def oracle_render_settings(dataset_dir) -> dict:
     """How the oracle renders views of a world dataset, as its frames were made: the camera and anti-aliasing
     of its data_config (the embedded world's defaults where it names none); keyword arguments of ``render``."""
     try:
-        config = read_data_config(Path(dataset_dir) / "data_config.yaml")
-    except (FileNotFoundError, ValueError, KeyError):
+        config = read_data_config(Path(dataset_dir) / "data_config.yaml", DATASET_NAME)
+    except (FileNotFoundError, DataConfigError):
         config = {}
     camera = config.get("camera") or {}
     return {"fov_deg": float(camera.get("fov_deg", FOV_DEG)), "eye_height": float(camera.get("eye_height", EYE_HEIGHT)),
