@@ -18,7 +18,7 @@ import numpy as np
 
 from nwm.checkpoints import NAME_PATTERN
 from nwm.data import actions as A
-from server.schemas import TRAJ_PATTERN
+from server.schemas import TRAJ_PATTERN, DatasetRef
 from server.errors import ExplorerError
 
 NAME_RE = re.compile(NAME_PATTERN)
@@ -155,32 +155,32 @@ class DatasetHost:
                 "frame_url": f"/api/datasets/{name}/trajectories/{traj}/frames/{{t}}.png"}
 
     # ------------------------------------------------------------------ data
-    def resolve(self, ref: dict, image_size: int):
-        """(dataset, split, traj, t, poses (T, 3)) of a source ref {"name", "traj", "t"}; t checked."""
-        ds = self.get(ref.get("name"))
-        traj = self.check_traj(ds, ref.get("traj"))
+    def resolve(self, ref: DatasetRef, image_size: int):
+        """(dataset, split, traj, t, poses (T, 3)) of a dataset frame; t checked."""
+        ds = self.get(ref.name)
+        traj = self.check_traj(ds, ref.traj)
         sp = ds.split(image_size)
         poses = sp.poses[traj]
-        t = int(ref.get("t", 0))
+        t = ref.t
         if not 0 <= t < len(poses):
             raise ExplorerError(422, f"Trajectory {traj!r} has frames 0..{len(poses) - 1}; there is no frame {t}.")
         return ds, sp, traj, t, poses
 
-    def frames(self, ref: dict, times, image_size: int) -> np.ndarray:
+    def frames(self, ref: DatasetRef, times, image_size: int) -> np.ndarray:
         _, sp, traj, _, poses = self.resolve(ref, image_size)
         times = np.clip(np.asarray(times, np.int64), 0, len(poses) - 1)
         return sp.frames.frames(traj, times)
 
-    def start_pose(self, ref: dict, image_size: int) -> np.ndarray:
+    def start_pose(self, ref: DatasetRef, image_size: int) -> np.ndarray:
         _, _, _, t, poses = self.resolve(ref, image_size)
         return poses[t].astype(np.float64)
 
-    def context(self, ref: dict, context_size: int, image_size: int) -> np.ndarray:
+    def context(self, ref: DatasetRef, context_size: int, image_size: int) -> np.ndarray:
         """The recorded frames t-ctx+1 .. t (the first frame repeated before the trajectory's start)."""
-        t = int(ref.get("t", 0))
+        t = ref.t
         return self.frames(ref, np.arange(t - context_size + 1, t + 1), image_size)
 
-    def recorded_steps(self, ref: dict, n: int, image_size: int) -> np.ndarray:
+    def recorded_steps(self, ref: DatasetRef, n: int, image_size: int) -> np.ndarray:
         """The recorded per-frame relative poses (n, 3) from frame t on (nwm.data.actions)."""
         _, _, traj, t, poses = self.resolve(ref, image_size)
         if t + n >= len(poses):
@@ -189,7 +189,7 @@ class DatasetHost:
         seg = poses[t:t + n + 1]
         return A.relative_pose(seg[:-1], seg[1:])
 
-    def nearest(self, ref: dict, query_poses, image_size: int) -> tuple[np.ndarray, np.ndarray]:
+    def nearest(self, ref: DatasetRef, query_poses, image_size: int) -> tuple[np.ndarray, np.ndarray]:
         """Index (P,) of the recorded frame of the same trajectory nearest each pose, and its distance [m
         + 0.5 m/rad of yaw]."""
         _, _, _, _, poses = self.resolve(ref, image_size)
@@ -200,7 +200,7 @@ class DatasetHost:
         idx = d.argmin(1)
         return idx, d[np.arange(len(q)), idx]
 
-    def truth(self, ref: dict, query_poses, image_size: int, replay_times=None) -> tuple[np.ndarray, dict]:
+    def truth(self, ref: DatasetRef, query_poses, image_size: int, replay_times=None) -> tuple[np.ndarray, dict]:
         """Frames (P, S, S, 3) to compare the predictions at ``query_poses`` with, and what they are."""
         ds, sp, traj, t, poses = self.resolve(ref, image_size)
         q = np.asarray(query_poses, np.float64).reshape(-1, 3)
@@ -216,6 +216,6 @@ class DatasetHost:
         return sp.frames.frames(traj, idx), {"kind": "nearest_recorded", "indices": idx.tolist(),
                                              "distance": [round(float(v), 4) for v in dist]}
 
-    def world_of(self, ref: dict):
-        ds = self.get(ref.get("name"))
-        return ds.world_map(self.check_traj(ds, ref.get("traj")))
+    def world_of(self, ref: DatasetRef):
+        ds = self.get(ref.name)
+        return ds.world_map(self.check_traj(ds, ref.traj))

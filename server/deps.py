@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 from server.explorer import Explorer
 from server.jobs import Job
 from server.schemas import ID_PATTERN
+from server.workspace import Workspace
 
 IdPath = Annotated[str, Path(pattern=ID_PATTERN, max_length=64)]
 
@@ -20,6 +21,14 @@ def get_explorer(request: Request) -> Explorer:
 
 
 ExplorerDep = Annotated[Explorer, Depends(get_explorer)]
+
+
+def get_workspace(wid: IdPath, ex: ExplorerDep) -> Workspace:
+    """The workspace named by the route's ``{wid}`` (made on first use)."""
+    return ex.workspaces.get(wid)
+
+
+WorkspaceDep = Annotated[Workspace, Depends(get_workspace)]
 
 
 def job_json(ex: Explorer, job: Job) -> dict:

@@ -7,7 +7,6 @@ import json
 import secrets
 import time
 from dataclasses import dataclass, field
-from functools import lru_cache
 from typing import Optional
 
 import cv2
@@ -20,28 +19,11 @@ from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
+from server.schemas import SamplerSettings, Source
+from server.sources import SourceFrames, frames_of
 
-OOD_WARNING = ("Unknown environment: this image is out of the training distribution (the model was trained "
-               "on the embedded world), so expect the imagined frames to drift. The context is this image "
-               "repeated 4 times; there is no ground truth.")
 MAX_UPLOADS = 32
 MAX_KEPT_MODELS = 2  # besides the hosted one: an A/B partner and the model switched away from
-
-
-@lru_cache(maxsize=32)
-def get_map(family: str, seed: int):
-    from nwm.worlds import make_map
-    try:
-        return make_map(family, int(seed))
-    except ValueError as e:
-        raise ExplorerError(404, str(e)) from None
-
-
-def render_truth(family: str, seed: int, poses, size: int = 64) -> np.ndarray:
-    """The oracle's frames, anti-aliased as the embedded datasets are (the model's context, goals, truth)."""
-    from nwm.worlds import DATASET_SUPERSAMPLE, render
-    return render(get_map(family, seed), np.asarray(poses, np.float64).reshape(-1, 3), size=size,
-                  supersample=DATASET_SUPERSAMPLE)
 
 
 def png_bytes(image: np.ndarray) -> bytes:
@@ -68,7 +50,7 @@ def image_metrics(pred: np.ndarray, truth: np.ndarray) -> tuple[list[float], lis
 class RolloutSpec:
     """Everything that decides a rollout's frames (its cache key)."""
     model: str
-    source: dict                 # {"world": {"family", "seed"}} or {"upload_id": id}
+    source: Source
     start: list                  # (3,)
     steps: list                  # (T, 3) metric per-step relative poses
     sampler: str = DEFAULT_SAMPLER_KIND
@@ -81,9 +63,39 @@ class RolloutSpec:
     seed: int = 0
 
     def key(self) -> str:
-        canon = json.dumps(self.__dict__, sort_keys=True, separators=(",", ":"),
+        canon = json.dumps({**self.__dict__, "source": self.source.model_dump()}, sort_keys=True, separators=(",", ":"),
                            default=lambda o: round(float(o), 9))
         return hashlib.sha256(canon.encode()).hexdigest()[:32]
+
+
+@dataclass
+class DriveState:
+    """A live drive: the latent window the next step predicts from, and where it stands."""
+    latents: torch.Tensor
+    pose: np.ndarray
+    frames: SourceFrames
+    context: np.ndarray          # (ctx, H, W, 3): what the drive started from
+    t: int = 0
+    seed: Optional[int] = None   # the fresh seed of a drive whose settings name none
+    last: Optional["DriveFrame"] = None
+
+
+@dataclass
+class DriveFrame:
+    """One live-drive step: the imagined frame (and the truth there), the pose it reached; the explorer adds
+    the round trip and the seed."""
+    frame: np.ndarray
+    truth: Optional[np.ndarray]
+    frame_png: bytes
+    truth_png: Optional[bytes]
+    pose: list
+    t: int
+    metrics: dict
+    action: list
+    metric: list
+    compute_ms: float
+    latency_ms: Optional[float] = None
+    seed: Optional[int] = None
 
 
 @dataclass
@@ -145,7 +157,7 @@ class RolloutResult:
             images["diff"] = [url("diff", i) for i in range(p)]
         spacing = self.timing.get("spacing", spacing)
         return {
-            "id": self.id, "seed": self.spec.seed, "model": self.spec.model, "source": self.spec.source,
+            "id": self.id, "seed": self.spec.seed, "model": self.spec.model, "source": self.spec.source.to_json(),
             "start": list(map(float, self.spec.start)), "n_steps": len(self.spec.steps), "n_predictions": p,
             "samples": n, "time_skip": self.spec.time_skip,
             "settings": {"sampler": self.spec.sampler, "steps": self.spec.sampler_steps,
@@ -265,32 +277,14 @@ class Engine:
         self.uploads.put(uid, image)
         return uid
 
-    def context_images(self, source: dict, start, wm=None) -> np.ndarray:
+    def frames_of(self, source: Source) -> SourceFrames:
+        return frames_of(source, self.datasets, self.uploads)
+
+    def context_images(self, frames: SourceFrames, start, wm=None) -> np.ndarray:
+        """The context frames of ``frames`` at ``start``, as ``wm`` (default: the hosted model) takes them."""
         from server.model_host import image_size_of
         wm = wm or self.wm
-        size, ctx = (image_size_of(wm), wm.context_size) if wm is not None else (self.image_size, self.context_size)
-        if "dataset" in source:
-            return self.datasets.context(source["dataset"], ctx, size)
-        if "upload_id" in source:
-            image = self.uploads.get(source["upload_id"])
-            if image is None:
-                raise ExplorerError(404, f"No uploaded image {source['upload_id']!r}: upload it again (uploads are kept "
-                               f"in memory, the {MAX_UPLOADS} most recent).")
-            return np.repeat(T.resize(image, size)[None], ctx, 0)
-        w = source["world"]
-        spacing = wm.spacing if wm is not None else self.spacing
-        from nwm.worlds import approach_poses
-        back = approach_poses(get_map(w["family"], w["seed"]), start, ctx, spacing)
-        return render_truth(w["family"], w["seed"], back, size)
-
-    def truth_for(self, source: dict, poses, size: int, replay_times=None):
-        """(frames (P, S, S, 3) or None, info): the oracle for a map, the dataset's frames for a dataset."""
-        if "world" in source:
-            w = source["world"]
-            return render_truth(w["family"], w["seed"], poses, size), {"kind": "oracle"}
-        if "dataset" in source:
-            return self.datasets.truth(source["dataset"], poses, size, replay_times)
-        return None, {"kind": "none"}
+        return frames.context(start, wm.context_size, image_size_of(wm), wm.spacing)
 
     # ------------------------------------------------------------------ rollout
     def rollout(self, ctx, spec: RolloutSpec) -> RolloutResult:
@@ -302,7 +296,8 @@ class Engine:
         if len(steps) % spec.time_skip:
             raise ExplorerError(422, f"time skip {spec.time_skip} must divide the number of steps {len(steps)}")
         start = np.asarray(spec.start, np.float64)
-        context = self.context_images(spec.source, start, wm)
+        frames_src = self.frames_of(spec.source)
+        context = self.context_images(frames_src, start, wm)
         n = spec.samples
         lat = wm.encode(T.images_to_tensor(context))[None].expand(n, -1, -1, -1, -1).contiguous()
         steps_t = torch.as_tensor(steps, dtype=torch.float32)[None].expand(n, -1, -1).contiguous()
@@ -334,13 +329,9 @@ class Engine:
             warnings.append(f"Time shifts beyond training: this rollout predicts up to {spec.block * spec.time_skip} "
                             f"frames ahead of a window (block {spec.block} x time skip {spec.time_skip}); the model "
                             f"was trained on at most {wm.max_time_shift}, so expect those frames to degrade.")
-        replay = None
-        if spec.source.get("dataset", {}).get("replay"):
-            t0 = int(spec.source["dataset"]["t"])
-            replay = t0 + spec.time_skip * np.arange(1, n_pred + 1)
-        truth, truth_info = self.truth_for(spec.source, poses, size, replay)
-        if "upload_id" in spec.source:
-            warnings.insert(0, OOD_WARNING)  # the first thing to know about an uploaded image
+        truth, truth_info = frames_src.truth(poses, size, spec.time_skip)
+        if frames_src.warning:
+            warnings.insert(0, frames_src.warning)  # the first thing to know about an uploaded image
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
                                poses=poses, step_poses=step_poses, pred_steps=pred_steps,
                                timestep_spacing=sampler.timestep_spacing,
@@ -361,35 +352,33 @@ class Engine:
         return result
 
     # ------------------------------------------------------------------ live drive
-    def drive_reset(self, source: dict, start) -> dict:
-        context = self.context_images(source, start)
+    def drive_reset(self, source: Source, start) -> DriveState:
+        frames = self.frames_of(source)
+        context = self.context_images(frames, start)
         latents = self.wm.encode(T.images_to_tensor(context))[None]
-        return {"latents": latents, "pose": np.asarray(start, np.float64), "source": source, "t": 0,
-                "context": context}
+        return DriveState(latents=latents, pose=np.asarray(start, np.float64), frames=frames, context=context)
 
-    def drive_step(self, state: dict, delta: np.ndarray, k: int, sampler: str, sampler_steps: int,
-                   seed: int, timestep_spacing: str | None = None) -> dict:
+    def drive_step(self, state: DriveState, delta: np.ndarray, k: int, settings: SamplerSettings,
+                   seed: int) -> DriveFrame:
         t0 = time.perf_counter()
         wm = self.wm
-        z = wm.predict(state["latents"], torch.as_tensor(delta, dtype=torch.float32)[None], k,
-                       wm.sampler(sampler, sampler_steps, timestep_spacing=timestep_spacing), seed=seed + state["t"])
+        sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
+        z = wm.predict(state.latents, torch.as_tensor(delta, dtype=torch.float32)[None], k, sampler,
+                       seed=seed + state.t)
         frame = T.tensor_to_images(wm.decode(z))[0]
-        state["latents"] = torch.cat([state["latents"][:, 1:], z[:, None]], 1)
-        state["pose"] = A.compose(state["pose"], np.asarray(delta, np.float64))
-        state["t"] += 1
+        state.latents = torch.cat([state.latents[:, 1:], z[:, None]], 1)
+        state.pose = A.compose(state.pose, np.asarray(delta, np.float64))
+        state.t += 1
         truth = None
         metrics = {}
-        frames, info = self.truth_for(state["source"], state["pose"][None], self.image_size)
+        frames, info = state.frames.truth(state.pose[None], self.image_size)
         if frames is not None:
             truth = frames[0]
             if info.get("kind") == "nearest_recorded":
                 metrics["truth_frame"], metrics["truth_distance"] = info["indices"][0], info["distance"][0]
             ps, ss = image_metrics(frame[None], truth[None])
             metrics.update({"psnr": ps[0], "ssim": ss[0]})
-        frame_png = png_bytes(frame)
-        truth_png = png_bytes(truth) if truth is not None else None
-        latency = (time.perf_counter() - t0) * 1000
-        return {"frame": frame, "truth": truth, "frame_png": frame_png, "truth_png": truth_png,
-                "pose": state["pose"].tolist(), "t": state["t"], "metrics": metrics,
-                "action": paths.model_actions(np.asarray(delta), self.spacing).tolist(),
-                "metric": np.asarray(delta).tolist(), "compute_ms": round(latency, 2)}
+        return DriveFrame(frame=frame, truth=truth, frame_png=png_bytes(frame), truth_png=png_bytes(truth) if truth is not None else None,
+                          pose=state.pose.tolist(), t=state.t, metrics=metrics,
+                          action=paths.model_actions(np.asarray(delta), self.spacing).tolist(),
+                          metric=np.asarray(delta).tolist(), compute_ms=round((time.perf_counter() - t0) * 1000, 2))

@@ -9,9 +9,10 @@ import math
 import secrets
 import threading
 import time
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import numpy as np
-from pydantic import ValidationError
 
 from nwm.data import actions as A
 from nwm.data import transforms as T
@@ -19,9 +20,14 @@ from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSp
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
 from nwm.planning.problem import energy_colours
 from server.cache import BoundedCache
-from server.engine import render_truth
+from server.sources import render_truth
 from server.errors import ExplorerError
-from server.explorer import fresh_seed
+from server.explorer import PathSpec, fresh_seed
+from server.explorer.edits import validated
+from server.jobs import Job
+from server.schemas import (Circle, PlanningSettings, PlanRequest, Pose, RankRequest, Rect, SamplerSettings, WorldRef,
+                            WorldSource)
+from server.workspace import Workspace
 
 PRESETS = {
     "forward_first": ("Forward first, then sideways (Table 3)", lambda: [ForwardFirst()]),
@@ -32,6 +38,30 @@ PRESETS = {
     "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
 }
 MAX_RESULTS = 32
+
+
+@dataclass
+class PlanningResult:
+    """A ranking or a plan: the request it answered, the settings it ran with (seed and spacing resolved),
+    each candidate's steps (and the plan's), and the JSON the API answers."""
+    request: RankRequest
+    settings: PlanningSettings
+    candidate_steps: list[np.ndarray]
+    plan_steps: Optional[np.ndarray]
+    json: dict
+
+
+@dataclass
+class _Problem:
+    """What a ranking or a plan scores candidates with."""
+    wm: object
+    latents: object
+    context: object
+    goal_image: object
+    energy: Energy
+    sampler: object
+    start: np.ndarray
+    settings: PlanningSettings
 
 
 class PlanningHost:
@@ -55,75 +85,89 @@ class PlanningHost:
             out += PRESETS[preset][1]()
         return out + forbidden_zones(forbidden, circles)
 
-    def get(self, pid: str):
+    def get(self, pid: str) -> Optional[PlanningResult]:
         return self.results.get(pid)
 
     # ------------------------------------------------------------------ jobs
-    def submit(self, kind: str, body, ws=None, on_done=None):
-        """Queue a ranking (``rank``) or CEM plan (``plan``) from a request body (schemas.RankRequest/PlanRequest)."""
+    def submit(self, kind: str, body: RankRequest, ws: Optional[Workspace] = None,
+               on_done: Optional[Callable[[Job], None]] = None) -> Job:
+        """Queue a ranking (``rank``, a RankRequest) or a CEM plan (``plan``, a PlanRequest)."""
         ex = self.explorer
-        if not ex.ready:
-            raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
-        world = body.world.model_dump()
-        start = np.array(body.start.as_list(), np.float64)
-        goal = np.array(body.goal.as_list(), np.float64)
+        ex.check_ready()
         forbidden = [[r.xmin, r.ymin, r.xmax, r.ymax] for r in body.forbidden]
         circles = [[c.x, c.y, c.radius] for c in body.forbidden_circles]
         constraints = self.constraints(body.preset, forbidden, circles)
-        settings = body.settings
-        seed = settings.seed if settings.seed is not None else fresh_seed()
-        horizon = body.horizon
-        n = body.n
         source = self.policy_source() if kind == "rank" else None
-        if source is not None and horizon > source.horizon:
+        if source is not None and body.horizon > source.horizon:
             raise ExplorerError(422, f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
-                               f"of at most that (got {horizon}), or plan with CEM.")
-        steps_est = ex.engine.cost_s(horizon, settings.steps, n)
-        meta = {"kind": kind, "world": world, "start": start.tolist(), "goal": goal.tolist(), "seed": seed,
-                "preset": body.preset, "forbidden": forbidden, "forbidden_circles": circles, "n": n, "horizon": horizon,
-                "settings": settings.model_dump() | {"seed": seed}}
+                                     f"of at most that (got {body.horizon}), or plan with CEM.")
+        ran = body.settings.model_copy(update={"seed": body.settings.seed if body.settings.seed is not None
+                                               else fresh_seed()})
+        meta = {"kind": kind, "world": body.world.model_dump(), "start": body.start.as_list(),
+                "goal": body.goal.as_list(), "seed": ran.seed, "preset": body.preset, "forbidden": forbidden,
+                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon}
         if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
         def fn(ctx):
             t0 = time.perf_counter()
             wm = ex.engine.wm
-            context = T.images_to_tensor(ex.engine.context_images({"world": world}, start))
-            lat = wm.encode(context)
-            goal_img = T.to_tensor(render_truth(world["family"], world["seed"], goal[None], ex.engine.image_size)[0])
-            energy = Energy(wm, goal_image=goal_img, constraints=constraints)  # the default similarity
-            sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
-            meta["settings"]["timestep_spacing"] = sampler.timestep_spacing  # as resolved by the model that ran
+            start = np.array(body.start.as_list(), np.float64)
+            context = T.images_to_tensor(ex.engine.context_images(ex.engine.frames_of(WorldSource(
+                family=body.world.family, seed=body.world.seed)), start))
+            goal_img = T.to_tensor(render_truth(body.world.family, body.world.seed, np.array([body.goal.as_list()]),
+                                                ex.engine.image_size)[0])
+            problem = _Problem(wm=wm, latents=wm.encode(context), context=context, goal_image=goal_img,
+                               energy=Energy(wm, goal_image=goal_img, constraints=constraints),  # default similarity
+                               sampler=wm.sampler(ran.sampler, ran.steps, timestep_spacing=ran.timestep_spacing),
+                               start=start, settings=ran)
+            ran.timestep_spacing = problem.sampler.timestep_spacing  # as resolved by the model that ran
+            meta["settings"] = ran.model_dump()
             if kind == "rank":
-                policy = source(context[None], goal_img[None])
-                if horizon < source.horizon:  # a prefix of each proposed path
-                    policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
-                res = rank_policy_samples(wm, lat, policy, energy, n=n, start_pose=tuple(start), sampler=sampler,
-                                          seed=seed, time_skip=settings.time_skip, feedback=settings.feedback,
-                                          on_progress=lambda stage, d, t: ctx.progress(
-                                              {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1,
-                                              stage))
-                out = self._rank_json(res, meta)
+                record = self._rank(ctx, problem, body, source, meta)
             else:
-                cfg = CEMConfig(horizon=horizon, n_candidates=n, topk=min(body.topk, n),
-                                iterations=body.iterations, repeats=body.repeats, time_skip=settings.time_skip,
-                                feedback=settings.feedback)
-                def on_iteration(it):
-                    ctx.check()
-                    if ws is not None:
-                        ws.emit("plan_progress", iteration=it.index, best=it.best_energy,
-                                population=np.round(it.world_poses.numpy(), 4).tolist(),
-                                elites=it.elites.tolist())
-                res = plan_cem(wm, lat, energy, cfg, start_pose=tuple(start), sampler=sampler, seed=seed,
-                               on_iteration=on_iteration,
-                               on_step=lambda it, i, total: ctx.progress(it * total + i, body.iterations * total + 1,
-                                                                        f"iteration {it + 1}"))
-                out = self._plan_json(res, meta)
-            out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
-            self.results.put(out["id"], out)
-            return out
-        return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=steps_est * (1 if kind == "rank" else
-                               body.iterations * body.repeats), on_done=on_done)
+                record = self._plan(ctx, problem, body, ws, meta)
+            record.json["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
+            self.results.put(record.json["id"], record)
+            return record.json
+        estimate = ex.engine.cost_s(body.horizon, ran.steps, body.n)
+        if kind != "rank":
+            estimate *= body.iterations * body.repeats
+        return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=estimate, on_done=on_done)
+
+    def _rank(self, ctx, problem: _Problem, body: RankRequest, source, meta: dict) -> PlanningResult:
+        horizon = body.horizon
+        policy = source(problem.context[None], problem.goal_image[None])
+        if horizon < source.horizon:  # a prefix of each proposed path
+            policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
+        res = rank_policy_samples(problem.wm, problem.latents, policy, problem.energy, n=body.n,
+                                  start_pose=tuple(problem.start), sampler=problem.sampler, seed=problem.settings.seed,
+                                  time_skip=problem.settings.time_skip, feedback=problem.settings.feedback,
+                                  on_progress=lambda stage, d, t: ctx.progress(
+                                      {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1, stage))
+        steps = [np.round(res.steps[i].numpy(), 6) for i in range(len(res.energies))]
+        return PlanningResult(request=body, settings=problem.settings, candidate_steps=steps, plan_steps=None,
+                              json=self._rank_json(res, meta, steps))
+
+    def _plan(self, ctx, problem: _Problem, body: PlanRequest, ws: Optional[Workspace], meta: dict) -> PlanningResult:
+        s = problem.settings
+        cfg = CEMConfig(horizon=body.horizon, n_candidates=body.n, topk=min(body.topk, body.n),
+                        iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback)
+
+        def on_iteration(it):
+            ctx.check()
+            if ws is not None:
+                ws.emit("plan_progress", iteration=it.index, best=it.best_energy,
+                        population=np.round(it.world_poses.numpy(), 4).tolist(), elites=it.elites.tolist())
+        res = plan_cem(problem.wm, problem.latents, problem.energy, cfg, start_pose=tuple(problem.start),
+                       sampler=problem.sampler, seed=s.seed, on_iteration=on_iteration,
+                       on_step=lambda it, i, total: ctx.progress(it * total + i, body.iterations * total + 1,
+                                                                f"iteration {it + 1}"))
+        last = res.iterations[-1]
+        steps = [np.round(last.steps[i].numpy(), 6) for i in range(len(last.energies))]
+        plan_steps = np.round(res.steps.numpy(), 6)
+        return PlanningResult(request=body, settings=s, candidate_steps=steps, plan_steps=plan_steps,
+                              json=self._plan_json(res, meta, steps, plan_steps))
 
     def policy_source(self):
         """The one policy source of every planner (nwm.planning.policy.load_policy): the shipped NoMaD,
@@ -139,14 +183,13 @@ class PlanningHost:
         e = float(e)
         return e if math.isfinite(e) else None
 
-    def _rank_json(self, res, meta) -> dict:
+    def _rank_json(self, res, meta: dict, steps: list[np.ndarray]) -> dict:
         cands = []
         colours = energy_colours(res.energies.tolist(), res.feasible.tolist())
         for i in range(len(res.energies)):
             cands.append({"index": i, "energy": self._energy(res.energies[i]), "feasible": bool(res.feasible[i]),
                           "colour": colours[i], "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
-                          "poses": np.round(res.world_poses[i].numpy(), 5).tolist(),
-                          "steps": np.round(res.steps[i].numpy(), 6).tolist()})
+                          "poses": np.round(res.world_poses[i].numpy(), 5).tolist(), "steps": steps[i].tolist()})
         note = f"policy: {meta['policy']['name']}"
         if meta["policy"]["fallback"]:
             note += " (no NoMaD checkpoint is shipped: the samples never see the goal)"
@@ -154,7 +197,7 @@ class PlanningHost:
                 "order": res.order.tolist(), "all_rejected": bool(res.all_rejected),
                 "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": note}
 
-    def _plan_json(self, res, meta) -> dict:
+    def _plan_json(self, res, meta: dict, steps: list[np.ndarray], plan_steps: np.ndarray) -> dict:
         iters = []
         for it in res.iterations:
             iters.append({"index": it.index, "best_energy": self._energy(it.best_energy),
@@ -165,69 +208,67 @@ class PlanningHost:
         colours = energy_colours(last.energies.tolist(), last.feasible.tolist())
         cands = [{"index": i, "energy": self._energy(last.energies[i]), "feasible": bool(last.feasible[i]),
                   "colour": colours[i], "violations": int(last.violations[i]), "poses": np.round(last.world_poses[i].numpy(), 5).tolist(),
-                  "steps": np.round(last.steps[i].numpy(), 6).tolist()} for i in range(len(last.energies))]
+                  "steps": steps[i].tolist()} for i in range(len(last.energies))]
         plan = {"energy": self._energy(res.energy), "feasible": bool(res.feasible), "source": res.source,
-                "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": np.round(res.steps.numpy(), 6).tolist()}
+                "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": plan_steps.tolist()}
         return {"id": "p-" + secrets.token_hex(6), **meta, "iterations": iters, "candidates": cands,
                 "best": int(last.elites[0]), "plan": plan, "energy_curve": [self._energy(e) for e in res.energy_curve],
                 "message": res.message or f"CEM: {len(iters)} iteration(s) x {len(cands)}; plan energy "
                                           f"{res.energy:.4f} ({res.source})"}
 
     # ------------------------------------------------------------------ workspace glue
-    def workspace_run(self, ws, kind: str, n: int = 16, preset=None, horizon: int = 8):
-        from server.schemas import PlanningSettings, PlanRequest, RankRequest
+    def workspace_run(self, ws: Workspace, kind: str, n: int = 16, preset: Optional[str] = None,
+                      horizon: int = 8) -> Job:
+        """Rank (``rank``) or plan (``plan``) from the workspace's start toward its goal, with its settings,
+        forbidden zones and preset."""
+        ex = self.explorer
         if ws.goal is None:
             raise ExplorerError(422, "Set a goal first (Click adds: goal, or 'Goal = end of path').")
         if ws.use_upload:
-            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it), not an uploaded image.")
-        if ws.dataset is not None and self.explorer.engine.datasets.world_of(ws.dataset) is None:
-            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it); this workspace starts "
-                               "from a frame of a dataset without one. Choose a world start to plan.")
-        s = ws.settings
-        common = dict(world={"family": ws.family, "seed": ws.seed},
-                      start={"x": ws.start[0], "y": ws.start[1], "yaw": float(A.wrap_angle(ws.start[2]))},
-                      goal={"x": ws.goal[0], "y": ws.goal[1], "yaw": float(A.wrap_angle(ws.goal[2]))},
-                      n=n, horizon=horizon,
-                      settings={k: s[k] for k in PlanningSettings.model_fields if k in s},
-                      forbidden=[{"xmin": r[0], "ymin": r[1], "xmax": r[2], "ymax": r[3]} for r in ws.forbidden],
-                      forbidden_circles=[{"x": c[0], "y": c[1], "radius": c[2]} for c in ws.circles],
-                      preset=preset if preset is not None else ws.preset)
-        try:
-            body = RankRequest(**common) if kind == "rank" else PlanRequest(**{**common, "n": max(n, 2)})
-        except ValidationError as e:  # e.g. a horizon that is not a multiple of the workspace's time skip
-            raise ExplorerError(422, "; ".join(err["msg"] for err in e.errors())) from None
+            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it), not an uploaded "
+                                     "image.")
+        if ws.dataset is not None and ex.engine.datasets.world_of(ws.dataset) is None:
+            raise ExplorerError(422, "Planning needs a map (the goal's view is rendered from it); this workspace "
+                                     "starts from a frame of a dataset without one. Choose a world start to plan.")
+        pose = lambda p: Pose(x=p[0], y=p[1], yaw=float(A.wrap_angle(p[2])))
+        with ws.lock:
+            fields = dict(world=WorldRef(family=ws.family, seed=ws.seed), start=pose(ws.start), goal=pose(ws.goal),
+                          n=n if kind == "rank" else max(n, 2), horizon=horizon,
+                          settings=PlanningSettings(**ws.settings.model_dump(include=set(PlanningSettings.model_fields))),
+                          forbidden=[Rect(xmin=r[0], ymin=r[1], xmax=r[2], ymax=r[3]) for r in ws.forbidden],
+                          forbidden_circles=[Circle(x=c[0], y=c[1], radius=c[2]) for c in ws.circles],
+                          preset=preset if preset is not None else ws.preset)
+        # e.g. a horizon that is not a multiple of the workspace's time skip is refused here
+        body = validated(RankRequest if kind == "rank" else PlanRequest, **fields)
         ws.emit("plan_started", kind=kind)
 
         def on_done(job):
             if job.status == "done":
-                with ws.lock:
-                    if kind == "rank":
-                        ws.rank_id = job.result["id"]
-                    else:
-                        ws.plan_id = job.result["id"]
-                ws.emit("rank_done" if kind == "rank" else "plan_done", plan_id=job.result["id"])
+                ex.set_planning_result(ws, kind, job.result["id"])
             else:
                 ws.emit("plan_failed", status=job.status, error=job.error)
         return self.submit(kind, body, ws, on_done)
 
-    def rollout_candidate(self, ws, index: int, which: str | None = None):
+    def rollout_candidate(self, ws: Workspace, index: int, which: Optional[str] = None) -> Job:
+        """Roll candidate ``index`` (-1: the CEM plan) of the workspace's last ranking or plan out, one frame
+        per step, with the settings it was scored with."""
         pid = which or ws.rank_id or ws.plan_id
-        res = self.get(pid) if pid else None
-        if res is None:
+        record = self.get(pid) if pid else None
+        if record is None:
             raise ExplorerError(404, "Rank samples or plan first.")
-        if index == -1 and "plan" in res:
-            steps = res["plan"]["steps"]
+        if index == -1 and record.plan_steps is not None:
+            steps = record.plan_steps
+        elif not 0 <= index < len(record.candidate_steps):
+            raise ExplorerError(404, f"no candidate #{index} (there are {len(record.candidate_steps)})")
         else:
-            if not 0 <= index < len(res["candidates"]):
-                raise ExplorerError(404, f"no candidate #{index} (there are {len(res['candidates'])})")
-            steps = res["candidates"][index]["steps"]
-        ex = self.explorer
-        spec = ex.spec_from(source={"world": res["world"]}, start=res["start"], actions=steps,
-                            settings={**res["settings"], "time_skip": 1, "block": 1, "samples": 1})
-        with ws.lock:
-            ws.waypoints = [list(p[:2]) for p in A.integrate(np.asarray(res["start"]), np.asarray(steps))]
-        ws.emit("waypoints", reason="candidate", count=len(ws.waypoints))
-        return ex._run_for_workspace(ws, spec, seeded=True)
+            steps = record.candidate_steps[index]
+        ex, body = self.explorer, record.request
+        start = body.start.as_list()
+        path = PathSpec(source=WorldSource(family=body.world.family, seed=body.world.seed), start=start,
+                        actions=steps.tolist())
+        spec = ex.spec_from(path, SamplerSettings(**record.settings.model_dump() | {"time_skip": 1}))
+        ex.show_path(ws, A.integrate(np.asarray(start), steps)[:, :2], "candidate")
+        return ex.run_for_workspace(ws, spec, seeded=True)
 
     # ------------------------------------------------------------------ viser drawing
     def draw(self, view, kind: str, data: dict) -> None:
@@ -248,9 +289,10 @@ class PlanningHost:
                                      thickness=0.015)
             view.md_plan.content = f"CEM iteration {i + 1}: best energy {data['best']:.4f} (elites blue)"
             return
-        res = self.get(data.get("plan_id"))
-        if res is None:
+        record = self.get(data.get("plan_id"))
+        if record is None:
             return
+        res = record.json
         if kind == "rank_done":
             sc.remove_by_name("/fan")
             sc.remove_by_name("/fan_ends")

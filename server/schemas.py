@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Literal, Optional, Union
 
 from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, StringConstraints, field_validator,
                       model_validator)
@@ -99,7 +99,49 @@ class DatasetRef(Strict):
         return v
 
 
-class RolloutRequest(Strict):
+# --- a rollout's source: where its context frames (and its truth) come from -----------------------------
+class WorldSource(WorldRef):
+    """A pose on a map of the embedded world: the oracle renders the context and the truth."""
+    kind: Literal["world"] = "world"
+
+    def to_json(self) -> dict:
+        return {"world": {"family": self.family, "seed": self.seed}}
+
+
+class DatasetSource(DatasetRef):
+    """A recorded frame of a configured dataset: its frames are the context; the truth is its map's render,
+    the nearest recorded frame or (``replay``) the recorded frames themselves."""
+    kind: Literal["dataset"] = "dataset"
+
+    def to_json(self) -> dict:
+        return {"dataset": {"name": self.name, "traj": self.traj, "t": self.t, **({"replay": True} if self.replay else {})}}
+
+
+class UploadSource(Strict):
+    """An uploaded image (an unknown environment): repeated as the context; no truth."""
+    kind: Literal["upload"] = "upload"
+    upload_id: Id
+
+    def to_json(self) -> dict:
+        return {"upload_id": self.upload_id}
+
+
+Source = Annotated[Union[WorldSource, DatasetSource, UploadSource], Field(discriminator="kind")]
+
+
+class OneSource:
+    """The typed source of a request or document that names exactly one of world, dataset or upload_id."""
+
+    @property
+    def source(self) -> WorldSource | DatasetSource | UploadSource:
+        if self.world is not None:
+            return WorldSource(family=self.world.family, seed=self.world.seed)
+        if self.dataset is not None:
+            return DatasetSource(**self.dataset.model_dump())
+        return UploadSource(upload_id=self.upload_id)
+
+
+class RolloutRequest(OneSource, Strict):
     """A start (a map pose, a dataset frame, or an uploaded image) and a path: waypoints to resample, or
     per-step actions. With a dataset the start pose is that frame's recorded pose (``start`` is ignored)."""
     world: Optional[WorldRef] = None
@@ -195,7 +237,7 @@ class SessionSettings(SamplerSettings):
     seed: Seed  # a saved session always has its seed
 
 
-class SessionDoc(Strict):
+class SessionDoc(OneSource, Strict):
     """A saved session: everything a replay needs (start, actions, seed, settings)."""
     version: Literal[1, 2] = 2  # 2 records the timestep spacing; 1 predates it (every sampler was leading then)
     name: SessionName = "session"
@@ -309,7 +351,7 @@ class ABArm(Strict):
     label: Label = ""
 
 
-class ABRequest(Strict):
+class ABRequest(OneSource, Strict):
     """Two checkpoints or two sampler settings on one trajectory: side-by-side strips and error curves."""
     world: Optional[WorldRef] = None
     dataset: Optional[DatasetRef] = None
@@ -342,3 +384,20 @@ class ABRequest(Strict):
 class WorkspaceAB(Strict):
     a: ABArm = ABArm()
     b: ABArm = ABArm()
+
+
+# --- responses --------------------------------------------------------------------------------------------
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class PathPreview(Strict):
+    """A workspace's drawn path resampled into per-step actions: what its rollout will use, and its cost."""
+    steps: list[tuple[Finite, Finite, Finite]] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
+                                                       description="metric per-step relative poses")
+    poses: list[tuple[Finite, Finite, Finite]] = Field(default_factory=list, max_length=MAX_ACTIONS * 16)
+    actions: list[tuple[Finite, Finite, Finite]] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
+                                                         description="the official normalised actions")
+    violations: list[int] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
+                                  description="steps that enter a forbidden zone")
+    cost_s: Finite = Field(0.0, ge=0, description="estimated seconds")
+    predictions: int = Field(0, ge=0)

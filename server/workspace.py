@@ -12,12 +12,16 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+
 from server.cache import BoundedCache
-from server.schemas import ID_PATTERN
+from server.errors import ExplorerError
+from server.schemas import ID_PATTERN, DatasetRef, DatasetSource, SamplerSettings, Source, UploadSource, WorldSource
+
+if TYPE_CHECKING:
+    from server.engine import DriveState
 
 WS_ID = re.compile(ID_PATTERN)
 MAX_EVENTS = 500
@@ -31,12 +35,10 @@ class Workspace:
     start: np.ndarray = field(default_factory=lambda: np.zeros(3))
     waypoints: list = field(default_factory=list)
     speed: float = 1.0
-    settings: dict = field(default_factory=lambda: {"sampler": DEFAULT_SAMPLER_KIND, "steps": DEFAULT_SAMPLER_STEPS,
-                                                    "timestep_spacing": None, "time_skip": 1,
-                                                    "block": 1, "feedback": "latent", "samples": 1, "seed": None})
+    settings: SamplerSettings = field(default_factory=SamplerSettings)
     upload_id: Optional[str] = None
     use_upload: bool = False
-    dataset: Optional[dict] = None                      # {"name", "traj", "t"}: a dataset start frame
+    dataset: Optional[DatasetRef] = None               # a dataset start frame
     goal: Optional[np.ndarray] = None
     forbidden: list = field(default_factory=list)      # [xmin, ymin, xmax, ymax] rects
     circles: list = field(default_factory=list)        # [cx, cy, radius] round forbidden zones
@@ -46,7 +48,7 @@ class Workspace:
     plan_id: Optional[str] = None
     frame: int = 0
     job_id: Optional[str] = None
-    drive: Optional[dict] = None
+    drive: Optional[DriveState] = None
     viser_clients: set = field(default_factory=set)
     events: list = field(default_factory=list)
     touched: float = field(default_factory=time.time)
@@ -68,12 +70,15 @@ class Workspace:
                 logging.getLogger("nwm.server").exception("workspace listener failed")
 
     @property
-    def source(self) -> dict:
+    def source(self) -> Source:
         if self.use_upload and self.upload_id:
-            return {"upload_id": self.upload_id}
+            return UploadSource(upload_id=self.upload_id)
         if self.dataset:
-            return {"dataset": dict(self.dataset)}
-        return {"world": {"family": self.family, "seed": int(self.seed)}}
+            return DatasetSource(name=self.dataset.name, traj=self.dataset.traj, t=self.dataset.t)
+        return WorldSource(family=self.family, seed=int(self.seed))
+
+    def dataset_json(self) -> Optional[dict]:
+        return None if self.dataset is None else self.dataset.model_dump(exclude={"replay"})
 
     def to_json(self) -> dict:
         with self.lock:
@@ -81,15 +86,15 @@ class Workspace:
                 "id": self.id, "world": {"family": self.family, "seed": int(self.seed)},
                 "start": {"x": float(self.start[0]), "y": float(self.start[1]), "yaw": float(self.start[2])},
                 "waypoints": [list(map(float, w)) for w in self.waypoints], "speed": self.speed,
-                "settings": dict(self.settings), "upload_id": self.upload_id, "use_upload": self.use_upload,
-                "dataset": None if self.dataset is None else dict(self.dataset),
+                "settings": self.settings.model_dump(), "upload_id": self.upload_id, "use_upload": self.use_upload,
+                "dataset": self.dataset_json(),
                 "goal": None if self.goal is None else list(map(float, self.goal)),
                 "forbidden": [list(map(float, r)) for r in self.forbidden], "preset": self.preset,
                 "circles": [list(map(float, c)) for c in self.circles],
                 "rollout_id": self.rollout_id, "rank_id": self.rank_id, "plan_id": self.plan_id,
                 "frame": self.frame, "job_id": self.job_id, "viser_clients": sorted(self.viser_clients),
-                "drive": None if self.drive is None else {"pose": list(map(float, self.drive["pose"])),
-                                                           "t": self.drive["t"]},
+                "drive": None if self.drive is None else {"pose": list(map(float, self.drive.pose)),
+                                                           "t": self.drive.t},
                 "last_event": self.events[-1]["seq"] if self.events else -1,
             }
 
@@ -108,7 +113,7 @@ class Workspaces:
     def get(self, wid: str) -> Workspace:
         """The workspace ``wid``, made on first use."""
         if not self.valid(wid):
-            raise ValueError(f"workspace id {wid!r} is not valid: 1-64 letters, digits, '-' or '_'")
+            raise ExplorerError(400, f"workspace id {wid!r} is not valid: 1-64 letters, digits, '-' or '_'")
         return self._items.get_or_create(wid, self.factory)
 
     def new_id(self) -> str:

@@ -221,7 +221,7 @@ SAVER = textwrap.dedent("""
     secrets.token_hex = lambda n=6: "0" * (2 * n)       # one session id, rewritten again and again
     from server.engine import RolloutResult, RolloutSpec
     from server.export import export_rollout
-    from server.schemas import SessionDoc
+    from server.schemas import SessionDoc, WorldSource
     from server.sessions import SessionStore
     root = Path(sys.argv[1])
     store = SessionStore(root / "sessions")
@@ -233,7 +233,7 @@ SAVER = textwrap.dedent("""
                          settings={"sampler": "ddim", "steps": 2, "seed": i}, created=1.0)
         store.save(doc)
         rng = np.random.default_rng(i)
-        spec = RolloutSpec(model="untrained-tiny", source={"world": {"family": "rooms", "seed": 3}},
+        spec = RolloutSpec(model="untrained-tiny", source=WorldSource(family="rooms", seed=3),
                            start=[0.0, 0.0, 0.0], steps=[[0.25, 0.0, 0.0]] * 12, seed=i)
         res = RolloutResult(id="r-000000000000", spec=spec, pred=rng.integers(0, 255, (1, 12, 64, 64, 3), np.uint8),
                             truth=None, context=np.zeros((4, 64, 64, 3), np.uint8), poses=np.zeros((12, 3)),

@@ -13,6 +13,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 from polling import wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
+from server.schemas import DatasetRef  # noqa: E402
 from server.settings import Settings  # noqa: E402
 
 FAST = {"sampler": "ddim", "steps": 2, "seed": 5}
@@ -81,11 +82,11 @@ def test_rollout_from_dataset_frame_truth_oracle_and_nearest(client):
         poses = np.asarray(client.get(f"/api/datasets/{name}/trajectories/{row['name']}").json()["poses"])
         assert np.allclose(res["start"], poses[3], atol=1e-6)        # the start is the recorded pose at t
         result = ex.engine.results.get(res["id"])
-        ctx = ex.engine.datasets.context({"name": name, "traj": row["name"], "t": 3}, 4, 64)
+        ctx = ex.engine.datasets.context(DatasetRef(name=name, traj=row["name"], t=3), 4, 64)
         assert np.array_equal(result.context, ctx)                   # the context is the recorded frames
         if kind == "nearest_recorded":
             idx = res["truth"]["indices"]
-            frames = ex.engine.datasets.frames({"name": name, "traj": row["name"], "t": 0}, idx, 64)
+            frames = ex.engine.datasets.frames(DatasetRef(name=name, traj=row["name"], t=0), idx, 64)
             assert np.array_equal(result.truth, frames)
             # nearest by pose: no recorded pose is closer than the chosen one
             q = A.compose(poses[3], np.array([0.5, 0.0, 0.1]))
@@ -111,7 +112,7 @@ def test_replay_recorded_trajectory_beside_real_frames(client):
     poses = np.asarray(client.get(f"/api/datasets/plain/trajectories/{row['name']}").json()["poses"])
     assert np.allclose(res["poses"], poses[4:8], atol=1e-4)          # the recorded motion, replayed
     result = ex.engine.results.get(res["id"])
-    real = ex.engine.datasets.frames({"name": "plain", "traj": row["name"], "t": 0}, [4, 5, 6, 7], 64)
+    real = ex.engine.datasets.frames(DatasetRef(name="plain", traj=row["name"], t=0), [4, 5, 6, 7], 64)
     assert np.array_equal(result.truth, real)
     too_long = client.post(f"/api/datasets/plain/trajectories/{row['name']}/replay", json={"t": 10, "steps": 9})
     assert too_long.status_code == 422 and "at most" in too_long.json()["detail"]
@@ -143,7 +144,7 @@ def test_workspace_dataset_start_scene_and_replay(client):
         view.dd_traj.value = plain["name"]
         view.num_t.value = 3
         view.btn_dstart.value = True          # a click (runs the callback synchronously)
-        wait_for(lambda: ws.dataset and ws.dataset["name"] == "plain")
+        wait_for(lambda: ws.dataset and ws.dataset.name == "plain")
         assert view.client.scene.get_handle_by_name("/map/walls") is None
         ex.set_waypoints(ws, [[float(ws.start[0]) + 1.0, float(ws.start[1])]])
         job = client.post(f"/api/workspaces/{wid}/rollout", params={"wait": True}).json()
@@ -188,7 +189,7 @@ def test_ab_two_sampler_settings_and_two_models(client):
 def test_forbidden_rects_and_circles_violations_and_planning(client):
     ex = client.app_state.explorer
     wid = "tab-zones"
-    ws = ex.ws(wid)
+    ws = ex.workspaces.get(wid)
     x, y = float(ws.start[0]), float(ws.start[1])
     ex.set_start(ws, (x, y, 0.0))
     ex.set_waypoints(ws, [[x + 2.0, y]])

@@ -122,7 +122,7 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rank_id is not None, 60)
         wait_for(lambda: view.client.scene.get_handle_by_name("/fan/7") is not None)
-        res = ex.planner.get(ws.rank_id)
+        res = ex.planner.get(ws.rank_id).json
         best = view.client.scene.get_handle_by_name(f"/fan/{res['best']}")
         assert tuple(best.color) == (255, 215, 0)
         colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(8)}

@@ -79,16 +79,16 @@ def test_scene_through_proxy_websocket(client):
 
         # the scene's "Predictions per hop" knob sets the workspace's block, and the cost line counts hops
         view.dd_block.value = "2"
-        wait_for(lambda: ws.settings["block"] == 2)
+        wait_for(lambda: ws.settings.block == 2)
         wait_for(lambda: "hops of 2" in view.md_cost.content)
         ex.update_settings(ws, block=16)  # set through the API, not offered by the menu: shown, not replaced
         wait_for(lambda: view.dd_block.value == "16")
-        assert ws.settings["block"] == 16
+        assert ws.settings.block == 16
         ex.update_settings(ws, block=1)
 
         # the scene's "Timestep spacing" knob: a named spacing, or the model's default (None in the workspace)
         view.dd_spacing.value = "leading"
-        wait_for(lambda: ws.settings["timestep_spacing"] == "leading")
+        wait_for(lambda: ws.settings.timestep_spacing == "leading")
         ex.update_settings(ws, timestep_spacing=None)
         wait_for(lambda: view.dd_spacing.value == "model default")
 

@@ -5,8 +5,9 @@ import asyncio
 
 from fastapi import APIRouter, Query
 
-from server.deps import ExplorerDep, IdPath, job_response
+from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response
 from server.errors import ExplorerError
+from server.explorer import PathSpec
 from server.schemas import ABRequest, WorkspaceAB
 
 router = APIRouter(prefix="/api", tags=["ab"])
@@ -14,11 +15,9 @@ router = APIRouter(prefix="/api", tags=["ab"])
 
 @router.post("/ab", summary="Compare two models or sampler settings on one path (202 + job, or wait)")
 async def ab(body: ABRequest, ex: ExplorerDep):
-    source = ({"world": body.world.model_dump()} if body.world else
-              {"dataset": body.dataset.model_dump()} if body.dataset else {"upload_id": body.upload_id})
-    base = {"source": source, "start": body.start.as_list(), "waypoints": body.waypoints, "actions": body.actions,
-            "replay_steps": body.replay_steps, "speed": body.speed}
-    job = ex.submit_ab(base, body.a.model_dump(), body.b.model_dump())
+    path = PathSpec(source=body.source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
+                    replay_steps=body.replay_steps, speed=body.speed)
+    job = ex.submit_ab(path, body.a, body.b)
     if body.wait:
         await asyncio.to_thread(job.wait, body.wait_s)
     return job_response(ex, job, waited=body.wait)
@@ -33,10 +32,9 @@ def ab_result(ab_id: IdPath, ex: ExplorerDep):
 
 
 @router.post("/workspaces/{wid}/ab", summary="A/B on the workspace's drawn path and start")
-async def ws_ab(wid: IdPath, body: WorkspaceAB, ex: ExplorerDep, wait: bool = Query(False),
+async def ws_ab(ws: WorkspaceDep, body: WorkspaceAB, ex: ExplorerDep, wait: bool = Query(False),
                 wait_s: float = Query(120, ge=0, le=600)):
-    ws = ex.ws(wid)
-    job = await asyncio.to_thread(ex.workspace_ab, ws, body.a.model_dump(), body.b.model_dump())
+    job = await asyncio.to_thread(ex.workspace_ab, ws, body.a, body.b)
     if wait:
         await asyncio.to_thread(job.wait, wait_s)
     return job_response(ex, job, waited=wait)

@@ -8,10 +8,10 @@ from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
 from nwm.checkpoints import NAME_PATTERN
-from server.deps import ExplorerDep, IdPath, job_response, wait_job
+from server.deps import ExplorerDep, WorkspaceDep, job_response, wait_job
 from server.engine import png_bytes
 from server.errors import ExplorerError
-from server.schemas import TRAJ_PATTERN, DatasetRef, DatasetReplay, WorkspaceReplay
+from server.schemas import TRAJ_PATTERN, DatasetRef, DatasetReplay, DatasetSource, WorkspaceReplay
 
 router = APIRouter(prefix="/api", tags=["datasets"])
 NamePath = Path(..., pattern=NAME_PATTERN, max_length=64)
@@ -49,7 +49,7 @@ def trajectory(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
 @router.get("/datasets/{name}/trajectories/{traj}/frames/{t}.png", summary="One recorded frame (model size)")
 def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = Path(..., ge=0, le=1_000_000)):
     dh = ex.engine.datasets
-    ref = {"name": name, "traj": _traj(traj), "t": t}
+    ref = DatasetRef(name=name, traj=_traj(traj), t=t)
     dh.resolve(ref, ex.engine.image_size)
     img = dh.frames(ref, [t], ex.engine.image_size)[0]
     return Response(png_bytes(img), media_type="image/png", headers={"cache-control": "max-age=3600"})
@@ -58,10 +58,9 @@ def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = 
 @router.post("/datasets/{name}/trajectories/{traj}/replay",
              summary="Replay the recorded motion from frame t through the model, beside the real frames")
 async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
-    ref = {"name": name, "traj": _traj(traj), "t": body.t}
-    if body.model and body.model not in ex.known_models():
-        raise ExplorerError(404, f"No model named {body.model!r}; available: {sorted(ex.known_models())}.")
-    spec = ex.dataset_replay_spec(ref, body.steps, body.settings.model_dump(), model=body.model)
+    ex.check_model(body.model)
+    ref = DatasetSource(name=name, traj=_traj(traj), t=body.t)
+    spec = ex.dataset_replay_spec(ref, body.steps, body.settings, model=body.model)
     job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
     if body.wait:
         await wait_job(job, body.wait_s)
@@ -71,23 +70,20 @@ async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, tra
 
 # --- on a workspace (what the page and the scene use) ------------------------------------------------
 @router.put("/workspaces/{wid}/dataset-start", summary="Start from a dataset frame (its map when it has one)")
-def ws_dataset_start(wid: IdPath, body: DatasetRef, ex: ExplorerDep):
-    ws = ex.ws(wid)
-    ex.set_dataset_start(ws, body.name, body.traj, body.t)
+def ws_dataset_start(ws: WorkspaceDep, body: DatasetRef, ex: ExplorerDep):
+    ex.set_dataset_start(ws, body)
     return ws.to_json()
 
 
 @router.delete("/workspaces/{wid}/dataset-start", summary="Back to a map start pose")
-def ws_dataset_clear(wid: IdPath, ex: ExplorerDep):
-    ws = ex.ws(wid)
+def ws_dataset_clear(ws: WorkspaceDep, ex: ExplorerDep):
     ex.clear_dataset(ws)
     return ws.to_json()
 
 
 @router.post("/workspaces/{wid}/replay", summary="Replay the workspace's dataset trajectory from its start frame")
-async def ws_replay(wid: IdPath, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
+async def ws_replay(ws: WorkspaceDep, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
                     wait_s: float = Query(60, ge=0, le=600)):
-    ws = ex.ws(wid)
     job = await asyncio.to_thread(ex.workspace_replay, ws, body.steps)
     if wait:
         await asyncio.to_thread(job.wait, wait_s)

@@ -11,24 +11,23 @@ router = APIRouter(prefix="/api/drive", tags=["drive"])
 
 @router.post("/start", summary="Start (or restart) driving in a workspace from its start pose")
 def start(body: DriveStart, ex: ExplorerDep):
-    ws = ex.ws(body.workspace or ex.workspaces.new_id())
+    ws = ex.workspaces.get(body.workspace or ex.workspaces.new_id())
     if body.world is not None:
         ex.set_world(ws, body.world.family, body.world.seed)
     if body.upload_id is not None:
-        ws.upload_id, ws.use_upload = body.upload_id, True
+        ex.set_upload(ws, body.upload_id)
+        ex.use_upload(ws, True)
     if body.start is not None:
         ex.set_start(ws, body.start.as_list())
-    s = body.settings.model_dump()
-    ex.update_settings(ws, **{k: v for k, v in s.items() if k in ("sampler", "steps", "timestep_spacing", "seed")})
-    out = ex.drive_reset(ws)
-    return {"workspace": ws.id, **out}
+    ex.update_settings(ws, **body.settings.model_dump(include={"sampler", "steps", "timestep_spacing", "seed"}))
+    return {"workspace": ws.id, "pose": ex.drive_reset(ws), "t": 0}
 
 
 @router.post("/step", summary="One step: (dx, dy [m], dyaw [deg], time shift k) -> the imagined frame")
 def step(body: DriveStep, ex: ExplorerDep):
-    ws = ex.ws(body.workspace)
+    ws = ex.workspaces.get(body.workspace)
     out = ex.drive_step(ws, body.dx, body.dy, body.dyaw_deg, body.time_shift)
-    return {"workspace": ws.id, "t": out["t"], "pose": out["pose"], "action": out["action"], "metric": out["metric"],
-            "metrics": out["metrics"], "latency_ms": out["latency_ms"], "compute_ms": out["compute_ms"],
-            "seed": out["seed"], "frame_png": base64.b64encode(out["frame_png"]).decode(),
-            "truth_png": base64.b64encode(out["truth_png"]).decode() if out["truth_png"] else None}
+    return {"workspace": ws.id, "t": out.t, "pose": out.pose, "action": out.action, "metric": out.metric,
+            "metrics": out.metrics, "latency_ms": out.latency_ms, "compute_ms": out.compute_ms,
+            "seed": out.seed, "frame_png": base64.b64encode(out.frame_png).decode(),
+            "truth_png": base64.b64encode(out.truth_png).decode() if out.truth_png else None}

@@ -5,7 +5,7 @@ from typing import Optional
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.deps import ExplorerDep, IdPath, job_response, wait_job
+from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
 from server.schemas import MAX_ZONES, Circle, PlanRequest, RankRequest, Rect
 
@@ -41,10 +41,10 @@ async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
 
 @router.get("/results/{plan_id}", summary="A ranking or plan result")
 def result(plan_id: IdPath, ex: ExplorerDep):
-    out = _planner(ex).get(plan_id)
-    if out is None:
+    record = _planner(ex).get(plan_id)
+    if record is None:
         raise ExplorerError(404, f"No planning result {plan_id!r}.")
-    return out
+    return record.json
 
 
 # --- the same, on a workspace (what the page and the scene use) --------------------------------------------
@@ -63,28 +63,27 @@ class ZonesBody(BaseModel):
 
 
 @router.post("/workspaces/{wid}/rank", summary="Rank policy samples toward the workspace's goal")
-def ws_rank(wid: IdPath, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ex.ws(wid), "rank", body.n, body.preset, body.horizon)
+def ws_rank(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
+    job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon)
     return job_response(ex, job, waited=False)
 
 
 @router.post("/workspaces/{wid}/plan", summary="Plan with CEM toward the workspace's goal")
-def ws_plan(wid: IdPath, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ex.ws(wid), "plan", body.n, body.preset, body.horizon)
+def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
+    job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon)
     return job_response(ex, job, waited=False)
 
 
 @router.post("/workspaces/{wid}/candidates/{index}/rollout", summary="Roll out one candidate (-1: the CEM plan)")
-def ws_candidate(wid: IdPath, index: int, ex: ExplorerDep):
+def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep):
     if not -1 <= index <= 255:
         raise ExplorerError(422, "candidate index out of range")
-    job = _planner(ex).rollout_candidate(ex.ws(wid), index)
+    job = _planner(ex).rollout_candidate(ws, index)
     return job_response(ex, job, waited=False)
 
 
 @router.put("/workspaces/{wid}/forbidden", summary="Set the forbidden zones (S_safe) of a workspace")
-def ws_zones(wid: IdPath, body: ZonesBody, ex: ExplorerDep):
-    ws = ex.ws(wid)
+def ws_zones(ws: WorkspaceDep, body: ZonesBody, ex: ExplorerDep):
     ex.set_forbidden(ws, [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones],
                      [[c.x, c.y, c.radius] for c in body.circles])
     return ws.to_json()

@@ -7,9 +7,10 @@ from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
-from server.engine import OOD_WARNING
 from server.errors import ExplorerError
+from server.explorer import PathSpec
 from server.schemas import RolloutRequest
+from server.sources import OOD_WARNING
 
 router = APIRouter(prefix="/api", tags=["rollouts"])
 KINDS = ("pred", "truth", "diff", "context")
@@ -19,11 +20,9 @@ KINDS = ("pred", "truth", "diff", "context")
              responses={202: {"description": "queued: follow /api/jobs/{id}/events"},
                         503: {"description": "queue full (Retry-After)"}})
 async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request):
-    source = ({"world": body.world.model_dump()} if body.world else
-              {"dataset": body.dataset.model_dump()} if body.dataset else {"upload_id": body.upload_id})
-    settings = body.settings.model_dump()
-    spec = ex.spec_from(source=source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
-                        speed=body.speed, settings=settings)
+    path = PathSpec(source=body.source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
+                    speed=body.speed)
+    spec = ex.spec_from(path, body.settings)
     job = ex.submit_rollout(spec, seeded=body.settings.seed is not None)
     if body.wait:
         await wait_job(job, body.wait_s, request, ex)

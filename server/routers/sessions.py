@@ -18,7 +18,7 @@ def list_sessions(ex: ExplorerDep):
 
 @router.post("", summary="Save a rollout as a session (atomic write); returns its id and URL")
 def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN)):
-    ws = ex.ws(workspace) if workspace else None
+    ws = ex.workspaces.get(workspace) if workspace else None
     doc = ex.session_of(body.rollout_id, body.name, body.frame, ws)
     sid = ex.sessions.save(doc)
     if ws is not None:
@@ -60,7 +60,7 @@ async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(Non
                  wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     doc: SessionDoc = ex.sessions.load(sid)
     if workspace:
-        job = await asyncio.to_thread(ex.open_session, ex.ws(workspace), doc)
+        job = await asyncio.to_thread(ex.open_session, ex.workspaces.get(workspace), doc)
     else:
         job = ex.submit_rollout(ex.spec_of_session(doc), seeded=True)
     if wait:

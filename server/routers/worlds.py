@@ -8,16 +8,13 @@ from fastapi.responses import Response
 
 from server import paths
 from server.deps import ExplorerDep
-from server.engine import get_map, png_bytes, render_truth
+from server.engine import png_bytes
+from server.sources import get_map, render_truth
 from server.errors import ExplorerError
 from server.schemas import Family, PathRequest, TruthRequest
 
 router = APIRouter(prefix="/api", tags=["worlds"])
 SeedPath = Path(..., ge=0, lt=2_000_000)
-
-
-def _map(family, seed):
-    return get_map(family, seed)
 
 
 @router.get("/worlds", summary="Map families, seed ranges and the camera")
@@ -31,19 +28,19 @@ def worlds():
 @router.get("/worlds/{family}/{seed}", summary="A map: wall faces, solids, pillars, bounds (for drawing)")
 def world(family: Family, seed: int = SeedPath):
     from nwm.worlds import split_of
-    m = _map(family, seed)
+    m = get_map(family, seed)
     return {**m.to_dict(), "split": split_of(seed)}
 
 
 @router.get("/worlds/{family}/{seed}/minimap.png", summary="A top-down minimap")
 def minimap(family: Family, seed: int = SeedPath, size: int = Query(256, ge=64, le=1024)):
     from nwm.worlds.preview import draw_map
-    return Response(png_bytes(draw_map(_map(family, seed), size)), media_type="image/png")
+    return Response(png_bytes(draw_map(get_map(family, seed), size)), media_type="image/png")
 
 
 @router.get("/worlds/{family}/{seed}/start", summary="A free start pose (deterministic per draw)")
 def start_pose(family: Family, seed: int = SeedPath, draw: int = Query(0, ge=0, le=2**31 - 1)):
-    m = _map(family, seed)
+    m = get_map(family, seed)
     pose = m.sample_free_poses(1, np.random.default_rng([seed, draw]), clearance=0.6)[0]
     return {"x": float(pose[0]), "y": float(pose[1]), "yaw": float(pose[2])}
 
@@ -52,13 +49,13 @@ def start_pose(family: Family, seed: int = SeedPath, draw: int = Query(0, ge=0, 
 def view(family: Family, seed: int = SeedPath, x: float = Query(..., ge=-1000, le=1000, allow_inf_nan=False),
          y: float = Query(..., ge=-1000, le=1000, allow_inf_nan=False),
          yaw: float = Query(0.0, ge=-20, le=20, allow_inf_nan=False), size: int = Query(64, ge=16, le=256)):
-    _map(family, seed)
+    get_map(family, seed)
     return Response(png_bytes(render_truth(family, seed, [[x, y, yaw]], size)[0]), media_type="image/png")
 
 
 @router.post("/worlds/truth", summary="Ground-truth views at many poses (base64 PNGs)")
 def truth(body: TruthRequest):
-    _map(body.world.family, body.world.seed)
+    get_map(body.world.family, body.world.seed)
     frames = render_truth(body.world.family, body.world.seed, body.poses, body.size)
     return {"frames": [base64.b64encode(png_bytes(f)).decode() for f in frames], "size": body.size}
 
@@ -66,6 +63,6 @@ def truth(body: TruthRequest):
 @router.post("/paths/resample", summary="A drawn polyline -> per-step metric actions and model actions")
 def resample(body: PathRequest, ex: ExplorerDep):
     spacing = ex.engine.spacing
-    steps, poses = ex.path_steps(body.start.as_list(), body.waypoints, body.speed, body.model_dump())
+    steps, poses = ex.path_steps(body.start.as_list(), body.waypoints, body.speed, body.time_skip, body.block)
     return {"spacing": spacing, "step_length": spacing * body.speed, "steps": steps.tolist(), "poses": poses.tolist(),
             "actions": paths.model_actions(steps, spacing).tolist() if len(steps) else []}

@@ -46,7 +46,7 @@ class ExplorerScene:
         key = (family, seed, round(wall_height, 2))
         with self._lock:
             if key not in self._meshes:
-                from server.engine import get_map
+                from server.sources import get_map
                 self._meshes[key] = map_mesh(get_map(family, seed), wall_height)
                 while len(self._meshes) > MESH_CACHE:
                     self._meshes.pop(next(iter(self._meshes)))

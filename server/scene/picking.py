@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from server.explorer import RequestError
+from server.errors import ExplorerError
 from server.scene.base import ViewBase
 
 MIN_ZONE_SIZE = 0.05  # metres: a smaller drawn zone is a double click
@@ -58,8 +58,7 @@ class Picking(ViewBase):
             ex.set_start(ws, (x, y, float(ws.start[2])))
         elif mode == "goal":
             last = np.array([x, y]) - (np.asarray(ws.waypoints[-1]) if ws.waypoints else ws.start[:2])
-            ws.goal = np.array([x, y, math.atan2(last[1], last[0])])
-            ws.emit("goal", goal=ws.goal.tolist())
+            ex.set_goal(ws, [x, y, math.atan2(last[1], last[0])])
         elif mode in ("forbidden zone", "forbidden circle"):
             self.on_zone_click(mode, x, y)
 
@@ -82,5 +81,5 @@ class Picking(ViewBase):
                 self.explorer.add_forbidden(self.ws, rect=rect)
             else:
                 self.explorer.add_forbidden(self.ws, circle=[x0, y0, radius])
-        except RequestError as e:
+        except ExplorerError as e:
             self.notify(mode.capitalize(), str(e), error=True)

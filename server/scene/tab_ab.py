@@ -6,6 +6,7 @@ import numpy as np
 
 from nwm.diffusion import SAMPLERS
 from server.scene import draw
+from server.schemas import ABArm, SamplerSettings
 from server.scene.base import ViewBase
 
 HOSTED = "(hosted)"
@@ -26,11 +27,10 @@ class ABTab(ViewBase):
         @self.guarded
         def _(event) -> None:
             s = self.ws.settings
-            arm = lambda model, sampler, steps: {"model": None if model == HOSTED else model,
-                                                 "settings": {"sampler": sampler, "steps": int(steps),
-                                                              "timestep_spacing": s.get("timestep_spacing"),
-                                                              "time_skip": int(s.get("time_skip", 1)),
-                                                              "block": int(s.get("block", 1))}}
+            arm = lambda model, sampler, steps: ABArm(model=None if model == HOSTED else model,
+                                                      settings=SamplerSettings(sampler=sampler, steps=int(steps),
+                                                                               timestep_spacing=s.timestep_spacing,
+                                                                               time_skip=s.time_skip, block=s.block))
             ex.workspace_ab(self.ws, arm(dd_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
                             arm(dd_model_b.value, self.dd_ab_sampler_b.value, self.sl_ab_steps_b.value))
             self.md_ab.content = "A/B queued…"

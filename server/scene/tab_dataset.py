@@ -6,6 +6,7 @@ import numpy as np
 
 from server.scene import draw
 from server.scene.base import ViewBase, log
+from server.schemas import DatasetRef
 
 NO_DATASET = "(none configured)"
 
@@ -27,7 +28,8 @@ class DatasetTab(ViewBase):
         @self.btn_dstart.on_click
         @self.guarded
         def _(event) -> None:
-            ex.set_dataset_start(self.ws, self.dd_dataset.value, self.dd_traj.value, int(self.num_t.value))
+            ex.set_dataset_start(self.ws, DatasetRef(name=self.dd_dataset.value, traj=self.dd_traj.value,
+                                                     t=int(self.num_t.value)))
 
         sl_replay = gui.add_slider("Replay steps", 1, 32, 1, 8)
 
@@ -50,7 +52,7 @@ class DatasetTab(ViewBase):
         name = self.dd_dataset.value
         if name not in ex.engine.datasets.names():
             return
-        rows = ex.dataset_call(ex.engine.datasets.trajectories, name, None, 0, 200, ex.engine.image_size)
+        rows = ex.engine.datasets.trajectories(name, None, 0, 200, ex.engine.image_size)
         opts = [r["name"] for r in rows["trajectories"]] or ["-"]
         with self.synced():
             self.dd_traj.options = opts
@@ -64,11 +66,11 @@ class DatasetTab(ViewBase):
         if not ref:
             return
         dh = ex.engine.datasets
-        info = ex.dataset_call(dh.trajectory, ref["name"], ref["traj"], ex.engine.image_size)
-        t = int(ref["t"])
-        frame = ex.dataset_call(dh.frames, ref, [t], ex.engine.image_size)[0]
+        info = dh.trajectory(ref.name, ref.traj, ex.engine.image_size)
+        t = ref.t
+        frame = dh.frames(ref, [t], ex.engine.image_size)[0]
         draw.draw_recorded(self.client.scene, np.asarray(info["poses"]), t, frame)
         truth = "the oracle's render of its map" if info["map"] else "the nearest recorded frame"
-        self.md_dataset.content = (f"Start: `{ref['name']}` / `{ref['traj']}` frame **{t}** of {info['length']} "
+        self.md_dataset.content = (f"Start: `{ref.name}` / `{ref.traj}` frame **{t}** of {info['length']} "
                                    f"({info['split']}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
                                    f"{truth}.")

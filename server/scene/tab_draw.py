@@ -46,8 +46,7 @@ class DrawTab(ViewBase):
         @self.sl_speed.on_update
         @self.guarded
         def _(event) -> None:
-            self.ws.speed = float(self.sl_speed.value)
-            self.ws.emit("waypoints", reason="speed", count=len(self.ws.waypoints))
+            ex.set_speed(self.ws, float(self.sl_speed.value))
 
         self.md_path = gui.add_markdown("Click on the ground to add waypoints.")
 
@@ -88,13 +87,13 @@ class DrawTab(ViewBase):
     def draw_path(self) -> None:
         ws = self.ws
         preview = self.explorer.path_preview(ws)
-        poses = np.asarray(preview["poses"]).reshape(-1, 3)
-        bad = preview.get("violations") or []
+        poses = np.asarray(preview.poses).reshape(-1, 3)
+        bad = preview.violations
         draw.draw_path(self.client.scene, [list(ws.start[:2])] + [list(w) for w in ws.waypoints], poses, bad)
         n = len(poses)
         rows = "  \n".join(f"{i}: dx {s[0]:+.2f} dy {s[1]:+.2f} m, dyaw {math.degrees(s[2]):+.0f}° → a = "
                            f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})"
-                           for i, (s, a) in enumerate(zip(preview["steps"][:6], preview["actions"][:6])))
+                           for i, (s, a) in enumerate(zip(preview.steps[:6], preview.actions[:6])))
         self.md_path.content = (f"{len(ws.waypoints)} waypoints → **{n} frames** at "
                                 f"{self.explorer.engine.spacing * ws.speed:.2f} m/frame.  \n{rows}"
                                 + ("  \n…" if n > 6 else "")

@@ -41,14 +41,14 @@ class DriveTab(ViewBase):
         st = self.ws.drive
         if st is None:
             return
-        last = st.get("last")
-        draw.draw_drive_camera(self.client.scene, st["pose"], last["frame"] if last else st["context"][-1])
+        last = st.last
+        draw.draw_drive_camera(self.client.scene, st.pose, last.frame if last else st.context[-1])
         if not last:
             return
-        self.img_drive.image = draw.tiles_x3([last["frame"]] + ([last["truth"]] if last["truth"] is not None else []))
-        a, m = last["action"], last["metric"]
-        met = last.get("metrics") or {}
-        self.md_drive.content = (f"t = {last['t']}: action (dx {m[0]:+.2f} m, dy {m[1]:+.2f} m, dyaw "
+        self.img_drive.image = draw.tiles_x3([last.frame] + ([last.truth] if last.truth is not None else []))
+        a, m = last.action, last.metric
+        met = last.metrics
+        self.md_drive.content = (f"t = {last.t}: action (dx {m[0]:+.2f} m, dy {m[1]:+.2f} m, dyaw "
                                  f"{math.degrees(m[2]):+.0f}°) → model ({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})  \n"
-                                 f"latency **{last.get('latency_ms', last['compute_ms']):.0f} ms**"
+                                 f"latency **{last.latency_ms:.0f} ms**"
                                  + (f", PSNR {met['psnr']:.1f} dB" if met else ""))

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
+from nwm.diffusion import SAMPLERS, TIMESTEP_SPACINGS
 from server import paths
 from server.scene import draw
 from server.scene.base import ViewBase
@@ -75,21 +75,21 @@ class ModelTab(ViewBase):
 
     def sync_model(self) -> None:
         s = self.ws.settings
-        self.dd_sampler.value = s.get("sampler", DEFAULT_SAMPLER_KIND)
-        self.sl_steps.value = int(min(max(s.get("steps", DEFAULT_SAMPLER_STEPS), 2), 250))
-        self.dd_spacing.value = s.get("timestep_spacing") or MODEL_DEFAULT
-        select_value(self.dd_skip, s.get("time_skip", 1))
-        select_value(self.dd_block, s.get("block", 1))
-        self.sl_samples.value = int(min(s.get("samples", 1), self.sl_samples.max))
-        self.num_seed.value = -1 if s.get("seed") is None else int(s["seed"])
+        self.dd_sampler.value = s.sampler
+        self.sl_steps.value = int(min(max(s.steps, 2), 250))
+        self.dd_spacing.value = s.timestep_spacing or MODEL_DEFAULT
+        select_value(self.dd_skip, s.time_skip)
+        select_value(self.dd_block, s.block)
+        self.sl_samples.value = int(min(s.samples, self.sl_samples.max))
+        self.num_seed.value = -1 if s.seed is None else s.seed
 
     def update_cost(self) -> None:
         ws, ex = self.ws, self.explorer
         n, cost = ex.path_cost(ws)
-        block = int(ws.settings.get("block", 1))
+        block = ws.settings.block
         self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions"
                                 f"{f' in hops of {block}' if block > 1 else ''} × "
-                                f"{ws.settings.get('steps')} denoising steps × {ws.settings.get('samples')} samples "
+                                f"{ws.settings.steps} denoising steps × {ws.settings.samples} samples "
                                 f"({ex.engine.forward_ms:.0f} ms per forward at batch 1).")
 
     # ------------------------------------------------------------------ the rollout's events

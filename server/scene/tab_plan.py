@@ -19,7 +19,7 @@ class PlanTab(ViewBase):
         @self.dd_preset.on_update
         @self.guarded
         def _(event) -> None:
-            self.ws.preset = None if self.dd_preset.value == NO_PRESET else self.dd_preset.value
+            ex.set_preset(self.ws, None if self.dd_preset.value == NO_PRESET else self.dd_preset.value)
 
         def plan_button(label: str, kind: str) -> None:
             @gui.add_button(label).on_click
@@ -34,8 +34,7 @@ class PlanTab(ViewBase):
         @gui.add_button("Clear forbidden zones").on_click
         @self.guarded
         def _(event) -> None:
-            self.ws.forbidden, self.ws.circles = [], []
-            self.ws.emit("forbidden", zones=[], circles=[])
+            ex.set_forbidden(self.ws, [], [])
 
         num_cand = gui.add_number("Show candidate #", 0, min=0, max=255, step=1)
 

@@ -7,6 +7,7 @@ import numpy as np
 from nwm.worlds.maps import FAMILIES
 from server.scene import draw
 from server.scene.base import ViewBase
+from server.schemas import DatasetSource
 
 
 class WorldTab(ViewBase):
@@ -39,9 +40,9 @@ class WorldTab(ViewBase):
         self.num_mapseed.value = int(self.ws.seed)
 
     def draw_map(self) -> None:
-        from server.engine import get_map
+        from server.sources import get_map
         ws = self.ws
-        if ws.dataset and ws.source.get("dataset") and self.explorer.engine.datasets.world_of(ws.dataset) is None:
+        if isinstance(ws.source, DatasetSource) and self.explorer.engine.datasets.world_of(ws.dataset) is None:
             self.draw_mapless()
             return
         m = get_map(ws.family, ws.seed)
@@ -54,9 +55,9 @@ class WorldTab(ViewBase):
     def draw_mapless(self) -> None:
         """A dataset without a map: a grid around its recorded trajectory, no walls."""
         ws, ex = self.ws, self.explorer
-        poses = np.asarray(ex.dataset_call(ex.engine.datasets.trajectory, ws.dataset["name"], ws.dataset["traj"],
-                                           ex.engine.image_size)["poses"])
+        poses = np.asarray(ex.engine.datasets.trajectory(ws.dataset.name, ws.dataset.traj,
+                                                         ex.engine.image_size)["poses"])
         c, size = draw.draw_grid_around(self.client.scene, poses)
         draw.look_down_at(self.client, float(c[0]), float(c[1]), float(size.max()))
-        self.md_world.content = (f"Dataset `{ws.dataset['name']}` has no map: the truth is the nearest recorded "
+        self.md_world.content = (f"Dataset `{ws.dataset.name}` has no map: the truth is the nearest recorded "
                                  "frame (by pose).")

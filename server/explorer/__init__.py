@@ -1,0 +1,54 @@
+"""The explorer's operations, shared by the HTTP routers and the viser scene (so every feature is
+reachable from both), one module per concern: rollout specs (``specs``), workspace edits (``edits``),
+live drive (``drive``), A/B (``ab``) and sessions (``sessions``)."""
+from __future__ import annotations
+
+import time
+
+from server.cache import BoundedCache
+from server.engine import Engine
+from server.explorer.ab import AB
+from server.explorer.drive import Drive
+from server.explorer.edits import WorkspaceEdits
+from server.explorer.sessions import Sessions
+from server.explorer.specs import PathSpec, Specs, fresh_seed, path_unit
+from server.jobs import JobQueue
+from server.schemas import SamplerSettings
+from server.sessions import SessionStore
+from server.settings import Settings
+from server.workspace import Workspace, Workspaces
+
+MAX_AB_RESULTS = 32
+
+__all__ = ["Explorer", "PathSpec", "fresh_seed", "path_unit"]
+
+
+class Explorer(Specs, WorkspaceEdits, Drive, AB, Sessions):
+    def __init__(self, settings: Settings):
+        self.settings = settings
+        self.engine = Engine(settings)
+        self.queue = JobQueue(settings.queue_size, settings.job_timeout_s, settings.torch_threads,
+                              settings.retry_after_s, cache_size=settings.result_cache)
+        self.workspaces = Workspaces(factory=self._new_workspace)
+        self.sessions = SessionStore(settings.data_path / "sessions")
+        self.exports_dir = settings.data_path / "exports"
+        self.scene = None            # server.scene.ExplorerScene when viser runs
+        self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
+        self.ab_results: BoundedCache[str, dict] = BoundedCache(MAX_AB_RESULTS)
+        self.started = time.time()
+
+    def start(self) -> None:
+        self.queue.start(init=self.engine.load)
+
+    def stop(self) -> None:
+        self.queue.stop()
+
+    @property
+    def ready(self) -> bool:
+        return self.queue.ready.is_set() and self.engine.wm is not None and self.queue.alive
+
+    def _new_workspace(self, wid: str) -> Workspace:
+        ws = Workspace(wid, settings=SamplerSettings(sampler=self.settings.default_sampler,
+                                                     steps=self.settings.default_sampler_steps))
+        self.place_start(ws, seed=0)
+        return ws
