@@ -1,0 +1,77 @@
+"""docs/your-data.md and the configs/custom_*.yaml templates, on a tiny dataset in the official layout written where
+the page's relative paths point (datasets/mybot, data_splits/mybot, config/data_config.yaml)."""
+import re
+import shlex
+import shutil
+from pathlib import Path
+
+import pytest
+
+from nwm.cli import main
+from nwm.train.common import load_config, open_split
+from nwm.train.config import parse_config
+from official_layout import NAME, SPACING, write_official_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+PAGE = REPO / "docs" / "your-data.md"
+PENDING = "# pending"  # the first line of a block whose command another change is still wiring
+# What the page's training commands get added here, so that they run in seconds.
+TINY = {"autoencoder": ["--set", "data.image_size=32", "--set", "model.channels=[8,16,32]"],
+        "world-model": ["--set", "data.image_size=32", "--set", "model.latent_size=8", "--set", "train.sample_every=2"],
+        "policy": []}
+STEPS = ["--max-steps", "2", "--set", "train.batch_size=2", "--set", "train.val_every=2", "--set",
+         "train.ckpt_every=2", "--set", "train.log_every=1"]
+
+
+def page_blocks() -> list[list[str]]:
+    """The commands of each ```bash block of the page (continuation lines joined, comments kept)."""
+    blocks = re.findall(r"```bash\n(.*?)```", PAGE.read_text(), re.S)
+    return [[line.strip() for line in block.replace("\\\n", " ").splitlines() if line.strip()] for block in blocks]
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    """A folder laid out as the page's paths, with the repository's configs/, as the working folder."""
+    write_official_dataset(tmp_path)
+    shutil.copytree(REPO / "configs", tmp_path / "configs")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+@pytest.mark.parametrize("template, schema", [
+    ("custom_autoencoder.yaml", "nwm.train.autoencoder.AutoencoderConfig"),
+    ("custom_world_model.yaml", "nwm.train.world_model.WorldModelConfig"),
+    ("custom_nomad.yaml", "nwm.train.policy.PolicyConfig"),
+])
+def test_templates_parse_and_find_the_official_layout_dataset(workdir, template, schema):
+    import importlib
+    module, name = schema.rsplit(".", 1)
+    config = parse_config(load_config(Path("configs") / template), getattr(importlib.import_module(module), name))
+    assert (config.data.root, config.data.splits, config.data.dataset_name, config.data.data_config) == \
+        (f"datasets/{NAME}", f"data_splits/{NAME}", NAME, "config/data_config.yaml")
+    train, test = (open_split(config.data, split, preload=False) for split in ("train", "test"))
+    assert (len(train.names), len(test.names), train.spacing, train.frames.transform) == (4, 2, SPACING, "official")
+
+
+@pytest.mark.slow
+def test_every_command_of_the_page_runs(workdir):
+    shutil.rmtree(workdir / "data_splits")  # step 1 makes them
+    ran, pending = [], []
+    for block in page_blocks():
+        if block[0].startswith(PENDING):
+            pending += [line for line in block if not line.startswith("#")]
+            continue
+        for line in block:
+            if line.startswith("#"):
+                continue
+            args = shlex.split(line)
+            assert args[0] == "nwm", f"the page's bash blocks hold nwm commands only: {line}"
+            if args[1] == "train" and args[2] != "plot":
+                args += TINY[args[2]] + STEPS
+            assert main(args[1:]) == 0, f"failed: {' '.join(args)}"
+            ran.append(" ".join(args[1:3]))
+    assert ran == ["data splits", "data check", "train autoencoder", "train world-model", "train plot",
+                   "train policy"]
+    assert [line.split()[1] for line in pending] == ["eval", "serve"]
+    assert (workdir / "runs" / "mybot-wm" / "loss.png").is_file()
+    assert (workdir / "runs" / "mybot-nomad" / "checkpoints" / "latest.pt").is_file()
