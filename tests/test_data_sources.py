@@ -81,6 +81,9 @@ def test_one_dataset_files_need_no_name(tmp_path, world):
     shared_only.write_text("- just\n- a list\n")
     with pytest.raises(DataConfigError, match="must be a mapping"):
         read_data_config(shared_only)
+    shared_only.write_text("recon: {metric_waypoint_spacing: 0.25\n")
+    with pytest.raises(DataConfigError, match="is not valid YAML"):
+        read_data_config(shared_only)
 
 
 # ------------------------------------------------------------------------------------------ DataSource

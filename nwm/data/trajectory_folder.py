@@ -125,7 +125,10 @@ def read_data_config(path, name: str | None = None) -> dict:
     holding its own ``action_stats``) and a single dataset's flat file (``metric_waypoint_spacing`` at the top,
     which ``name`` cannot pick among). ``name`` may be left out when the file has one dataset.
     """
-    config = yaml.safe_load(Path(path).read_text())
+    try:
+        config = yaml.safe_load(Path(path).read_text())
+    except yaml.YAMLError as error:
+        raise DataConfigError(f"{path} is not valid YAML: {error}") from None
     if not isinstance(config, dict):
         raise DataConfigError(f"{path} must be a mapping of dataset sections (key: value lines), got {config!r}")
     if "metric_waypoint_spacing" in config:
