@@ -11,6 +11,7 @@ import math
 import os
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -27,7 +28,7 @@ SHOWN = 5                # names listed in a message before "..."
 
 @dataclass(frozen=True)
 class Problem:
-    level: str           # "error" (the data cannot be used as it is) or "warning" (it can, but look)
+    level: Literal["error", "warning"]  # error: the data cannot be used as it is; warning: it can, but look
     message: str
 
 
