@@ -96,6 +96,57 @@ def test_hard_constraints_are_satisfied_in_every_example(results):
         assert np.isfinite(row["rel_du"]["mean"]) and np.isfinite(row["rel_dphi"]["mean"])
 
 
+ORACLE_ROWS = ["oracle_wm_policy_x2", "oracle_wm_policy_x3", "oracle_wm_cem",
+               "pose_oracle_policy_x2", "pose_oracle_policy_x3", "pose_oracle_cem"]
+
+
+def test_oracle_rows_exist_on_the_embedded_world_and_print(results):
+    assert results["oracle"] == {"available": True, "reason": None}
+    assert list(results["oracle_methods"]) == ORACLE_ROWS
+    assert list(results["decomposition"]) == ["policy_x2", "policy_x3", "cem"]
+    table = format_navigation_table(results)
+    for label in ("Oracle WM + random-smooth", "Pose oracle CEM (N=2", "Spearman", "image energy", "world model"):
+        assert label in table
+    for ex in results["examples"]:
+        assert set(ORACLE_ROWS) <= set(ex["preds"]) and set(ORACLE_ROWS) <= set(ex["errors"])
+
+
+def test_pose_oracle_ranks_by_the_true_final_pose(results):
+    # x2 ranks the pool whose first sample is the policy row: picking the nearest final pose can only help
+    for ex in results["examples"]:
+        assert ex["errors"]["pose_oracle_policy_x2"]["pos_diff"] <= ex["errors"]["policy"]["pos_diff"] + 1e-9
+    for key in ("pose_oracle_policy_x2", "pose_oracle_policy_x3", "pose_oracle_cem"):
+        assert results["oracle_methods"][key]["energy_spearman"]["mean"] == pytest.approx(1.0)
+
+
+def test_paired_differences_match_a_hand_computation(results):
+    rows = {**results["methods"], **results["oracle_methods"]}
+    per = lambda key, metric: np.array([ex["errors"][key][metric] for ex in results["examples"]])
+    for key, row in rows.items():
+        for metric in ("ate", "pos_diff"):
+            d = per(key, metric) - per("policy", metric)
+            assert row["vs_policy"][metric]["mean"] == pytest.approx(d.mean())
+            assert row["vs_policy"][metric]["se"] == pytest.approx(d.std(ddof=1) / np.sqrt(len(d)))
+        if "energy_spearman" in row:
+            assert -1 <= row["energy_spearman"]["mean"] <= 1
+    assert rows["policy"]["vs_policy"]["ate"] == {"mean": 0.0, "se": 0.0}
+    lost = results["decomposition"]["cem"]["lost_to_world_model"]["ate"]
+    d = per("nwm_cem", "ate") - per("oracle_wm_cem", "ate")
+    assert lost["mean"] == pytest.approx(d.mean()) and lost["se"] == pytest.approx(d.std(ddof=1) / np.sqrt(2))
+
+
+def test_oracle_rows_absent_with_the_reason_when_off(tiny_world, tiny_checkpoint):
+    wm = WorldModel.from_checkpoint(tiny_checkpoint, device="cpu")
+    split = TrajectorySplit.open(tiny_world, tiny_world / "splits" / "test", data_config=tiny_world / "data_config.yaml",
+                                 image_size=64, preload=True, progress=False)
+    settings = NavigationSettings(n=1, steps=2, sample_counts=(2,), cem=dict(n_candidates=2, topk=1, repeats=1),
+                                  constraints=(), oracle_rows=False)
+    res = evaluate_navigation(wm, split, RandomSmoothPolicy(split.spacing), settings, progress=False)
+    assert res["oracle"] == {"available": False, "reason": "oracle_rows is off"}
+    assert res["oracle_methods"] == {} and res["decomposition"] == {}
+    assert "no oracle rows: oracle_rows is off" in format_navigation_table(res)
+
+
 def test_cli_plan_and_rank_end_to_end(tiny_world, tiny_checkpoint, tmp_path, capsys):
     plan_png, rank_png = tmp_path / "plan.png", tmp_path / "rank.png"
     assert main(["plan", "--checkpoint", str(tiny_checkpoint), *FAST, "--family", "rooms", "--seed", "1000000",

@@ -30,13 +30,21 @@ instead (one more CEM run per example). Rel. δu = ‖final position − the unc
 (spacing units), Rel. δφ = |wrap(final yaw − the unconstrained plan's final yaw)| (rad), and whether the
 plan satisfies the constraint at every step, in every example.
 
+Oracle rows (the planning gap, :mod:`nwm.planning.navigation_rows`): where the split's maps are known (an
+embedded-world dataset), every planner row is run twice more with the same seeds, so on the same candidates:
+with the oracle world model (``oracle_wm_*``: the renderer's true frames, the same image energy) and with
+the pose-oracle energy (``pose_oracle_*``: distance of the final pose to the true goal pose). Every row
+reports its paired difference vs the policy sample (``vs_policy``) and, for planners, the Spearman
+correlation of each pool's energy with its true final-position error (``energy_spearman``);
+``decomposition`` says what the search, the image energy and the world model each lose. Elsewhere the
+oracle rows are absent and ``oracle.reason`` says why.
+
 Policies: a NoMaD (the shipped tiny one or ``policy=PATH``) or, when none is present, the goal-blind
 :class:`~nwm.planning.policy.RandomSmoothPolicy`; the output names it and flags the fallback.
 """
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -47,12 +55,14 @@ import torch
 from nwm.data import actions as A
 from nwm.data.datasets import TrajectorySplit
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
-from nwm.metrics import ate, pos_diff_norm, rpe, yaw_diff_norm
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
 from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed
+from nwm.planning.navigation_rows import (ORACLE_BACKENDS, decomposition, example_backends, format_decomposition,
+                                          mean_se, method_rows, plan_example, planner_labels, spearman, to_units,
+                                          trajectory_errors)
 from nwm.planning.navigation_set import PlanningEvalDataset
-from nwm.planning.ranking import rank_policy_samples
+from nwm.planning.oracle import DatasetOracle
 
 PAPER_CONSTRAINTS = ("forward_first", "left_right_first", "straight_then_forward")
 METRICS = ("ate", "rpe", "pos_diff", "yaw_diff")
@@ -73,6 +83,7 @@ class NavigationSettings:
     constraint_parameterisation: str | None = None  # None: as the CEM row; "per_step": free per-step actions
     forward_step: float = 1.0           # Forward baseline speed, spacing units per frame
     time_skip: int = 1                  # frames per prediction in the planners' rollouts (Eq. 2); 8 = one shot
+    oracle_rows: bool = True            # the oracle WM / pose oracle rows where the maps are known
     seed: int = 0
 
     def __post_init__(self):
@@ -102,32 +113,25 @@ def mean_step(split: TrajectorySplit) -> float:
     return float(np.concatenate(steps).mean() / split.spacing)
 
 
-def mean_se(values) -> dict:
-    """{"mean", "se"}: the standard error is std (ddof 1) / sqrt(n); 0 for a single value."""
-    v = np.asarray(values, dtype=np.float64)
-    se = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else 0.0
-    return {"mean": float(v.mean()), "se": se}
-
-
-def trajectory_errors(pred, gt) -> dict[str, np.ndarray]:
-    """Per-example errors of predicted vs true poses (N, T, 3) in spacing units: ATE, RPE (official,
-    translation, delta 1 frame), final position and final yaw error to the last true pose."""
-    pred, gt = np.asarray(pred, np.float64), np.asarray(gt, np.float64)
-    return {"ate": ate(pred, gt), "rpe": rpe(pred, gt), "pos_diff": pos_diff_norm(pred, gt[:, -1]),
-            "yaw_diff": yaw_diff_norm(pred, gt[:, -1])}
-
-
 def method_labels(policy_name: str, settings: NavigationSettings) -> dict[str, str]:
-    cem = settings.cem_config()
+    """Row key -> label of the paper's rows (the world model's planners)."""
     labels = {"forward": "Forward", "policy": policy_name}
-    labels.update({f"nwm_policy_x{n}": f"NWM + {policy_name} x{n}" for n in settings.sample_counts})
-    labels["nwm_cem"] = (f"NWM CEM (N={cem.n_candidates}, k={cem.topk}, it={cem.iterations}, "
-                         f"R={cem.repeats}, {cem.parameterisation})")
+    labels.update(planner_labels("nwm", policy_name, settings.sample_counts, settings.cem_config()))
     return labels
 
 
-def _units(poses: torch.Tensor, spacing: float) -> np.ndarray:
-    return A.to_spacing_units(poses.detach().double().cpu().numpy(), spacing)
+def oracle_labels(policy_name: str, settings: NavigationSettings) -> dict[str, str]:
+    """Row key -> label of the oracle rows (:mod:`nwm.planning.navigation_rows`)."""
+    labels = {}
+    for backend in ORACLE_BACKENDS:
+        labels.update(planner_labels(backend, policy_name, settings.sample_counts, settings.cem_config()))
+    return labels
+
+
+def oracle_for(wm, split: TrajectorySplit, settings: NavigationSettings) -> tuple[DatasetOracle | None, str | None]:
+    """The split's oracle (its maps known: an embedded-world dataset) and None, or None and why not."""
+    reason = DatasetOracle.unavailable_reason(split.root) if settings.oracle_rows else "oracle_rows is off"
+    return (None, reason) if reason else (DatasetOracle(split.root, wm), None)
 
 
 def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: NavigationSettings | None = None,
@@ -137,13 +141,12 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
     settings = settings or NavigationSettings()
     dataset = PlanningEvalDataset(split, goal_offset=settings.goal_offset, context_size=wm.context_size, n=settings.n)
     sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
-    cem_config = settings.cem_config()
-    constraint_config = settings.cem_config(settings.constraint_parameterisation)
     constraints = {kind: C.constraint_from_dict({"kind": kind}) for kind in settings.constraints}
+    oracle, oracle_reason = oracle_for(wm, split, settings)
     labels = method_labels(policy_source.name, settings)
-    spacing = split.spacing  # the dataset's units (the truth is in them)
+    extra = oracle_labels(policy_source.name, settings) if oracle is not None else {}
     forward = forward_baseline(settings.goal_offset, settings.forward_step)
-    preds = {m: [] for m in labels}
+    preds, spearman_of = {m: [] for m in {**labels, **extra}}, {}
     gts, examples = [], []
     constrained = {k: {"du": [], "dphi": [], "satisfied": []} for k in constraints}
     start = time.time()
@@ -155,63 +158,64 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         energy_for = lambda cs=(): Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent,
                                           similarity=settings.similarity, constraints=cs)
         energy = energy_for()
-        policy = policy_source(context_images, goal_image)
-        preds["forward"].append(forward)
-        for n in settings.sample_counts:
-            pool = rank_policy_samples(wm, context, policy, energy, n=n, sampler=sampler,
-                                       seed=derive_seed(settings.seed, i, n), repeats=settings.rank_repeats,
-                                       time_skip=settings.time_skip)
-            if n == settings.sample_counts[0]:
-                preds["policy"].append(_units(pool.poses[0], spacing))  # one unranked sample
-            preds[f"nwm_policy_x{n}"].append(_units(pool.poses[pool.best], spacing))
-        cem_seed = derive_seed(settings.seed, i, 0)
-        plan = plan_cem(wm, context, energy, cem_config, sampler=sampler, seed=cem_seed)
-        preds["nwm_cem"].append(_units(plan.poses, spacing))
-        reference = plan
-        if constraints and constraint_config != cem_config:
-            reference = plan_cem(wm, context, energy, constraint_config, sampler=sampler, seed=cem_seed)
-        free = _units(reference.poses[-1], spacing)  # the unconstrained plan's final pose
-        for kind, constraint in constraints.items():
-            c_plan = plan_cem(wm, context, energy_for([constraint]), constraint_config, sampler=sampler,
-                              seed=cem_seed)
-            final = _units(c_plan.poses[-1], spacing)
-            constrained[kind]["du"].append(float(np.linalg.norm(final[:2] - free[:2])))
-            constrained[kind]["dphi"].append(float(abs(A.wrap_angle(final[2] - free[2]))))
-            constrained[kind]["satisfied"].append(
-                bool(C.satisfied(c_plan.steps[None], c_plan.world_poses[None], [constraint])[0]))
         gts.append(item["gt_waypoints"].numpy())
+        plans = plan_example(example_backends(wm, energy, oracle, item), context,
+                             policy_source(context_images, goal_image), sampler, settings, i, gts[-1], split.spacing)
+        preds["forward"].append(forward)
+        for m, pred in plans.preds.items():
+            preds[m].append(pred)
+        for m, rho in plans.spearman.items():
+            spearman_of.setdefault(m, []).append(rho)
+        _plan_constrained(wm, context, energy_for, plans.cem_plan, constraints, constrained, settings, sampler, i,
+                          split.spacing)
         examples.append({"traj_name": item["traj_name"], "curr_time": int(item["curr_time"]),
                          "forward_error": float(item["forward_error"]), "gt": gts[-1].tolist(),
-                         "preds": {m: preds[m][-1].tolist() for m in labels}})
-    methods = _method_rows(labels, preds, np.stack(gts), examples)
-    constraint_rows = _constraint_rows(constraints, constrained)
-    warnings = []
-    if policy_source.fallback:
-        warnings.append(f"no NoMaD checkpoint: the policy rows use '{policy_source.name}', which never sees the "
-                        "goal; train one with `nwm train policy configs/embedded_nomad.yaml`")
+                         "preds": {m: preds[m][-1].tolist() for m in preds}})
+    rows = method_rows({**labels, **extra}, preds, np.stack(gts), examples, spearman_of)
     return {
         "protocol": "goal-conditioned navigation, paper Table 2 (+ Table 3 constraints)",
         "model": wm.name, "n": len(dataset), "goal_offset": settings.goal_offset,
-        "units": f"waypoint spacing ({spacing:g} m); yaw in rad",
+        "units": f"waypoint spacing ({split.spacing:g} m); yaw in rad",
         "policy": {"name": policy_source.name, "uses_goal": policy_source.uses_goal,
                    "fallback": policy_source.fallback},
         "forward_baseline": {"step": settings.forward_step, "measured_mean_step": mean_step(split)},
-        "settings": {**asdict(settings), "timestep_spacing": sampler.timestep_spacing, "cem": cem_config.to_dict(),
-                     "constraint_cem": constraint_config.to_dict()},
-        "methods": methods, "constraints": constraint_rows, "warnings": warnings,
-        "examples": examples, "seconds": time.time() - start,
+        "settings": {**asdict(settings), "timestep_spacing": sampler.timestep_spacing,
+                     "cem": settings.cem_config().to_dict(),
+                     "constraint_cem": settings.cem_config(settings.constraint_parameterisation).to_dict()},
+        "methods": {m: rows[m] for m in labels}, "constraints": _constraint_rows(constraints, constrained),
+        "oracle": {"available": oracle is not None, "reason": oracle_reason},
+        "oracle_methods": {m: rows[m] for m in extra},
+        "decomposition": decomposition(settings.sample_counts, examples) if oracle is not None else {},
+        "warnings": _warnings(policy_source), "examples": examples, "seconds": time.time() - start,
     }
 
 
-def _method_rows(labels: dict[str, str], preds: dict[str, list], gt: np.ndarray, examples: list[dict]) -> dict:
-    """Each method's mean ± se of every error over the examples; each example gets its own errors."""
-    methods = {}
-    for m, label in labels.items():
-        errors = trajectory_errors(np.stack(preds[m]), gt)
-        for k, ex in enumerate(examples):
-            ex.setdefault("errors", {})[m] = {name: float(v[k]) for name, v in errors.items()}
-        methods[m] = {"label": label, **{name: mean_se(v) for name, v in errors.items()}}
-    return methods
+def _warnings(policy_source) -> list[str]:
+    if not policy_source.fallback:
+        return []
+    return [f"no NoMaD checkpoint: the policy rows use '{policy_source.name}', which never sees the "
+            "goal; train one with `nwm train policy configs/embedded_nomad.yaml`"]
+
+
+def _plan_constrained(wm, context, energy_for, plan, constraints: dict, constrained: dict, settings, sampler,
+                      index: int, spacing: float) -> None:
+    """Table 3 for one example: CEM again with each constraint, the same seed as the CEM row; appends each
+    plan's Rel. du, Rel. dphi and whether it satisfies its constraint to ``constrained``."""
+    if not constraints:
+        return
+    cem_config, constraint_config = settings.cem_config(), settings.cem_config(settings.constraint_parameterisation)
+    cem_seed = derive_seed(settings.seed, index, 0)
+    reference = plan
+    if constraint_config != cem_config:
+        reference = plan_cem(wm, context, energy_for(), constraint_config, sampler=sampler, seed=cem_seed)
+    free = to_units(reference.poses[-1], spacing)  # the unconstrained plan's final pose
+    for kind, constraint in constraints.items():
+        c_plan = plan_cem(wm, context, energy_for([constraint]), constraint_config, sampler=sampler, seed=cem_seed)
+        final = to_units(c_plan.poses[-1], spacing)
+        constrained[kind]["du"].append(float(np.linalg.norm(final[:2] - free[:2])))
+        constrained[kind]["dphi"].append(float(abs(A.wrap_angle(final[2] - free[2]))))
+        constrained[kind]["satisfied"].append(
+            bool(C.satisfied(c_plan.steps[None], c_plan.world_poses[None], [constraint])[0]))
 
 
 def _constraint_rows(constraints: dict, constrained: dict[str, dict[str, list]]) -> dict:
@@ -242,7 +246,7 @@ def format_navigation_table(results: dict) -> str:
         for r in results["constraints"].values():
             sat = f"{'yes' if r['satisfied'] else 'NO'} ({100 * r['satisfied_fraction']:.0f}%)"
             lines.append(f"  {r['label']:<48} {pm(r['rel_du']):>15} {pm(r['rel_dphi']):>15} {sat:>15}")
-    return "\n".join(lines)
+    return "\n".join(lines + format_decomposition(results))
 
 
 def run_navigation_eval(wm, dataset_dir, *, test_split=None, data_config=None, policy=None,
@@ -275,13 +279,6 @@ def _save(results: dict, dataset_dir, out_dir, filename: str) -> dict:
         atomic_write_bytes(out, json.dumps(results, indent=1).encode())
         results["path"] = str(out)
     return results
-
-
-def _spearman(a: np.ndarray, b: np.ndarray) -> float:
-    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
-    if ra.std() == 0 or rb.std() == 0:
-        return 0.0
-    return float(np.corrcoef(ra, rb)[0, 1])
 
 
 def compare_similarities(wm, split: TrajectorySplit, policy_source,
@@ -320,7 +317,7 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
         rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1),
                              time_skip=time_skip)
         gt = item["gt_waypoints"].numpy()[None].repeat(n_samples, 0)
-        errors = trajectory_errors(_units(rel, spacing), gt)
+        errors = trajectory_errors(to_units(rel, spacing), gt)
         pool["mean_ate"].append(errors["ate"].mean())
         pool["oracle_ate"].append(errors["ate"][errors["pos_diff"].argmin()])
         pool["mean_pos_diff"].append(errors["pos_diff"].mean())
@@ -331,7 +328,7 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
             best = int(np.argmin(total))
             per[name]["ate"].append(errors["ate"][best])
             per[name]["pos_diff"].append(errors["pos_diff"][best])
-            per[name]["spearman"].append(_spearman(total, errors["pos_diff"]))
+            per[name]["spearman"].append(spearman(total, errors["pos_diff"]))
     rows = {name: {k: mean_se(v) for k, v in values.items()} for name, values in per.items()}
     best = min(rows, key=lambda name: rows[name]["pos_diff"]["mean"]) if rows else None
     return {"protocol": "paired ranking of one rolled-out pool per example by each similarity", "model": wm.name,

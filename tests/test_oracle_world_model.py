@@ -1,0 +1,131 @@
+"""The oracle world model (nwm.planning.oracle): the renderer's true frames behind WorldModel's rollout."""
+import numpy as np
+import pytest
+import torch
+
+from nwm.data import actions as A
+from nwm.data.transforms import images_to_tensor
+from nwm.models.autoencoder import TinyAutoencoder
+from nwm.models.cdit import CDiT_models
+from nwm.planning import Energy, rank_policy_samples
+from nwm.planning.oracle import DatasetOracle, OracleWorldModel
+from nwm.planning.policy import RandomSmoothPolicy
+from nwm.world_model import WorldModel
+from nwm.worlds import DATASET_SUPERSAMPLE, ROBOT_RADIUS, make_map, render
+
+SPACING = 0.25
+
+
+@pytest.fixture(scope="module")
+def wm():
+    torch.manual_seed(0)
+    return WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
+
+
+@pytest.fixture(scope="module")
+def world():
+    world_map = make_map("yard", 1000000)
+    start = world_map.sample_free_poses(1, np.random.default_rng(0), clearance=ROBOT_RADIUS + 2.0)[0]
+    return world_map, start
+
+
+def _turning_steps(n=3, t=8):
+    g = torch.Generator().manual_seed(1)
+    return torch.stack([0.2 + 0.05 * torch.rand(n, t, generator=g), 0.02 * torch.randn(n, t, generator=g),
+                        0.15 * torch.randn(n, t, generator=g)], -1)  # metric (dx, dy, dyaw) per step
+
+
+def test_rollout_frames_are_the_renders_at_the_composed_poses(wm, world):
+    world_map, start = world
+    oracle = OracleWorldModel(wm, world_map, start)
+    steps = _turning_steps()
+    rollout = oracle.rollout(None, steps, seed=3)
+    rel = A.integrate(torch.zeros(3, 3), steps)
+    torch.testing.assert_close(rollout.poses, rel)
+    world_poses = A.compose(np.broadcast_to(start, (3, 8, 3)), rel.double().numpy())
+    views = images_to_tensor(render(world_map, world_poses.reshape(-1, 3), 64, supersample=DATASET_SUPERSAMPLE))
+    torch.testing.assert_close(rollout.latents.flatten(0, 1), wm.encode(views))
+    torch.testing.assert_close(rollout.frames(oracle).flatten(0, 1), wm.decode(wm.encode(views)))  # AE round trip
+    again = oracle.rollout(None, steps.repeat(2, 1, 1), seed=9)  # no noise: repeats and seeds change nothing
+    torch.testing.assert_close(again.latents, rollout.latents.repeat(2, 1, 1, 1, 1))
+
+
+def test_straight_path_ends_at_the_render_at_start_plus_distance(wm, world):
+    world_map, start = world
+    oracle = OracleWorldModel(wm, world_map, start)
+    steps = torch.tensor([[SPACING, 0.0, 0.0]]).repeat(1, 8, 1)
+    last = oracle.rollout(None, steps).latents[0, -1]
+    ahead = start + np.array([8 * SPACING * np.cos(start[2]), 8 * SPACING * np.sin(start[2]), 0.0])
+    view = images_to_tensor(render(world_map, ahead[None], 64, supersample=DATASET_SUPERSAMPLE))
+    torch.testing.assert_close(last, wm.encode(view)[0], atol=1e-5, rtol=1e-5)
+
+
+def test_time_skip_composes_as_the_world_model_does(wm, world):
+    world_map, start = world
+    oracle = OracleWorldModel(wm, world_map, start)
+    steps, seen = _turning_steps(2), []
+    every = oracle.rollout(None, steps)
+    skipped = oracle.rollout(None, steps, time_skip=4, on_step=lambda i, z: seen.append(i))
+    assert skipped.latents.shape[1] == 2 and seen == [0, 1]
+    torch.testing.assert_close(skipped.poses, A.integrate(torch.zeros(2, 3), A.step_actions_to_time_skip(steps, 4)))
+    torch.testing.assert_close(skipped.poses, every.poses[:, [3, 7]], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(skipped.latents, every.latents[:, [3, 7]], atol=1e-4, rtol=1e-4)
+
+
+class _PixelModel:
+    """Identity 'autoencoder' on 64x64 frames: energies on decoded pixels compare the true frames themselves."""
+
+    class autoencoder:
+        image_size = 64
+
+    spacing, context_size, name = SPACING, 4, "pixels"
+
+    def encode(self, images):
+        return images.float()
+
+    def decode(self, latents):
+        return latents.float()
+
+    def sampler(self, *args, **kwargs):
+        return None
+
+
+def test_psnr_ranking_with_the_oracle_finds_the_true_path(world):
+    from nwm.planning.constraints import waypoints_to_steps
+    world_map, start = world
+    policy_samples = RandomSmoothPolicy(SPACING)()
+    truth = policy_samples(1, torch.Generator().manual_seed(5))  # (1, T, 2) waypoints of the true path
+    true_final = A.integrate(torch.zeros(3), waypoints_to_steps(truth)[0])[-1].double()
+    goal_pose = A.compose(start, true_final.numpy())
+    goal_image = images_to_tensor(render(world_map, goal_pose[None], 64, supersample=DATASET_SUPERSAMPLE))[0]
+    policy = lambda n, g: torch.cat([policy_samples(n - 1, g), truth])
+    oracle = OracleWorldModel(_PixelModel(), world_map, start)
+    pool = rank_policy_samples(oracle, torch.zeros(4, 3, 64, 64), policy,
+                               Energy(oracle, goal_image=goal_image, similarity="psnr"), n=8)
+    assert float((pool.poses[pool.best, -1, :2].double() - true_final[:2]).norm()) < 0.5 * SPACING
+
+
+def test_pose_target_ranking_with_the_oracle_picks_the_nearest_final_pose(wm, world):
+    world_map, start = world
+    oracle = OracleWorldModel(wm, world_map, start)
+    target = torch.tensor([1.5, 0.3, 0.0])
+    pool = rank_policy_samples(oracle, torch.zeros(4, 4, 16, 16), RandomSmoothPolicy(SPACING)(),
+                               Energy.pose_target(target), n=6)
+    assert pool.best == int((pool.poses[:, -1, :2] - target[:2]).norm(dim=-1).argmin())
+
+
+def test_dataset_oracle_renders_as_the_dataset_was_made(wm, tmp_path):
+    from nwm.data.datasets import TrajectorySplit
+    from nwm.metrics.image import capped_psnr
+    from nwm.worlds.dataset import make_dataset
+    make_dataset(tmp_path, n_maps=0, n_test_maps=1, trajectories_per_map=1, steps=4, supersample=1, progress=False)
+    assert DatasetOracle.unavailable_reason(tmp_path) is None
+    assert "trajectories.json" in DatasetOracle.unavailable_reason(tmp_path / "splits")
+    split = TrajectorySplit.open(tmp_path, tmp_path / "splits" / "test", data_config=tmp_path / "data_config.yaml",
+                                 progress=False)
+    name = split.names[0]
+    oracle = DatasetOracle(tmp_path, wm).at(name, split.poses[name][0])
+    assert oracle.render_settings["supersample"] == 1
+    recorded = images_to_tensor(split.frames.frames(name, [0, 1, 2, 3]))
+    rendered = oracle.views(split.poses[name])
+    assert float(capped_psnr(rendered, recorded).min()) > 30  # the same views, up to the JPEG files
