@@ -49,7 +49,7 @@ def run_rollout(args) -> int:
         pred = out.frames(wm)[0]
         truth = frames[ctx - 1 + args.time_skip::args.time_skip]
         rows.append((frames[ctx - 1], truth, pred))
-    from nwm.evaluate import rollout_grid_png
+    from nwm.evaluation.report import rollout_grid_png
     last = torch.stack([images_to_tensor(r[0][None])[0] for r in rows])
     truth = torch.stack([images_to_tensor(r[1]) for r in rows])
     pred = torch.stack([r[2] for r in rows])
@@ -59,8 +59,9 @@ def run_rollout(args) -> int:
 
 
 def add_eval_command(subparsers) -> None:
-    p = subparsers.add_parser("eval", help="one-shot, pose-retrieval, shuffled-action and rollout protocols "
-                                           "(table + JSON)")
+    p = subparsers.add_parser("eval", help="one-shot (beside baselines, a blur-oracle null and shuffled actions), "
+                                           "coarse and hard pose retrieval, sharpness, shuffled-action and rollout "
+                                           "protocols, paired error bars and provenance (table + JSON)")
     add_model_args(p)
     p.add_argument("--data", default="data/embedded", help="an NWM-format dataset folder with splits/{train,test}")
     p.add_argument("--out", default="runs/eval", help="folder for eval.json and rollouts.png")
@@ -79,6 +80,11 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--context-noise", type=float, default=None, metavar="STD",
                    help="noise std added to each fed-back frame, for a model trained with context-noise levels "
                         "(default: the checkpoint's rollout_context_noise, 0 unless it was trained for it)")
+    p.add_argument("--official-sampler-n", type=int, default=50, metavar="N",
+                   help="also score the official sampler (DDPM 250 steps, leading spacing) on the first N one-shot "
+                        "examples at every horizon, as its own rows beside the default sampler, with the paired "
+                        "difference (0: skip). Slow: 250 denoiser passes per frame, about 4-8 s per frame per "
+                        "horizon on one CPU thread for the shipped CDiT-Ti (N=50 at 4 horizons: 15-25 min)")
     p.add_argument("--planning", action="store_true",
                    help="run the planning protocol instead (paper Table 2 + constraints); writes navigation.json")
     p.add_argument("--planning-n", type=int, default=100, help="--planning: examples (least forward-predictable)")
@@ -99,7 +105,8 @@ def add_eval_command(subparsers) -> None:
 
 
 def run_eval(args) -> int:
-    from nwm.evaluate import EvalSettings, evaluate, format_table
+    from nwm.evaluate import EvalSettings, evaluate
+    from nwm.evaluation.report import format_table
     wm = load_world_model(args)
     root = Path(args.data)
     if args.planning:
@@ -109,16 +116,35 @@ def run_eval(args) -> int:
                             horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
                             feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
-                            context_noise=args.context_noise)
+                            context_noise=args.context_noise, official_n=args.official_sampler_n)
     train_root = Path(args.train_data or root)
     results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
                        train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
                        train_data_config=train_root / "data_config.yaml",
                        data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
-                       settings=settings, out_dir=args.out)
+                       settings=settings, out_dir=args.out, weights=weight_files(args))
     print(format_table(results))
     print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
     return 0
+
+
+def weight_files(args) -> dict:
+    """{role: file} of the weights `nwm eval` scores (for provenance): the shipped model's components, or
+    --checkpoint and the tiny autoencoder file its config names (beside it when relative)."""
+    if not getattr(args, "checkpoint", None):
+        from nwm.checkpoints import default_shipped, resolve_shipped
+        entry = resolve_shipped(args.model or default_shipped())
+        return {role: Path(c["path"]) for role, c in entry.get("components", {}).items()}
+    from nwm.checkpoints import load_checkpoint
+    checkpoint = Path(args.checkpoint)
+    autoencoder = (load_checkpoint(checkpoint).get("config") or {}).get("autoencoder") or {}
+    files = {"world_model": checkpoint}
+    if autoencoder.get("kind", "tiny") == "tiny":
+        path = Path(autoencoder.get("path", checkpoint))
+        files["autoencoder"] = path if path.is_absolute() else checkpoint.parent / path
+    elif autoencoder.get("path"):
+        files["autoencoder"] = Path(autoencoder["path"])
+    return files
 
 
 def _eval_planning(args, wm, root: Path) -> int:

@@ -328,3 +328,28 @@ def test_frechet_distance_matches_the_closed_form_and_fid_of_a_set_with_itself_i
     other = FID(fid.network)
     other.add(x, model=-x)
     assert other.value() > 1e-2
+
+
+def test_paired_difference_matches_a_hand_computation():
+    from nwm.metrics.stats import Z_95, paired_difference
+    a, b = [3.0, 5.0, 4.0, 8.0], [1.0, 4.0, 4.0, 5.0]
+    # differences 2, 1, 0, 3: mean 1.5, sample variance ((.5² + .5² + 1.5² + 1.5²) / 3) = 5/3
+    d = paired_difference(a, b)
+    se = (5 / 3) ** 0.5 / 2
+    assert d.n == 4 and d.mean == pytest.approx(1.5) and d.se == pytest.approx(se)
+    assert (d.lo, d.hi) == (pytest.approx(1.5 - Z_95 * se), pytest.approx(1.5 + Z_95 * se))
+    assert paired_difference([1.0], [0.0]).as_json()["se"] is None  # one example: no spread to measure
+    with pytest.raises(ValueError):
+        paired_difference([1.0, 2.0], [1.0])
+
+
+def test_gradient_energy_is_the_mean_squared_finite_differences_and_blur_lowers_the_sharpness_ratio():
+    from nwm.metrics.image import gradient_energy, sharpness_ratio
+    img = torch.zeros(1, 3, 4, 4)
+    img[..., :, 2:] = 1.0  # one vertical edge of height 1: x-differences 1 at one of three columns
+    assert gradient_energy(img).item() == pytest.approx(1 / 3)
+    torch.manual_seed(0)
+    sharp = torch.rand(2, 3, 32, 32) * 2 - 1
+    blurred = torch.nn.functional.avg_pool2d(sharp, 3, 1, 1, count_include_pad=False)
+    assert torch.allclose(sharpness_ratio(sharp, sharp), torch.ones(2))
+    assert (sharpness_ratio(blurred, sharp) < 0.5).all()

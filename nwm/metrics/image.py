@@ -1,6 +1,6 @@
-"""Per-image error metrics on the project's image tensors: MSE, PSNR and SSIM.
+"""Per-image metrics on the project's image tensors: MSE, PSNR, SSIM and gradient energy (sharpness).
 
-Inputs are float tensors (N, 3, H, W) with pixels in [-1, 1] (DESIGN §2; ``nwm.data.transforms`` turns
+Inputs are float tensors (N, 3, H, W) with pixels in [-1, 1] (docs/design.md, Images; ``nwm.data.transforms`` turns
 uint8 frames into them). Every metric returns one value per image, shape (N,), so callers can average,
 compare or rank as they need.
 
@@ -97,3 +97,20 @@ def ssim(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         (mu_x * mu_x + mu_y * mu_y + c1) * (var_x + var_y + c2))
     # Equal-sized channel maps: the mean over (C, H', W') is the mean of the per-channel means.
     return ssim_map.reshape(n, -1).mean(dim=1)
+
+
+def gradient_energy(images: torch.Tensor) -> torch.Tensor:
+    """Sharpness per image, (N,): the mean squared finite difference along x plus that along y, in [-1, 1]
+    units. A blur (a mean frame, an average of nearby views) has less of it than the frames it averages."""
+    if images.ndim != 4 or images.shape[1] != 3:
+        raise ValueError(f"expected an image batch (N, 3, H, W), got {tuple(images.shape)}")
+    x = images.float()
+    return (x[..., :, 1:] - x[..., :, :-1]).pow(2).mean(dim=(1, 2, 3)) + \
+        (x[..., 1:, :] - x[..., :-1, :]).pow(2).mean(dim=(1, 2, 3))
+
+
+def sharpness_ratio(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Per image (N,): the gradient energy of ``pred`` over that of ``target`` (1: as sharp as the truth; a
+    hedging, blurred prediction scores below 1). Summaries take the median over examples."""
+    _check_pair(pred, target)
+    return gradient_energy(pred) / gradient_energy(target).clamp(min=1e-12)
