@@ -35,7 +35,7 @@ from nwm.data import actions as A
 from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit, collate
 from nwm.data.transforms import images_to_tensor
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
-from nwm.evaluation.oracle import Oracle
+from nwm.evaluation.oracle import COARSE_CANDIDATES, Oracle
 from nwm.evaluation.provenance import provenance
 from nwm.evaluation.report import rollout_grid_png
 from nwm.evaluation.scores import ONE_SHOT_PAIRS, OFFICIAL_PAIR, ROLLOUT_PAIRS, ScoreBook, StepBook
@@ -111,7 +111,8 @@ def _score_retrieval(book: ScoreBook, oracle: Oracle, images: dict, batch, j: in
     for i, name in enumerate(batch["traj_name"]):
         example = first + i  # the seeds follow the example, not the batch it falls in
         coarse = oracle.views(name, oracle.coarse_candidates(target_pose[i], last_pose[i], other_reach[i]))
-        hard = oracle.views(name, oracle.hard_candidates(name, target_pose[i], np.random.default_rng([seed, example, k])))
+        hard_poses = oracle.hard_candidates(name, target_pose[i], np.random.default_rng([seed, example, k]))
+        hard = oracle.views(name, hard_poses)
         sizes.append(len(hard))
         for source, imgs in images.items():
             if i < len(imgs):
@@ -140,7 +141,8 @@ def _one_shot_images(wm, context, batch, j: int, mean_img, settings: EvalSetting
               "copy": batch["context"][:, -1], "mean": mean_img.expand_as(target),
               "ae": wm.decode(wm.encode(target)).cpu()}
     if oracle is not None:
-        images["blur"] = torch.stack([oracle.blur_null(name, target_pose[i], np.random.default_rng([settings.seed, first + i, k, 1]))
+        rng = lambda i: np.random.default_rng([settings.seed, first + i, k, 1])
+        images["blur"] = torch.stack([oracle.blur_null(name, target_pose[i], rng(i))
                                       for i, name in enumerate(batch["traj_name"])])
     official = min(n, max(0, settings.official_n - first))
     if official:
@@ -197,7 +199,7 @@ def _horizon_summary(book: ScoreBook, hard_sizes: list, fid: FID | None) -> dict
     summary["n"] = len(book.get("model", "psnr"))
     summary["official_n"] = len(book.get("official", "psnr"))
     if hard_sizes:  # chance of each set is 1 / its size; the protocol's chance is their mean
-        summary["coarse_chance"] = 1 / 9
+        summary["coarse_chance"] = 1 / COARSE_CANDIDATES
         summary["hard_chance"] = float(np.mean(1 / np.asarray(hard_sizes)))
         summary["hard_candidates"] = float(np.mean(hard_sizes))
     if fid is not None:
@@ -262,10 +264,9 @@ def _public(d):
     return d
 
 
-def _header(wm, settings: EvalSettings, dataset_dir, train_dataset_dir, weights) -> dict:
+def _header(wm, settings: EvalSettings, dataset_dir, train_dataset_dir) -> dict:
     official = f"{settings.official_sampler[0]}{settings.official_sampler[1]}" if settings.official_n else None
-    return {"provenance": provenance(weights or {}, dataset_dir, train_dataset_dir),
-            "model": wm.name, "sampler": f"{settings.sampler}{settings.steps}",
+    return {"model": wm.name, "sampler": f"{settings.sampler}{settings.steps}",
             "timestep_spacing": settings_sampler(wm, settings).timestep_spacing,
             "official_sampler": official, "dataset": str(dataset_dir), "mean_frame_dataset": str(train_dataset_dir),
             "precision": wm.precision, "compiled": wm.compiled, "psnr_cap_db": PSNR_CAP_DB,
@@ -289,7 +290,7 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
     mean_img = mean_frame(train)
     oracle = Oracle(dataset_dir, image_size) if Oracle.available(dataset_dir) else None
     start = time.time()
-    results = _header(wm, settings, dataset_dir, train_dataset_dir, weights)
+    results = _header(wm, settings, dataset_dir, train_dataset_dir)
     distances, results["skipped_metrics"] = available_distances(settings.perceptual)
     fid_network = None
     if settings.fid:
@@ -302,6 +303,8 @@ def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, imag
                                              fid_network, oracle)
                            for block in settings.rollout_blocks for fb in settings.feedback_modes]
     results["seconds"] = time.time() - start
+    # Last, so that readers that list a results file's numbers (a model card) meet the scores first.
+    results["provenance"] = provenance(weights or {}, dataset_dir, train_dataset_dir)
     if out_dir is not None:
         out_dir = Path(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,7 @@ COARSE_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's fram
     (0.5, 0.0, 0.0), (-0.5, 0.0, 0.0), (0.0, 0.5, 0.0), (0.0, -0.5, 0.0),
     (0.0, 0.0, math.radians(20)), (0.0, 0.0, -math.radians(20)),
 )
+COARSE_CANDIDATES = len(COARSE_OFFSETS) + 3  # with the truth, the context pose and another example's reach
 FINE_RING = (
     (0.25, 0.0, 0.0), (-0.25, 0.0, 0.0), (0.0, 0.25, 0.0), (0.0, -0.25, 0.0),
     (0.0, 0.0, math.radians(10)), (0.0, 0.0, -math.radians(10)),
@@ -90,7 +91,7 @@ class Oracle:
 
     @staticmethod
     def coarse_candidates(target_pose, context_pose, other_target_pose) -> np.ndarray:
-        """(9, 3) world poses; index 0 is the truth."""
+        """(COARSE_CANDIDATES, 3) world poses; index 0 is the truth."""
         offsets = np.asarray(COARSE_OFFSETS)
         shifted = A.compose(np.repeat(target_pose[None], len(offsets), 0), offsets)
         return np.concatenate([target_pose[None], shifted, context_pose[None], other_target_pose[None]])
