@@ -56,6 +56,46 @@ def _clean(value):
     return str(value)[:200]
 
 
+def _add_error_handlers(app: FastAPI, settings: Settings) -> None:
+    """Clear 4xx answers; 503 + Retry-After when the model loads, the queue is full or storage fails; any
+    other exception is the server's bug: 500 with an error id that the log names beside the traceback."""
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        errors = [{"loc": [_clean(p) for p in e.get("loc", ())], "msg": _clean(e.get("msg")), "type": e.get("type")}
+                  for e in exc.errors()[:20]]
+        text = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors[:5])
+        return JSONResponse({"detail": f"Invalid request: {text}", "errors": errors}, status_code=422)
+
+    @app.exception_handler(ExplorerError)
+    async def _explorer_error(request: Request, exc: ExplorerError):
+        # 503 (the model loading, the queue full) says when to come back
+        headers = {"Retry-After": str(settings.retry_after_s)} if exc.status == 503 else None
+        return JSONResponse({"detail": str(exc)}, status_code=exc.status, headers=headers)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException):
+        status = exc.status_code if exc.status_code < 500 or exc.status_code == 503 else 422
+        return JSONResponse({"detail": exc.detail}, status_code=status, headers=getattr(exc, "headers", None))
+
+    @app.exception_handler(OSError)
+    async def _storage(request: Request, exc: OSError):
+        # A full disk (or any failed write of a session/export) is the server's trouble, not the request's:
+        # 503 + Retry-After (the only 5xx sent on purpose); the atomic writer left the old file as it was.
+        log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
+        reason = exc.strerror or type(exc).__name__
+        return JSONResponse({"detail": f"The server could not read or write its files ({reason}); nothing was "
+                                       "changed. Free space in its data folder and try again."},
+                            status_code=503, headers={"Retry-After": str(settings.retry_after_s)})
+
+    @app.exception_handler(Exception)
+    async def _unexpected(request: Request, exc: Exception):
+        error_id = "e-" + secrets.token_hex(6)
+        log.error("unexpected error %s on %s %s", error_id, request.method, request.url.path, exc_info=exc)
+        return JSONResponse({"detail": f"The server failed on this request ({type(exc).__name__}); this is its bug, "
+                                       f"not the request's. Report error id {error_id} (the server log has the "
+                                       "traceback).", "error_id": error_id}, status_code=500)
+
+
 def create_app(settings: Settings | None = None, *, start_worker: bool = True) -> FastAPI:
     settings = settings or Settings()
     settings.check_access()
@@ -94,42 +134,7 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
     app.state.explorer = explorer
     app.state.scene = None
 
-    # ------------------------------------------------------------------ errors: clear 4xx; a bug is a 500 with an id
-    @app.exception_handler(RequestValidationError)
-    async def _validation(request: Request, exc: RequestValidationError):
-        errors = [{"loc": [_clean(p) for p in e.get("loc", ())], "msg": _clean(e.get("msg")), "type": e.get("type")}
-                  for e in exc.errors()[:20]]
-        text = "; ".join(f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in errors[:5])
-        return JSONResponse({"detail": f"Invalid request: {text}", "errors": errors}, status_code=422)
-
-    @app.exception_handler(ExplorerError)
-    async def _explorer_error(request: Request, exc: ExplorerError):
-        # 503 (the model loading, the queue full) says when to come back
-        headers = {"Retry-After": str(settings.retry_after_s)} if exc.status == 503 else None
-        return JSONResponse({"detail": str(exc)}, status_code=exc.status, headers=headers)
-
-    @app.exception_handler(StarletteHTTPException)
-    async def _http(request: Request, exc: StarletteHTTPException):
-        status = exc.status_code if exc.status_code < 500 or exc.status_code == 503 else 422
-        return JSONResponse({"detail": exc.detail}, status_code=status, headers=getattr(exc, "headers", None))
-
-    @app.exception_handler(OSError)
-    async def _storage(request: Request, exc: OSError):
-        # A full disk (or any failed write of a session/export) is the server's trouble, not the request's:
-        # 503 + Retry-After (the only 5xx sent on purpose); the atomic writer left the old file as it was.
-        log.error("storage error on %s %s: %s", request.method, request.url.path, exc)
-        reason = exc.strerror or type(exc).__name__
-        return JSONResponse({"detail": f"The server could not read or write its files ({reason}); nothing was "
-                                       "changed. Free space in its data folder and try again."},
-                            status_code=503, headers={"Retry-After": str(settings.retry_after_s)})
-
-    @app.exception_handler(Exception)
-    async def _unexpected(request: Request, exc: Exception):
-        error_id = "e-" + secrets.token_hex(6)
-        log.error("unexpected error %s on %s %s", error_id, request.method, request.url.path, exc_info=exc)
-        return JSONResponse({"detail": f"The server failed on this request ({type(exc).__name__}); this is its bug, "
-                                       f"not the request's. Report error id {error_id} (the server log has the "
-                                       "traceback).", "error_id": error_id}, status_code=500)
+    _add_error_handlers(app, settings)
 
     # ------------------------------------------------------------------ routers
     from server import proxy

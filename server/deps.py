@@ -8,6 +8,7 @@ from typing import Annotated
 from fastapi import Depends, Path, Request
 from fastapi.responses import JSONResponse
 
+from server.engine import RolloutResult
 from server.explorer import Explorer
 from server.jobs import Job
 from server.schemas import ID_PATTERN
@@ -37,8 +38,8 @@ def job_json(ex: Explorer, job: Job) -> dict:
     out["eta_s"] = ex.queue.eta_s(job)
     out["events"] = f"/api/jobs/{job.id}/events"
     result = job.result
-    if job.status == "done" and result is not None:
-        out["result"] = result.to_json() if hasattr(result, "to_json") else result
+    if job.status == "done" and isinstance(result, (RolloutResult, dict)):   # a rollout, a plan, an A/B
+        out["result"] = result.to_json() if isinstance(result, RolloutResult) else result
     return out
 
 

@@ -5,6 +5,7 @@ import asyncio
 
 from fastapi import APIRouter, Query
 
+from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response
 from server.errors import ExplorerError
 from server.explorer import PathSpec
@@ -13,7 +14,7 @@ from server.schemas import ABRequest, WorkspaceAB
 router = APIRouter(prefix="/api", tags=["ab"])
 
 
-@router.post("/ab", summary="Compare two models or sampler settings on one path (202 + job, or wait)")
+@router.post("/ab", response_model=R.JobState, summary="Compare two models or sampler settings on one path (202 + job, or wait)")
 async def ab(body: ABRequest, ex: ExplorerDep):
     path = PathSpec(source=body.source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
                     replay_steps=body.replay_steps, speed=body.speed)
@@ -23,7 +24,7 @@ async def ab(body: ABRequest, ex: ExplorerDep):
     return job_response(ex, job, waited=body.wait)
 
 
-@router.get("/ab/{ab_id}", summary="An A/B result")
+@router.get("/ab/{ab_id}", response_model=R.ABOut, summary="An A/B result")
 def ab_result(ab_id: IdPath, ex: ExplorerDep):
     out = ex.ab_results.get(ab_id)
     if out is None:
@@ -31,7 +32,7 @@ def ab_result(ab_id: IdPath, ex: ExplorerDep):
     return out
 
 
-@router.post("/workspaces/{wid}/ab", summary="A/B on the workspace's drawn path and start")
+@router.post("/workspaces/{wid}/ab", response_model=R.JobState, summary="A/B on the workspace's drawn path and start")
 async def ws_ab(ws: WorkspaceDep, body: WorkspaceAB, ex: ExplorerDep, wait: bool = Query(False),
                 wait_s: float = Query(120, ge=0, le=600)):
     job = await asyncio.to_thread(ex.workspace_ab, ws, body.a, body.b)

@@ -4,19 +4,20 @@ import hmac
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 
+from server import responses as R
 from server.middleware import COOKIE, token_ok
 from server.schemas import AuthBody
 
 router = APIRouter(prefix="/api", tags=["auth"])
 
 
-@router.get("/auth", summary="Whether this browser is authorised (and whether a token is needed)")
+@router.get("/auth", response_model=R.AuthState, summary="Whether this browser is authorised (and whether a token is needed)")
 def auth_state(request: Request):
     token = request.app.state.settings.token
     return {"token_required": bool(token), "authorised": (not token) or token_ok(request.scope, token)}
 
 
-@router.post("/auth", summary="Give the access token; sets the HttpOnly cookie")
+@router.post("/auth", response_model=R.AuthState, summary="Give the access token; sets the HttpOnly cookie")
 def login(body: AuthBody, request: Request):
     token = request.app.state.settings.token
     if not token:
@@ -29,7 +30,7 @@ def login(body: AuthBody, request: Request):
     return resp
 
 
-@router.delete("/auth", summary="Forget the token cookie")
+@router.delete("/auth", response_model=R.AuthState, summary="Forget the token cookie")
 def logout():
     resp = JSONResponse({"authorised": False})
     resp.delete_cookie(COOKIE, path="/")

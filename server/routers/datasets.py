@@ -8,6 +8,7 @@ from fastapi import APIRouter, Path, Query
 from fastapi.responses import Response
 
 from nwm.checkpoints import NAME_PATTERN
+from server import responses as R
 from server.deps import ExplorerDep, WorkspaceDep, job_response, wait_job
 from server.engine import png_bytes
 from server.errors import ExplorerError
@@ -24,29 +25,29 @@ def _traj(traj: str) -> str:
     return traj
 
 
-@router.get("/datasets", summary="The configured datasets (names, splits, spacing, what the truth is)")
+@router.get("/datasets", response_model=R.DatasetList, summary="The configured datasets (names, splits, spacing, what the truth is)")
 def list_datasets(ex: ExplorerDep):
     return {"datasets": ex.engine.datasets.listing()}
 
 
-@router.get("/datasets/{name}", summary="One dataset")
+@router.get("/datasets/{name}", response_model=R.DatasetPage, summary="One dataset")
 def dataset_info(ex: ExplorerDep, name: str = NamePath):
     return ex.engine.datasets.info(name)
 
 
-@router.get("/datasets/{name}/trajectories", summary="A page of a dataset's trajectories (optionally one split)")
+@router.get("/datasets/{name}/trajectories", response_model=R.DatasetPage, summary="A page of a dataset's trajectories (optionally one split)")
 def trajectories(ex: ExplorerDep, name: str = NamePath,
                  split: str | None = Query(None, pattern=r"^[A-Za-z0-9_.-]{1,64}$"),
                  offset: int = Query(0, ge=0, le=1_000_000), limit: int = Query(50, ge=1, le=500)):
     return ex.engine.datasets.trajectories(name, split, offset, limit, ex.engine.image_size)
 
 
-@router.get("/datasets/{name}/trajectories/{traj}", summary="A trajectory: its recorded poses and frame URLs")
+@router.get("/datasets/{name}/trajectories/{traj}", response_model=R.DatasetPage, summary="A trajectory: its recorded poses and frame URLs")
 def trajectory(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
     return ex.engine.datasets.trajectory(name, _traj(traj), ex.engine.image_size)
 
 
-@router.get("/datasets/{name}/trajectories/{traj}/frames/{t}.png", summary="One recorded frame (model size)")
+@router.get("/datasets/{name}/trajectories/{traj}/frames/{t}.png", response_class=Response, responses={200: {"content": {"image/png": {}}}}, summary="One recorded frame (model size)")
 def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = Path(..., ge=0, le=1_000_000)):
     dh = ex.engine.datasets
     ref = DatasetRef(name=name, traj=_traj(traj), t=t)
@@ -55,8 +56,7 @@ def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = 
     return Response(png_bytes(img), media_type="image/png", headers={"cache-control": "max-age=3600"})
 
 
-@router.post("/datasets/{name}/trajectories/{traj}/replay",
-             summary="Replay the recorded motion from frame t through the model, beside the real frames")
+@router.post("/datasets/{name}/trajectories/{traj}/replay", response_model=R.JobState, summary="Replay the recorded motion from frame t through the model, beside the real frames")
 async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
     ex.check_model(body.model)
     ref = DatasetSource(name=name, traj=_traj(traj), t=body.t)
@@ -69,19 +69,19 @@ async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, tra
 
 
 # --- on a workspace (what the page and the scene use) ------------------------------------------------
-@router.put("/workspaces/{wid}/dataset-start", summary="Start from a dataset frame (its map when it has one)")
+@router.put("/workspaces/{wid}/dataset-start", response_model=R.WorkspaceState, summary="Start from a dataset frame (its map when it has one)")
 def ws_dataset_start(ws: WorkspaceDep, body: DatasetRef, ex: ExplorerDep):
     ex.set_dataset_start(ws, body)
     return ws.to_json()
 
 
-@router.delete("/workspaces/{wid}/dataset-start", summary="Back to a map start pose")
+@router.delete("/workspaces/{wid}/dataset-start", response_model=R.WorkspaceState, summary="Back to a map start pose")
 def ws_dataset_clear(ws: WorkspaceDep, ex: ExplorerDep):
     ex.clear_dataset(ws)
     return ws.to_json()
 
 
-@router.post("/workspaces/{wid}/replay", summary="Replay the workspace's dataset trajectory from its start frame")
+@router.post("/workspaces/{wid}/replay", response_model=R.JobState, summary="Replay the workspace's dataset trajectory from its start frame")
 async def ws_replay(ws: WorkspaceDep, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
                     wait_s: float = Query(60, ge=0, le=600)):
     job = await asyncio.to_thread(ex.workspace_replay, ws, body.steps)

@@ -3,13 +3,14 @@ import base64
 
 from fastapi import APIRouter
 
+from server import responses as R
 from server.deps import ExplorerDep
 from server.schemas import DriveStart, DriveStep
 
 router = APIRouter(prefix="/api/drive", tags=["drive"])
 
 
-@router.post("/start", summary="Start (or restart) driving in a workspace from its start pose")
+@router.post("/start", response_model=R.DriveStarted, summary="Start (or restart) driving in a workspace from its start pose")
 def start(body: DriveStart, ex: ExplorerDep):
     ws = ex.workspaces.get(body.workspace or ex.workspaces.new_id())
     if body.world is not None:
@@ -23,7 +24,7 @@ def start(body: DriveStart, ex: ExplorerDep):
     return {"workspace": ws.id, "pose": ex.drive_reset(ws), "t": 0}
 
 
-@router.post("/step", summary="One step: (dx, dy [m], dyaw [deg], time shift k) -> the imagined frame")
+@router.post("/step", response_model=R.DriveStepped, summary="One step: (dx, dy [m], dyaw [deg], time shift k) -> the imagined frame")
 def step(body: DriveStep, ex: ExplorerDep):
     ws = ex.workspaces.get(body.workspace)
     out = ex.drive_step(ws, body.dx, body.dy, body.dyaw_deg, body.time_shift)

@@ -4,17 +4,18 @@ import time
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
 
+from server import responses as R
 from server.deps import ExplorerDep
 
 router = APIRouter(prefix="/api", tags=["health"])
 
 
-@router.get("/health", summary="Liveness: the process answers")
+@router.get("/health", response_model=R.Health, summary="Liveness: the process answers")
 def health(ex: ExplorerDep):
     return {"status": "ok", "uptime_s": round(time.time() - ex.started, 1)}
 
 
-@router.get("/ready", summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
+@router.get("/ready", response_model=R.Ready, summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
 def ready(ex: ExplorerDep):
     body = {"ready": ex.ready, "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
             "queue_depth": ex.queue.depth(), "queue_capacity": ex.queue.capacity, "stats": ex.queue.stats,

@@ -5,6 +5,7 @@ import asyncio
 from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
+from server import responses as R
 from server.deps import ExplorerDep, IdPath, job_json, sse
 from server.errors import ExplorerError
 
@@ -18,24 +19,24 @@ def _job(ex, job_id):
     return job
 
 
-@router.get("", summary="Queue depth, capacity and counters")
+@router.get("", response_model=R.QueueState, summary="Queue depth, capacity and counters")
 def queue_state(ex: ExplorerDep):
     return {"depth": ex.queue.depth(), "capacity": ex.queue.capacity, "stats": ex.queue.stats}
 
 
-@router.get("/{job_id}", summary="A job: status, progress, position, ETA (and its result when done)")
+@router.get("/{job_id}", response_model=R.JobState, summary="A job: status, progress, position, ETA (and its result when done)")
 def get_job(job_id: IdPath, ex: ExplorerDep):
     return job_json(ex, _job(ex, job_id))
 
 
-@router.delete("/{job_id}", summary="Cancel a job")
+@router.delete("/{job_id}", response_model=R.Cancelled, summary="Cancel a job")
 def cancel_job(job_id: IdPath, ex: ExplorerDep):
     job = _job(ex, job_id)
     ok = ex.queue.cancel(job_id)
     return {"id": job_id, "cancelled": ok, "status": job.status}
 
 
-@router.get("/{job_id}/events", summary="Server-sent events: queued/started/progress/done; closing the stream "
+@router.get("/{job_id}/events", response_class=StreamingResponse, responses={200: {"content": {"text/event-stream": {}}}}, summary="Server-sent events: queued/started/progress/done; closing the stream "
             "cancels the job unless cancel_on_disconnect=false")
 async def job_events(job_id: IdPath, ex: ExplorerDep, cancel_on_disconnect: bool = Query(True)):
     job = _job(ex, job_id)

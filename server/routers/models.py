@@ -2,6 +2,7 @@
 from fastapi import APIRouter, Path
 
 from nwm.checkpoints import NAME_PATTERN
+from server import responses as R
 from server.deps import ExplorerDep
 from server.errors import ExplorerError
 from server.schemas import SelectModel
@@ -9,7 +10,7 @@ from server.schemas import SelectModel
 router = APIRouter(prefix="/api/models", tags=["models"])
 
 
-@router.get("", summary="Models this server can host, and the current one")
+@router.get("", response_model=R.ModelList, summary="Models this server can host, and the current one")
 def list_models(ex: ExplorerDep):
     from server.model_host import available_models
     rows = available_models()
@@ -24,14 +25,14 @@ def list_models(ex: ExplorerDep):
     return {"current": ex.engine.card.get("name"), "models": rows}
 
 
-@router.get("/current", summary="The model card of the hosted model (config, metrics, warnings)")
+@router.get("/current", response_model=R.ModelCard, summary="The model card of the hosted model (config, metrics, warnings)")
 def current(ex: ExplorerDep):
     if not ex.engine.card:
         raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
     return ex.engine.card
 
 
-@router.get("/{name}/card", summary="A model card (config, metrics) without switching to it")
+@router.get("/{name}/card", response_model=R.ModelCard, summary="A model card (config, metrics) without switching to it")
 def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
     from server.model_host import ModelUnavailable, card_of
     try:
@@ -40,7 +41,7 @@ def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
         raise ExplorerError(404, f"{e} Available: {sorted(ex.known_models())}.") from None
 
 
-@router.post("/select", summary="Switch the hosted model (runs in the worker; queued like any job)")
+@router.post("/select", response_model=R.ModelCard, summary="Switch the hosted model (runs in the worker; queued like any job)")
 def select(body: SelectModel, ex: ExplorerDep):
     names = ex.known_models()
     if body.name not in names:

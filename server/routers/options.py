@@ -4,13 +4,14 @@ from typing import get_args
 
 from fastapi import APIRouter
 
+from server import responses as R
 from server.deps import ExplorerDep
 from server.schemas import Family, Feedback, SamplerKind, TimestepSpacing
 
 router = APIRouter(prefix="/api", tags=["options"])
 
 
-@router.get("/options", summary="The names the settings fields accept, and the server's sampler defaults")
+@router.get("/options", response_model=R.Options, summary="The names the settings fields accept, and the server's sampler defaults")
 def options(ex: ExplorerDep):
     return {"samplers": list(get_args(SamplerKind)), "timestep_spacings": list(get_args(TimestepSpacing)),
             "feedback_modes": list(get_args(Feedback)), "families": list(get_args(Family)),

@@ -5,6 +5,7 @@ from typing import Optional
 from fastapi import APIRouter, Request
 from pydantic import BaseModel, ConfigDict, Field
 
+from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
 from server.schemas import MAX_ZONES, Circle, PlanRequest, RankRequest, Rect
@@ -18,12 +19,12 @@ def _planner(ex):
     return ex.planner
 
 
-@router.get("/presets", summary="Constraint presets (action rules) and their descriptions")
+@router.get("/presets", response_model=R.Presets, summary="Constraint presets (action rules) and their descriptions")
 def presets(ex: ExplorerDep):
     return {"presets": _planner(ex).presets()}
 
 
-@router.post("/rank", summary="Sample N policy trajectories toward a goal and rank them by energy")
+@router.post("/rank", response_model=R.JobState, summary="Sample N policy trajectories toward a goal and rank them by energy")
 async def rank(body: RankRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("rank", body)
     if body.wait:
@@ -31,7 +32,7 @@ async def rank(body: RankRequest, ex: ExplorerDep, request: Request):
     return job_response(ex, job, waited=body.wait)
 
 
-@router.post("/cem", summary="Plan with CEM (populations and elites per iteration)")
+@router.post("/cem", response_model=R.JobState, summary="Plan with CEM (populations and elites per iteration)")
 async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("plan", body)
     if body.wait:
@@ -39,7 +40,7 @@ async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
     return job_response(ex, job, waited=body.wait)
 
 
-@router.get("/results/{plan_id}", summary="A ranking or plan result")
+@router.get("/results/{plan_id}", response_model=R.PlanningOut, summary="A ranking or plan result")
 def result(plan_id: IdPath, ex: ExplorerDep):
     record = _planner(ex).get(plan_id)
     if record is None:
@@ -62,19 +63,19 @@ class ZonesBody(BaseModel):
     circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
 
 
-@router.post("/workspaces/{wid}/rank", summary="Rank policy samples toward the workspace's goal")
+@router.post("/workspaces/{wid}/rank", response_model=R.JobState, summary="Rank policy samples toward the workspace's goal")
 def ws_rank(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
     job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon)
     return job_response(ex, job, waited=False)
 
 
-@router.post("/workspaces/{wid}/plan", summary="Plan with CEM toward the workspace's goal")
+@router.post("/workspaces/{wid}/plan", response_model=R.JobState, summary="Plan with CEM toward the workspace's goal")
 def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
     job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon)
     return job_response(ex, job, waited=False)
 
 
-@router.post("/workspaces/{wid}/candidates/{index}/rollout", summary="Roll out one candidate (-1: the CEM plan)")
+@router.post("/workspaces/{wid}/candidates/{index}/rollout", response_model=R.JobState, summary="Roll out one candidate (-1: the CEM plan)")
 def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep):
     if not -1 <= index <= 255:
         raise ExplorerError(422, "candidate index out of range")
@@ -82,7 +83,7 @@ def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep):
     return job_response(ex, job, waited=False)
 
 
-@router.put("/workspaces/{wid}/forbidden", summary="Set the forbidden zones (S_safe) of a workspace")
+@router.put("/workspaces/{wid}/forbidden", response_model=R.WorkspaceState, summary="Set the forbidden zones (S_safe) of a workspace")
 def ws_zones(ws: WorkspaceDep, body: ZonesBody, ex: ExplorerDep):
     ex.set_forbidden(ws, [[z.xmin, z.ymin, z.xmax, z.ymax] for z in body.zones],
                      [[c.x, c.y, c.radius] for c in body.circles])

@@ -6,6 +6,7 @@ import numpy as np
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import Response
 
+from server import responses as R
 from server.deps import ExplorerDep, IdPath, job_response, wait_job
 from server.errors import ExplorerError
 from server.explorer import PathSpec
@@ -16,7 +17,7 @@ router = APIRouter(prefix="/api", tags=["rollouts"])
 KINDS = ("pred", "truth", "diff", "context")
 
 
-@router.post("/rollouts", summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
+@router.post("/rollouts", response_model=R.JobState, summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
              responses={202: {"description": "queued: follow /api/jobs/{id}/events"},
                         503: {"description": "queue full (Retry-After)"}})
 async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request):
@@ -30,7 +31,7 @@ async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request
     return job_response(ex, job, waited=body.wait)
 
 
-@router.get("/rollouts/{rollout_id}", summary="A rollout's result (poses, actions, metrics, image URLs)")
+@router.get("/rollouts/{rollout_id}", response_model=R.Rollout, summary="A rollout's result (poses, actions, metrics, image URLs)")
 def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
     result = ex.engine.results.get(rollout_id)
     if result is None:
@@ -38,7 +39,7 @@ def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
     return result.to_json()
 
 
-@router.get("/rollouts/{rollout_id}/images/{kind}/{index}.png", summary="One frame of a rollout as PNG")
+@router.get("/rollouts/{rollout_id}/images/{kind}/{index}.png", response_class=Response, responses={200: {"content": {"image/png": {}}}}, summary="One frame of a rollout as PNG")
 def rollout_image(rollout_id: IdPath, kind: str, index: int, ex: ExplorerDep,
                   sample: int = Query(0, ge=0, le=255)):
     if kind not in KINDS:
@@ -56,7 +57,7 @@ def rollout_image(rollout_id: IdPath, kind: str, index: int, ex: ExplorerDep,
     return Response(data, media_type="image/png", headers={"cache-control": "max-age=3600"})
 
 
-@router.post("/uploads", summary="Upload one image (PNG/JPEG/WebP body) as an unknown environment",
+@router.post("/uploads", response_model=R.Upload, summary="Upload one image (PNG/JPEG/WebP body) as an unknown environment",
              openapi_extra={"requestBody": {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}},
                                                         "image/jpeg": {"schema": {"type": "string", "format": "binary"}}},
                                             "required": True}})

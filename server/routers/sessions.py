@@ -3,6 +3,7 @@ import asyncio
 
 from fastapi import APIRouter, Query, Request
 
+from server import responses as R
 from server.deps import ExplorerDep, IdPath, job_response
 from server.errors import ExplorerError
 from server.schemas import ID_PATTERN, SaveSession, SessionDoc
@@ -11,12 +12,12 @@ from server.sessions import SessionStore
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
 
-@router.get("", summary="Saved sessions, newest first")
+@router.get("", response_model=R.SessionList, summary="Saved sessions, newest first")
 def list_sessions(ex: ExplorerDep):
     return {"sessions": ex.sessions.list()}
 
 
-@router.post("", summary="Save a rollout as a session (atomic write); returns its id and URL")
+@router.post("", response_model=R.SessionSaved, summary="Save a rollout as a session (atomic write); returns its id and URL")
 def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN)):
     ws = ex.workspaces.get(workspace) if workspace else None
     doc = ex.session_of(body.rollout_id, body.name, body.frame, ws)
@@ -26,7 +27,7 @@ def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Que
     return {"id": sid, "url": f"/?session={sid}&frame={doc.frame}", "session": doc.model_dump()}
 
 
-@router.post("/validate", summary="Validate a session document (as uploaded) without saving it")
+@router.post("/validate", response_model=R.SessionValid, summary="Validate a session document (as uploaded) without saving it")
 async def validate(request: Request):
     raw = await request.body()
     if len(raw) > (1 << 20):
@@ -35,7 +36,7 @@ async def validate(request: Request):
     return {"valid": True, "session": doc.model_dump()}
 
 
-@router.post("/import", summary="Validate and save an uploaded session document")
+@router.post("/import", response_model=R.SessionImported, summary="Validate and save an uploaded session document")
 async def import_session(request: Request, ex: ExplorerDep):
     raw = await request.body()
     if len(raw) > (1 << 20):
@@ -45,17 +46,17 @@ async def import_session(request: Request, ex: ExplorerDep):
     return {"id": sid, "url": f"/?session={sid}&frame={doc.frame}"}
 
 
-@router.get("/{sid}", summary="A saved session document")
+@router.get("/{sid}", response_model=SessionDoc, summary="A saved session document")
 def get_session(sid: IdPath, ex: ExplorerDep):
     return ex.sessions.load(sid).model_dump()
 
 
-@router.delete("/{sid}", summary="Delete a saved session")
+@router.delete("/{sid}", response_model=R.Deleted, summary="Delete a saved session")
 def delete_session(sid: IdPath, ex: ExplorerDep):
     return {"deleted": ex.sessions.delete(sid)}
 
 
-@router.post("/{sid}/replay", summary="Replay a session (same frames); into a workspace if given")
+@router.post("/{sid}/replay", response_model=R.JobState, summary="Replay a session (same frames); into a workspace if given")
 async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN),
                  wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     doc: SessionDoc = ex.sessions.load(sid)

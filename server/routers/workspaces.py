@@ -5,23 +5,25 @@ import asyncio
 from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
+from server import responses as R
 from server.deps import ExplorerDep, WorkspaceDep, job_response, sse
 from server.schemas import PointBody, SelectFrame, WaypointsBody, WorkspaceUpdate
+from server.schemas import PathPreview
 
 router = APIRouter(prefix="/api/workspaces", tags=["workspaces"])
 
 
-@router.post("", summary="A new workspace id (one per tab)")
+@router.post("", response_model=R.WorkspaceState, summary="A new workspace id (one per tab)")
 def new_workspace(ex: ExplorerDep):
     return ex.workspaces.get(ex.workspaces.new_id()).to_json()
 
 
-@router.get("/{wid}", summary="A workspace's state (created on first use)")
+@router.get("/{wid}", response_model=R.WorkspaceState, summary="A workspace's state (created on first use)")
 def get_workspace(ws: WorkspaceDep):
     return ws.to_json()
 
 
-@router.patch("/{wid}", summary="Change the map, start, waypoints, knobs, goal or frame")
+@router.patch("/{wid}", response_model=R.WorkspaceState, summary="Change the map, start, waypoints, knobs, goal or frame")
 def update_workspace(ws: WorkspaceDep, body: WorkspaceUpdate, ex: ExplorerDep):
     if body.world is not None and (body.world.family != ws.family or body.world.seed != ws.seed):
         ex.set_world(ws, body.world.family, body.world.seed)
@@ -44,49 +46,49 @@ def update_workspace(ws: WorkspaceDep, body: WorkspaceUpdate, ex: ExplorerDep):
     return ws.to_json()
 
 
-@router.post("/{wid}/random-start", summary="Move the start to a random free pose")
+@router.post("/{wid}/random-start", response_model=R.WorkspaceState, summary="Move the start to a random free pose")
 def random_start(ws: WorkspaceDep, ex: ExplorerDep):
     ex.random_start(ws)
     return ws.to_json()
 
 
-@router.post("/{wid}/waypoints", summary="Add a waypoint (as a click on the ground does)")
+@router.post("/{wid}/waypoints", response_model=R.WorkspaceState, summary="Add a waypoint (as a click on the ground does)")
 def add_waypoint(ws: WorkspaceDep, body: PointBody, ex: ExplorerDep):
     ex.add_waypoint(ws, (body.x, body.y))
     return ws.to_json()
 
 
-@router.put("/{wid}/waypoints", summary="Replace all waypoints")
+@router.put("/{wid}/waypoints", response_model=R.WorkspaceState, summary="Replace all waypoints")
 def set_waypoints(ws: WorkspaceDep, body: WaypointsBody, ex: ExplorerDep):
     ex.set_waypoints(ws, body.waypoints)
     return ws.to_json()
 
 
-@router.put("/{wid}/waypoints/{index}", summary="Move one waypoint (drag)")
+@router.put("/{wid}/waypoints/{index}", response_model=R.WorkspaceState, summary="Move one waypoint (drag)")
 def move_waypoint(ws: WorkspaceDep, body: PointBody, ex: ExplorerDep, index: int = Path(..., ge=0, le=255)):
     ex.move_waypoint(ws, index, (body.x, body.y))
     return ws.to_json()
 
 
-@router.delete("/{wid}/waypoints/last", summary="Undo the last waypoint")
+@router.delete("/{wid}/waypoints/last", response_model=R.WorkspaceState, summary="Undo the last waypoint")
 def undo_waypoint(ws: WorkspaceDep, ex: ExplorerDep):
     ex.delete_waypoint(ws)
     return ws.to_json()
 
 
-@router.delete("/{wid}/waypoints/{index}", summary="Delete one waypoint")
+@router.delete("/{wid}/waypoints/{index}", response_model=R.WorkspaceState, summary="Delete one waypoint")
 def delete_waypoint(ws: WorkspaceDep, ex: ExplorerDep, index: int = Path(..., ge=0, le=255)):
     ex.delete_waypoint(ws, index)
     return ws.to_json()
 
 
-@router.delete("/{wid}/waypoints", summary="Clear the path")
+@router.delete("/{wid}/waypoints", response_model=R.WorkspaceState, summary="Clear the path")
 def clear_waypoints(ws: WorkspaceDep, ex: ExplorerDep):
     ex.set_waypoints(ws, [])
     return ws.to_json()
 
 
-@router.get("/{wid}/path", summary="The drawn path resampled into per-step actions (what a rollout will use)")
+@router.get("/{wid}/path", response_model=PathPreview, summary="The drawn path resampled into per-step actions (what a rollout will use)")
 def path_preview(ws: WorkspaceDep, ex: ExplorerDep):
     out = ex.path_preview(ws)
     n, out.cost_s = ex.path_cost(ws, out)
@@ -94,7 +96,7 @@ def path_preview(ws: WorkspaceDep, ex: ExplorerDep):
     return out
 
 
-@router.post("/{wid}/rollout", summary="Roll the drawn path out (202 + job; the scene and page update)")
+@router.post("/{wid}/rollout", response_model=R.JobState, summary="Roll the drawn path out (202 + job; the scene and page update)")
 async def rollout(ws: WorkspaceDep, ex: ExplorerDep, wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     job = await asyncio.to_thread(ex.workspace_rollout, ws)
     if wait:
@@ -102,13 +104,13 @@ async def rollout(ws: WorkspaceDep, ex: ExplorerDep, wait: bool = Query(False), 
     return job_response(ex, job, waited=wait)
 
 
-@router.post("/{wid}/frame", summary="Scrub the timeline to a frame")
+@router.post("/{wid}/frame", response_model=R.FrameAt, summary="Scrub the timeline to a frame")
 def select_frame(ws: WorkspaceDep, body: SelectFrame, ex: ExplorerDep):
     ex.set_frame(ws, body.frame)
     return {"frame": ws.frame}
 
 
-@router.get("/{wid}/events", summary="Server-sent events of a workspace (waypoints, rollouts, frames, drive, plans)")
+@router.get("/{wid}/events", response_class=StreamingResponse, responses={200: {"content": {"text/event-stream": {}}}}, summary="Server-sent events of a workspace (waypoints, rollouts, frames, drive, plans)")
 async def events(ws: WorkspaceDep, since: int = Query(-1, ge=-1)):
 
     async def stream():

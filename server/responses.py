@@ -1,0 +1,283 @@
+"""Response schemas: what each route answers (its ``response_model``), bounded like the requests. Payloads
+that another module owns the shape of (a model card, a map, a planning or A/B result) are open mappings
+beside the fields the page reads."""
+from __future__ import annotations
+
+from typing import Any, Literal, Optional
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.schemas import MAX_SAMPLES, MAX_ZONES, Finite, Id, Pose, SamplerSettings, SessionDoc, WorldRef
+
+LIST = 100_000  # the largest list a response carries (poses, steps, frames of a long trajectory)
+
+
+class Out(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class Open(BaseModel):
+    """A payload whose further fields another module owns."""
+    model_config = ConfigDict(extra="allow")
+
+
+# --- health, options, auth ----------------------------------------------------------------------------
+class Health(Out):
+    status: Literal["ok"]
+    uptime_s: Finite = Field(..., ge=0)
+
+
+class Ready(Out):
+    ready: bool
+    model: Optional[str] = Field(None, max_length=128)
+    worker_alive: bool
+    queue_depth: int = Field(..., ge=0)
+    queue_capacity: int = Field(..., ge=1)
+    stats: dict[str, int]
+    viser: bool
+    planning: bool
+    error: Optional[str] = Field(None, max_length=4096)
+
+
+class SamplerDefaults(Out):
+    sampler: str = Field(..., max_length=32)
+    steps: int = Field(..., ge=2, le=1000)
+
+
+class Options(Out):
+    samplers: list[str] = Field(..., max_length=32)
+    timestep_spacings: list[str] = Field(..., max_length=32)
+    feedback_modes: list[str] = Field(..., max_length=32)
+    families: list[str] = Field(..., max_length=32)
+    defaults: SamplerDefaults
+
+
+class AuthState(Out):
+    token_required: bool = False
+    authorised: bool
+
+
+# --- workspaces, paths, jobs --------------------------------------------------------------------------
+class DriveAt(Out):
+    pose: list[Finite] = Field(..., min_length=3, max_length=3)
+    t: int = Field(..., ge=0)
+
+
+class DatasetFrame(Out):
+    name: str = Field(..., max_length=64)
+    traj: str = Field(..., max_length=128)
+    t: int = Field(..., ge=0)
+
+
+class WorkspaceState(Out):
+    """A workspace as the page and the scene draw it."""
+    id: Id
+    world: WorldRef
+    start: Pose
+    waypoints: list[list[Finite]] = Field(..., max_length=LIST, description="drawn, or a replay's or a plan's path")
+    speed: Finite
+    settings: SamplerSettings
+    upload_id: Optional[Id]
+    use_upload: bool
+    dataset: Optional[DatasetFrame]
+    goal: Optional[list[Finite]] = Field(None, max_length=3)
+    forbidden: list[list[Finite]] = Field(..., max_length=MAX_ZONES)
+    preset: Optional[str] = Field(None, max_length=40)
+    circles: list[list[Finite]] = Field(..., max_length=MAX_ZONES)
+    rollout_id: Optional[str] = Field(None, max_length=64)
+    rank_id: Optional[str] = Field(None, max_length=64)
+    plan_id: Optional[str] = Field(None, max_length=64)
+    frame: int = Field(..., ge=0)
+    job_id: Optional[str] = Field(None, max_length=64)
+    viser_clients: list[int] = Field(..., max_length=1024)
+    drive: Optional[DriveAt]
+    last_event: int = Field(..., ge=-1)
+
+
+class FrameAt(Out):
+    frame: int = Field(..., ge=0)
+
+
+class Resampled(Out):
+    spacing: Finite = Field(..., gt=0)
+    step_length: Finite = Field(..., gt=0)
+    steps: list[list[Finite]] = Field(..., max_length=LIST)
+    poses: list[list[Finite]] = Field(..., max_length=LIST)
+    actions: list[list[Finite]] = Field(..., max_length=LIST)
+
+
+class JobState(Out):
+    """A job: 202 while it waits or runs, 200 with its result when done, its error status otherwise."""
+    id: str = Field(..., max_length=64)
+    kind: str = Field(..., max_length=32)
+    status: Literal["queued", "running", "done", "error", "cancelled", "timeout"]
+    progress: Finite = Field(..., ge=0, le=1)
+    message: str = Field(..., max_length=4096)
+    error: Optional[str] = Field(None, max_length=8192)
+    cached: bool
+    created: Finite
+    started: Optional[Finite]
+    finished: Optional[Finite]
+    elapsed_s: Optional[Finite]
+    position: int = Field(..., ge=0)
+    eta_s: Finite = Field(..., ge=0)
+    events: str = Field(..., max_length=128)
+    result: Optional[dict[str, Any]] = None
+    detail: Optional[str] = Field(None, max_length=8192)
+
+
+class QueueState(Out):
+    depth: int = Field(..., ge=0)
+    capacity: int = Field(..., ge=1)
+    stats: dict[str, int]
+
+
+class Cancelled(Out):
+    id: str = Field(..., max_length=64)
+    cancelled: bool
+    status: str = Field(..., max_length=16)
+
+
+# --- rollouts, uploads, drive, export -------------------------------------------------------------------
+class Rollout(Open):
+    """A rollout's result (``server.engine.RolloutResult.to_json``): poses, actions, metrics, image URLs."""
+    id: str = Field(..., max_length=64)
+    seed: int = Field(..., ge=0)
+    model: str = Field(..., max_length=128)
+    source: dict[str, Any]
+    n_predictions: int = Field(..., ge=0)
+    samples: int = Field(..., ge=1, le=MAX_SAMPLES)
+    settings: dict[str, Any]
+    images: dict[str, Any]
+    frames_sha256: str = Field(..., max_length=64)
+
+
+class Upload(Out):
+    upload_id: Id
+    width: int = Field(..., ge=1)
+    height: int = Field(..., ge=1)
+    warning: str = Field(..., max_length=1024)
+
+
+class DriveStarted(Out):
+    workspace: Id
+    pose: list[Finite] = Field(..., min_length=3, max_length=3)
+    t: int = Field(..., ge=0)
+
+
+class DriveStepped(Out):
+    workspace: Id
+    t: int = Field(..., ge=0)
+    pose: list[Finite] = Field(..., min_length=3, max_length=3)
+    action: list[Finite] = Field(..., min_length=3, max_length=3)
+    metric: list[Finite] = Field(..., min_length=3, max_length=3)
+    metrics: dict[str, int | Finite]
+    latency_ms: Finite = Field(..., ge=0)
+    compute_ms: Finite = Field(..., ge=0)
+    seed: int = Field(..., ge=0)
+    frame_png: str = Field(..., max_length=1 << 22, description="base64 PNG")
+    truth_png: Optional[str] = Field(None, max_length=1 << 22, description="base64 PNG")
+
+
+class Exported(Out):
+    name: str = Field(..., max_length=80)
+    url: str = Field(..., max_length=128)
+    bytes: int = Field(..., ge=0)
+    media_type: str = Field(..., max_length=32)
+
+
+# --- sessions -------------------------------------------------------------------------------------------
+class SessionRow(Out):
+    id: str = Field(..., max_length=16)
+    name: str = Field(..., max_length=120)
+    model: str = Field(..., max_length=128)
+    created: Finite
+    steps: int = Field(..., ge=0)
+    seed: int = Field(..., ge=0)
+    world: Optional[WorldRef]
+    frame: int = Field(..., ge=0)
+
+
+class SessionList(Out):
+    sessions: list[SessionRow] = Field(..., max_length=200)
+
+
+class SessionImported(Out):
+    id: str = Field(..., max_length=16)
+    url: str = Field(..., max_length=128)
+
+
+class SessionSaved(SessionImported):
+    session: SessionDoc
+
+
+class SessionValid(Out):
+    valid: bool
+    session: SessionDoc
+
+
+class Deleted(Out):
+    deleted: bool
+
+
+# --- models, worlds, datasets, planning, A/B --------------------------------------------------------------
+class ModelCard(Open):
+    """A model card (``server.model_host``): name, source, config, metrics, warnings."""
+    name: Optional[str] = Field(None, max_length=128)
+
+
+class ModelRow(Out):
+    name: str = Field(..., max_length=128)
+    source: str = Field(..., max_length=32)
+    default: bool
+    loaded: bool
+
+
+class ModelList(Out):
+    current: Optional[str] = Field(None, max_length=128)
+    models: list[ModelRow] = Field(..., max_length=256)
+
+
+class Worlds(Out):
+    families: list[str] = Field(..., max_length=32)
+    train_seeds: list[int] = Field(..., min_length=2, max_length=2)
+    heldout_seeds: list[int] = Field(..., min_length=2, max_length=2)
+    camera: dict[str, Any]
+    fps: Finite
+    metric_waypoint_spacing: Finite
+
+
+class WorldMapOut(Open):
+    """A map (``nwm.worlds.maps.WorldMap.to_dict``) and its split."""
+    name: str = Field(..., max_length=128)
+    family: str = Field(..., max_length=32)
+    seed: int = Field(..., ge=0)
+    split: str = Field(..., max_length=16)
+
+
+class Frames(Out):
+    frames: list[str] = Field(..., max_length=512, description="base64 PNGs")
+    size: int = Field(..., ge=16, le=256)
+
+
+class DatasetList(Out):
+    datasets: list[dict[str, Any]] = Field(..., max_length=32)
+
+
+class DatasetPage(Open):
+    """A dataset, a page of its trajectories or one trajectory (``server.datasets.DatasetHost``)."""
+
+
+class Presets(Out):
+    presets: list[dict[str, Any]] = Field(..., max_length=64)
+
+
+class PlanningOut(Open):
+    """A ranking or a CEM plan (``server.planning_host``): candidates, the best, energies."""
+    id: str = Field(..., max_length=64)
+    kind: Literal["rank", "plan"]
+
+
+class ABOut(Open):
+    """An A/B comparison (``server.explorer.ab``): both rollouts, error curves and a summary."""
+    id: str = Field(..., max_length=64)
