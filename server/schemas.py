@@ -329,7 +329,7 @@ class PlanRequest(RankRequest):
     repeats: int = Field(1, ge=1, le=8)
 
 
-# --- datasets (item 1), A/B (DESIGN §5 "Also expected") --------------------------------------------
+# --- datasets (item 1), A/B (docs/design.md, Also expected) --------------------------------------------
 class DatasetReplay(Strict):
     """Replay the recorded motion of a trajectory from frame ``t`` through the model, beside its real frames."""
     t: int = Field(3, ge=0, le=1_000_000, description="the last context frame")
