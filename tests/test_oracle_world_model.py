@@ -50,6 +50,17 @@ def test_rollout_frames_are_the_renders_at_the_composed_poses(wm, world):
     torch.testing.assert_close(again.latents, rollout.latents.repeat(2, 1, 1, 1, 1))
 
 
+def test_each_distinct_pose_is_rendered_once(wm, world, monkeypatch):
+    oracle = OracleWorldModel(wm, *world)
+    rendered, views = [], oracle.views
+    monkeypatch.setattr(oracle, "views", lambda poses: rendered.append(len(poses)) or views(poses))
+    steps = _turning_steps(2)
+    first = oracle.rollout(None, steps.repeat(3, 1, 1))  # three repeats of two candidates
+    again = oracle.rollout(None, steps[1:])              # a candidate seen before
+    assert rendered == [16]
+    torch.testing.assert_close(again.latents[0], first.latents[1])
+
+
 def test_straight_path_ends_at_the_render_at_start_plus_distance(wm, world):
     world_map, start = world
     oracle = OracleWorldModel(wm, world_map, start)

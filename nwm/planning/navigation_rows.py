@@ -178,17 +178,19 @@ def format_decomposition(results: dict) -> list[str]:
     its energy's Spearman correlation, then what each step loses."""
     pm = lambda r: f"{r['mean']:6.3f} ± {r['se']:.3f}"
     oracle, rows = results["oracle"], {**results["methods"], **results["oracle_methods"]}
-    planners = [[rows[f"{b}_{p}"] for b in BACKENDS if f"{b}_{p}" in rows]
-                for p in planner_keys(results["settings"]["sample_counts"])]
-    width = max(len(r["label"]) for group in planners for r in group)
+    groups = [[r for r in rows.values() if "energy_spearman" not in r]]  # Forward, the policy sample
+    groups += [[rows[f"{b}_{p}"] for b in BACKENDS if f"{b}_{p}" in rows]
+               for p in planner_keys(results["settings"]["sample_counts"])]
+    width = max(len(r["label"]) for group in groups for r in group)
     lines = ["Planning gap: paired differences vs the policy sample (negative = better), the same candidates per "
              "planner; Spearman(E, err): each pool's energy vs its candidates' true final-position error"]
     if not oracle["available"]:
         lines.append(f"  (no oracle rows: {oracle['reason']})")
     lines.append(f"  {'method':<{width}} {'ATE':>15} {'dATE vs pol.':>15} {'dpos vs pol.':>15} {'Spearman(E,err)':>15}")
-    for r in (r for group in planners for r in group):
+    for r in (r for group in groups for r in group):
+        rho = pm(r["energy_spearman"]) if "energy_spearman" in r else "-"
         lines.append(f"  {r['label']:<{width}} {pm(r['ate']):>15} {pm(r['vs_policy']['ate']):>15} "
-                     f"{pm(r['vs_policy']['pos_diff']):>15} {pm(r['energy_spearman']):>15}")
+                     f"{pm(r['vs_policy']['pos_diff']):>15} {rho:>15}")
     if oracle["available"]:
         lines.append("ATE lost to the search (pose oracle - policy), the image energy (oracle WM - pose oracle) "
                      "and the world model (NWM - oracle WM), paired")

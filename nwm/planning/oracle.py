@@ -94,11 +94,13 @@ class OracleWorldModel:
         and encoded once (repeats of a candidate, and rows that share candidates, hit the cache)."""
         flat = relative_poses.reshape(-1, 3)
         keys = [row.tobytes() for row in flat]
-        missing = list(dict.fromkeys(k for k in keys if k not in self._latents))
-        if missing:
-            fresh = np.frombuffer(b"".join(missing), np.float64).reshape(-1, 3)
-            for key, z in zip(missing, self.encode(self.views(self.world_poses(fresh)))):
-                self._latents[key] = z
+        fresh = {}  # key -> the first row with that pose, for each pose not seen yet
+        for i, key in enumerate(keys):
+            if key not in self._latents:
+                fresh.setdefault(key, i)
+        if fresh:
+            views = self.views(self.world_poses(flat[list(fresh.values())]))
+            self._latents.update(zip(fresh, self.encode(views)))
         latents = torch.stack([self._latents[k] for k in keys])
         for k in keys:
             self._latents.move_to_end(k)
