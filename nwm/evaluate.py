@@ -275,15 +275,17 @@ def _header(wm, settings: EvalSettings, dataset_dir, train_dataset_dir) -> dict:
 
 def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, image_size=64,
              settings: EvalSettings | None = None, out_dir=None, progress: bool = True,
-             train_dataset_dir=None, train_data_config=None, weights: dict | None = None) -> dict:
+             train_dataset_dir=None, train_data_config=None, weights: dict | None = None,
+             dataset_name: str | None = None) -> dict:
     """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` (``rollouts_block<b>.png``
     for the other block sizes) into ``out_dir``. ``train_split`` (the mean-frame baseline's images) lies in
     ``train_dataset_dir`` (read with ``train_data_config``), default ``dataset_dir``: a test-only world (e.g.
     validation maps for choosing settings without looking at the test maps) keeps the training set's mean
-    frame. ``weights`` ({role: file}) are the files scored, digested into ``provenance``."""
+    frame. ``weights`` ({role: file}) are the files scored, digested into ``provenance``. ``dataset_name``
+    picks the section of a data config with several (the official layout)."""
     settings = settings or EvalSettings()
-    open_split = lambda root, d, config: TrajectorySplit.open(root, d, data_config=config, image_size=image_size,
-                                                              preload=True, progress=progress)
+    open_split = lambda root, d, config: TrajectorySplit.open(root, d, dataset_name=dataset_name, data_config=config,
+                                                              image_size=image_size, preload=True, progress=progress)
     train_dataset_dir = train_dataset_dir or dataset_dir
     test = open_split(dataset_dir, test_split, data_config)
     train = open_split(train_dataset_dir, train_split, train_data_config or data_config)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from nwm.data_cli import add_data_args, data_source_from_args
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.planning.cem import PARAMETERISATIONS
 from nwm.planning.energy import SIMILARITIES
@@ -63,7 +64,9 @@ def add_eval_command(subparsers) -> None:
                                            "coarse and hard pose retrieval, sharpness, shuffled-action and rollout "
                                            "protocols, paired error bars and provenance (table + JSON)")
     add_model_args(p)
-    p.add_argument("--data", default="data/embedded", help="an NWM-format dataset folder with splits/{train,test}")
+    p.add_argument("--data", default="data/embedded", help="the data folder: <traj>/<i>.jpg and traj_data.pkl "
+                                                           "(the embedded world's also holds splits/ and data_config.yaml)")
+    add_data_args(p)
     p.add_argument("--out", default="runs/eval", help="folder for eval.json and rollouts.png")
     p.add_argument("--train-data", default=None, help="the dataset whose splits/train gives the mean-frame baseline "
                                                       "(default: --data; e.g. data/embedded for a validation world "
@@ -97,6 +100,8 @@ def add_eval_command(subparsers) -> None:
                    help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
     p.add_argument("--plan-time-skip", type=int, default=1, choices=[1, 2, 4, 8],
                    help="--planning: frames per prediction in the planners' rollouts (Eq. 2; 8 = the goal in one shot)")
+    p.add_argument("--no-oracle-rows", action="store_true",
+                   help="--planning: skip the oracle world-model and pose-oracle rows (embedded-world datasets only)")
     p.add_argument("--compare-similarities", action="store_true",
                    help="with --planning: rank one rolled-out pool per example by every similarity instead "
                         "(which S ranks best); writes similarities_skip<N>.json")
@@ -105,24 +110,25 @@ def add_eval_command(subparsers) -> None:
 
 
 def run_eval(args) -> int:
+    from nwm.data.source import DataSource
     from nwm.evaluate import EvalSettings, evaluate
     from nwm.evaluation.report import format_table
     wm = load_world_model(args)
-    root = Path(args.data)
+    data = data_source_from_args(args.data, args)
     if args.planning:
-        return _eval_planning(args, wm, root)
+        return _eval_planning(args, wm, data)
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
                             steps=args.sampler_steps, timestep_spacing=args.timestep_spacing,
                             horizons=tuple(args.horizons),
                             rollout_steps=args.rollout_steps, rollout_fps=args.rollout_fps,
                             feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
                             context_noise=args.context_noise, official_n=args.official_sampler_n)
-    train_root = Path(args.train_data or root)
-    results = evaluate(wm, dataset_dir=root, test_split=root / "splits" / "test",
-                       train_split=train_root / "splits" / "train", train_dataset_dir=train_root,
-                       train_data_config=train_root / "data_config.yaml",
-                       data_config=root / "data_config.yaml", image_size=wm.autoencoder.image_size,
-                       settings=settings, out_dir=args.out, weights=weight_files(args))
+    train = data if args.train_data is None else DataSource.from_options(args.train_data, dataset=args.dataset)
+    results = evaluate(wm, dataset_dir=data.root, test_split=data.split_dir("test"), data_config=data.data_config,
+                       train_dataset_dir=train.root, train_split=train.split_dir("train"),
+                       train_data_config=train.data_config, dataset_name=data.dataset_name,
+                       image_size=wm.autoencoder.image_size, settings=settings, out_dir=args.out,
+                       weights=weight_files(args))
     print(format_table(results))
     print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
     return 0
@@ -147,26 +153,26 @@ def weight_files(args) -> dict:
     return files
 
 
-def _eval_planning(args, wm, root: Path) -> int:
+def _eval_planning(args, wm, data) -> int:
     """`nwm eval --planning`: the paper's Table 2 / Table 3 protocol (nwm.planning.navigation_eval)."""
     from nwm.planning.navigation_eval import NavigationSettings, format_navigation_table, run_navigation_eval
     if args.compare_similarities:
-        return _compare_similarities(args, wm, root)
+        return _compare_similarities(args, wm, data)
     settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
                                   timestep_spacing=args.timestep_spacing,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
                                   similarity=args.similarity, cem=cem_overrides(args), seed=args.plan_seed,
                                   constraint_parameterisation=args.constraint_parameterisation,
-                                  time_skip=args.plan_time_skip)
-    results = run_navigation_eval(wm, root, policy=args.policy, settings=settings, out_dir=args.out)
+                                  time_skip=args.plan_time_skip, oracle_rows=not args.no_oracle_rows)
+    results = run_navigation_eval(wm, data, policy=args.policy, settings=settings, out_dir=args.out)
     print(format_navigation_table(results))
     print(f"wrote {results['path']}")
     return 0
 
 
-def _compare_similarities(args, wm, root: Path) -> int:
+def _compare_similarities(args, wm, data) -> int:
     from nwm.planning.navigation_eval import format_similarity_table, run_similarity_comparison
-    results = run_similarity_comparison(wm, root, policy=args.policy, out_dir=args.out, n=args.planning_n,
+    results = run_similarity_comparison(wm, data, policy=args.policy, out_dir=args.out, n=args.planning_n,
                                         n_samples=max(args.sample_counts), seed=args.plan_seed,
                                         sampler=sampler_from_args(args, wm),
                                         time_skip=args.plan_time_skip)

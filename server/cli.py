@@ -15,9 +15,12 @@ def add_serve_command(subparsers) -> None:
                    help="an official facebook/nwm checkpoint (.pth.tar); needs --sd-vae and diffusers")
     p.add_argument("--sd-vae", default=None, metavar="DIR", help="local copy of stabilityai/sd-vae-ft-ema for --official")
     p.add_argument("--official-model", default=None, metavar="NAME", help="CDiT size of --official (default CDiT-XL/2)")
-    p.add_argument("--dataset", action="append", default=None, metavar="NAME=DIR",
+    p.add_argument("--dataset", action="append", default=None, metavar="NAME=DIR[,splits=DIR,config=FILE,name=N]",
                    help="a trajectory-folder dataset for start frames and replays (repeatable; default: "
-                        "embedded=data/embedded when it exists)")
+                        "embedded=data/embedded when it exists). In the official layout name its split folder "
+                        "(data_splits/<dataset>), its data_config.yaml and its section there, e.g. "
+                        "mybot=datasets/mybot,splits=data_splits/mybot,config=config/data_config.yaml (its section: NAME "
+                        "unless name=N)")
     p.add_argument("--config", default=None, metavar="FILE", help="server settings (YAML); flags override it")
     p.add_argument("--token", default=None, help="access token (required for a non-loopback --host)")
     p.add_argument("--threads", type=int, default=None, help="torch threads in the model worker (default 1)")
@@ -28,8 +31,29 @@ def add_serve_command(subparsers) -> None:
     p.set_defaults(func=cmd_serve)
 
 
+DATASET_OPTION_KEYS = {"splits": "splits", "config": "data_config", "name": "dataset"}
+
+
+def parse_dataset_option(item: str) -> tuple[str, dict]:
+    """``NAME=DIR[,splits=DIR,config=FILE,name=N]`` -> (NAME, a DatasetSpec's fields)."""
+    name, sep, rest = item.partition("=")
+    folder, *options = rest.split(",")
+    if not sep or not name or not folder:
+        raise ValueError(f"--dataset {item!r}: give NAME=DIR (a name for the dataset, then its folder)")
+    spec = {"path": folder}
+    for option in options:
+        key, sep, value = option.partition("=")
+        if not sep or key not in DATASET_OPTION_KEYS or not value:
+            raise ValueError(f"--dataset {item!r}: {option!r} is not one of "
+                             f"{', '.join(k + '=...' for k in DATASET_OPTION_KEYS)}")
+        spec[DATASET_OPTION_KEYS[key]] = value
+    if "data_config" in spec:  # an official config holds a section per dataset: by default the one named NAME
+        spec.setdefault("dataset", name)
+    return name, spec
+
+
 def build_settings(args):
-    from server.settings import Settings
+    from server.settings import DatasetSpec, Settings
     overrides = {"host": args.host, "port": args.port, "checkpoint": args.checkpoint, "shipped": args.shipped,
                  "token": args.token, "torch_threads": args.threads, "data_dir": args.data_dir,
                  "compile": getattr(args, "compile", None)}
@@ -41,13 +65,7 @@ def build_settings(args):
         if getattr(args, key, None):
             overrides[key] = getattr(args, key)
     if getattr(args, "dataset", None):
-        datasets = {}
-        for item in args.dataset:
-            name, sep, folder = item.partition("=")
-            if not sep or not name or not folder:
-                raise ValueError(f"--dataset {item!r}: give NAME=DIR (a name for the dataset, then its folder)")
-            datasets[name] = folder
-        overrides["datasets"] = datasets
+        overrides["datasets"] = dict(parse_dataset_option(item) for item in args.dataset)
     if args.config:
         settings = Settings.from_yaml(args.config, **overrides)
     else:
@@ -56,7 +74,7 @@ def build_settings(args):
         from nwm.checkpoints import REPO_ROOT
         embedded = REPO_ROOT / "data" / "embedded"
         if (embedded / "data_config.yaml").is_file():
-            settings = settings.model_copy(update={"datasets": {"embedded": str(embedded)}})
+            settings = settings.model_copy(update={"datasets": {"embedded": DatasetSpec(path=str(embedded))}})
     return settings
 
 

@@ -27,32 +27,29 @@ YAW_WEIGHT_M_PER_RAD = 0.5   # nearest recorded frame: distance = |dxy| + 0.5 m 
 
 
 class _Dataset:
-    def __init__(self, name: str, root: Path):
+    def __init__(self, name: str, spec):
         from nwm.data.datasets import waypoint_spacing
-        from nwm.data.trajectory_folder import read_data_config, read_traj_names
-        self.name, self.root = name, root
-        if not root.is_dir():
-            raise ExplorerError(409, f"Dataset {name!r} is configured at {root}, which is not a folder; make it with "
-                               "`nwm world make --out DIR` or fix the server config.")
-        config = {}
-        cfg_path = root / "data_config.yaml"
-        if cfg_path.is_file():
-            try:
-                config = read_data_config(cfg_path)
-            except (ValueError, KeyError):
-                config = {}
-        self.spacing = waypoint_spacing(metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25))
+        from nwm.data.trajectory_folder import DataConfigError, read_traj_names
+        self.name = name
+        try:
+            source = spec.source()
+            config = source.settings()
+        except (FileNotFoundError, DataConfigError) as e:
+            raise ExplorerError(409, f"Dataset {name!r} cannot be opened: {e} (fix the server config or "
+                                "--dataset; `nwm data check DIR` says what a folder holds).") from e
+        self.root = root = source.root
+        self.spacing = waypoint_spacing(source.dataset_name,
+                                        metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25))
         self.transform = config.get("image_transform", "official")
         self.splits: dict[str, list[str]] = {}
-        split_root = root / "splits"
-        if split_root.is_dir():
-            for d in sorted(split_root.iterdir()):
+        if source.splits.is_dir():
+            for d in sorted(source.splits.iterdir()):
                 if (d / "traj_names.txt").is_file():
                     names = [n for n in read_traj_names(d) if TRAJ_RE.match(n) and (root / n / "traj_data.pkl").is_file()]
                     if names:
                         self.splits[d.name] = names
         if not self.splits:
-            names = sorted(p.name for p in root.iterdir() if TRAJ_RE.match(p.name) and (p / "traj_data.pkl").is_file())
+            names = [n for n in source.trajectory_names() if TRAJ_RE.match(n)]
             if names:
                 self.splits["all"] = names
         if not self.splits:
@@ -92,21 +89,21 @@ class _Dataset:
 class DatasetHost:
     """The configured datasets, opened lazily; every lookup by name (an id), never by path."""
 
-    def __init__(self, folders: dict | None):
-        self.folders = {k: Path(v) for k, v in (folders or {}).items()}
+    def __init__(self, specs: dict | None):
+        self.specs = dict(specs or {})  # name -> server.settings.DatasetSpec
         self._open: dict[str, _Dataset] = {}
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
-        return sorted(self.folders)
+        return sorted(self.specs)
 
     def get(self, name: str) -> _Dataset:
-        if not isinstance(name, str) or not NAME_RE.match(name) or name not in self.folders:
+        if not isinstance(name, str) or not NAME_RE.match(name) or name not in self.specs:
             raise ExplorerError(404, f"No dataset named {name!r}; configured: {self.names() or 'none'} "
                                "(datasets are set in the server config: `datasets: {name: folder}`).")
         with self._lock:
             if name not in self._open:
-                self._open[name] = _Dataset(name, self.folders[name])
+                self._open[name] = _Dataset(name, self.specs[name])
             return self._open[name]
 
     def check_traj(self, ds: _Dataset, traj: str) -> str:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Annotated, Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError, field_validator
 
 from nwm.checkpoints import NAME_PATTERN, REPO_ROOT
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS
@@ -23,6 +23,26 @@ class SettingsError(ValueError):
 
 
 LOOPBACK_NAMES = {"127.0.0.1", "localhost", "::1"}
+
+
+PathText = Annotated[str, StringConstraints(min_length=1, max_length=4096)]
+
+
+class DatasetSpec(BaseModel):
+    """Where a dataset lies, as the official repository lays it out or as the embedded world does: the data
+    folder, the split folder (holding train/ and test/ with traj_names.txt; default <path>/splits), the
+    dataset's section of the data config and the data_config.yaml (default <path>/data_config.yaml)."""
+    model_config = ConfigDict(extra="forbid")
+
+    path: PathText
+    splits: Optional[PathText] = None
+    dataset: Optional[Annotated[str, StringConstraints(pattern=NAME_PATTERN)]] = None
+    data_config: Optional[PathText] = None
+
+    def source(self):
+        """The :class:`nwm.data.source.DataSource` these name (FileNotFoundError saying which is missing)."""
+        from nwm.data.source import DataSource
+        return DataSource.from_options(self.path, self.splits, self.dataset, self.data_config)
 
 
 class Settings(BaseModel):
@@ -43,10 +63,18 @@ class Settings(BaseModel):
     official_model: str = Field("CDiT-XL/2", pattern=r"^CDiT-[A-Za-z]{1,4}/[0-9]{1,2}$",
                                 description="The CDiT size of the official checkpoint.")
     official_input_size: int = Field(28, ge=4, le=128, description="Latent size of the official model (224/8).")
-    # Datasets usable as start frames and replays: name (an id) -> trajectory-folder dataset folder.
-    datasets: dict[Annotated[str, StringConstraints(pattern=NAME_PATTERN)],
-                   Annotated[str, StringConstraints(min_length=1, max_length=4096)]] = Field(
-        default_factory=dict, max_length=32, description="name -> trajectory-folder dataset (names are ids).")
+    # Datasets usable as start frames and replays: name (an id) -> its data folder, or where its parts lie.
+    datasets: dict[Annotated[str, StringConstraints(pattern=NAME_PATTERN)], DatasetSpec] = Field(
+        default_factory=dict, max_length=32,
+        description="name -> {path, splits, dataset, data_config} (names are ids; a bare folder is its path).")
+
+    @field_validator("datasets", mode="before")
+    @classmethod
+    def _folder_is_a_path(cls, value):
+        """``{name: folder}``, as configs have always said it, is ``{name: {path: folder}}``."""
+        if isinstance(value, dict):
+            return {k: {"path": v} if isinstance(v, str) else v for k, v in value.items()}
+        return value
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     compile: bool = Field(False, description="torch.compile the denoiser and decoder (about 2-3x faster here, "
                           "bench/results/levers.json) after a warm-up of ~10-20 s per batch size at start; "

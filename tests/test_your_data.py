@@ -1,5 +1,6 @@
 """docs/your-data.md and the configs/custom_*.yaml templates, on a tiny dataset in the official layout written where
 the page's relative paths point (datasets/mybot, data_splits/mybot, config/data_config.yaml)."""
+import json
 import re
 import shlex
 import shutil
@@ -14,11 +15,11 @@ from official_layout import NAME, SPACING, write_official_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "your-data.md"
-PENDING = "# pending"  # the first line of a block whose command another change is still wiring
 # What the page's training commands get added here, so that they run in seconds.
 TINY = {"autoencoder": ["--set", "data.image_size=32", "--set", "model.channels=[8,16,32]"],
         "world-model": ["--set", "data.image_size=32", "--set", "model.latent_size=8", "--set", "train.sample_every=2"],
         "policy": []}
+EVAL_FAST = ["--n", "4", "--n-rollouts", "2", "--horizons", "1", "4", "--rollout-steps", "2", "--feedback", "latent"]
 STEPS = ["--max-steps", "2", "--set", "train.batch_size=2", "--set", "train.val_every=2", "--set",
          "train.ckpt_every=2", "--set", "train.log_every=1"]
 
@@ -53,25 +54,48 @@ def test_templates_parse_and_find_the_official_layout_dataset(workdir, template,
     assert (len(train.names), len(test.names), train.spacing, train.frames.transform) == (4, 2, SPACING, "official")
 
 
+def serve_in_process(args: list[str]):
+    """What `nwm serve ARGS` would host, as an app in this process (the page's last step must not block)."""
+    import argparse
+
+    from fastapi.testclient import TestClient
+    from server.app import create_app
+    from server.cli import add_serve_command, build_settings
+    parser = argparse.ArgumentParser()
+    add_serve_command(parser.add_subparsers(dest="command"))
+    settings = build_settings(parser.parse_args(args)).model_copy(update={"viser": False, "compile": False})
+    return TestClient(create_app(settings))
+
+
 @pytest.mark.slow
 def test_every_command_of_the_page_runs(workdir):
     shutil.rmtree(workdir / "data_splits")  # step 1 makes them
-    ran, pending = [], []
+    ran, served = [], None
     for block in page_blocks():
-        if block[0].startswith(PENDING):
-            pending += [line for line in block if not line.startswith("#")]
-            continue
         for line in block:
             if line.startswith("#"):
                 continue
             args = shlex.split(line)
             assert args[0] == "nwm", f"the page's bash blocks hold nwm commands only: {line}"
+            if args[1] == "serve":
+                served = serve_in_process(args[1:])
+                ran.append("serve")
+                continue
             if args[1] == "train" and args[2] != "plot":
                 args += TINY[args[2]] + STEPS
+            if args[1] == "eval":
+                args += EVAL_FAST
             assert main(args[1:]) == 0, f"failed: {' '.join(args)}"
             ran.append(" ".join(args[1:3]))
     assert ran == ["data splits", "data check", "train autoencoder", "train world-model", "train plot",
-                   "train policy"]
-    assert [line.split()[1] for line in pending] == ["eval", "serve"]
+                   "train policy", "eval --checkpoint", "serve"]
     assert (workdir / "runs" / "mybot-wm" / "loss.png").is_file()
     assert (workdir / "runs" / "mybot-nomad" / "checkpoints" / "latest.pt").is_file()
+    scored = json.loads((workdir / "runs" / "mybot-eval" / "eval.json").read_text())
+    assert scored["one_shot"]["k4"]["n"] > 0 and "copy_psnr" in scored["one_shot"]["k4"]
+    with served as client:  # the official layout served as it lies: its splits, its section's spacing
+        info = client.get("/api/datasets/mybot").json()
+        written = {split: len((workdir / "data_splits" / NAME / split / "traj_names.txt").read_text().split())
+                   for split in ("train", "test")}  # as step 1 drew them
+        assert info["splits"] == written and min(written.values()) > 0
+        assert info["metric_waypoint_spacing"] == SPACING

@@ -54,6 +54,7 @@ import torch
 
 from nwm.data import actions as A
 from nwm.data.datasets import TrajectorySplit
+from nwm.data.source import DataSource
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
@@ -249,25 +250,21 @@ def format_navigation_table(results: dict) -> str:
     return "\n".join(lines + format_decomposition(results))
 
 
-def run_navigation_eval(wm, dataset_dir, *, test_split=None, data_config=None, policy=None,
-                        settings: NavigationSettings | None = None, out_dir=None, progress: bool = True) -> dict:
-    """Open the test split, pick the policy (:func:`~nwm.planning.policy.load_policy`: ``policy`` path,
+def run_navigation_eval(wm, data: DataSource, *, policy=None, settings: NavigationSettings | None = None,
+                        out_dir=None, progress: bool = True) -> dict:
+    """Open ``data``'s test split, pick the policy (:func:`~nwm.planning.policy.load_policy`: ``policy`` path,
     else the shipped NoMaD, else the fallback), run :func:`evaluate_navigation`, write ``navigation.json``."""
     settings = settings or NavigationSettings()
-    split, source = _split_and_policy(wm, dataset_dir, test_split, data_config, policy, settings.goal_offset,
-                                      progress)
+    split, source = _split_and_policy(wm, data, policy, settings.goal_offset, progress)
     results = evaluate_navigation(wm, split, source, settings, progress)
-    return _save(results, dataset_dir, out_dir, "navigation.json")
+    return _save(results, data.root, out_dir, "navigation.json")
 
 
-def _split_and_policy(wm, dataset_dir, test_split, data_config, policy, horizon: int, progress: bool):
-    """The held-out split of ``dataset_dir`` and the policy source (:func:`~nwm.planning.policy.load_policy`:
+def _split_and_policy(wm, data: DataSource, policy, horizon: int, progress: bool):
+    """The held-out split of ``data`` and the policy source (:func:`~nwm.planning.policy.load_policy`:
     ``policy`` path, else the shipped NoMaD, else the fallback)."""
     from nwm.planning.policy import load_policy
-    root = Path(dataset_dir)
-    split = TrajectorySplit.open(root, test_split or root / "splits" / "test",
-                                 data_config=data_config or root / "data_config.yaml",
-                                 image_size=wm.autoencoder.image_size, preload=True, progress=progress)
+    split = data.open_split("test", image_size=wm.autoencoder.image_size, preload=True, progress=progress)
     return split, load_policy(policy, spacing=split.spacing, horizon=horizon)  # small: on the CPU
 
 
@@ -339,14 +336,13 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
             "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
 
 
-def run_similarity_comparison(wm, dataset_dir, *, test_split=None, data_config=None, policy=None, out_dir=None,
-                              progress: bool = True, **kwargs) -> dict:
+def run_similarity_comparison(wm, data: DataSource, *, policy=None, out_dir=None, progress: bool = True,
+                              **kwargs) -> dict:
     """Open the test split and the policy as :func:`run_navigation_eval` does, run
     :func:`compare_similarities` (``kwargs``), write ``similarities_skip<time skip>.json``."""
-    split, source = _split_and_policy(wm, dataset_dir, test_split, data_config, policy,
-                                      kwargs.get("goal_offset", 8), progress)
+    split, source = _split_and_policy(wm, data, policy, kwargs.get("goal_offset", 8), progress)
     results = compare_similarities(wm, split, source, progress=progress, **kwargs)
-    return _save(results, dataset_dir, out_dir, f"similarities_skip{results['time_skip']}.json")
+    return _save(results, data.root, out_dir, f"similarities_skip{results['time_skip']}.json")
 
 
 def format_similarity_table(results: dict) -> str:
