@@ -7,11 +7,49 @@ random-weights tiny model used by tests and development; its card says it is unt
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Literal, Optional
+
 import torch
 
 from nwm.world_model import WorldModel
 
 UNTRAINED_NAME = "untrained-tiny"
+
+Phase = Literal["loading", "warming_up", "measuring", "ready", "failed", "stopped"]
+
+
+@dataclass
+class Readiness:
+    """Where the model host stands at start-up, in the order it goes through it (``server.engine.Engine.load``):
+    loading the weights, warming up (compiling one graph per warm-up batch size when ``compile`` is on),
+    measuring one forward pass (the unit cost of the estimates), then ready; or failed / stopped."""
+    phase: Phase
+    message: str
+    batch_sizes: tuple[int, ...] = ()   # what the warm-up runs, one prediction each
+
+    @property
+    def ready(self) -> bool:
+        return self.phase == "ready"
+
+
+def readiness(engine, queue, settings) -> Readiness:
+    """The model host's state, read from what the worker has done so far: the card appears when the weights
+    are loaded, its ``speed`` after the warm-up, its ``forward_ms_batch1`` after the measurement."""
+    if queue.init_error:
+        return Readiness("failed", f"The model failed to load: {queue.init_error}")
+    if queue.ready.is_set() and not queue.alive:
+        return Readiness("stopped", "The model worker has stopped; restart the server.")
+    batches = tuple(settings.warm_up_batches) if settings.compile else (1,)
+    if queue.ready.is_set() and engine.wm is not None:
+        return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches)
+    if engine.wm is None:
+        return Readiness("loading", "Loading the model's weights…", batches)
+    if "speed" not in engine.card:
+        what = (f"compiling it for batch sizes {', '.join(map(str, batches))} ({len(batches)} graphs)"
+                if settings.compile else "one prediction")
+        return Readiness("warming_up", f"Warming the model up: {what}…", batches)
+    return Readiness("measuring", "Measuring the model's speed (the unit cost of the estimates)…", batches)
 
 
 class ModelUnavailable(RuntimeError):

@@ -69,3 +69,44 @@ def zone_violations(steps, poses, rects, circles) -> list[int]:
         return []
     as_batch = lambda a: torch.as_tensor(np.asarray(a, np.float64).reshape(1, -1, 3))
     return np.flatnonzero(violating_steps(as_batch(steps), as_batch(poses), rules)[0].numpy()).tolist()
+
+
+def _cross(ax, ay, bx, by):
+    return ax * by - ay * bx
+
+
+def wall_frames(start, poses, world_map) -> list[int]:
+    """Indices of the frames (poses (T, 3)) of a drawn path that stand inside a wall, a pillar or outside the
+    map, or whose step from the previous pose (``start`` for the first) crosses a wall face or a pillar: the
+    oracle renders the wall there, so their truth shows the inside of the wall."""
+    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    if not len(poses):
+        return []
+    ends = poses[:, :2]
+    begins = np.concatenate([np.asarray(start, np.float64).reshape(-1)[None, :2], ends[:-1]], 0)
+    bad = ~world_map.is_free(ends)
+    d = (ends - begins)[:, None, :]                                    # (T, 1, 2) the steps
+    if len(world_map.segments):
+        a, b = world_map.segments[None, :, :2], world_map.segments[None, :, 2:]   # (1, S, 2) the wall faces
+        e, r = b - a, a - begins[:, None, :]
+        den = _cross(d[..., 0], d[..., 1], e[..., 0], e[..., 1])
+        safe = np.where(np.abs(den) < 1e-12, 1.0, den)
+        t = _cross(r[..., 0], r[..., 1], e[..., 0], e[..., 1]) / safe  # along the step
+        u = _cross(r[..., 0], r[..., 1], d[..., 0], d[..., 1]) / safe  # along the wall face
+        bad |= ((np.abs(den) >= 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)).any(1)
+    if len(world_map.cylinders):
+        c, radius = world_map.cylinders[None, :, :2], world_map.cylinders[None, :, 2]
+        w = c - begins[:, None, :]
+        length2 = np.maximum((d ** 2).sum(-1), 1e-12)
+        s = np.clip((w * d).sum(-1) / length2, 0.0, 1.0)[..., None]    # the step's point nearest each pillar
+        bad |= (np.hypot(*(w - s * d).transpose(2, 0, 1)) < radius).any(1)
+    return np.flatnonzero(bad).tolist()
+
+
+def wall_warning(n_bad: int, n_frames: int) -> str:
+    """The path's wall crossings in words (the page and the scene say it alike)."""
+    if not n_bad:
+        return ""
+    verb = "is" if n_bad == 1 else "are"
+    return (f"{n_bad} of {n_frames} frames {verb} inside or across a wall; their truth shows the wall. "
+            "Move the waypoints into free space.")

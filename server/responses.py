@@ -29,6 +29,13 @@ class Health(Out):
 
 class Ready(Out):
     ready: bool
+    phase: Literal["loading", "warming_up", "measuring", "ready", "failed", "stopped"] = Field(
+        ..., description="the model host's start-up: loading the weights, warming up (compiling), measuring its "
+                         "speed, then ready (server.model_host.readiness)")
+    message: str = Field(..., max_length=4096, description="the phase in words, for the page and the scene")
+    warm_up_batches: list[int] = Field(default_factory=list, max_length=8,
+                                       description="the batch sizes the warm-up runs (compiles, with compile on)")
+    retry_after_s: int = Field(..., ge=1, le=600, description="when to ask again while not ready")
     model: Optional[str] = Field(None, max_length=128)
     worker_alive: bool
     queue_depth: int = Field(..., ge=0)
@@ -44,12 +51,22 @@ class SamplerDefaults(Out):
     steps: int = Field(..., ge=2, le=1000)
 
 
+class Limit(Out):
+    """The values one numeric field accepts: the request schema's bounds, tightened by the server's caps."""
+    label: str = Field(..., max_length=40, description="the field's name in words")
+    minimum: Finite
+    maximum: Finite
+    integer: bool = Field(..., description="a whole number")
+
+
 class Options(Out):
     samplers: list[str] = Field(..., max_length=32)
     timestep_spacings: list[str] = Field(..., max_length=32)
     feedback_modes: list[str] = Field(..., max_length=32)
     families: list[str] = Field(..., max_length=32)
     defaults: SamplerDefaults
+    limits: dict[str, Limit] = Field(..., max_length=32, description="field -> the values it accepts "
+                                                                      "(server.limits.request_limits)")
 
 
 class AuthState(Out):

@@ -4,12 +4,13 @@ from __future__ import annotations
 import math
 from typing import Annotated, Literal, Optional, Union
 
-from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, StringConstraints, field_validator,
-                      model_validator)
+from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, StringConstraints, computed_field,
+                      field_validator, model_validator)
 from nwm.checkpoints import NAME_PATTERN
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
 from nwm.world_model import FEEDBACK_MODES
 from nwm.worlds.maps import FAMILIES
+from server.paths import wall_warning
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
@@ -399,5 +400,13 @@ class PathPreview(Strict):
                                                          description="the official normalised actions")
     violations: list[int] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
                                   description="steps that enter a forbidden zone")
+    walls: list[int] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
+                             description="frames inside or across a wall (server.paths.wall_frames): their truth "
+                                         "shows the wall")
     cost_s: Finite = Field(0.0, ge=0, description="estimated seconds")
     predictions: int = Field(0, ge=0)
+
+    @computed_field(description="the wall crossings in words, as the page and the scene say them")
+    @property
+    def wall_warning(self) -> str:
+        return wall_warning(len(self.walls), len(self.poses))

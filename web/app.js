@@ -1,5 +1,9 @@
 // NWM Explorer page: 2D panels around the viser scene. No build step, nothing from the internet.
-"use strict";
+import { api, followReadiness } from "./api.js";
+import * as charts from "./charts.js";
+import { setUpDrive } from "./drive.js";
+import { FormError, readField, readFields, setLimits, showServerErrors } from "./forms.js";
+
 const $ = (id) => document.getElementById(id);
 // Show a value set through the API even when the menu does not list it (else it would read back as "").
 function selectValue(id, value) {
@@ -7,24 +11,8 @@ function selectValue(id, value) {
   if (![...el.options].some((o) => o.value === v)) el.add(new Option(v, v));
   el.value = v;
 }
-const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, es: null };
+const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, es: null, ready: null };
 
-async function api(method, url, body, raw) {
-  const opts = { method, headers: {} };
-  if (body !== undefined) {
-    if (raw) { opts.body = body; } else { opts.body = JSON.stringify(body); opts.headers["content-type"] = "application/json"; }
-  }
-  const r = await fetch(url, opts);
-  let data = null;
-  try { data = await r.json(); } catch (e) { data = null; }
-  if (!r.ok && r.status !== 202) {
-    const msg = (data && data.detail) || r.statusText;
-    const err = new Error(`${r.status}: ${msg}`); err.status = r.status; err.data = data;
-    if (r.status === 503 && r.headers.get("retry-after")) err.message += ` (retry after ${r.headers.get("retry-after")} s)`;
-    throw err;
-  }
-  return data;
-}
 function toast(msg, isErr) { const el = $("rollout-info"); el.textContent = msg; el.className = isErr ? "err" : "muted"; }
 
 // ------------------------------------------------------------------------------------- start-up
@@ -32,6 +20,7 @@ async function boot() {
   const auth = await api("GET", "/api/auth");
   if (auth.token_required && !auth.authorised) { $("login").hidden = false; return; }
   $("app").hidden = false;
+  followReadiness(showReadiness).then(showReadiness);
   let wid = sessionStorage.getItem("nwm-ws");
   if (!wid) { wid = (await api("POST", "/api/workspaces")).id; sessionStorage.setItem("nwm-ws", wid); }
   state.ws = wid;
@@ -65,6 +54,8 @@ $("login-form").addEventListener("submit", async (ev) => {
 // The menus of settings list what the API accepts (GET /api/options), not a copy kept here.
 async function loadOptions() {
   const opts = await api("GET", "/api/options");
+  setLimits(opts.limits);
+  state.limits = opts.limits;
   document.querySelectorAll("select[data-options]").forEach((sel) => {
     sel.innerHTML = "";
     if (sel.hasAttribute("data-model-default")) sel.add(new Option("model default", ""));
@@ -92,29 +83,51 @@ $("model-select").addEventListener("change", async () => {
   try { await api("POST", "/api/models/select", { name: $("model-select").value }); } catch (e) { toast(e.message, true); }
   await refreshModel();
 });
-async function refreshModel() {
-  for (let i = 0; i < 100; i++) {
-    try { const card = await api("GET", "/api/models/current");
-      $("model-badge").textContent = `model: ${card.name}` + (card.trained ? "" : " (untrained)");
-      $("warning").hidden = !card.warning; $("warning").textContent = card.warning || "";
-      state.card = card; renderCard(card); labelModelDefault(card); return;
-    } catch (e) { await new Promise((r) => setTimeout(r, 300)); }
-  }
+async function refreshModel() {   // the card appears once the weights are loaded (the readiness says when)
+  try { const card = await api("GET", "/api/models/current");
+    $("model-badge").textContent = `model: ${card.name}` + (card.trained ? "" : " (untrained)");
+    $("warning").hidden = !card.warning; $("warning").textContent = card.warning || "";
+    state.card = card; charts.renderCard($("model-card"), card); labelModelDefault(card);
+  } catch (e) { /* still loading: showReadiness fetches it again */ }
+}
+
+// ------------------------------------------------------------------------------------- readiness
+// Live drive answers key presses at once, so it waits for the model; the queued actions may be clicked early:
+// their request waits for the model by itself (see act()).
+const LIVE_BUTTONS = () => [...document.querySelectorAll(".drive-keys button")];
+const QUEUED_BUTTONS = ["rollout", "ab-run", "rank", "plan", "ds-replay"];
+function showReadiness(r) {
+  const was = state.ready; state.ready = r;
+  const badge = $("ready-badge");
+  badge.textContent = r.ready ? "ready" : r.message; badge.className = "badge " + (r.ready ? "ok" : r.phase === "failed" || r.phase === "stopped" ? "err" : "busy");
+  badge.title = r.message;
+  LIVE_BUTTONS().forEach((b) => { b.disabled = !r.ready; b.title = r.ready ? "" : `Not yet: ${r.message}`; });
+  QUEUED_BUTTONS.forEach((id) => { $(id).classList.toggle("waits", !r.ready);
+    $(id).title = r.ready ? "" : `${r.message} A click now waits for the model and runs once it is ready.`; });
+  if (r.phase !== (was && was.phase)) { refreshModel(); if (state.wsState) refreshPath().catch(() => {}); }
+}
+// Run a queued action: a refusal with 503 + Retry-After (the model starting, the queue full) is sent again by
+// itself, saying so in the action's own line.
+function act(method, url, body, say) {
+  return api(method, url, body, { onWait: (left, detail) =>
+    say(`waiting for the model (${state.ready && !state.ready.ready ? state.ready.message : detail}) — retrying in ${left} s`) });
 }
 async function refreshQueue() {
   try { const q = await api("GET", "/api/jobs"); $("queue-badge").textContent = `queue ${q.depth}/${q.capacity}`; } catch (e) { /* ignore */ }
 }
 
 // ------------------------------------------------------------------------------------- workspace state
+// A field being typed in, or holding a refused value with its message, keeps what the user wrote.
+function setField(id, value) { const el = $(id); if (el !== document.activeElement && !el.classList.contains("invalid")) el.value = value; }
 async function refreshWorkspace() {
   const ws = await api("GET", `/api/workspaces/${state.ws}`);
   state.wsState = ws;
-  $("family").value = ws.world.family; $("map-seed").value = ws.world.seed;
-  $("sampler").value = ws.settings.sampler; $("steps").value = ws.settings.steps;
+  $("family").value = ws.world.family; setField("map-seed", ws.world.seed);
+  $("sampler").value = ws.settings.sampler; setField("steps", ws.settings.steps);
   $("spacing").value = ws.settings.timestep_spacing ?? "";
   selectValue("time-skip", ws.settings.time_skip); selectValue("block", ws.settings.block ?? 1);
-  $("samples").value = ws.settings.samples;
-  $("seed").value = ws.settings.seed === null ? "" : ws.settings.seed;
+  setField("samples", ws.settings.samples);
+  setField("seed", ws.settings.seed === null ? "" : ws.settings.seed);
   $("speed").value = ws.speed; $("speed-v").textContent = Number(ws.speed).toFixed(1);
   await refreshDatasetStart(ws);
   if (state.dsMapless) {
@@ -125,12 +138,19 @@ async function refreshWorkspace() {
     state.map = await api("GET", `/api/worlds/${ws.world.family}/${ws.world.seed}`);
     $("minimap").src = `/api/worlds/${ws.world.family}/${ws.world.seed}/minimap.png?size=256`;
   }
-  const p = await api("GET", `/api/workspaces/${state.ws}/path`);
+  await refreshPath();
+  if (ws.rollout_id && (!state.rollout || state.rollout.id !== ws.rollout_id)) await loadRollout(ws.rollout_id, ws.frame);
+}
+// The drawn path as the server resampled it, its cost (the server's estimate, from the model's measured speed)
+// and the frames that cross a wall: asked again on every change of the path or the settings.
+async function refreshPath() {
+  const ws = state.wsState, p = await api("GET", `/api/workspaces/${state.ws}/path`);
   state.path = p;
   $("path-info").textContent = `${ws.waypoints.length} waypoints → ${p.steps.length} frames → ${p.predictions} predictions`;
-  $("cost").textContent = `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions${ws.settings.block > 1 ? ` in hops of ${ws.settings.block}` : ""} × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
+  $("wall-info").textContent = p.wall_warning ? "⚠ " + p.wall_warning : ""; $("wall-info").hidden = !p.wall_warning;
+  $("cost").textContent = !(state.ready && state.ready.ready) ? "cost: estimated once the model is ready (it measures its speed at start-up)"
+    : `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions${ws.settings.block > 1 ? ` in hops of ${ws.settings.block}` : ""} × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
   drawMinimapOverlay(); zoneInfo();
-  if (ws.rollout_id && (!state.rollout || state.rollout.id !== ws.rollout_id)) await loadRollout(ws.rollout_id, ws.frame);
 }
 function mapPx(x, y) {
   const [xmin, ymin, xmax, ymax] = state.map.bounds, size = 256, margin = 8;
@@ -157,9 +177,11 @@ function drawMinimapOverlay() {
   const pts = [[ws.start.x, ws.start.y], ...ws.waypoints];
   g.strokeStyle = "#f0c828"; g.lineWidth = 2; g.beginPath();
   pts.forEach(([x, y], i) => { const [px, py] = mapPx(x, y); i ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke();
-  if (state.path) { const bad = new Set(state.path.violations || []);
+  if (state.path) { const bad = new Set(state.path.violations || []), walls = new Set(state.path.walls || []);
     state.path.poses.forEach(([x, y], i) => { const [px, py] = mapPx(x, y);
-      if (bad.has(i)) { g.fillStyle = "#ff0000"; g.fillRect(px - 3, py - 3, 6, 6); } else { g.fillStyle = "#111"; g.fillRect(px - 1, py - 1, 2, 2); } }); }
+      if (bad.has(i)) { g.fillStyle = "#ff0000"; g.fillRect(px - 3, py - 3, 6, 6); }
+      else if (walls.has(i)) { g.fillStyle = "#ff8c00"; g.fillRect(px - 3, py - 3, 6, 6); }
+      else { g.fillStyle = "#111"; g.fillRect(px - 1, py - 1, 2, 2); } }); }
   const [sx, sy] = mapPx(ws.start.x, ws.start.y);
   g.fillStyle = "#000"; g.beginPath(); g.arc(sx, sy, 4, 0, 7); g.fill();
   g.strokeStyle = "#000"; g.beginPath(); g.moveTo(sx, sy); g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw)); g.stroke();
@@ -236,20 +258,25 @@ function followEvents() {
 }
 
 // ------------------------------------------------------------------------------------- rollouts
+// The knobs as the API takes them; a FormError (named beside each wrong field) when one is out of its limits.
 function knobSettings() {
-  const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
-  return { sampler: $("sampler").value, steps: parseInt($("steps").value, 10), timestep_spacing: $("spacing").value || null,
-           time_skip: parseInt($("time-skip").value, 10),
-           block: parseInt($("block").value, 10), samples: parseInt($("samples").value, 10), seed };
+  const v = readFields({ steps: $("steps"), samples: $("samples"), seed: [$("seed"), { optional: true }] });
+  return { sampler: $("sampler").value, steps: v.steps, timestep_spacing: $("spacing").value || null,
+           time_skip: parseInt($("time-skip").value, 10), block: parseInt($("block").value, 10), samples: v.samples, seed: v.seed };
 }
-async function pushSettings() {
-  try { await api("PATCH", `/api/workspaces/${state.ws}`, { settings: knobSettings() }); } catch (e) { toast(e.message, true); }
+// Send the knobs (then show the cost they make at once); false, saying why, when a field is wrong.
+async function pushSettings(say = toast) {
+  let settings;
+  try { settings = knobSettings(); } catch (e) { if (!(e instanceof FormError)) throw e; say(`Not sent: ${e.message}`, true); return false; }
+  try { state.wsState = await api("PATCH", `/api/workspaces/${state.ws}`, { settings }); await refreshPath(); return true; }
+  catch (e) { showServerErrors(e); say(e.message, true); return false; }
 }
-["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", pushSettings));
+["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", () => pushSettings()));
 $("speed").addEventListener("change", async () => { $("speed-v").textContent = Number($("speed").value).toFixed(1);
   await api("PATCH", `/api/workspaces/${state.ws}`, { speed: parseFloat($("speed").value) }).catch((e) => toast(e.message, true)); });
 $("rollout").addEventListener("click", async () => {
-  try { await pushSettings(); const j = await api("POST", `/api/workspaces/${state.ws}/rollout`);
+  try { if (!(await pushSettings())) return;
+    const j = await act("POST", `/api/workspaces/${state.ws}/rollout`, undefined, toast);
     state.jobId = j.id; $("job-info").textContent = j.status === "done" ? (j.cached ? "cached" : "done") : `position ${j.position}, ETA ${j.eta_s.toFixed(1)} s`;
   } catch (e) { toast(e.message, true); }
 });
@@ -257,7 +284,7 @@ $("cancel").addEventListener("click", async () => { if (state.jobId) await api("
 $("undo").addEventListener("click", () => api("DELETE", `/api/workspaces/${state.ws}/waypoints/last`).catch((e) => toast(e.message, true)));
 $("clear").addEventListener("click", () => api("DELETE", `/api/workspaces/${state.ws}/waypoints`).catch((e) => toast(e.message, true)));
 $("load-map").addEventListener("click", () => api("PATCH", `/api/workspaces/${state.ws}`,
-  { world: { family: $("family").value, seed: parseInt($("map-seed").value, 10) } }).catch((e) => toast(e.message, true)));
+  { world: { family: $("family").value, seed: readField($("map-seed")) } }).catch((e) => toast(e instanceof FormError ? `Not sent: ${e.message}` : e.message, true)));
 $("random-start").addEventListener("click", () => api("POST", `/api/workspaces/${state.ws}/random-start`).catch((e) => toast(e.message, true)));
 
 async function loadRollout(id, frame) {
@@ -280,7 +307,7 @@ async function loadRollout(id, frame) {
     tr.innerHTML = `<td>${i + 1}</td><td>${a.metric[0].toFixed(2)}</td><td>${a.metric[1].toFixed(2)}</td><td>${a.dyaw_deg.toFixed(0)}</td>` +
       `<td>(${a.action.map((v) => v.toFixed(2)).join(", ")})</td><td>${ps === undefined ? "–" : ps.toFixed(1)}</td><td>${ss === undefined ? "–" : ss.toFixed(2)}</td>`;
     tb.appendChild(tr); });
-  drawErrorCurve();
+  charts.drawErrorCurve($("error-curve"), state.rollout, state.frame);
   selectFrame(frame || 0, false);
 }
 function selectFrame(i, push) {
@@ -291,62 +318,19 @@ function selectFrame(i, push) {
   document.querySelectorAll("#actions tbody tr").forEach((tr) => tr.classList.toggle("sel", +tr.dataset.i === i));
   $("big-pred").src = r.images.pred[i];
   $("big-truth").src = r.images.truth ? r.images.truth[i] : ""; $("big-diff").src = r.images.diff ? r.images.diff[i] : "";
-  drawErrorCurve();
+  charts.drawErrorCurve($("error-curve"), state.rollout, state.frame);
   if (push) api("POST", `/api/workspaces/${state.ws}/frame`, { frame: i }).catch(() => {});
 }
 $("timeline").addEventListener("input", () => selectFrame(parseInt($("timeline").value, 10), true));
 
-function drawErrorCurve() {
-  const c = $("error-curve"), g = c.getContext("2d"), W = c.width, H = c.height, pad = 28;
-  g.clearRect(0, 0, W, H); g.font = "10px sans-serif";
-  const r = state.rollout; if (!r) return;
-  const ps = r.metrics.psnr || [], ss = r.metrics.ssim || [], sp = r.metrics.spread || [];
-  if (!ps.length) { g.fillStyle = "#6b7280"; g.fillText("no truth for this rollout (unknown environment)", 10, 20); return; }
-  const n = ps.length, x = (i) => pad + (n === 1 ? 0 : i * (W - pad - 10) / (n - 1));
-  const yP = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
-  const yS = (v) => H - pad - Math.min(Math.max(v, 0), 1) * (H - pad - 10);
-  g.strokeStyle = "#ddd"; g.strokeRect(pad, 10, W - pad - 10, H - pad - 10);
-  g.fillStyle = "#444"; g.fillText("40 dB", 0, 14); g.fillText("0", 16, H - pad); g.fillText("step →", W - 45, H - 8);
-  const line = (vals, y, col) => { g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2; g.beginPath();
-    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v)))); g.stroke();
-    vals.forEach((v, i) => { g.beginPath(); g.arc(x(i), y(v), 2.5, 0, 7); g.fill(); }); };
-  line(ps, yP, "#dc2626"); line(ss, yS, "#2563eb");
-  if (sp.length) line(sp.map((v) => v / 64), yS, "#9333ea");
-  g.strokeStyle = "#f59e0b"; g.lineWidth = 1; g.beginPath(); g.moveTo(x(state.frame), 10); g.lineTo(x(state.frame), H - pad); g.stroke();
-  g.fillStyle = "#dc2626"; g.fillText("PSNR (0–40 dB)", pad + 4, H - 12); g.fillStyle = "#2563eb"; g.fillText("SSIM (0–1)", pad + 100, H - 12);
-  if (sp.length) { g.fillStyle = "#9333ea"; g.fillText("sample spread", pad + 170, H - 12); }
-}
 
 // ------------------------------------------------------------------------------------- live drive
-["d-dx", "d-dy", "d-dyaw", "d-k"].forEach((id) => $(id).addEventListener("input", () => { $(id + "-v").textContent = $(id).value; }));
-let driving = false;
-async function drive(key) {
-  if (driving) return; driving = true;
-  const dx = parseFloat($("d-dx").value), dy = parseFloat($("d-dy").value), dyaw = parseFloat($("d-dyaw").value);
-  const m = { i: [dx, 0, 0], k: [-Math.abs(dx), 0, 0], j: [0, 0, Math.abs(dyaw)], l: [0, 0, -Math.abs(dyaw)], u: [0, Math.abs(dy), 0], o: [0, -Math.abs(dy), 0] }[key];
-  const t0 = performance.now();
-  try {
-    const r = await api("POST", "/api/drive/step", { workspace: state.ws, dx: m[0], dy: m[1], dyaw_deg: m[2], time_shift: parseInt($("d-k").value, 10) });
-    $("drive-pred").src = "data:image/png;base64," + r.frame_png;
-    if (r.truth_png) $("drive-truth").src = "data:image/png;base64," + r.truth_png;
-    const rtt = performance.now() - t0;
-    $("drive-info").innerHTML = `t=${r.t} · action (dx ${r.metric[0].toFixed(2)} m, dy ${r.metric[1].toFixed(2)} m, dyaw ${(r.metric[2] * 180 / Math.PI).toFixed(0)}°) → model (${r.action.map((v) => v.toFixed(2)).join(", ")})<br>` +
-      `latency: server ${r.latency_ms.toFixed(0)} ms (model ${r.compute_ms.toFixed(0)} ms), round trip ${rtt.toFixed(0)} ms` + (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "");
-  } catch (e) { $("drive-info").textContent = e.message; }
-  driving = false;
-}
-document.addEventListener("keydown", (ev) => {
-  if (ev.target && ["INPUT", "SELECT", "TEXTAREA"].includes(ev.target.tagName)) return;
-  const k = ev.key.toLowerCase(); if ("ijklou".includes(k) && k.length === 1) { ev.preventDefault(); drive(k); }
-});
-document.querySelectorAll(".drive-keys button[data-key]").forEach((b) => b.addEventListener("click", () => drive(b.dataset.key)));
-$("drive-reset").addEventListener("click", () => api("POST", "/api/drive/start", { workspace: state.ws, settings: knobSettings() })
-  .then(() => { $("drive-info").textContent = "reset at the start pose"; }).catch((e) => { $("drive-info").textContent = e.message; }));
+setUpDrive(() => state.ws, knobSettings, () => state.ready);
 
 // ------------------------------------------------------------------------------------- upload
 $("upload").addEventListener("change", async () => {
   const f = $("upload").files[0]; if (!f) return;
-  try { const r = await api("POST", "/api/uploads", f, true);
+  try { const r = await api("POST", "/api/uploads", f, { raw: true });
     await api("PATCH", `/api/workspaces/${state.ws}`, { upload_id: r.upload_id, use_upload: true });
     $("use-upload").disabled = false; $("use-upload").checked = true;
     $("upload-info").hidden = false; $("upload-info").textContent = "⚠ " + r.warning;
@@ -367,10 +351,13 @@ $("goal-from-path").addEventListener("click", async () => {
   await api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x: g[0], y: g[1], yaw: g[2] } }).catch((e) => { $("plan-info").textContent = e.message; });
 });
 async function planRun(kind) {
-  try { await pushSettings();
-    const j = await api("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n: parseInt($("rank-n").value, 10), preset: $("preset").value || null });
-    state.jobId = j.id; $("plan-info").textContent = `${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`;
-  } catch (e) { $("plan-info").textContent = e.message; }
+  const say = (m) => { $("plan-info").textContent = m; };
+  try { const n = readField($("rank-n")), plan = state.limits.plan_n;
+    if (kind === "plan" && n < plan.minimum) { say(`Not sent: a CEM population needs at least ${plan.minimum} samples.`); return; }
+    if (!(await pushSettings(say))) return;
+    const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null }, say);
+    state.jobId = j.id; say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+  } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }
 $("rank").addEventListener("click", () => planRun("rank"));
 $("plan").addEventListener("click", () => planRun("plan"));
@@ -381,18 +368,7 @@ async function onPlanEvent(type, d) {
   const viol = r.candidates.filter((k) => !k.feasible).length;
   $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
     (viol ? ` · ${viol} violate a constraint (grey)` : "");
-  drawEnergyBars(); drawMinimapOverlay(); zoneInfo();
-}
-function drawEnergyBars() {
-  const c = $("energy-bars"), g = c.getContext("2d"), W = c.width, H = c.height; g.clearRect(0, 0, W, H);
-  const r = state.plan; if (!r) return;
-  const es = r.candidates.map((k) => k.energy), fin = es.filter((e) => e !== null && isFinite(e));
-  const lo = Math.min(...fin), hi = Math.max(...fin), n = es.length, bw = (W - 20) / n;
-  const order = es.map((e, i) => i).sort((a, b) => (es[a] ?? 1e30) - (es[b] ?? 1e30));
-  order.forEach((i, rank) => { const e = es[i], h = (e === null || !isFinite(e)) ? H - 20 : 10 + (hi <= lo ? 0 : (e - lo) / (hi - lo)) * (H - 40);
-    g.fillStyle = `rgb(${r.candidates[i].colour})`; g.fillRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
-    if (i === r.best) { g.strokeStyle = "#000"; g.lineWidth = 2; g.strokeRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h); } });
-  g.fillStyle = "#333"; g.font = "10px sans-serif"; g.fillText(`energy (sorted; grey = violates a hard constraint)  lo ${lo.toFixed(3)} hi ${hi.toFixed(3)}`, 10, 10);
+  charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo();
 }
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
   const r = state.plan; if (!r) return;
@@ -437,19 +413,6 @@ async function refreshSessions() {
 }
 
 // ------------------------------------------------------------------------------------- model card
-function esc(v) { return String(v).replace(/[<>&"]/g, (c) => ({ "<": "&lt;", ">": "&gt;", "&": "&amp;", '"': "&quot;" }[c])); }
-function renderCard(card) {
-  const rows = [["name", card.name], ["source", card.source + (card.path ? ` (${card.path})` : "")], ["trained", card.trained]];
-  const flat = (o, p) => Object.entries(o || {}).forEach(([k, v]) => { if (v && typeof v === "object" && !Array.isArray(v)) flat(v, p + k + ".");
-    else rows.push([p + k, Array.isArray(v) ? JSON.stringify(v) : v]); });
-  flat(card.config, ""); if (card.forward_ms_batch1 !== undefined) rows.push(["forward ms (batch 1)", card.forward_ms_batch1]);
-  let html = `<table>${rows.map(([k, v]) => `<tr><td>${esc(k)}</td><td>${esc(v)}</td></tr>`).join("")}</table>`;
-  const ms = card.metrics_summary || [];
-  html += ms.length ? `<b>metrics</b> (checkpoints/${esc(card.name)}/metrics.json)<table class="metrics">${ms.map((m) => `<tr><td>${esc(m.name)}</td><td>${esc(m.value)}</td></tr>`).join("")}</table>`
-    : `<div class="muted">no metrics shipped for this model${card.trained ? "" : " (untrained)"}</div>`;
-  if (card.warning) html = `<div class="warn">${esc(card.warning)}</div>` + html;
-  $("model-card").innerHTML = html; $("model-card").className = "";
-}
 
 // ------------------------------------------------------------------------------------- datasets
 function truthLabel(t) { const k = t && t.kind; return k === "recorded" ? "real frames" : k === "nearest_recorded" ? "nearest recorded" : k === "none" ? "no truth" : "truth (oracle)"; }
@@ -470,19 +433,25 @@ async function loadTrajs() {
   } catch (e) { $("ds-info").textContent = e.message; }
 }
 function previewFrame() {
-  const n = $("ds-name").value, t = $("ds-traj").value, i = parseInt($("ds-t").value, 10) || 0; if (!n || !t) return;
+  const n = $("ds-name").value, t = $("ds-traj").value; let i;
+  try { i = readField($("ds-t")); } catch (e) { return; }
+  if (!n || !t) return;
   $("ds-frame").src = `/api/datasets/${encodeURIComponent(n)}/trajectories/${encodeURIComponent(t)}/frames/${i}.png`;
 }
 $("ds-name").addEventListener("change", loadTrajs);
 $("ds-traj").addEventListener("change", previewFrame);
 $("ds-t").addEventListener("change", previewFrame);
-$("ds-start").addEventListener("click", () => api("PUT", `/api/workspaces/${state.ws}/dataset-start`,
-  { name: $("ds-name").value, traj: $("ds-traj").value, t: parseInt($("ds-t").value, 10) || 0 }).catch((e) => { $("ds-info").textContent = e.message; }));
+$("ds-start").addEventListener("click", async () => {
+  try { await api("PUT", `/api/workspaces/${state.ws}/dataset-start`, { name: $("ds-name").value, traj: $("ds-traj").value, t: readField($("ds-t")) }); }
+  catch (e) { $("ds-info").textContent = e instanceof FormError ? `Not sent: ${e.message}` : e.message; }
+});
 $("ds-clear").addEventListener("click", () => api("DELETE", `/api/workspaces/${state.ws}/dataset-start`).catch((e) => { $("ds-info").textContent = e.message; }));
 $("ds-replay").addEventListener("click", async () => {
-  try { await pushSettings(); const j = await api("POST", `/api/workspaces/${state.ws}/replay`, { steps: parseInt($("ds-steps").value, 10) || 8 });
-    state.jobId = j.id; $("ds-info").textContent = `replaying: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s`;
-  } catch (e) { $("ds-info").textContent = e.message; }
+  const say = (m) => { $("ds-info").textContent = m; };
+  try { const steps = readField($("ds-steps")); if (!(await pushSettings(say))) return;
+    const j = await act("POST", `/api/workspaces/${state.ws}/replay`, { steps }, say);
+    state.jobId = j.id; say(`replaying: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s`);
+  } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 });
 async function refreshDatasetStart(ws) {
   const ref = ws.dataset;
@@ -496,16 +465,17 @@ async function refreshDatasetStart(ws) {
 }
 
 // ------------------------------------------------------------------------------------- A/B
-function abArm(side) {
-  const seed = $("seed").value === "" ? null : parseInt($("seed").value, 10);
+function abArm(side) {   // a FormError when its steps or the shared seed is out of its limits
+  const v = readFields({ steps: $(`ab-${side}-steps`), seed: [$("seed"), { optional: true }] });
   return { model: $(`ab-${side}-model`).value || null, settings: { sampler: $(`ab-${side}-sampler`).value,
-    steps: parseInt($(`ab-${side}-steps`).value, 10), timestep_spacing: $(`ab-${side}-spacing`).value || null, time_skip: parseInt($("time-skip").value, 10),
-    block: parseInt($("block").value, 10), seed } };
+    steps: v.steps, timestep_spacing: $(`ab-${side}-spacing`).value || null, time_skip: parseInt($("time-skip").value, 10),
+    block: parseInt($("block").value, 10), seed: v.seed } };
 }
 $("ab-run").addEventListener("click", async () => {
-  try { const j = await api("POST", `/api/workspaces/${state.ws}/ab`, { a: abArm("a"), b: abArm("b") });
-    state.jobId = j.id; $("ab-info").textContent = `A/B queued: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`;
-  } catch (e) { $("ab-info").textContent = e.message; }
+  const say = (m) => { $("ab-info").textContent = m; };
+  try { const j = await act("POST", `/api/workspaces/${state.ws}/ab`, { a: abArm("a"), b: abArm("b") }, say);
+    state.jobId = j.id; say(`A/B queued: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+  } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 });
 async function loadAB(id) {
   const r = await api("GET", `/api/ab/${id}`); state.ab = r;
@@ -515,21 +485,7 @@ async function loadAB(id) {
   const s = r.summary, f = (v) => (v === null || v === undefined ? "–" : v.toFixed(2));
   $("ab-info").textContent = `A: ${r.a.label} — mean PSNR ${f(s.mean_psnr_a)} dB · B: ${r.b.label} — mean PSNR ${f(s.mean_psnr_b)} dB` +
     (s.closer_to_truth ? ` · closer to the truth: ${s.closer_to_truth.toUpperCase()}` : "") + ` · A vs B ${f(s.mean_psnr_a_vs_b)} dB`;
-  drawABCurve();
-}
-function drawABCurve() {
-  const c = $("ab-curve"), g = c.getContext("2d"), W = c.width, H = c.height, pad = 28; g.clearRect(0, 0, W, H);
-  const r = state.ab; if (!r) return; const cv = r.curves;
-  const n = Math.max(cv.psnr_a.length, cv.psnr_b.length, cv.psnr_a_vs_b.length, 1);
-  const x = (i) => pad + (n === 1 ? 0 : i * (W - pad - 10) / (n - 1)), y = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
-  g.strokeStyle = "#ddd"; g.strokeRect(pad, 10, W - pad - 10, H - pad - 10); g.font = "10px sans-serif"; g.fillStyle = "#444";
-  g.fillText("40 dB", 0, 14); g.fillText("0", 16, H - pad); g.fillText("step →", W - 45, H - 8);
-  const line = (vals, col, dash) => { if (!vals.length) return; g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2; g.setLineDash(dash || []); g.beginPath();
-    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v)))); g.stroke(); g.setLineDash([]);
-    vals.forEach((v, i) => { g.beginPath(); g.arc(x(i), y(v), 2.5, 0, 7); g.fill(); }); };
-  line(cv.psnr_a, "#dc2626"); line(cv.psnr_b, "#2563eb"); line(cv.psnr_a_vs_b, "#6b7280", [4, 3]);
-  g.fillStyle = "#dc2626"; g.fillText("A vs truth (PSNR)", pad + 4, H - 12); g.fillStyle = "#2563eb"; g.fillText("B vs truth", pad + 110, H - 12);
-  g.fillStyle = "#6b7280"; g.fillText("A vs B (dashed)", pad + 180, H - 12);
+  charts.drawABCurve($("ab-curve"), state.ab);
 }
 
 boot().catch((e) => toast(e.message, true));

@@ -6,6 +6,7 @@ from fastapi.responses import JSONResponse
 
 from server import responses as R
 from server.deps import ExplorerDep
+from server.model_host import readiness
 
 router = APIRouter(prefix="/api", tags=["health"])
 
@@ -17,7 +18,10 @@ def health(ex: ExplorerDep):
 
 @router.get("/ready", response_model=R.Ready, summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
 def ready(ex: ExplorerDep):
-    body = {"ready": ex.ready, "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
+    state = readiness(ex.engine, ex.queue, ex.settings)
+    body = {"ready": ex.ready, "phase": state.phase, "message": state.message,
+            "warm_up_batches": list(state.batch_sizes), "retry_after_s": ex.settings.retry_after_s,
+            "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
             "queue_depth": ex.queue.depth(), "queue_capacity": ex.queue.capacity, "stats": ex.queue.stats,
             "viser": ex.scene is not None, "planning": ex.planner is not None, "error": ex.queue.init_error}
     if ex.ready:

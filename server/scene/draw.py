@@ -147,8 +147,9 @@ def draw_forbidden(sc, rects, circles) -> None:
                         position=(float(cx), float(cy), 0.03))
 
 
-def draw_path(sc, pts: list, poses: np.ndarray, violations: list) -> None:
-    """The drawn path through ``pts`` (start and waypoints), its frame poses and the ones in a zone (red)."""
+def draw_path(sc, pts: list, poses: np.ndarray, violations: list, walls: list) -> None:
+    """The drawn path through ``pts`` (start and waypoints), its frame poses, the ones in a zone (red) and the
+    ones inside or across a wall (orange)."""
     if len(pts) >= 2:
         sc.add_spline_catmull_rom("/path/line", ground_points(pts, 0.04), tension=0.0, curve_type="catmullrom",
                                   thickness=0.04, color=(240, 200, 40))
@@ -163,6 +164,10 @@ def draw_path(sc, pts: list, poses: np.ndarray, violations: list) -> None:
                            point_size=0.14)
     else:
         sc.remove_by_name("/path/violations")
+    if walls and len(poses):
+        sc.add_point_cloud("/path/walls", ground_points(poses[walls], 0.1), colors=(255, 140, 0), point_size=0.16)
+    else:
+        sc.remove_by_name("/path/walls")
 
 
 def draw_waypoint(sc, i: int, xy):

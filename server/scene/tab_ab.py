@@ -6,6 +6,7 @@ import numpy as np
 
 from nwm.diffusion import SAMPLERS
 from server.scene import draw
+from server.limits import request_limits
 from server.schemas import ABArm, SamplerSettings
 from server.scene.base import ViewBase
 
@@ -16,12 +17,13 @@ class ABTab(ViewBase):
     def build_ab_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
         self.ab_id = None
+        steps = request_limits(ex.settings)["steps"].bounds   # the API's own bounds (GET /api/options)
         models = [HOSTED] + sorted(ex.known_models())
         dd_model_a = gui.add_dropdown("A: model", models, initial_value=HOSTED)
-        self.sl_ab_steps_a = gui.add_slider("A: denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
+        self.sl_ab_steps_a = gui.add_slider("A: denoising steps", *steps, 1, ex.settings.default_sampler_steps)
         dd_model_b = gui.add_dropdown("B: model", models, initial_value=HOSTED)
         self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", SAMPLERS, initial_value="ddpm")
-        self.sl_ab_steps_b = gui.add_slider("B: denoising steps", 2, 250, 1, 250)
+        self.sl_ab_steps_b = gui.add_slider("B: denoising steps", *steps, 1, 250)
 
         @gui.add_button("Compare A/B on the drawn path").on_click
         @self.guarded

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.limits import request_limits
 from server.scene import draw
 from server.scene.base import ViewBase, log
 from server.schemas import DatasetRef
@@ -22,7 +23,9 @@ class DatasetTab(ViewBase):
             self.list_trajectories()
         except Exception:  # noqa: BLE001 - a broken dataset is reported when it is used
             log.debug("dataset listing failed", exc_info=True)
-        self.num_t = gui.add_number("Start frame t", 3, min=0, max=1_000_000, step=1)
+        limits = request_limits(ex.settings)   # the API's own bounds (GET /api/options)
+        t_min, t_max = limits["frame_t"].bounds
+        self.num_t = gui.add_number("Start frame t", 3, min=t_min, max=t_max, step=1)
         self.btn_dstart = gui.add_button("Start from this frame")
 
         @self.btn_dstart.on_click
@@ -31,7 +34,7 @@ class DatasetTab(ViewBase):
             ex.set_dataset_start(self.ws, DatasetRef(name=self.dd_dataset.value, traj=self.dd_traj.value,
                                                      t=int(self.num_t.value)))
 
-        sl_replay = gui.add_slider("Replay steps", 1, 32, 1, 8)
+        sl_replay = gui.add_slider("Replay steps", *limits["replay_steps"].bounds, 1, 8)
 
         @gui.add_button("Replay recorded trajectory").on_click
         @self.guarded

@@ -89,7 +89,8 @@ class DrawTab(ViewBase):
         preview = self.explorer.path_preview(ws)
         poses = np.asarray(preview.poses).reshape(-1, 3)
         bad = preview.violations
-        draw.draw_path(self.client.scene, [list(ws.start[:2])] + [list(w) for w in ws.waypoints], poses, bad)
+        draw.draw_path(self.client.scene, [list(ws.start[:2])] + [list(w) for w in ws.waypoints], poses, bad,
+                       preview.walls)
         n = len(poses)
         rows = "  \n".join(f"{i}: dx {s[0]:+.2f} dy {s[1]:+.2f} m, dyaw {math.degrees(s[2]):+.0f}° → a = "
                            f"({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})"
@@ -97,5 +98,6 @@ class DrawTab(ViewBase):
         self.md_path.content = (f"{len(ws.waypoints)} waypoints → **{n} frames** at "
                                 f"{self.explorer.engine.spacing * ws.speed:.2f} m/frame.  \n{rows}"
                                 + ("  \n…" if n > 6 else "")
-                                + (f"  \n⚠ {len(bad)} frames inside a forbidden zone (red)" if bad else ""))
+                                + (f"  \n⚠ {len(bad)} frames inside a forbidden zone (red)" if bad else "")
+                                + (f"  \n⚠ {preview.wall_warning}" if preview.walls else ""))
         self.update_cost()

@@ -8,6 +8,7 @@ import numpy as np
 
 from nwm.diffusion import SAMPLERS, TIMESTEP_SPACINGS
 from server import paths
+from server.limits import request_limits
 from server.scene import draw
 from server.scene.base import ViewBase
 
@@ -34,13 +35,15 @@ class ModelTab(ViewBase):
     def build_model_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
         self.frustums: dict[int, object] = {}
+        limits = self.limits = request_limits(ex.settings)   # the API's own bounds (GET /api/options)
         self.dd_sampler = gui.add_dropdown("Sampler", SAMPLERS, initial_value=ex.settings.default_sampler)
-        self.sl_steps = gui.add_slider("Denoising steps", 2, 250, 1, ex.settings.default_sampler_steps)
+        self.sl_steps = gui.add_slider("Denoising steps", *limits["steps"].bounds, 1,
+                                       ex.settings.default_sampler_steps)
         self.dd_spacing = gui.add_dropdown("Timestep spacing", SPACING_CHOICES, initial_value=MODEL_DEFAULT)
         self.dd_skip = gui.add_dropdown("Time skip", ["1", "2", "4"], initial_value="1")
         self.dd_block = gui.add_dropdown("Predictions per hop", BLOCKS, initial_value="1")
-        self.sl_samples = gui.add_slider("Samples", 1, min(16, ex.settings.max_samples), 1, 1)
-        self.num_seed = gui.add_number("Seed (-1 = fresh)", -1, min=-1, max=2**31 - 1, step=1)
+        self.sl_samples = gui.add_slider("Samples", *limits["samples"].bounds, 1, 1)
+        self.num_seed = gui.add_number("Seed (-1 = fresh)", -1, min=-1, max=limits["seed"].bounds[1], step=1)
 
         @self.guarded
         def settings_changed(event) -> None:
@@ -76,7 +79,7 @@ class ModelTab(ViewBase):
     def sync_model(self) -> None:
         s = self.ws.settings
         self.dd_sampler.value = s.sampler
-        self.sl_steps.value = int(min(max(s.steps, 2), 250))
+        self.sl_steps.value = int(self.limits["steps"].clamp(s.steps))
         self.dd_spacing.value = s.timestep_spacing or MODEL_DEFAULT
         select_value(self.dd_skip, s.time_skip)
         select_value(self.dd_block, s.block)
@@ -85,6 +88,9 @@ class ModelTab(ViewBase):
 
     def update_cost(self) -> None:
         ws, ex = self.ws, self.explorer
+        if not ex.ready:   # the unit cost (one forward pass) is measured at the end of the start-up
+            self.md_cost.content = "Cost: estimated once the model is ready (it measures its speed at start-up)."
+            return
         n, cost = ex.path_cost(ws)
         block = ws.settings.block
         self.md_cost.content = (f"Cost ≈ **{cost:.1f} s**: {n} predictions"

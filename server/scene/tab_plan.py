@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.limits import request_limits
 from server.scene.base import ViewBase
 
 NO_PRESET = "none"
@@ -13,7 +14,7 @@ NO_PRESET = "none"
 class PlanTab(ViewBase):
     def build_plan_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
-        sl_n = gui.add_slider("Policy samples", 4, 64, 1, 16)
+        sl_n = gui.add_slider("Policy samples", *request_limits(ex.settings)["rank_n"].bounds, 1, 16)
         self.dd_preset = gui.add_dropdown("Constraint", [NO_PRESET], initial_value=NO_PRESET)
 
         @self.dd_preset.on_update

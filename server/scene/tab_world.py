@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from nwm.worlds.maps import FAMILIES
+from server.limits import request_limits
 from server.scene import draw
 from server.scene.base import ViewBase
 from server.schemas import DatasetSource
@@ -14,7 +15,8 @@ class WorldTab(ViewBase):
     def build_world_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
         self.dd_family = gui.add_dropdown("Family", FAMILIES, initial_value=FAMILIES[0])
-        self.num_mapseed = gui.add_number("Map seed", 0, min=0, max=1_999_999, step=1)
+        seed_min, seed_max = request_limits(ex.settings)["map_seed"].bounds   # the API's own bounds
+        self.num_mapseed = gui.add_number("Map seed", 0, min=seed_min, max=seed_max, step=1)
 
         @gui.add_button("Load map").on_click
         @self.guarded

@@ -1,0 +1,91 @@
+"""What the page and the scene read from the server to tell a new user the truth: the model host's start-up
+(GET /api/ready), the limits of every numeric field (GET /api/options, from the request schemas' bounds),
+and the frames of a drawn path that stand in or cross a wall (server.paths.wall_frames)."""
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+from fastapi.testclient import TestClient  # noqa: E402
+
+from polling import wait_for, wait_ready  # noqa: E402
+
+
+def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
+    import server.model_host as model_host
+    from server.app import create_app
+    from server.settings import Settings
+    gate = threading.Event()
+    load = model_host.load_world_model
+    monkeypatch.setattr(model_host, "load_world_model", lambda s: (gate.wait(60), load(s))[1])
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False, retry_after_s=3))
+    with TestClient(app) as c:
+        r = c.get("/api/ready")
+        assert r.status_code == 503 and r.headers["retry-after"] == "3"
+        body = r.json()
+        assert body["phase"] == "loading" and not body["ready"] and "Loading" in body["message"]
+        assert body["retry_after_s"] == 3
+        rollout = c.post(f"/api/workspaces/w1/rollout")
+        assert rollout.status_code in (422, 503)   # refused while loading (422: no path drawn yet)
+        gate.set()
+        ready = wait_ready(c)
+        assert ready["phase"] == "ready" and ready["ready"] and ready["warm_up_batches"] == [1]
+
+
+def test_readiness_names_the_warm_up_and_the_failure():
+    from types import SimpleNamespace
+
+    from server.model_host import readiness
+    from server.settings import Settings
+    queue = SimpleNamespace(init_error=None, alive=True, ready=threading.Event())
+    engine = SimpleNamespace(wm=object(), card={"name": "m"})
+    state = readiness(engine, queue, Settings(compile=True, warm_up_batches=[1, 16, 32]))
+    assert state.phase == "warming_up" and "1, 16, 32 (3 graphs)" in state.message
+    engine.card["speed"] = {}
+    assert readiness(engine, queue, Settings()).phase == "measuring"
+    queue.ready.set()
+    assert readiness(engine, queue, Settings()).ready
+    queue.init_error = "ModelUnavailable: no model"
+    assert readiness(engine, queue, Settings()).phase == "failed"
+
+
+def test_options_publish_the_schemas_limits_capped_by_the_server(tmp_path):
+    from server.app import create_app
+    from server.schemas import MAX_SAMPLES, SamplerSettings
+    from server.settings import Settings
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False, max_samples=12,
+                              max_rollout_steps=40), start_worker=False)
+    with TestClient(app) as c:
+        limits = c.get("/api/options").json()["limits"]
+        schema = c.get("/openapi.json").json()["components"]["schemas"]["SamplerSettings"]["properties"]
+    assert limits["steps"] == {"label": "Steps", "minimum": schema["steps"]["minimum"],
+                               "maximum": schema["steps"]["maximum"], "integer": True}
+    assert limits["samples"]["maximum"] == 12 < MAX_SAMPLES   # the server's cap, not the schema's 64
+    assert limits["replay_steps"]["maximum"] == 40
+    assert limits["map_seed"]["maximum"] == 1_999_999        # the schema's exclusive bound, one in
+    assert limits["seed"]["minimum"] == 0
+    assert SamplerSettings.model_fields["steps"].default >= limits["steps"]["minimum"]
+
+
+def test_wall_frames_marks_the_steps_through_a_wall():
+    from nwm.worlds import make_map
+    from server import paths
+    from server.schemas import PathPreview
+    world = make_map("rooms", 3)
+    xmin, ymin, xmax, ymax = world.bounds
+    start = [xmin + 0.5, (ymin + ymax) / 2, 0.0]
+    _, poses = paths.polyline_to_steps(start, [[xmax - 0.5, (ymin + ymax) / 2]], 0.25, 1.0, 512)
+    bad = paths.wall_frames(start, poses, world)
+    assert 0 < len(bad) < len(poses)
+    free = np.asarray([i not in bad for i in range(len(poses))])
+    assert world.is_free(poses[free, :2]).all() and not world.is_free(poses[~free, :2]).all()
+    # a short step in free space crosses nothing
+    x, y = world.sample_free_poses(1, np.random.default_rng(0), clearance=1.0)[0, :2]
+    assert paths.wall_frames([x, y, 0.0], [[x + 0.25, y, 0.0]], world) == []
+    preview = PathPreview(poses=poses.tolist(), walls=bad)
+    assert preview.model_dump()["wall_warning"].startswith(
+        f"{len(bad)} of {len(poses)} frames are inside or across a wall; their truth shows the wall")
+    assert PathPreview().model_dump()["wall_warning"] == ""
