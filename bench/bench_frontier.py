@@ -2,7 +2,7 @@
 
 For each sampler setting (DDIM at several step counts, DDPM respaced up to the official 250 steps; each
 with the official leading timestep spacing and, a departure, the trailing one that starts from step 999):
-one-shot prediction at k = 4 on held-out maps (PSNR, SSIM, pose retrieval; nwm.evaluate's protocol)
+one-shot prediction at k = 4 on the validation world (--data; never the test maps: PSNR, SSIM, pose retrieval)
 beside the cost of one imagined frame at batch 1 (denoising + decode, one thread). The default is then
 chosen by a stated rule: the cheapest setting within 0.5 dB PSNR and 5 points of retrieval of the best.
 Last, the fast path (that setting, latent feedback, compiled denoiser, precision "auto") and the
@@ -26,7 +26,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, timed, write_result  # noqa: E402
+from bench.costs import (add_world_args, context_of, drawn_path, MachineLoad,
+                         median_seconds, scored_split_and_mean_frame, timed, write_result)  # noqa: E402
 
 SETTINGS = ([("ddim", s, "leading") for s in (2, 4, 5, 8, 10, 20, 50)]
             + [("ddim", s, "trailing") for s in (2, 3, 4, 8, 10, 20)]
@@ -119,21 +120,15 @@ def plot(rows, chosen, fast, path) -> Path:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=64, help="held-out one-shot examples per setting")
-    p.add_argument("--data", default=str(ROOT / "data" / "embedded"))
+    add_world_args(p, ROOT)
     p.add_argument("--out", default=str(ROOT / "bench" / "results" / "frontier.json"))
     p.add_argument("--png", default=str(ROOT / "docs" / "frontier.png"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    from nwm.data.datasets import TrajectorySplit
-    from nwm.evaluate import Retrieval, mean_frame
+    from nwm.evaluation.oracle import Oracle
     from nwm.world_model import WorldModel
-    data = Path(args.data)
-    if not (data / "splits").is_dir():
-        raise SystemExit(f"no dataset at {data}: make it with `nwm world make --out {data}`")
-    split = lambda s: TrajectorySplit.open(data, data / "splits" / s, data_config=data / "data_config.yaml",
-                                           image_size=64, preload=True, progress=False)
-    test, mean_img = split("test"), mean_frame(split("train"))
-    retrieval = Retrieval(data, 64)
+    test, mean_img = scored_split_and_mean_frame(args.data, args.train_data)
+    retrieval = Oracle(args.data, 64)
     load = MachineLoad()
     eager = WorldModel.from_shipped(device="cpu")
     rows = []

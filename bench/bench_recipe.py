@@ -4,10 +4,11 @@
 
 Each arm trains the embedded world model from scratch with ``configs/embedded_world_model.yaml`` and one
 override set (below), for the same number of steps with the same seed, data and schedule length, under
-``runs/recipe-<arm>/`` (resumable: a rerun continues or reuses a finished arm). Every arm is then scored by
-the held-out one-shot protocol of ``nwm eval`` (same examples, same sampler, same seed): PSNR / SSIM against
+``runs/recipe-<arm>/`` (resumable: a rerun continues or reuses a finished arm). Every arm is then scored on the
+validation world (``--eval-data``, never the test maps) by the one-shot protocol of ``nwm eval`` (same examples,
+same sampler, same seed): PSNR / SSIM against
 the copy-last and mean-frame baselines, pose retrieval, and the shuffled-action test. Deltas are against
-the ``shipped`` arm of the same run. Validation losses are not compared across prediction targets (v and
+the ``shipped`` arm of the same run. The loops' test-split losses are not compared across prediction targets (v and
 eps losses have different scales); the one-shot metrics are.
 """
 from __future__ import annotations
@@ -20,11 +21,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, write_result  # noqa: E402
+from bench.costs import VALIDATION_WORLD, MachineLoad, scored_split_and_mean_frame, write_result  # noqa: E402
 
-from nwm.evaluate import EvalSettings, evaluate_one_shot, mean_frame, Retrieval  # noqa: E402
+from nwm.evaluate import EvalSettings, evaluate_one_shot  # noqa: E402
+from nwm.evaluation.oracle import Oracle  # noqa: E402
 from nwm.train.common import load_config, read_jsonl, with_overrides  # noqa: E402
-from nwm.train.world_model import open_split, train  # noqa: E402
+from nwm.train.config import parse_config  # noqa: E402
+from nwm.train.world_model import WorldModelConfig, train  # noqa: E402
 from nwm.world_model import WorldModel  # noqa: E402
 
 ARMS = {  # arm -> config overrides; "shipped" is the recipe configs/embedded_world_model.yaml ships
@@ -48,11 +51,11 @@ def arm_config(base: dict, arm: str, steps: int, results_dir: str) -> dict:
 
 def arm_training(run_dir: Path, log_every: int) -> dict:
     log = read_jsonl(run_dir / "log.jsonl") if (run_dir / "log.jsonl").is_file() else []
-    validated = [r for r in log if "val_loss" in r]
-    last = validated[-1] if validated else {}
+    scored = [r for r in log if "test_loss" in r]
+    last = scored[-1] if scored else {}
     return {"steps": log[-1]["step"] if log else 0,
             "train_seconds": round(sum(r["sec_per_step"] * log_every for r in log), 1),
-            "val_loss": last.get("val_loss"), "val_loss_shuffled": last.get("val_loss_shuffled")}
+            "test_loss": last.get("test_loss"), "test_loss_shuffled": last.get("test_loss_shuffled")}
 
 
 def main(argv=None):
@@ -63,18 +66,19 @@ def main(argv=None):
     parser.add_argument("--n", type=int, default=300, help="held-out one-shot examples per horizon")
     parser.add_argument("--horizons", type=int, nargs="+", default=[4, 8])
     parser.add_argument("--results-dir", default="runs", help="the arms train under <results-dir>/recipe-<arm>")
+    parser.add_argument("--eval-data", default=VALIDATION_WORLD,
+                        help="the world each arm's one-shot quality is scored on (default: the validation world)")
     parser.add_argument("--out", default="bench/results/recipe.json")
     args = parser.parse_args(argv)
     if "shipped" not in args.arms:
         parser.error("the shipped arm is the baseline every other arm is compared with")
     base = load_config(args.config)
-    data = base["data"]
-    root = Path(data["root"])
+    data = parse_config(base, WorldModelConfig).data
+    root = Path(data.root)
     load = MachineLoad()
     settings = EvalSettings(horizons=tuple(args.horizons), n_one_shot=args.n, shuffle_horizon=args.horizons[0])
-    test, train_split = open_split(data, "test"), open_split(data, "train")
-    mean_img = mean_frame(train_split)
-    retrieval = Retrieval(root, data["image_size"]) if Retrieval.available(root) else None
+    test, mean_img = scored_split_and_mean_frame(args.eval_data, root, data.image_size)
+    retrieval = Oracle(args.eval_data, data.image_size) if Oracle.available(args.eval_data) else None
     arms = {}
     for arm in args.arms:
         config = arm_config(base, arm, args.steps, args.results_dir)

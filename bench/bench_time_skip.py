@@ -17,7 +17,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bench.costs import MachineLoad, context_of, drawn_path, median_seconds, write_result  # noqa: E402
+from bench.costs import (add_world_args, context_of, drawn_path, MachineLoad,
+                         median_seconds, scored_split_and_mean_frame, write_result)  # noqa: E402
 
 SPAN_FRAMES = 8  # 2 s at 4 Hz
 SKIPS = (1, 2, 4)
@@ -26,19 +27,15 @@ SKIPS = (1, 2, 4)
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=32, help="held-out rollouts per setting")
-    p.add_argument("--data", default=str(ROOT / "data" / "embedded"))
+    add_world_args(p, ROOT)
     p.add_argument("--out", default=str(ROOT / "bench" / "results" / "time_skip.json"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    from nwm.data.datasets import TrajectorySplit
-    from nwm.evaluate import EvalSettings, evaluate_rollouts, mean_frame
+    from nwm.evaluate import EvalSettings, evaluate_rollouts
     from nwm.planning import Energy, rank_policy_samples
     from nwm.planning.policy import load_policy
     from nwm.world_model import WorldModel
-    data = Path(args.data)
-    split = lambda s: TrajectorySplit.open(data, data / "splits" / s, data_config=data / "data_config.yaml",
-                                           image_size=64, preload=True, progress=False)
-    test, mean_img = split("test"), mean_frame(split("train"))
+    test, mean_img = scored_split_and_mean_frame(args.data, args.train_data)
     load = MachineLoad()
     wm = WorldModel.from_shipped(device="cpu", compile=True, precision="auto")
     sampler = wm.sampler()

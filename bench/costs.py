@@ -89,6 +89,31 @@ class MachineLoad:
         return {"loadavg_1min_at_start": self.loadavg_start, "cpu_steal_fraction": steal}
 
 
+VALIDATION_WORLD = "data/embedded-val"   # `nwm world make --out data/embedded-val --split test --seed 7`
+TRAINING_WORLD = "data/embedded"
+
+
+def add_world_args(parser, root: Path) -> None:
+    """--data (where the choice is scored: the validation world, never the test maps) and --train-data (whose
+    training split gives the mean-frame baseline)."""
+    parser.add_argument("--data", default=str(root / VALIDATION_WORLD),
+                        help="the world the choice is scored on (default: the validation world, dataset seed 7)")
+    parser.add_argument("--train-data", default=str(root / TRAINING_WORLD),
+                        help="the world whose training split gives the mean frame")
+
+
+def scored_split_and_mean_frame(data, train_data, image_size: int = 64):
+    """(the held-out split of ``data``, the mean frame of ``train_data``'s training split)."""
+    from nwm.data.source import DataSource
+    from nwm.evaluate import mean_frame
+    for folder in (data, train_data):
+        if not (Path(folder) / "splits").is_dir():
+            raise SystemExit(f"no dataset at {folder}: make it with `nwm world make` (see bench/costs.py)")
+    opened = lambda folder, split: DataSource.from_options(folder).open_split(
+        split, image_size=image_size, preload=True, progress=False)
+    return opened(data, "test"), mean_frame(opened(train_data, "train"))
+
+
 def write_result(path, result: dict) -> Path:
     """A bench's JSON result, its folder made if needed, with the CPU model and its precision flags
     (machines of one kind differ: bf16 is 2x faster than fp32 on one and 46x slower on another)."""
