@@ -99,7 +99,7 @@ def test_explorer_in_chromium(live):
         assert [v for v, _ in menu("#sampler")] == list(SAMPLERS) == [v for v, _ in menu("#ab-b-sampler")]
         assert [v for v, _ in menu("#family")] == list(FAMILIES)
         assert page.locator("#ab-b-sampler").input_value() == "ddpm"  # the A/B starts as DDIM against DDPM
-        assert page.locator("#sampler").input_value() == ws.settings["sampler"]
+        assert page.locator("#sampler").input_value() == ws.settings.sampler
         # a known camera: looking down at the start from behind, so clicks near the centre hit the floor nearby
         sx, sy = float(ws.start[0]), float(ws.start[1])
         view.client.camera.position = (sx, sy - 2.5, 6.0)
@@ -118,7 +118,7 @@ def test_explorer_in_chromium(live):
         page.locator("#seed").fill("7")
         page.locator("#seed").dispatch_event("change")
         page.locator("#block").select_option("2")  # two predictions per hop from one window
-        wait_for(lambda: ws.settings["steps"] == 2 and ws.settings["seed"] == 7 and ws.settings["block"] == 2, 10,
+        wait_for(lambda: ws.settings.steps == 2 and ws.settings.seed == 7 and ws.settings.block == 2, 10,
                  "settings pushed")
 
         t1 = time.time()
@@ -171,7 +171,7 @@ def test_explorer_in_chromium(live):
             timings["rank16_s"] = round(time.time() - t2, 2)
             wait_for(lambda: view.client.scene.get_handle_by_name("/fan/15") is not None, 30, "fan in the scene")
             res = ex.planner.get(ws.rank_id)
-            assert len(res["candidates"]) == 16
+            assert len(res.json["candidates"]) == 16
             colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(16)}
             assert (255, 215, 0) in colours and len(colours) > 3
             bars = page.evaluate("""() => { const c = document.getElementById('energy-bars');
