@@ -25,8 +25,9 @@ PRECISION_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_til
 # that emulates bf16 (0.02-0.05x) is refused without spending seconds on model forwards.
 GATE_SPEEDUP = 0.8
 # A measured bf16 forward must be this much faster than fp32 to be chosen, so timing noise never picks the
-# slower precision.
-CHOOSE_SPEEDUP = 1.05
+# slower precision: at batch 1 bf16 gains little (0.9-1.1x here, bench/results/precision.json) and noise
+# on a busy machine is about as large.
+CHOOSE_SPEEDUP = 1.10
 
 
 @dataclass(frozen=True)

@@ -154,7 +154,8 @@ class WorldModel:
     @torch.no_grad()
     def _bf16_measures_faster(self, batch: int) -> bool:
         """One eager denoiser forward at ``batch`` in fp32 and in bf16 (skipped where the op-level probe
-        already rules bf16 out). Eager bf16 re-casts weights per call, so a compiled model only gains."""
+        already rules bf16 out), best of 3 after a warm-up. Eager bf16 re-casts weights per call, so a compiled
+        model only gains."""
         if not precision.probe(self.device.type).worth_timing:
             return False
         c, h = self.cdit.in_channels, self.cdit.input_size
@@ -163,7 +164,7 @@ class WorldModel:
         rel_t = torch.zeros(batch, device=self.device)
         tokens = self.cdit.embed_context(torch.zeros(batch, self.context_size, c, h, h, device=self.device))
         forward = lambda: self.cdit.forward_with_context(x, t, y, tokens, rel_t)
-        return precision.speedup(forward, self.device.type, repeats=2) >= precision.CHOOSE_SPEEDUP
+        return precision.speedup(forward, self.device.type, repeats=3) >= precision.CHOOSE_SPEEDUP
 
     def _autocast(self, batch: int):
         if not self.uses_bf16(batch):
