@@ -511,3 +511,19 @@ def test_config_file_and_cli(tmp_path):
     from nwm.cli import main
     assert main(["serve", "--host", "0.0.0.0", "--untrained", "--data-dir", str(tmp_path)]) == 2
     Settings.from_yaml(__import__("pathlib").Path(__file__).resolve().parents[1] / "server" / "config.example.yaml")
+
+
+def test_a_path_through_a_wall_is_flagged_in_its_preview(client, start):
+    from nwm.worlds import make_map
+    world = make_map("rooms", 3)
+    wid = client.post("/api/workspaces").json()["id"]
+    free = client.patch(f"/api/workspaces/{wid}", json={"world": {"family": "rooms", "seed": 3}, "start": start,
+                                                        "waypoints": [[start["x"] + 0.3, start["y"]]]})
+    assert free.status_code == 200, free.text
+    assert client.get(f"/api/workspaces/{wid}/path").json()["walls"] == []
+    # straight across the whole map: it must leave the room through a wall
+    far = [[float(world.bounds[0]) + 0.3 if start["x"] > sum(world.bounds[::2]) / 2 else float(world.bounds[2]) - 0.3,
+            start["y"]]]
+    client.patch(f"/api/workspaces/{wid}", json={"waypoints": far})
+    preview = client.get(f"/api/workspaces/{wid}/path").json()
+    assert preview["walls"] and "inside or across a wall" in preview["wall_warning"]

@@ -114,9 +114,12 @@ class Specs:
             s = ws.settings
             steps, poses = self.path_steps(ws.start, ws.waypoints, ws.speed, s.time_skip, s.block)
             zones, circles = [list(z) for z in ws.forbidden], [list(c) for c in ws.circles]
+            start, source = list(ws.start), ws.source
+        walls = (paths.wall_frames(start, poses, get_map(source.family, source.seed))
+                 if isinstance(source, WorldSource) else [])
         return PathPreview(steps=steps.tolist(), poses=poses.tolist(),
-                                 actions=paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
-                                 violations=paths.zone_violations(steps, poses, zones, circles))
+                           actions=paths.model_actions(steps, self.engine.spacing).tolist() if len(steps) else [],
+                           violations=paths.zone_violations(steps, poses, zones, circles), walls=walls)
 
     def path_cost(self, ws: Workspace, preview: Optional[PathPreview] = None) -> tuple[int, float]:
         """(predictions, estimated seconds) of rolling the workspace's drawn path (``preview``, when already
