@@ -1,0 +1,499 @@
+"""The explorer's latency where the user is: the real page in headless Chromium (issue 22).
+
+Starts ``nwm serve --compile --shipped embedded-ti`` (what ``make serve`` runs) in a subprocess on 127.0.0.1,
+times cold start -> ``/api/ready``, opens the page (1366x768) with the viser scene, then times, each a few
+times (median, min, max):
+
+- live drive: a drive key held for ``--hold-s``, its keydown repeated at 30 Hz (a keyboard's auto-repeat)
+  from a page timer, and again as Playwright's trusted key events; the figure is ``load`` events of the
+  drive view's image (a new frame decoded) per second;
+- rollout of 8: a path of 8 predictions, click "Roll out" -> every imagined frame of the new rollout is
+  decoded in the page (an ``img`` of its URL, ``complete`` with a width), then two paints;
+- rank 16: a goal at the end of the path, click "Rank samples" (16) -> the page has the ranking's JSON and
+  has painted twice since (it draws the energy bars and the minimap fan in the task that receives it);
+- CEM with the page's defaults: click "Plan (CEM)" -> the same, for the plan;
+- idle: the cores Chromium and the server take over ``--idle-s`` with nothing moving, after the scene loads
+  and after the actions (frustums and fan in it); then drive and idle again with the scene's iframe emptied,
+  which says what the 3D scene costs. The page's main-thread long tasks (which delay input) go with each.
+
+The server side of each action comes from the API (the job's queue wait and run time, ``/api/jobs/{id}``,
+and the result's own timing) and the page's phases from its own clock (fetches wrapped before app.js
+loads: app.js is a module, its state out of reach). Chromium is Debian's, software WebGL.
+
+    nice -n 5 .venv/bin/python bench/bench_browser.py --out bench/results/browser.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from bench.costs import MachineLoad, write_result  # noqa: E402
+
+CHROMIUM = "/usr/bin/chromium"
+LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
+               "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+MODEL = "embedded-ti"
+TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep the scene from eating a core" (the
+    # larger of the two idles with the scene open; the bound is this bench's reading of it)
+    "live_drive_updates_per_s": (">=", 10.0),
+    "rollout_8_s": ("<=", 1.0),
+    "rank_16_s": ("<=", 3.0),
+    "cem_defaults_s": ("<=", 8.0),
+    "idle_chromium_cores": ("<=", 0.10),
+}
+# Every fetch of the page, timed in the page; what each timed action needs of a response is kept with its call.
+FETCH_PROBE = r"""
+window.__bench = { calls: [], loads: [], keydowns: [], longtasks: [] };
+document.addEventListener("keydown", () => window.__bench.keydowns.push(performance.now()), true);
+// Tasks over 50 ms on the page's main thread (the scene's same-origin iframe shares it): what delays input.
+new PerformanceObserver((l) => l.getEntries().forEach((e) => window.__bench.longtasks.push([e.startTime, e.duration])))
+  .observe({ entryTypes: ["longtask"] });
+window.__bench.busy = (a, b) => window.__bench.longtasks.reduce((sum, [t, d]) =>
+  sum + Math.max(0, Math.min(t + d, b) - Math.max(t, a)), 0) / (b - a);
+const KEEP = [
+  [/\/api\/drive\/step$/, (d) => ({ latency_ms: d.latency_ms, compute_ms: d.compute_ms })],
+  [/\/api\/workspaces\/[^/]+\/path$/, (d) => ({ predictions: d.predictions })],
+  [/\/api\/rollouts\/[^/]+$/, (d) => ({ id: d.id, n_predictions: d.n_predictions, pred: d.images.pred, timing: d.timing })],
+  [/\/api\/planning\/results\/[^/]+$/, (d) => ({ id: d.id, kind: d.kind, n: d.n, horizon: d.horizon, timing: d.timing,
+                                                 settings: d.settings, candidates: d.candidates.length })],
+  [/\/api\/(workspaces\/[^/]+\/rollout|planning\/workspaces\/[^/]+\/(rank|plan))$/, (d) => ({ id: d.id, cached: d.cached })],
+];
+const pageFetch = window.fetch;
+window.fetch = async function (input, init) {
+  const url = new URL(typeof input === "string" ? input : input.url, location.href).pathname;
+  const rec = { url, method: (init && init.method) || "GET", t0: performance.now() };
+  const r = await pageFetch.apply(this, arguments);
+  rec.t1 = performance.now(); rec.status = r.status;
+  const keep = KEEP.find(([re]) => re.test(url));
+  if (keep && r.ok) r.clone().json().then((d) => { Object.assign(rec, keep[1](d)); rec.t_json = performance.now();
+    window.__bench.calls.push(rec); }).catch(() => window.__bench.calls.push(rec));
+  else window.__bench.calls.push(rec);
+  return r;
+};
+window.__bench.latest = (pattern) => { const re = new RegExp(pattern), calls = window.__bench.calls;
+  for (let i = calls.length - 1; i >= 0; i--) if (calls[i].t_json !== undefined && re.test(calls[i].url)) return calls[i];
+  return null; };
+"""
+
+
+class StepTimeout(RuntimeError):
+    """A step of the bench that did not finish in its time: says which."""
+
+
+def stats(values) -> dict:
+    values = [v for v in values if v is not None]
+    if not values:
+        return {"median": None, "min": None, "max": None, "n": 0}
+    return {"median": round(statistics.median(values), 3), "min": round(min(values), 3),
+            "max": round(max(values), 3), "n": len(values)}
+
+
+def verdict(name: str, value) -> dict:
+    op, target = TARGETS[name]
+    met = None if value is None else (value >= target if op == ">=" else value <= target)
+    return {"value": value, "target": f"{op} {target}", "meets_target": met}
+
+
+def wait_until(pred, timeout: float, step: str, every: float = 0.1):
+    end = time.time() + timeout
+    while time.time() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(every)
+    raise StepTimeout(f"step '{step}' timed out after {timeout:.0f} s")
+
+
+# ------------------------------------------------------------------------------------------ the server
+class Server:
+    """``nwm serve`` in a subprocess on a free loopback port (its own process group, ended by its pid)."""
+
+    def __init__(self, data_dir: str, compile_model: bool):
+        self.t0 = time.time()
+        self.cmd = [str(ROOT / ".venv" / "bin" / "nwm"), "serve", *(["--compile"] if compile_model else []),
+                    "--shipped", MODEL, "--host", "127.0.0.1", "--port", "0", "--data-dir", data_dir]
+        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                     start_new_session=True)
+        self.lines: list[str] = []
+        self.url, self.last_ready = None, None
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def wait_ready(self, timeout: float):
+        """Cold start: the process prints its URL, then /api/ready answers 200 (the model is warmed up)."""
+        self.url = wait_until(lambda: self._url_or_exit(), 120, "server prints its URL")
+        self.url_s = round(time.time() - self.t0, 2)
+        self.ready = wait_until(self._ready, timeout, "server ready (/api/ready)", every=0.5)
+        self.ready_s = round(time.time() - self.t0, 2)
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+
+    def _alive(self):
+        if self.proc.poll() is not None:
+            raise RuntimeError(f"nwm serve exited ({self.proc.returncode}): " + "\n".join(self.lines[-20:]))
+
+    def _url_or_exit(self):
+        self._alive()
+        m = next((re.search(r"(http://127\.0\.0\.1:\d+)/", l) for l in self.lines if "http://" in l), None)
+        return m.group(1) if m else None
+
+    def _ready(self):
+        self._alive()
+        try:
+            with urllib.request.urlopen(self.url + "/api/ready", timeout=5) as r:
+                return json.loads(r.read())
+        except urllib.error.HTTPError as e:   # 503 while warming up; its body says how far
+            self.last_ready = json.loads(e.read() or b"null")
+            if self.last_ready and self.last_ready.get("error"):
+                raise RuntimeError(f"the server's model worker failed: {self.last_ready['error']}") from None
+        except (urllib.error.URLError, OSError):
+            pass
+        return None
+
+    def api(self, method: str, path: str, body=None, timeout: float = 30):
+        data = None if body is None else json.dumps(body).encode()
+        req = urllib.request.Request(self.url + path, data=data, method=method,
+                                     headers={"content-type": "application/json"} if data else {})
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return json.loads(r.read())
+
+    def job_times(self, job_id) -> dict:
+        """The job's queue wait and run time as the server saw them."""
+        j = self.api("GET", f"/api/jobs/{job_id}") if job_id else {}
+        if j.get("started") is None or j.get("finished") is None:
+            return {"status": j.get("status")}
+        return {"status": j["status"], "queue_wait_s": round(j["started"] - j["created"], 3),
+                "run_s": round(j["finished"] - j["started"], 3)}
+
+    def stop(self):
+        self.proc.terminate()
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+
+
+# ------------------------------------------------------------------------------------------ CPU of a tree
+def _stat(pid) -> list[str]:
+    """/proc/<pid>/stat after the command name: [state, ppid, ...]; [] once the process is gone."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def descendants(pid: int) -> list[int]:
+    kids: dict[int, list[int]] = {}
+    for d in filter(str.isdigit, os.listdir("/proc")):
+        if fields := _stat(d):
+            kids.setdefault(int(fields[1]), []).append(int(d))
+    out, todo = [], [pid]
+    while todo:
+        out.append(todo.pop())
+        todo += kids.get(out[-1], [])
+    return out
+
+
+def _cpu_ticks(pids) -> int:
+    return sum(int(f[11]) + int(f[12]) for f in map(_stat, pids) if f)  # utime + stime
+
+
+def chromium_pids() -> list[int]:
+    def comm(p):
+        try:
+            return open(f"/proc/{p}/comm").read()
+        except OSError:
+            return ""
+    return [p for p in descendants(os.getpid()) if comm(p).startswith("chrom")]
+
+
+def idle_cpu(page, server: Server, seconds: float) -> dict:
+    """Cores used by Chromium and by the server over ``seconds`` with nothing moving (one core = 1.0), and
+    the share of the page's main thread spent in long tasks meanwhile."""
+    browser, srv = chromium_pids(), descendants(server.proc.pid)
+    a = page.evaluate("performance.now()")
+    b0, s0, t0 = _cpu_ticks(browser), _cpu_ticks(srv), time.time()
+    time.sleep(seconds)
+    b1, s1, dt = _cpu_ticks(browser), _cpu_ticks(srv), time.time() - t0
+    hz = os.sysconf("SC_CLK_TCK")
+    return {"seconds": round(dt, 1), "chromium_processes": len(browser),
+            "chromium_cores": round((b1 - b0) / hz / dt, 3), "server_cores": round((s1 - s0) / hz / dt, 3),
+            "main_thread_in_long_tasks": round(page.evaluate("(a) => window.__bench.busy(a, performance.now())", a), 3),
+            "loadavg_1min": round(os.getloadavg()[0], 2)}
+
+
+# ------------------------------------------------------------------------------------------ the page
+def open_page(p, server: Server, timeout_s: float):
+    """The page, once it has its workspace, has seen the model ready and drawn its path, and the scene's
+    canvas is up; (browser, page, seconds from navigation to the scene, workspace id)."""
+    browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+    page = browser.new_page(viewport={"width": 1366, "height": 768})
+    page.set_default_timeout(timeout_s * 1000)
+    page.add_init_script(FETCH_PROBE)
+    t0 = time.time()
+    page.goto(server.url + "/")
+    wait_page(page, """() => sessionStorage.getItem('nwm-ws') &&
+        window.__bench.calls.some(c => c.url === '/api/ready' && c.status === 200) &&
+        window.__bench.calls.some(c => c.url.endsWith('/path'))""", None, timeout_s, "page load (workspace, readiness, path)")
+    wait_until(lambda: page.frame_locator("iframe").first.locator("canvas").count(), timeout_s, "scene canvas", 0.2)
+    scene_s = round(time.time() - t0, 2)
+    _close_webgl_notice(page)
+    return browser, page, scene_s, page.evaluate("sessionStorage.getItem('nwm-ws')")
+
+
+def _close_webgl_notice(page, wait_s: float = 20.0):
+    """viser's "Software WebGL rendering detected" notice never closes by itself and covers the scene."""
+    end = time.time() + wait_s
+    while time.time() < end:
+        inner = next((f for f in page.frames if "/viser/" in f.url), None)
+        if inner is not None and inner.evaluate("""() => { let k = 0;
+                document.querySelectorAll('.mantine-Notification-root').forEach(n => {
+                  if (n.textContent.includes('Software WebGL')) { n.remove(); k++; } }); return k; }"""):
+            return
+        time.sleep(0.5)
+
+
+def wait_page(page, expression: str, arg, timeout_s: float, step: str):
+    try:
+        page.wait_for_function(expression, arg=arg, polling=20, timeout=timeout_s * 1000)
+    except Exception as e:  # noqa: BLE001
+        raise StepTimeout(f"step '{step}' timed out after {timeout_s:.0f} s: {str(e).splitlines()[0]}") from None
+
+
+def click(page, selector: str, name: str):
+    """Click a control by id, else by its visible name (the page's ids may change)."""
+    loc = page.locator(selector)
+    (loc if loc.count() else page.get_by_role("button", name=name)).first.click()
+
+
+def latest(page, pattern: str):   # the page's latest kept response whose path matches, else None
+    return page.evaluate("(p) => window.__bench.latest(p)", pattern)
+
+
+def hold_key(page, key: str, hold_s: float, how: str) -> tuple[float, float]:
+    """Hold ``key`` for ``hold_s``, its keydown repeated at 30 Hz as a keyboard's auto-repeat: ``in_page``
+    dispatches the repeats from a page timer (as the OS queues them: none waits for the last to be handled);
+    ``playwright`` sends trusted key events, each one waiting for the page to take it. The page's clock at
+    the press and at the release."""
+    if how == "in_page":
+        t_start = page.evaluate("""(key) => { window.__bench.repeat = setInterval(() => document.dispatchEvent(
+            new KeyboardEvent('keydown', { key, repeat: true, bubbles: true })), 1000 / 30); return performance.now(); }""", key)
+        time.sleep(hold_s)
+        return t_start, page.evaluate("() => { clearInterval(window.__bench.repeat); return performance.now(); }")
+    t_start, end = page.evaluate("performance.now()"), time.time() + hold_s
+    while time.time() < end:
+        page.keyboard.down(key)
+        time.sleep(1 / 30)
+    page.keyboard.up(key)
+    return t_start, page.evaluate("performance.now()")
+
+
+def live_drive(page, hold_s: float, repeats: int, timeout_s: float, ways=("in_page", "playwright")) -> dict:
+    page.evaluate("""() => { const img = document.getElementById('drive-pred') || document.querySelector('.drive-view img');
+        img.scrollIntoView({ block: 'center' });
+        if (!window.__bench.watching) img.addEventListener('load', () => window.__bench.loads.push(performance.now()));
+        window.__bench.watching = true;
+        document.activeElement && document.activeElement.blur(); }""")
+    page.keyboard.press("j")  # the first step resets the drive at the start pose
+    wait_page(page, "() => window.__bench.loads.length > 0", None, timeout_s, "first live-drive frame")
+    out = {"key": "j (turn left in place: never leaves the map)"}
+    for how in ways:
+        runs = []
+        for _ in range(repeats):
+            time.sleep(1.0)
+            n_calls = page.evaluate("window.__bench.calls.length")
+            t_start, t_end = hold_key(page, "j", hold_s, how)
+            r = page.evaluate("""([a, b, n]) => ({ loads: window.__bench.loads.filter(t => t >= a && t <= b).length,
+                keydowns: window.__bench.keydowns.filter(t => t >= a && t <= b).length, busy: window.__bench.busy(a, b),
+                steps: window.__bench.calls.slice(n).filter(c => c.url === '/api/drive/step') })""", [t_start, t_end, n_calls])
+            steps, held = r["steps"], (t_end - t_start) / 1000
+            runs.append({"hold_s": round(held, 2), "image_updates": r["loads"], "updates_per_s": round(r["loads"] / held, 2),
+                         "keydowns_per_s": round(r["keydowns"] / held, 1), "requests": len(steps),
+                         "main_thread_in_long_tasks": round(r["busy"], 3),
+                         "errors": sum(1 for c in steps if c["status"] != 200),
+                         "answer_to_next_request_ms": stats(b["t0"] - a["t_json"] for a, b in zip(steps, steps[1:])
+                                                            if a.get("t_json") is not None),
+                         "round_trip_ms": stats(c["t1"] - c["t0"] for c in steps),
+                         "server_latency_ms": stats(c.get("latency_ms") for c in steps),
+                         "model_compute_ms": stats(c.get("compute_ms") for c in steps)})
+        out[how] = {"runs": runs, "updates_per_s": stats(r["updates_per_s"] for r in runs)}
+    out["updates_per_s"] = out["in_page"]["updates_per_s"]
+    return out
+
+
+def path_of_8(page, server: Server, wid: str, timeout_s: float) -> dict:
+    """Waypoints (through the API, as the scene's ground clicks add them) for a path of 8 predictions."""
+    ws = server.api("GET", f"/api/workspaces/{wid}")
+    sx, sy, yaw = ws["start"]["x"], ws["start"]["y"], ws["start"]["yaw"]
+    dist, path = 2.0, None
+    for _ in range(6):
+        server.api("DELETE", f"/api/workspaces/{wid}/waypoints")
+        server.api("POST", f"/api/workspaces/{wid}/waypoints", {"x": sx + dist * math.cos(yaw), "y": sy + dist * math.sin(yaw)})
+        path = server.api("GET", f"/api/workspaces/{wid}/path")
+        if path["predictions"] == 8:
+            break
+        dist *= 8 / max(path["predictions"], 1)
+    if path["predictions"] != 8:
+        raise RuntimeError(f"could not draw a path of 8 predictions (got {path['predictions']})")
+    wait_page(page, "() => (window.__bench.latest('/path$') || {}).predictions === 8", None, timeout_s,
+              "the page shows the path")
+    return path
+
+
+def timed_action(page, server: Server, button: tuple[str, str], done_js: str, arg, patterns: tuple[str, str],
+                 timeout_s: float, step: str) -> dict:
+    """Click ``button`` (selector, name); time it until ``done_js(arg)`` holds in the page and the page has
+    painted twice since (what the page draws on a result it draws in the task that receives it). The phases
+    come from the page's own clock: click -> job POST sent, the POST, -> result GET sent (the server's job and
+    the event that says it is done), the result GET, -> shown (images fetched and decoded, drawing)."""
+    t_click = page.evaluate("performance.now()")
+    t0 = time.perf_counter()
+    click(page, *button)
+    wait_page(page, done_js, arg, timeout_s, step)
+    t_shown = page.evaluate("() => new Promise(r => requestAnimationFrame(() => requestAnimationFrame(() => r(performance.now()))))")
+    seconds = time.perf_counter() - t0
+    post, result = (latest(page, pattern) or {} for pattern in patterns)
+    ms = lambda a, b: round(b - a, 1) if a is not None and b is not None else None
+    phases = {"click_to_post_sent": ms(t_click, post.get("t0")), "post_round_trip": ms(post.get("t0"), post.get("t1")),
+              "post_answered_to_result_get": ms(post.get("t1"), result.get("t0")),
+              "result_get": ms(result.get("t0"), result.get("t_json")), "result_to_shown": ms(result.get("t_json"), t_shown)}
+    return {"click_to_shown_s": round(seconds, 3), "page_phases_ms": phases, "job": server.job_times(post.get("id")),
+            "cached": post.get("cached")}
+
+
+ROLLOUTS, RESULTS = "^/api/rollouts/[^/]+$", "^/api/planning/results/[^/]+$"
+ROLLOUT_SHOWN = """(prev) => { const r = window.__bench.latest('%s'); if (!r || r.id === prev) return false;
+  const shown = new Set([...document.images].filter(i => i.complete && i.naturalWidth > 0).map(i => i.src));
+  return r.pred.length === r.n_predictions && r.pred.every(u => shown.has(new URL(u, location.href).href)); }""" % ROLLOUTS
+PLAN_SHOWN = "([prev, kind]) => { const r = window.__bench.latest('%s'); return r && r.id !== prev && r.kind === kind; }" % RESULTS
+
+
+ACTIONS = {  # button (id, its name), shown when, its argument from the last result's id, job POST, result GET
+    "rollout_8": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
+    "rank_16": (("#rank", "Rank samples"), PLAN_SHOWN, lambda prev: [prev, "rank"], r"/workspaces/[^/]+/rank$", RESULTS),
+    "cem_defaults": (("#plan", "Plan (CEM)"), PLAN_SHOWN, lambda prev: [prev, "plan"], r"/workspaces/[^/]+/plan$", RESULTS),
+}
+
+
+def repeated(page, server: Server, name: str, repeats: int, timeout_s: float) -> dict:
+    button, shown, arg, post, result = ACTIONS[name]
+    runs = []
+    for _ in range(repeats):
+        prev = (latest(page, result) or {}).get("id")
+        run = timed_action(page, server, button, shown, arg(prev), (post, result), timeout_s, f"{name}: click -> shown")
+        r = latest(page, result)
+        run.update({k: r[k] for k in ("timing", "n_predictions", "n", "horizon", "candidates", "settings") if k in r})
+        runs.append(run)
+        time.sleep(0.5)
+    return {"runs": runs, "click_to_shown_s": stats(r["click_to_shown_s"] for r in runs)}
+
+
+def set_goal_at_path_end(page, server: Server, wid: str, timeout_s: float):
+    path = server.api("GET", f"/api/workspaces/{wid}/path")
+    x, y, yaw = path["poses"][-1]
+    t = page.evaluate("performance.now()")
+    server.api("PATCH", f"/api/workspaces/{wid}", {"goal": {"x": x, "y": y, "yaw": yaw}})
+    wait_page(page, "([t, url]) => window.__bench.calls.some(c => c.url === url && c.method === 'GET' && c.t0 > t)",
+              [t, f"/api/workspaces/{wid}"], timeout_s, "the page fetches the workspace with its goal")
+    if page.locator("#rank-n").count():
+        page.locator("#rank-n").fill("16")
+
+
+def run_page(server: Server, args, out: dict, loads: list):
+    from playwright.sync_api import sync_playwright
+    with sync_playwright() as p:
+        browser, page, out["page"]["load_to_scene_s"], wid = open_page(p, server, args.step_timeout)
+        try:
+            out["settings"]["workspace_settings"] = server.api("GET", f"/api/workspaces/{wid}")["settings"]
+            time.sleep(3.0)
+            out["idle"] = {"scene_only": idle_cpu(page, server, args.idle_s)}
+            loads.append(("live_drive", os.getloadavg()[0]))
+            out["live_drive"] = live_drive(page, args.hold_s, args.repeats, args.step_timeout)
+            path = path_of_8(page, server, wid, args.step_timeout)
+            out["settings"]["path"] = {"predictions": path["predictions"], "cost_s_estimate": path.get("cost_s")}
+            for name in ACTIONS:
+                if name == "rank_16":
+                    set_goal_at_path_end(page, server, wid, args.step_timeout)
+                loads.append((name, os.getloadavg()[0]))
+                out[name] = repeated(page, server, name, args.repeats, args.step_timeout)
+            time.sleep(3.0)
+            out["idle"]["after_actions"] = idle_cpu(page, server, args.idle_s)
+            # the same with the scene's iframe emptied: how much of each figure the 3D scene costs
+            page.evaluate("() => { const f = document.getElementById('scene') || document.querySelector('iframe'); f.src = 'about:blank'; }")
+            time.sleep(2.0)
+            out["idle"]["without_scene"] = idle_cpu(page, server, args.idle_s)
+            out["live_drive_without_scene"] = live_drive(page, args.hold_s, 1, args.step_timeout, ("in_page",))
+        finally:
+            browser.close()
+
+
+def summary(out: dict) -> dict:
+    figures = {"live_drive_updates_per_s": (out.get("live_drive") or {}).get("updates_per_s", {}).get("median"),
+               "idle_chromium_cores": max((v["chromium_cores"] for k, v in out.get("idle", {}).items()
+                                           if k != "without_scene"), default=None)}
+    for name in ACTIONS:
+        figures[name + "_s"] = (out.get(name) or {}).get("click_to_shown_s", {}).get("median")
+    return {name: verdict(name, value) for name, value in figures.items()}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", default=str(ROOT / "bench" / "results" / "browser.json"))
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--hold-s", type=float, default=5.0, help="seconds a drive key is held")
+    ap.add_argument("--idle-s", type=float, default=10.0, help="seconds of idle CPU sampling")
+    ap.add_argument("--ready-timeout", type=float, default=360.0, help="cold start -> ready limit (compile)")
+    ap.add_argument("--no-compile", action="store_true", help="the eager model (to try the bench quickly; "
+                    "not what `make serve` runs)")
+    ap.add_argument("--step-timeout", type=float, default=90.0, help="limit of each timed step in the page")
+    args = ap.parse_args(argv)
+    if not Path(CHROMIUM).exists():
+        print(f"{CHROMIUM} is absent: apt-get install -y chromium (Debian's package)", file=sys.stderr)
+        return 2
+    load, loads = MachineLoad(), [("start", os.getloadavg()[0])]
+    out = {"bench": "browser", "what": __doc__.split("\n\n")[0], "targets": {k: f"{op} {v}" for k, (op, v) in TARGETS.items()},
+           "settings": {"viewport": "1366x768", "chromium": CHROMIUM, "launch_args": LAUNCH_ARGS, "repeats": args.repeats,
+                        "hold_s": args.hold_s, "idle_s": args.idle_s, "compile": not args.no_compile}, "page": {}}
+    error = None
+    with tempfile.TemporaryDirectory(prefix="bench-browser-") as data_dir:
+        server = Server(data_dir, compile_model=not args.no_compile)
+        try:
+            server.wait_ready(args.ready_timeout)
+            out["settings"]["server_command"] = " ".join(server.cmd[1:]).replace(data_dir, "<tmp>")
+            out["cold_start"] = {"process_to_url_s": server.url_s, "process_to_ready_s": server.ready_s,
+                                 "model": server.ready.get("model")}
+            run_page(server, args, out, loads)
+        except (StepTimeout, RuntimeError) as e:
+            error = str(e)
+            print(f"bench_browser: {error}", file=sys.stderr)
+            out["server_output_tail"], out["server_last_ready"] = server.lines[-20:], server.last_ready
+        finally:
+            server.stop()
+    out["error"] = error
+    out["machine_load"] = {**load.stop(), "loadavg_1min_by_step": {k: round(v, 2) for k, v in loads},
+                           "idle_machine": max(v for _, v in loads) <= 0.5}
+    out["summary"] = summary(out)
+    print(json.dumps(out["summary"], indent=1))
+    print(f"wrote {write_result(args.out, out)}")
+    return 1 if error else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
