@@ -26,9 +26,9 @@ def wait_ready(client, timeout: float = 60.0, headers=None) -> dict:
 
 
 @contextlib.contextmanager
-def serve_on_loopback(app, ready_timeout: float = 60.0):
-    """Run ``app`` in a uvicorn thread on a free 127.0.0.1 port until its model is ready; yield the port,
-    then stop the server."""
+def serve_on_loopback(app, ready_timeout: float = 60.0, wait_for_model: bool = True):
+    """Run ``app`` in a uvicorn thread on a free 127.0.0.1 port until it answers (and, with
+    ``wait_for_model``, until its model is ready); yield the port, then stop the server."""
     import uvicorn
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -39,7 +39,8 @@ def serve_on_loopback(app, ready_timeout: float = 60.0):
     thread.start()
     try:
         wait_for(lambda: server.started, 30, "uvicorn start")
-        wait_for(lambda: app.state.explorer.ready, ready_timeout, "model ready")
+        if wait_for_model:
+            wait_for(lambda: app.state.explorer.ready, ready_timeout, "model ready")
         yield port
     finally:
         server.should_exit = True

@@ -13,27 +13,18 @@ from pathlib import Path
 
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
+from chromium import launch, playwright_or_skip, untrained_explorer
+from polling import wait_for
+
 SHOTS = Path(__file__).resolve().parents[1] / "docs" / "screenshots"
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium (Debian's package; no browser download)",
-                allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
-pytest.importorskip("viser")
-
-from polling import serve_on_loopback, wait_for  # noqa: E402
+sync_api = playwright_or_skip()
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    from server.app import create_app
-    from server.settings import Settings
-    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("browser")),
-                              default_sampler_steps=2))
-    with serve_on_loopback(app) as port:
-        yield f"http://127.0.0.1:{port}", app
+    with untrained_explorer(tmp_path_factory.mktemp("browser")) as served:
+        yield served
 
 
 def webgl_notice(page):
@@ -67,9 +58,7 @@ def test_explorer_in_chromium(live):
     SHOTS.mkdir(parents=True, exist_ok=True)
     timings = {}
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
-            "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        browser = launch(p)
         page = browser.new_page(viewport={"width": 1400, "height": 950})
         outside = []
         page.on("request", lambda r: outside.append(r.url) if not r.url.startswith((base, "blob:", "data:", "ws://127.0.0.1"))

@@ -4,41 +4,15 @@ server publishes is named beside the field and not sent, and a rollout clicked w
 is refused with 503 + Retry-After, says that it waits, and completes by itself once the model is ready."""
 from __future__ import annotations
 
-import contextlib
-import socket
 import threading
 
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
+from chromium import launch, playwright_or_skip
+from polling import serve_on_loopback
+
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-from pathlib import Path  # noqa: E402
-
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium", allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
-
-from polling import wait_for  # noqa: E402
-
-
-@contextlib.contextmanager
-def serve_before_ready(app):
-    """Run ``app`` in a uvicorn thread on a free loopback port, yielding as soon as it answers (the model
-    may still be loading)."""
-    import uvicorn
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    try:
-        wait_for(lambda: server.started, 30, "uvicorn start")
-        yield f"http://127.0.0.1:{port}"
-    finally:
-        server.should_exit = True
-        thread.join(15)
+sync_api = playwright_or_skip()
 
 
 def test_a_rollout_clicked_before_the_model_is_ready_completes_by_itself(tmp_path, monkeypatch):
@@ -55,9 +29,9 @@ def test_a_rollout_clicked_before_the_model_is_ready_completes_by_itself(tmp_pat
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path), default_sampler_steps=2, retry_after_s=1,
                               viser=False))
     ex = app.state.explorer
-    with serve_before_ready(app) as base, sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--no-first-run"])
+    with serve_on_loopback(app, wait_for_model=False) as port, sync_api.sync_playwright() as p:
+        base = f"http://127.0.0.1:{port}"
+        browser = launch(p)
         page = browser.new_page(viewport={"width": 1366, "height": 768})
         page.set_default_timeout(60_000)
         errors = []

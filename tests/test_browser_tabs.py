@@ -5,30 +5,19 @@ must have value property` and WebGL lost its context, blanking the whole scene (
 """
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 
-CHROMIUM = "/usr/bin/chromium"
+from chromium import launch, playwright_or_skip, untrained_explorer
+
 SIZES = [(1600, 1000), (1366, 768), (800, 900)]
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
-
-if not Path(CHROMIUM).exists():
-    pytest.skip(f"{CHROMIUM} is absent: apt-get install -y chromium (Debian's package; no browser download)",
-                allow_module_level=True)
-sync_api = pytest.importorskip("playwright.sync_api", reason="playwright is not installed (pip install playwright)")
-pytest.importorskip("viser")
-
-from polling import serve_on_loopback  # noqa: E402
+sync_api = playwright_or_skip()
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    from server.app import create_app
-    from server.settings import Settings
-    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("tabs")), default_sampler_steps=2))
-    with serve_on_loopback(app) as port:
-        yield f"http://127.0.0.1:{port}"
+    with untrained_explorer(tmp_path_factory.mktemp("tabs")) as (base, _):
+        yield base
 
 
 def page_errors(page) -> list[str]:
@@ -44,9 +33,7 @@ def page_errors(page) -> list[str]:
 
 def test_every_scene_tab_opens_without_a_page_error(live):
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=[
-            "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
-            "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"])
+        browser = launch(p)
         try:
             for width, height in SIZES:
                 page = browser.new_page(viewport={"width": width, "height": height})
