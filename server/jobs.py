@@ -245,7 +245,11 @@ class JobQueue:
             return round(total, 3)
 
     def _estimate(self, job: Job) -> float:
-        return job.estimate_s * self._rate.get(job.kind, 1.0)
+        return self.calibrated(job.kind, job.estimate_s)
+
+    def calibrated(self, kind: str, estimate_s: float) -> float:
+        """``estimate_s`` (the cost model's) scaled by how long this kind of job really took here so far."""
+        return estimate_s * self._rate.get(kind, 1.0)
 
     def depth(self) -> int:
         with self._cv:

@@ -335,3 +335,18 @@ def test_kill_9_during_training_resumes_from_the_last_checkpoint(tmp_path):
     assert [r["step"] for r in rows] == list(range(1, step + 3))
     print(f"\nkill -9 during training: killed after {max(logged)} logged steps, checkpoint at {step} loaded, "
           f"resumed to {step + 2}; stray files beside latest.pt: {stray}")
+
+
+def test_estimates_are_calibrated_by_the_jobs_timed_here():
+    q = JobQueue(capacity=4, timeout_s=10)
+    q.start()
+    try:
+        wait_for(q.ready.is_set, 30)
+        assert q.calibrated("rollout", 2.0) == 2.0  # nothing timed yet: the cost model's own figure
+        job = q.submit("rollout", lambda ctx: time.sleep(0.2), estimate_s=10.0)  # the model guessed 50x too long
+        assert job.wait(10) and job.status == "done"
+        elapsed = job.finished - job.started
+        assert q.calibrated("rollout", 10.0) == pytest.approx(elapsed, rel=0.02) and elapsed < 1.0
+        assert q.calibrated("rank", 10.0) == 10.0  # each kind has its own rate
+    finally:
+        q.stop()

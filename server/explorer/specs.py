@@ -123,10 +123,11 @@ class Specs:
 
     def path_cost(self, ws: Workspace, preview: Optional[PathPreview] = None) -> tuple[int, float]:
         """(predictions, estimated seconds) of rolling the workspace's drawn path (``preview``, when already
-        made) out with its settings."""
+        made) out with its settings: the cost model calibrated by the rollouts this server has timed, the
+        one estimate the page and the scene both show."""
         s = ws.settings
         n = max(len((preview or self.path_preview(ws)).steps) // s.time_skip, 1)
-        return n, self.engine.cost_s(n, s.steps, s.samples, s.block)
+        return n, round(self.queue.calibrated("rollout", self.engine.cost_s(n, s.steps, s.samples, s.block)), 3)
 
     def estimate(self, spec: RolloutSpec) -> float:
         return self.engine.cost_s(len(spec.steps) // spec.time_skip, spec.sampler_steps, spec.samples, spec.block)
