@@ -38,6 +38,19 @@ def diff_image(pred: np.ndarray, truth: np.ndarray, gain: float = 2.0) -> np.nda
     return np.clip(d, 0, 255).astype(np.uint8)
 
 
+SPREAD_FULL_SCALE = 64.0  # a per-pixel std (0-255 levels) drawn at the top of the colour scale
+
+
+def spread_image(samples: np.ndarray) -> np.ndarray:
+    """A heat map (H, W, 3 uint8, inferno) of the per-pixel spread of N samples (N, H, W, 3) of one frame: a
+    hallucination signal that needs no truth (where the samples disagree, the model is guessing), on one fixed
+    scale so that frames and rollouts compare."""
+    import cv2
+    std = samples.astype(np.float32).std(0).mean(-1)
+    level = np.clip(std / SPREAD_FULL_SCALE * 255, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(cv2.applyColorMap(level, cv2.COLORMAP_INFERNO), cv2.COLOR_BGR2RGB)
+
+
 def image_metrics(pred: np.ndarray, truth: np.ndarray) -> tuple[list[float], list[float]]:
     """PSNR [dB] and SSIM per frame of uint8 (T, H, W, 3) pairs (nwm.metrics.image)."""
     from nwm.metrics.image import capped_psnr, ssim
@@ -127,6 +140,8 @@ class RolloutResult:
             return self.pred[sample, i]
         if kind == "context":
             return self.context[i]
+        if kind == "spread" and self.pred.shape[0] > 1:
+            return spread_image(self.pred[:, i])
         if self.truth is None:
             raise KeyError(kind)
         if kind == "truth":
@@ -152,6 +167,7 @@ class RolloutResult:
                   "context": [url("context", i) for i in range(len(self.context))]}
         if n > 1:
             images["samples"] = [[url("pred", i, s) for i in range(p)] for s in range(n)]
+            images["spread"] = [url("spread", i) for i in range(p)]
         if self.truth is not None:
             images["truth"] = [url("truth", i) for i in range(p)]
             images["diff"] = [url("diff", i) for i in range(p)]

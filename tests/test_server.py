@@ -527,3 +527,22 @@ def test_a_path_through_a_wall_is_flagged_in_its_preview(client, start):
     client.patch(f"/api/workspaces/{wid}", json={"waypoints": far})
     preview = client.get(f"/api/workspaces/{wid}/path").json()
     assert preview["walls"] and "inside or across a wall" in preview["wall_warning"]
+
+
+def test_the_spread_of_several_samples_is_a_heat_map_per_frame(client, start):
+    import cv2
+    from server.engine import spread_image
+    same = np.full((3, 8, 8, 3), 90, np.uint8)
+    apart = same.copy()
+    apart[0, :4] = 0
+    assert spread_image(same).max() < 10 and spread_image(apart)[:4].mean() > spread_image(apart)[4:].mean() + 50
+    one = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 21})).json()["result"]
+    assert "spread" not in one["images"]  # one sample: nothing to compare
+    assert client.get(f"/api/rollouts/{one['id']}/images/spread/0.png").status_code == 404
+    three = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 21, "samples": 3}))
+    result = three.json()["result"]
+    assert len(result["images"]["spread"]) == result["n_predictions"]
+    png = client.get(result["images"]["spread"][0])
+    assert png.status_code == 200
+    heat = cv2.imdecode(np.frombuffer(png.content, np.uint8), cv2.IMREAD_COLOR)
+    assert heat.shape[:2] == (64, 64) and heat.max() > 0

@@ -296,6 +296,7 @@ async function loadRollout(id, frame) {
       el.appendChild(img); }); };
   $("truth-label").textContent = truthLabel(r.truth);
   mk(r.images.pred, "strip-pred"); mk(r.images.truth, "strip-truth"); mk(r.images.diff, "strip-diff"); mk(r.images.context, "strip-context");
+  mk(r.images.spread, "strip-spread"); $("spread-row").hidden = !r.images.spread;
   $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} ${r.settings.timestep_spacing} · skip ${r.time_skip}${r.settings.block > 1 ? ` · ${r.settings.block} per hop` : ""}`;
   $("timeline").max = Math.max(r.n_predictions - 1, 0); $("timeline").disabled = false;
   const t = r.timing;
