@@ -40,13 +40,11 @@ import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
 from bench.costs import MachineLoad, write_result  # noqa: E402
+from chromium import CHROMIUM, LAUNCH_ARGS, launch  # noqa: E402  (the browser tests' launcher: one owner)
 
-CHROMIUM = "/usr/bin/chromium"
-LAUNCH_ARGS = ["--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader", "--disable-dev-shm-usage",
-               "--no-first-run", "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 MODEL = "embedded-ti"
 TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep the scene from eating a core" (the
     # larger of the two idles with the scene open; the bound is this bench's reading of it)
@@ -243,7 +241,7 @@ def idle_cpu(page, server: Server, seconds: float) -> dict:
 def open_page(p, server: Server, timeout_s: float):
     """The page, once it has its workspace, has seen the model ready and drawn its path, and the scene's
     canvas is up; (browser, page, seconds from navigation to the scene, workspace id)."""
-    browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=LAUNCH_ARGS)
+    browser = launch(p)
     page = browser.new_page(viewport={"width": 1366, "height": 768})
     page.set_default_timeout(timeout_s * 1000)
     page.add_init_script(FETCH_PROBE)
