@@ -164,7 +164,12 @@ def _eval_planning(args, wm, data) -> int:
                                   similarity=args.similarity, cem=cem_overrides(args), seed=args.plan_seed,
                                   constraint_parameterisation=args.constraint_parameterisation,
                                   time_skip=args.plan_time_skip, oracle_rows=not args.no_oracle_rows)
-    results = run_navigation_eval(wm, data, policy=args.policy, settings=settings, out_dir=args.out)
+    from nwm.evaluation.provenance import provenance
+    from nwm.planning.policy import DEFAULT_NOMAD
+    policy_file = Path(args.policy) if args.policy else (DEFAULT_NOMAD if DEFAULT_NOMAD.is_file() else None)
+    scored = provenance({**weight_files(args), "policy": policy_file}, data.root)
+    results = run_navigation_eval(wm, data, policy=args.policy, settings=settings, out_dir=args.out,
+                                  provenance=scored)
     print(format_navigation_table(results))
     print(f"wrote {results['path']}")
     return 0

@@ -207,6 +207,10 @@ def test_cli_eval_planning_with_the_trained_policy(tiny_world, tiny_checkpoint, 
     assert saved["n"] == 1 and not saved["policy"]["fallback"]
     assert saved["settings"]["constraint_cem"]["parameterisation"] == "per_step"
     assert all(row["satisfied"] for row in saved["constraints"].values())
+    import hashlib
+    scored = saved["provenance"]["weights"]  # what was scored, policy included
+    assert scored["policy"]["sha256"] == hashlib.sha256(trained_policy.read_bytes()).hexdigest()
+    assert scored["world_model"]["sha256"] == hashlib.sha256(tiny_checkpoint.read_bytes()).hexdigest()
 
 
 def test_similarity_comparison_is_paired_and_bounded_by_the_oracle(tiny_world, tiny_checkpoint, tmp_path, capsys):

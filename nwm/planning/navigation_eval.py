@@ -251,12 +251,15 @@ def format_navigation_table(results: dict) -> str:
 
 
 def run_navigation_eval(wm, data: DataSource, *, policy=None, settings: NavigationSettings | None = None,
-                        out_dir=None, progress: bool = True) -> dict:
+                        out_dir=None, progress: bool = True, provenance: dict | None = None) -> dict:
     """Open ``data``'s test split, pick the policy (:func:`~nwm.planning.policy.load_policy`: ``policy`` path,
-    else the shipped NoMaD, else the fallback), run :func:`evaluate_navigation`, write ``navigation.json``."""
+    else the shipped NoMaD, else the fallback), run :func:`evaluate_navigation`, write ``navigation.json``
+    (with ``provenance``, the caller's record of what was scored, as its last key)."""
     settings = settings or NavigationSettings()
     split, source = _split_and_policy(wm, data, policy, settings.goal_offset, progress)
     results = evaluate_navigation(wm, split, source, settings, progress)
+    if provenance is not None:
+        results["provenance"] = provenance
     return _save(results, data.root, out_dir, "navigation.json")
 
 
