@@ -5,6 +5,10 @@ port: 8000
 # shipped: embedded-ti   # a name from checkpoints/manifest.json (default: the manifest's default)
 # checkpoint: path/to/world_model.pt
 untrained: false
+# Datasets for start frames and replays: a folder, or where the parts of the official layout lie.
+# datasets:
+#   embedded: data/embedded
+#   mybot: {path: datasets/mybot, splits: data_splits/mybot, data_config: config/data_config.yaml, dataset: mybot}
 torch_threads: 1         # 1: two threads ran 11-50x slower on a busy 2-core CPU
 queue_size: 8            # waiting jobs; more -> 503 with Retry-After
 job_timeout_s: 300
