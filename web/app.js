@@ -297,7 +297,10 @@ async function loadRollout(id, frame) {
   $("truth-label").textContent = truthLabel(r.truth);
   mk(r.images.pred, "strip-pred"); mk(r.images.truth, "strip-truth"); mk(r.images.diff, "strip-diff"); mk(r.images.context, "strip-context");
   mk(r.images.spread, "strip-spread"); $("spread-row").hidden = !r.images.spread;
+  const far = r.truth && r.truth.kind === "nearest_recorded" ? r.truth.distance || [] : [];
+  far.forEach((d, i) => { const img = $("strip-truth").children[i]; if (img) img.title = `step ${i + 1}: the nearest recorded frame, ${d.toFixed(2)} m (pose distance) away`; });
   $("strip-info").textContent = `${r.id} · seed ${r.seed} · ${r.settings.sampler}${r.settings.steps} ${r.settings.timestep_spacing} · skip ${r.time_skip}${r.settings.block > 1 ? ` · ${r.settings.block} per hop` : ""}`;
+  if (far.length) $("strip-info").textContent += ` · truth up to ${Math.max(...far).toFixed(2)} m from the imagined pose (median ${[...far].sort((a, b) => a - b)[far.length >> 1].toFixed(2)} m): the further, the less it says`;
   $("timeline").max = Math.max(r.n_predictions - 1, 0); $("timeline").disabled = false;
   const t = r.timing;
   toast(`${r.n_predictions} predictions, seed ${r.seed}: ${Math.round(t.request_to_last_frame_ms || t.compute_ms)} ms server-side` + (r.warning ? ` — ${r.warning}` : ""), false);
