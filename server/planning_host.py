@@ -183,6 +183,19 @@ class PlanningHost:
         e = float(e)
         return e if math.isfinite(e) else None
 
+    @staticmethod
+    def _against_the_truth(cands: list[dict], goal) -> float | None:
+        """Give each candidate its final position's distance to the goal pose (the truth a map knows) and
+        return the pool's Spearman correlation of energy with that distance (1: the energy ranks as the truth
+        does; None with fewer than 3 finite energies)."""
+        from nwm.planning.navigation_rows import spearman
+        for c in cands:
+            c["goal_error_m"] = round(float(np.hypot(*(np.asarray(c["poses"][-1][:2]) - np.asarray(goal[:2])))), 4)
+        finite = [c for c in cands if c["energy"] is not None]
+        if len(finite) < 3:
+            return None
+        return round(spearman([c["energy"] for c in finite], [c["goal_error_m"] for c in finite]), 4)
+
     def _rank_json(self, res, meta: dict, steps: list[np.ndarray]) -> dict:
         cands = []
         colours = energy_colours(res.energies.tolist(), res.feasible.tolist())
@@ -194,6 +207,7 @@ class PlanningHost:
         if meta["policy"]["fallback"]:
             note += " (no NoMaD checkpoint is shipped: the samples never see the goal)"
         return {"id": "p-" + secrets.token_hex(6), **meta, "candidates": cands, "best": int(res.best),
+                "energy_truth_spearman": self._against_the_truth(cands, meta["goal"]),
                 "order": res.order.tolist(), "all_rejected": bool(res.all_rejected),
                 "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": note}
 
@@ -212,6 +226,7 @@ class PlanningHost:
         plan = {"energy": self._energy(res.energy), "feasible": bool(res.feasible), "source": res.source,
                 "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": plan_steps.tolist()}
         return {"id": "p-" + secrets.token_hex(6), **meta, "iterations": iters, "candidates": cands,
+                "energy_truth_spearman": self._against_the_truth(cands, meta["goal"]),
                 "best": int(last.elites[0]), "plan": plan, "energy_curve": [self._energy(e) for e in res.energy_curve],
                 "message": res.message or f"CEM: {len(iters)} iteration(s) x {len(cands)}; plan energy "
                                           f"{res.energy:.4f} ({res.source})"}

@@ -56,6 +56,10 @@ def test_rank_16_toward_goal(client, start):
     energies = [c["energy"] for c in res["candidates"]]
     assert all(e is not None for e in energies)
     assert res["candidates"][res["best"]]["energy"] == min(energies)
+    from nwm.planning.navigation_rows import spearman   # is the energy telling the truth about this pool?
+    errors = [np.hypot(c["poses"][-1][0] - goal["x"], c["poses"][-1][1] - goal["y"]) for c in res["candidates"]]
+    np.testing.assert_allclose([c["goal_error_m"] for c in res["candidates"]], errors, atol=1e-3)
+    assert res["energy_truth_spearman"] == pytest.approx(spearman(energies, errors), abs=1e-3)
     assert client.get(f"/api/planning/results/{res['id']}").json()["id"] == res["id"]
     # a hard forbidden zone over everything: all rejected, the least-violating one shown
     zone = {"xmin": start["x"] - 50, "ymin": start["y"] - 50, "xmax": start["x"] + 50, "ymax": start["y"] + 50}
@@ -79,6 +83,7 @@ def test_cem(client, start):
     res = r.json()["result"]
     assert len(res["iterations"]) == 2 and len(res["iterations"][0]["elites"]) == 2
     assert len(res["energy_curve"]) == 2 and len(res["plan"]["steps"]) == 4
+    assert all(c["goal_error_m"] >= 0 for c in res["candidates"]) and -1 <= res["energy_truth_spearman"] <= 1
     for curve, it in zip(res["energy_curve"], res["iterations"]):  # elites: the top-k of each population
         order = np.argsort(it["energies"], kind="stable")
         assert curve == it["best_energy"] == min(it["energies"]) and it["elites"] == order[:2].tolist()

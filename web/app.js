@@ -370,8 +370,11 @@ async function onPlanEvent(type, d) {
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
   const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r;
   const viol = r.candidates.filter((k) => !k.feasible).length;
+  const rho = r.energy_truth_spearman, near = Math.min(...r.candidates.map((k) => k.goal_error_m));
   $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
-    (viol ? ` · ${viol} violate a constraint (grey)` : "");
+    (viol ? ` · ${viol} violate a constraint (grey)` : "") +
+    ` · best ends ${r.candidates[r.best].goal_error_m.toFixed(2)} m from the goal (nearest candidate ${near.toFixed(2)} m)` +
+    (rho === null ? "" : ` · energy vs true distance: Spearman ${rho.toFixed(2)} (1 = the energy ranks as the truth)`);
   charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo();
 }
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
