@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -20,6 +19,7 @@ import torch
 from nwm.data import actions as A
 from nwm.data.transforms import images_to_tensor
 from nwm.metrics.image import ssim
+from nwm.worlds.dataset import DatasetTruth
 from nwm.worlds.explore import ROBOT_RADIUS
 
 COARSE_OFFSETS = (  # metric offsets (dx, dy, dyaw) applied in the target's frame
@@ -64,30 +64,17 @@ def nearest(similarities: torch.Tensor, rng: np.random.Generator | None = None) 
     return int(best[0] if rng is None else rng.choice(best))
 
 
-class Oracle:
-    """The truth of a world dataset at any pose: each trajectory's map, rendered as the dataset's frames were."""
+class Oracle(DatasetTruth):
+    """The truth of a world dataset (:class:`~nwm.worlds.dataset.DatasetTruth`) at the model's image size, and
+    the retrieval candidates and nulls drawn from it."""
 
     def __init__(self, dataset_dir, image_size: int):
-        from nwm.worlds.dataset import oracle_render_settings
-        self.dataset_dir, self.image_size, self._maps = Path(dataset_dir), image_size, {}
-        self.render_settings = oracle_render_settings(self.dataset_dir)
-
-    @staticmethod
-    def available(dataset_dir) -> bool:
-        return (Path(dataset_dir) / "trajectories.json").is_file()
-
-    def world_map(self, traj_name):
-        from nwm.worlds.dataset import map_for_trajectory
-        if traj_name not in self._maps:
-            self._maps[traj_name] = map_for_trajectory(self.dataset_dir, traj_name)
-        return self._maps[traj_name]
+        super().__init__(dataset_dir)
+        self.image_size = image_size
 
     def views(self, traj_name, poses) -> torch.Tensor:
         """(M, 3, S, S) renders in [-1, 1] of world poses (M, 3) in the trajectory's map."""
-        from nwm.worlds.render import render
-        frames = render(self.world_map(traj_name), np.asarray(poses).reshape(-1, 3), size=self.image_size,
-                        **self.render_settings)
-        return images_to_tensor(frames)
+        return images_to_tensor(self.render(traj_name, poses, self.image_size))
 
     @staticmethod
     def coarse_candidates(target_pose, context_pose, other_target_pose) -> np.ndarray:

@@ -18,7 +18,6 @@ of each trajectory and the dataset's render settings.
 from __future__ import annotations
 
 from collections import OrderedDict
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,8 +25,8 @@ import torch
 from nwm.data import actions as A
 from nwm.data.transforms import images_to_tensor
 from nwm.world_model import Rollout
-from nwm.worlds import DATASET_SUPERSAMPLE, WorldMap, map_for_trajectory, render
-from nwm.worlds.dataset import oracle_render_settings
+from nwm.worlds import DATASET_SUPERSAMPLE, WorldMap, render
+from nwm.worlds.dataset import DatasetTruth
 
 CACHE_FRAMES = 8192  # encoded views kept per oracle: a planner's repeats and paired rows revisit poses
 
@@ -109,27 +108,23 @@ class OracleWorldModel:
         return latents.unflatten(0, relative_poses.shape[:2])
 
 
-class DatasetOracle:
-    """Oracle world models for the examples of a world dataset (``nwm.worlds.make_dataset``): each
-    trajectory's map (``map_for_trajectory``) rendered with the dataset's settings (``oracle_render_settings``)."""
+class DatasetOracle(DatasetTruth):
+    """Oracle world models for the examples of a world dataset (``nwm.worlds.make_dataset``): its truth
+    (:class:`~nwm.worlds.dataset.DatasetTruth`: each trajectory's map, the dataset's render settings)."""
 
     def __init__(self, dataset_dir, world_model):
-        self.root = Path(dataset_dir)
+        super().__init__(dataset_dir)
         self.world_model = world_model
-        self.render_settings = oracle_render_settings(self.root)
-        self._maps: dict[str, WorldMap] = {}
 
-    @staticmethod
-    def unavailable_reason(dataset_dir) -> str | None:
+    @classmethod
+    def unavailable_reason(cls, dataset_dir) -> str | None:
         """None where the dataset's maps are known, else why no oracle can draw its views."""
-        if not (Path(dataset_dir) / "trajectories.json").is_file():
+        if not cls.available(dataset_dir):
             return (f"{dataset_dir} is not an embedded-world dataset (no trajectories.json naming each "
                     "trajectory's map), so no oracle can render its views")
         return None
 
     def at(self, traj_name: str, start_pose) -> OracleWorldModel:
         """The oracle of ``traj_name``'s map from the world pose ``start_pose``."""
-        if traj_name not in self._maps:
-            self._maps[traj_name] = map_for_trajectory(self.root, traj_name)
-        return OracleWorldModel(self.world_model, self._maps[traj_name], start_pose,
+        return OracleWorldModel(self.world_model, self.world_map(traj_name), start_pose,
                                 render_settings=self.render_settings)

@@ -122,3 +122,27 @@ def map_for_trajectory(dataset_dir, traj_name: str) -> WorldMap:
     if traj_name not in mapping:
         raise KeyError(f"trajectory {traj_name!r} is not in {index}")
     return WorldMap.load_json(dataset_dir / "maps" / f"{mapping[traj_name]}.json")
+
+
+class DatasetTruth:
+    """The truth of a world dataset at any pose: each trajectory's map (read once) rendered with the settings
+    the dataset's frames were made with. What the evaluation's retrieval and the planners' oracle both draw."""
+
+    def __init__(self, dataset_dir):
+        self.root = Path(dataset_dir)
+        self.render_settings = oracle_render_settings(self.root)
+        self._maps: dict[str, WorldMap] = {}
+
+    @staticmethod
+    def available(dataset_dir) -> bool:
+        """Whether the dataset names each trajectory's map (``trajectories.json``), so its truth can be drawn."""
+        return (Path(dataset_dir) / "trajectories.json").is_file()
+
+    def world_map(self, traj_name: str) -> WorldMap:
+        if traj_name not in self._maps:
+            self._maps[traj_name] = map_for_trajectory(self.root, traj_name)
+        return self._maps[traj_name]
+
+    def render(self, traj_name: str, poses, size: int) -> np.ndarray:
+        """uint8 (M, size, size, 3) views of world poses (M, 3) in the trajectory's map."""
+        return render(self.world_map(traj_name), np.asarray(poses).reshape(-1, 3), size=size, **self.render_settings)
