@@ -33,6 +33,7 @@ import torch
 
 from nwm.data import actions as A
 from nwm.data.datasets import RolloutEvalDataset, TimeEvalDataset, TrajectorySplit, collate
+from nwm.data.source import DataSource
 from nwm.data.transforms import images_to_tensor
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.evaluation.oracle import COARSE_CANDIDATES, Oracle
@@ -273,23 +274,20 @@ def _header(wm, settings: EvalSettings, dataset_dir, train_dataset_dir) -> dict:
             "settings": {k: v for k, v in settings.__dict__.items() if k != "extra"}}
 
 
-def evaluate(wm, *, dataset_dir, test_split, train_split, data_config=None, image_size=64,
+def evaluate(wm, data: DataSource, *, train_data: DataSource | None = None, image_size=64,
              settings: EvalSettings | None = None, out_dir=None, progress: bool = True,
-             train_dataset_dir=None, train_data_config=None, weights: dict | None = None,
-             dataset_name: str | None = None) -> dict:
-    """Run every protocol; print nothing; write ``eval.json`` and ``rollouts.png`` (``rollouts_block<b>.png``
-    for the other block sizes) into ``out_dir``. ``train_split`` (the mean-frame baseline's images) lies in
-    ``train_dataset_dir`` (read with ``train_data_config``), default ``dataset_dir``: a test-only world (e.g.
-    validation maps for choosing settings without looking at the test maps) keeps the training set's mean
-    frame. ``weights`` ({role: file}) are the files scored, digested into ``provenance``. ``dataset_name``
-    picks the section of a data config with several (the official layout)."""
+             weights: dict | None = None) -> dict:
+    """Run every protocol on ``data``'s test split; print nothing; write ``eval.json`` and ``rollouts.png``
+    (``rollouts_block<b>.png`` for the other block sizes) into ``out_dir``. The mean-frame baseline is the mean
+    of ``train_data``'s training split, default ``data``'s: a test-only world (e.g. validation maps for
+    choosing settings without looking at the test maps) keeps the training set's mean frame. ``weights``
+    ({role: file}) are the files scored, digested into ``provenance``."""
     settings = settings or EvalSettings()
-    open_split = lambda root, d, config: TrajectorySplit.open(root, d, dataset_name=dataset_name, data_config=config,
-                                                              image_size=image_size, preload=True, progress=progress)
-    train_dataset_dir = train_dataset_dir or dataset_dir
-    test = open_split(dataset_dir, test_split, data_config)
-    train = open_split(train_dataset_dir, train_split, train_data_config or data_config)
-    mean_img = mean_frame(train)
+    train_data = train_data or data
+    opened = lambda source, split: source.open_split(split, image_size=image_size, preload=True, progress=progress)
+    test = opened(data, "test")
+    mean_img = mean_frame(opened(train_data, "train"))
+    dataset_dir, train_dataset_dir = data.root, train_data.root
     oracle = Oracle(dataset_dir, image_size) if Oracle.available(dataset_dir) else None
     start = time.time()
     results = _header(wm, settings, dataset_dir, train_dataset_dir)

@@ -124,11 +124,8 @@ def run_eval(args) -> int:
                             feedback_modes=tuple(args.feedback), rollout_blocks=tuple(args.rollout_blocks),
                             context_noise=args.context_noise, official_n=args.official_sampler_n)
     train = data if args.train_data is None else DataSource.from_options(args.train_data, dataset=args.dataset)
-    results = evaluate(wm, dataset_dir=data.root, test_split=data.split_dir("test"), data_config=data.data_config,
-                       train_dataset_dir=train.root, train_split=train.split_dir("train"),
-                       train_data_config=train.data_config, dataset_name=data.dataset_name,
-                       image_size=wm.autoencoder.image_size, settings=settings, out_dir=args.out,
-                       weights=weight_files(args))
+    results = evaluate(wm, data, train_data=train, image_size=wm.autoencoder.image_size, settings=settings,
+                       out_dir=args.out, weights=weight_files(args))
     print(format_table(results))
     print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
     return 0

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from nwm.data.datasets import TrajectorySplit
+from nwm.data.source import DataSource
 from nwm.data.transforms import images_to_tensor
 from nwm.evaluate import EvalSettings, evaluate
 from nwm.evaluation.oracle import HARD_CANDIDATES, HARD_DISTANCE, Oracle, nearest, reachable
@@ -53,9 +54,7 @@ def test_evaluate_reports_every_protocol_and_correct_baselines(tiny_world, tmp_p
     wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
     settings = EvalSettings(horizons=(1, 4), shuffle_horizon=4, n_one_shot=6, n_rollouts=3, rollout_steps=4,
                             steps=2, batch_size=4, feedback_modes=("latent", "decode"), rollout_blocks=(1, 2))
-    results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
-                       train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
-                       settings=settings, out_dir=tmp_path, progress=False)
+    results = evaluate(wm, DataSource.from_options(tiny_world), settings=settings, out_dir=tmp_path, progress=False)
     one = results["one_shot"]
     assert set(one) >= {"k1", "k4", "shuffled_actions"}
     for k in ("k1", "k4"):
@@ -84,13 +83,12 @@ def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_s
     wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
     settings = EvalSettings(horizons=(1,), n_one_shot=2, n_rollouts=1, rollout_steps=2, steps=2, batch_size=2,
                             feedback_modes=("latent",))
-    common = dict(test_split=validation / "splits/test", train_split=tiny_world / "splits/train",
-                  data_config=validation / "data_config.yaml", settings=settings, progress=False)
-    results = evaluate(wm, dataset_dir=validation, train_dataset_dir=tiny_world,
-                       train_data_config=tiny_world / "data_config.yaml", **common)
+    common = dict(settings=settings, progress=False)
+    results = evaluate(wm, DataSource.from_options(validation), train_data=DataSource.from_options(tiny_world),
+                       **common)
     assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
-    with pytest.raises(FileNotFoundError):  # else the training trajectories are looked for in the validation world
-        evaluate(wm, dataset_dir=validation, **common)
+    with pytest.raises(FileNotFoundError):  # else the mean frame is looked for in the validation world: no train split
+        evaluate(wm, DataSource.from_options(validation), **common)
 
 
 def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for(tiny_world, tmp_path):
@@ -100,9 +98,7 @@ def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for
         torch.nn.init.normal_(block.adaLN_modulation[-1].weight, std=0.02)
     torch.nn.init.normal_(cdit.final_layer.linear.weight, std=0.02)
     wm = WorldModel(cdit, TinyAutoencoder(64), device="cpu", rollout_context_noise=0.3)
-    common = dict(dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
-                  train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
-                  progress=False)
+    common = dict(data=DataSource.from_options(tiny_world), progress=False)
     runs = {}
     for asked in (None, 0.0):
         settings = EvalSettings(horizons=(1,), n_one_shot=2, n_rollouts=2, rollout_steps=3, steps=2, batch_size=2,
@@ -134,9 +130,7 @@ def test_perceptual_distances_and_fid_are_reported_when_present_and_skipped_with
     wm = WorldModel(CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16), TinyAutoencoder(64), device="cpu")
     settings = EvalSettings(horizons=(1,), shuffle_horizon=1, n_one_shot=4, n_rollouts=2, rollout_steps=2, steps=2,
                             batch_size=4, feedback_modes=("latent",))
-    results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
-                       train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
-                       settings=settings, progress=False)
+    results = evaluate(wm, DataSource.from_options(tiny_world), settings=settings, progress=False)
     k1 = results["one_shot"]["k1"]
     assert {"model_lpips", "copy_lpips", "mean_lpips", "ae_lpips"} <= set(k1) and "model_dreamsim" not in k1
     assert k1["copy_lpips"] < k1["mean_lpips"]  # the frame before the target is perceptually nearer than the mean
@@ -212,9 +206,8 @@ def tiny_results(tiny_world, tmp_path_factory):
     settings = EvalSettings(horizons=(1, 4), shuffle_horizon=4, n_one_shot=5, n_rollouts=2, rollout_steps=2,
                             steps=2, batch_size=3, feedback_modes=("latent",), official_n=2,
                             official_sampler=("ddpm", 3), perceptual=(), fid=False)
-    results = evaluate(wm, dataset_dir=tiny_world, test_split=tiny_world / "splits/test",
-                       train_split=tiny_world / "splits/train", data_config=tiny_world / "data_config.yaml",
-                       settings=settings, progress=False, weights={"world_model": weights})
+    results = evaluate(wm, DataSource.from_options(tiny_world), settings=settings, progress=False,
+                       weights={"world_model": weights})
     return results, weights
 
 
