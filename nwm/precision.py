@@ -5,7 +5,7 @@ and on an AMD EPYC without them a bf16 GEMM ran 46x slower than fp32 (torch 2.13
 choice here assumes: :func:`probe` times a GEMM and a 3x3 convolution in both precisions once per process,
 and every "auto" (inference in :class:`nwm.world_model.WorldModel`, training's ``bf16: auto``) asks it.
 
-    >>> probe().summary()
+    >>> probe("cpu").summary()
     'bf16 GEMM 0.02x, conv 0.03x the speed of fp32 on AMD EPYC (no avx512_bf16/amx_bf16): auto picks fp32'
 """
 from __future__ import annotations
@@ -90,15 +90,16 @@ class Bf16Probe:
         """bf16 is faster at the op level (what training's ``bf16: auto`` follows)."""
         return min(self.gemm_speedup, self.conv_speedup) >= CHOOSE_SPEEDUP
 
+    def measured(self) -> str:
+        """What was timed, and where."""
+        where = torch.cuda.get_device_name(0) if self.device == "cuda" else cpu_info().describe()
+        return f"bf16 GEMM {self.gemm_speedup:.2f}x, conv {self.conv_speedup:.2f}x the speed of fp32 on {where}"
+
     def summary(self) -> str:
-        if self.device == "cuda":
-            where = torch.cuda.get_device_name(0)
-        else:
-            where = cpu_info().describe()
+        """The measurement and what inference's "auto" does with it."""
         verdict = ("auto picks bf16 where a model forward measures faster" if self.worth_timing
                    else "auto picks fp32")
-        return (f"bf16 GEMM {self.gemm_speedup:.2f}x, conv {self.conv_speedup:.2f}x the speed of fp32 on "
-                f"{where}: {verdict}")
+        return f"{self.measured()}: {verdict}"
 
     def as_json(self) -> dict:
         return {"device": self.device, "gemm_speedup": round(self.gemm_speedup, 3),
@@ -126,18 +127,22 @@ def speedup(fn, device: str = "cpu", repeats: int = 3) -> float:
     return best_seconds(lambda: run(False), repeats) / best_seconds(lambda: run(True), repeats)
 
 
+PROBE_REPEATS = 7  # best of 3 let a process's first conv timing swing from 1.6x to 0.8x; 7 holds within 0.1x
+
+
 @functools.cache
-def probe(device: str = "cpu") -> Bf16Probe:
-    """Time bf16 against fp32 once per process and device type: a 256^3 GEMM (the denoiser's linear
-    layers) and a 3x3 convolution (the autoencoder's). About 0.2 s on a CPU that emulates bf16."""
+def probe(device: str) -> Bf16Probe:
+    """Time bf16 against fp32 once per process and device type ("cpu" or "cuda"; no default, so that every
+    caller shares one cached measurement): a 256^3 GEMM (the denoiser's linear layers) and a 3x3 convolution
+    (the autoencoder's), best of PROBE_REPEATS. Under a second on a CPU that emulates bf16."""
     if device == "cuda" and not torch.cuda.is_bf16_supported():
         return Bf16Probe("cuda", 0.0, 0.0)
     gen = torch.Generator().manual_seed(0)
     a, b = (torch.randn(256, 256, generator=gen).to(device) for _ in range(2))
     image = torch.randn(2, 32, 32, 32, generator=gen).to(device)
     weight = torch.randn(32, 32, 3, 3, generator=gen).to(device)
-    return Bf16Probe(device, speedup(lambda: a @ b, device),
-                     speedup(lambda: torch.nn.functional.conv2d(image, weight, padding=1), device))
+    return Bf16Probe(device, speedup(lambda: a @ b, device, PROBE_REPEATS),
+                     speedup(lambda: torch.nn.functional.conv2d(image, weight, padding=1), device, PROBE_REPEATS))
 
 
 def resolve_bf16(setting: bool | str, device: torch.device | str) -> tuple[bool, str]:
@@ -147,5 +152,4 @@ def resolve_bf16(setting: bool | str, device: torch.device | str) -> tuple[bool,
     if setting != "auto":
         raise ValueError(f"bf16 must be true, false or \"auto\", got {setting!r}")
     result = probe(torch.device(device).type)
-    return result.pays, result.summary().replace("auto picks", "training uses").replace(
-        " where a model forward measures faster", "")
+    return result.pays, f"{result.measured()}: training uses {'bf16' if result.pays else 'fp32'}"
