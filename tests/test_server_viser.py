@@ -232,8 +232,9 @@ def test_plan_tab_offers_the_planners_presets_by_name(client):
         dropdown = next(m for m in pc.of_type("GuiDropdownMessage") if m["props"]["label"] == "Constraint")
         is_options_update = lambda m: (m.get("type") == "GuiUpdateMessage" and m["uuid"] == dropdown["uuid"]
                                        and "options" in m["updates"])
-        if not any(map(is_options_update, pc.messages)):
-            pc.read_until(is_options_update)
+        already = list(dropdown["props"]["options"]) == ["none", *names]  # built after the planner was ready
+        if not already and not any(map(is_options_update, pc.messages)):
+            pc.read_until(is_options_update)  # (no update comes when it was: waiting for one blocked the suite)
         sent = [dropdown["props"]["options"]] + [m["updates"]["options"] for m in pc.messages if is_options_update(m)]
         assert all(isinstance(o, str) for options in sent for o in options)
         assert list(sent[-1]) == ["none", *names]
