@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 NWM := $(VENV)/bin/nwm
 
-.PHONY: install serve demo test test-fast world checkpoints bench clean
+.PHONY: install serve demo test test-fast world checkpoints bullet bench clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -64,6 +64,20 @@ checkpoints: world
 	$(NWM) eval --model embedded-ti --compile --precision auto --rollout-blocks 1 4 8 --out runs/eval-embedded-ti
 	$(NWM) ship embedded-ti --autoencoder $(SHIPPED_AE) --world-model $(SHIPPED_WM) --eval runs/eval-embedded-ti/eval.json
 	$(NWM) ship-policy nomad-tiny
+
+# Your own data, proved on frames no one here drew (docs/your-data.md#a-world-no-one-here-wrote): a Bullet world
+# in the official layout, the shipped models fine-tuned on it (about 1.5 h on a 2-core CPU; resumable), and
+# `nwm eval` on its held-out maps against copy-last and the mean frame.
+BULLET_DATA := --data data/bullet/datasets/bullet --splits data/bullet/data_splits/bullet --dataset bullet \
+	--data-config data/bullet/config/data_config.yaml
+data/bullet/config/data_config.yaml:
+	$(PY) tools/bullet_world.py --out data/bullet
+
+bullet: install data/bullet/config/data_config.yaml
+	$(NWM) train autoencoder configs/bullet_autoencoder.yaml
+	$(NWM) train world-model configs/bullet_world_model.yaml
+	$(NWM) eval --checkpoint runs/bullet-wm/checkpoints/latest.pt $(BULLET_DATA) --official-sampler-n 0 \
+		--n-rollouts 48 --out runs/eval-bullet
 
 # Every user-facing workload on the fast path beside the official protocol (bench/results/suite.json).
 bench: install

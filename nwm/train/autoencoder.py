@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nwm.checkpoints import load_checkpoint, load_into, model_state_dict
 from nwm.data.transforms import images_to_tensor
 from nwm.metrics.image import psnr
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
@@ -59,6 +60,7 @@ class AutoencoderTrainConfig(TrainConfig):
 class AutoencoderConfig(RunConfig):
     model: AutoencoderModelConfig = field(default_factory=AutoencoderModelConfig)
     train: AutoencoderTrainConfig
+    from_checkpoint: str | None = None     # a fresh run starts from these (EMA) weights: a fine-tune
 
 
 class AutoencoderTrainer(Trainer):
@@ -74,6 +76,10 @@ class AutoencoderTrainer(Trainer):
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
 
     def begin(self, step: int) -> None:
+        if step == 0 and self.config.from_checkpoint:
+            load_into(self.model, model_state_dict(load_checkpoint(self.config.from_checkpoint), use_ema=True),
+                      "autoencoder")
+            self.ema.load_state_dict(self.model.state_dict())
         self.rng = np.random.default_rng(self.config.train.seed + step)
 
     def loss(self, step: int):
