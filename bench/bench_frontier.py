@@ -2,9 +2,11 @@
 
 For each sampler setting (DDIM at several step counts, DDPM respaced up to the official 250 steps; each
 with the official leading timestep spacing and, a departure, the trailing one that starts from step 999):
-one-shot prediction at k = 4 on the validation world (--data; never the test maps: PSNR, SSIM, pose retrieval)
-beside the cost of one imagined frame at batch 1 (denoising + decode, one thread). The default is then
-chosen by a stated rule: the cheapest setting within 0.5 dB PSNR and 5 points of retrieval of the best.
+one-shot prediction at k = 4 on the validation world (--data; never the test maps: PSNR, SSIM, coarse and hard
+pose retrieval, the sharpness ratio) beside the cost of one imagined frame at batch 1 (denoising + decode, one
+thread). The default is then chosen by a stated rule: the cheapest setting within 5 points of the best HARD
+retrieval (which a blurred answer cannot win: the blur-oracle null scores ~36 % there, docs/experiments.md) and
+within 0.5 dB of the best PSNR; each row's sharpness ratio says what the choice trades in crispness.
 Last, the fast path (that setting, latent feedback, compiled denoiser, precision "auto") and the
 official protocol (DDPM 250, decode -> re-encode feedback, eager fp32) each roll out the same 8 steps at
 batch 1, in this run, and their one-shot quality is compared.
@@ -33,7 +35,7 @@ SETTINGS = ([("ddim", s, "leading") for s in (2, 4, 5, 8, 10, 20, 50)]
             + [("ddim", s, "trailing") for s in (2, 3, 4, 8, 10, 20)]
             + [("ddpm", s, "leading") for s in (25, 100, 250)] + [("ddpm", 25, "trailing")])
 OFFICIAL = ("ddpm", 250, "leading")
-PSNR_TOLERANCE_DB, RETRIEVAL_TOLERANCE = 0.5, 0.05
+PSNR_TOLERANCE_DB, HARD_RETRIEVAL_TOLERANCE = 0.5, 0.05
 SERIES_COLOURS = {("ddim", "leading"): (180, 119, 31), ("ddim", "trailing"): (14, 127, 255),  # BGR
                   ("ddpm", "leading"): (40, 39, 214), ("ddpm", "trailing"): (189, 103, 148)}
 
@@ -44,7 +46,8 @@ def one_shot_quality(wm, split, mean_img, retrieval, kind: str, steps: int, spac
                             timestep_spacing=spacing, batch_size=n)
     k4 = evaluate_one_shot(wm, split, mean_img, settings, retrieval, progress=False)["k4"]
     return {"psnr": round(k4["model_psnr"], 3), "ssim": round(k4["model_ssim"], 4),
-            "retrieval": round(k4["model_hit"], 4), "n": k4["n"]}
+            "retrieval": round(k4["model_hit"], 4), "hard_retrieval": round(k4["model_hard_hit"], 4),
+            "sharpness": round(k4["model_sharpness"], 3), "n": k4["n"]}
 
 
 def frame_ms(wm, kind: str, steps: int, spacing: str, repeats: int = 3) -> float:
@@ -69,9 +72,14 @@ def rollout_seconds(wm, kind: str, steps: int, spacing: str, feedback: str, repe
 
 def choose_default(rows) -> dict:
     best_psnr = max(r["psnr"] for r in rows)
-    best_hit = max(r["retrieval"] for r in rows)
-    ok = [r for r in rows if r["psnr"] >= best_psnr - PSNR_TOLERANCE_DB and r["retrieval"] >= best_hit - RETRIEVAL_TOLERANCE]
+    best_hard = max(r["hard_retrieval"] for r in rows)
+    ok = [r for r in rows if r["psnr"] >= best_psnr - PSNR_TOLERANCE_DB
+          and r["hard_retrieval"] >= best_hard - HARD_RETRIEVAL_TOLERANCE]
     return min(ok, key=lambda r: r["frame_ms_batch1"])
+
+
+RULE = (f"the cheapest setting within {100 * HARD_RETRIEVAL_TOLERANCE:.0f} points of the best hard retrieval and "
+        f"{PSNR_TOLERANCE_DB} dB of the best PSNR")
 
 
 def plot(rows, chosen, fast, path) -> Path:
@@ -155,14 +163,15 @@ def main(argv=None) -> int:
         "speedup": round(official_s / fast_s, 1),
         "psnr_delta_db": round(fast_row["psnr"] - official["psnr"], 3),
         "retrieval_delta_points": round(100 * (fast_row["retrieval"] - official["retrieval"]), 1),
-        "targets": {"speedup": ">= 20", "psnr_delta_db": ">= -0.5", "retrieval_delta_points": ">= -5"},
+        "hard_retrieval_delta_points": round(100 * (fast_row["hard_retrieval"] - official["hard_retrieval"]), 1),
+        "sharpness_delta": round(fast_row["sharpness"] - official["sharpness"], 3),
+        "targets": {"speedup": ">= 20", "psnr_delta_db": ">= -0.5", "hard_retrieval_delta_points": ">= -5"},
     }
     machine_load = load.stop()
     print("fast path:", fast_row, "\nvs official:", comparison, flush=True)
     out = {"model": eager.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
            "machine_load": machine_load, "protocol": f"one-shot k=4, n={args.n} held-out examples, seed 0",
-           "rule": f"cheapest setting within {PSNR_TOLERANCE_DB} dB PSNR and {100 * RETRIEVAL_TOLERANCE:.0f} points "
-                   "of retrieval of the best", "rows": rows, "chosen": chosen, "fast_path": fast_row,
+           "rule": RULE, "rows": rows, "chosen": chosen, "fast_path": fast_row,
            "official_protocol": {"feedback": "decode", "compile": False, "precision": "fp32", **official},
            "fast_vs_official": comparison}
     write_result(args.out, out)

@@ -8,6 +8,7 @@ from nwm.data_cli import add_data_args, data_source_from_args
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.planning.cem import PARAMETERISATIONS
 from nwm.planning.energy import SIMILARITIES
+from nwm.planning.navigation_eval import PAPER_CONSTRAINTS
 from nwm.planning_cli import add_cem_args, cem_overrides
 from nwm.world_model import FEEDBACK_MODES
 from nwm.worlds.maps import FAMILIES
@@ -96,6 +97,9 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
     p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES), help="--planning: energy similarity")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
+    p.add_argument("--constraints", nargs="*", choices=PAPER_CONSTRAINTS, default=list(PAPER_CONSTRAINTS),
+                   help="--planning: the constraint table's constraints (none: skip the table, 3 CEM plans less "
+                        "per example)")
     p.add_argument("--constraint-parameterisation", choices=PARAMETERISATIONS, default=None,
                    help="--planning: CEM parameterisation of the constraint table (default: as the CEM row)")
     p.add_argument("--plan-time-skip", type=int, default=1, choices=[1, 2, 4, 8],
@@ -159,6 +163,7 @@ def _eval_planning(args, wm, data) -> int:
                                   timestep_spacing=args.timestep_spacing,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
                                   similarity=args.similarity, cem=cem_overrides(args), seed=args.plan_seed,
+                                  constraints=tuple(args.constraints),
                                   constraint_parameterisation=args.constraint_parameterisation,
                                   time_skip=args.plan_time_skip, oracle_rows=not args.no_oracle_rows)
     from nwm.evaluation.provenance import provenance

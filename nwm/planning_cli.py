@@ -8,7 +8,7 @@ import numpy as np
 from nwm.data import actions as A
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.planning import CEMConfig, Energy, constraint_from_dict, plan_cem, rank_policy_samples
-from nwm.planning.cem import FINAL_CHOICES, PARAMETERISATIONS
+from nwm.planning.cem import FINAL_CHOICES, FIRST_POPULATIONS, PARAMETERISATIONS
 from nwm.planning.energy import SIMILARITIES
 from nwm.worlds.maps import FAMILIES
 
@@ -157,6 +157,9 @@ def add_cem_args(p, prefix: str = "") -> None:
     p.add_argument(f"--{prefix}parameterisation", dest="parameterisation", choices=PARAMETERISATIONS,
                    default="official")
     p.add_argument(f"--{prefix}final", dest="final", choices=FINAL_CHOICES, default="mean")
+    p.add_argument(f"--{prefix}first", dest="cem_first", choices=FIRST_POPULATIONS, default="gaussian",
+                   help="the first population: draws from the init preset (official) or the policy's samples "
+                        "(needs per_step)")
     p.add_argument(f"--{prefix}init", dest="cem_init", default="embedded",
                    help="CEM init preset (embedded, recon, scand, sacson, tartan_drive)")
 
@@ -165,4 +168,4 @@ def cem_overrides(args) -> dict:
     """The CEMConfig fields that :func:`add_cem_args`'s options set."""
     return {"n_candidates": args.n_candidates, "topk": args.topk, "iterations": args.iterations,
             "repeats": args.repeats, "parameterisation": args.parameterisation, "final": args.final,
-            "dataset": args.cem_init}
+            "dataset": args.cem_init, "first": args.cem_first}

@@ -171,6 +171,31 @@ def test_cem_converges_on_an_analytic_energy(parameterisation):
     assert result.feasible and result.message == ""
 
 
+def test_cem_seeded_by_policy_samples_reaches_a_sharp_turn_the_gaussian_fan_misses():
+    """A goal 120 degrees to the left: the per-step preset (small yaw spread) cannot turn there in one
+    iteration; a first population of policy samples that turn can, and its first iteration IS those samples."""
+    turn = torch.linspace(0.1, 0.4, 10)[:, None, None]  # the policy: ten arcs, 0.1 .. 0.4 rad per step
+
+    def arcs(n, generator):
+        k = torch.arange(n) % 10
+        steps = torch.zeros(n, 8, 3)
+        steps[..., 0], steps[..., 2] = 0.25, turn[k, :, 0]
+        return steps
+
+    target = A.integrate(torch.zeros(1, 3), arcs(10, None)[7:8])[0, -1]   # where arc 7 ends
+    energy = Energy.pose_target(target)
+    config = dict(parameterisation="per_step", n_candidates=40, topk=4, iterations=1, repeats=1)
+    gaussian = plan_cem(PoseOnlyModel(), CTX, energy, CEMConfig(**config), seed=0)
+    seeded = plan_cem(PoseOnlyModel(), CTX, energy, CEMConfig(**config, first="policy"), seed=0, policy=arcs)
+    assert torch.allclose(seeded.iterations[0].steps, arcs(40, None))
+    miss = lambda plan: (plan.world_poses[-1, :2] - target[:2]).norm().item()
+    assert miss(seeded) < 0.15 < 0.5 < miss(gaussian), (miss(seeded), miss(gaussian))
+    with pytest.raises(ValueError, match="pass policy="):
+        plan_cem(PoseOnlyModel(), CTX, energy, CEMConfig(**config, first="policy"), seed=0)
+    with pytest.raises(ValueError, match="per_step"):
+        CEMConfig(first="policy")
+
+
 def test_cem_hard_plans_satisfy_their_constraints_on_many_seeds():
     rules = [[ForwardFirst()], [LeftRightFirst()], [StraightThenForward()], [NoLeftTurns(), MaxSpeed(0.2)],
              [MaxTurnRate(0.05)]]

@@ -28,6 +28,11 @@ the repeats, keeps the top-k and refits the Gaussian to them. Two parameterisati
     from the same dataset preset (``per_step_init``). Candidates are refit after projection, so the
     distribution follows the hard action rules.
 
+First population (``first``): "gaussian" (official) — N draws from the init above; "policy" — N samples of
+the policy the caller passes (``plan_cem(policy=...)``, e.g. NoMaD toward the goal image), per_step only:
+the search then starts where the policy puts its mass (turns of 90 degrees and more, which the official
+straight-line fan of +-20 degrees never reaches) and refits the per-step Gaussian to the best of them.
+
 Final plan (``final``): "mean" (official) — the refit mean after the last iteration, projected; if it
 violates a hard zone, the best feasible candidate seen instead (the message says so). "best" — the
 lowest-energy feasible candidate of all iterations. If no candidate of any iteration is feasible, the
@@ -48,6 +53,7 @@ from nwm.planning.energy import EnergyTerms, Scores, derive_seed, poses_of, scor
 
 PARAMETERISATIONS = ("official", "per_step")
 FINAL_CHOICES = ("mean", "best")
+FIRST_POPULATIONS = ("gaussian", "policy")
 
 # Official data_hyperparams_plan.yaml: normalised (dx, dy) per step and s2 (x pi at the last step).
 # "embedded": our world drives ~1 spacing unit (0.25 m) per frame with speed drifting +-30 %
@@ -86,6 +92,7 @@ class CEMConfig:
     std: Sequence[float] | None = None
     official_yaw_quirk: bool = False
     final: str = "mean"
+    first: str = "gaussian"          # the first population: "gaussian" (official) or "policy" samples
     time_skip: int = 1
     feedback: str = "latent"
 
@@ -106,6 +113,10 @@ class CEMConfig:
                              "or give mu and std")
         if self.official_yaw_quirk and self.parameterisation != "official":
             raise ValueError("official_yaw_quirk only applies to the official parameterisation")
+        if self.first not in FIRST_POPULATIONS:
+            raise ValueError(f"first must be one of {FIRST_POPULATIONS}, got {self.first!r}")
+        if self.first == "policy" and self.parameterisation != "per_step":
+            raise ValueError("a first population of policy samples needs the per_step parameterisation")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -213,7 +224,7 @@ class CEMResult:
 
 
 def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | None = None, *,
-             start_pose=(0.0, 0.0, 0.0), sampler=None, seed: int = 0,
+             start_pose=(0.0, 0.0, 0.0), sampler=None, seed: int = 0, policy: Callable | None = None,
              on_iteration: Callable[[CEMIteration], None] | None = None,
              on_step: Callable[[int, int, int], None] | None = None) -> CEMResult:
     """Plan from one context (ctx, C, h, w) latents to the goal the ``energy`` describes.
@@ -221,7 +232,8 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     ``start_pose`` is the world pose of the last context frame (where zones are placed);
     ``energy(rollout, steps, world_poses)`` is an :class:`~nwm.planning.energy.Energy` (or any callable
     returning its terms or (B,) energies); hard action rules are taken from ``energy.constraints``.
-    ``on_iteration(it)`` is called after each iteration (raise in it to cancel);
+    ``policy(n, generator)`` (as :func:`~nwm.planning.ranking.rank_policy_samples` takes it) draws the first
+    population when ``config.first`` is "policy".    ``on_iteration(it)`` is called after each iteration (raise in it to cancel);
     ``on_step(iteration, step, total)`` after each rollout step.
     """
     config = config or CEMConfig()
@@ -245,8 +257,7 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
 
     iterations: list[CEMIteration] = []
     for it in range(config.iterations):
-        gen = torch.Generator().manual_seed(derive_seed(seed, it, 0))
-        params = mu + std * torch.randn(n, mu.numel(), generator=gen, dtype=torch.float64)
+        params = _population(config, mu, std, it, derive_seed(seed, it, 0), policy)
         steps = to_steps(params)
         if config.parameterisation == "per_step":
             params = steps.double().reshape(n, -1)  # refit what was rolled out
@@ -291,6 +302,16 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     return CEMResult(config, iterations, params[0], scores.steps[0], scores.poses[0], scores.world_poses[0],
                      scores.rollout, float(scores.energies[0]), scores.terms,
                      bool(scores.feasible[0]), message, seed, source, [r.best_energy for r in iterations])
+
+
+def _population(config: CEMConfig, mu, std, iteration: int, seed: int, policy) -> torch.Tensor:
+    """Iteration ``iteration``'s N candidate parameters: draws from N(mu, std), or the policy's samples first."""
+    n, generator = config.n_candidates, torch.Generator().manual_seed(seed)
+    if iteration == 0 and config.first == "policy":
+        if policy is None:
+            raise ValueError("CEM's first population is the policy's samples (first='policy'): pass policy=")
+        return C.policy_steps(policy(n, generator), n)[1].double().reshape(n, -1)
+    return mu + std * torch.randn(n, mu.numel(), generator=generator, dtype=torch.float64)
 
 
 def _pick(iterations: list[CEMIteration], feasible: bool) -> tuple[torch.Tensor, torch.Tensor]:

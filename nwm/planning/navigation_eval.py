@@ -160,15 +160,16 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
                                           similarity=settings.similarity, constraints=cs)
         energy = energy_for()
         gts.append(item["gt_waypoints"].numpy())
-        plans = plan_example(example_backends(wm, energy, oracle, item), context,
-                             policy_source(context_images, goal_image), sampler, settings, i, gts[-1], split.spacing)
+        policy = policy_source(context_images, goal_image)
+        plans = plan_example(example_backends(wm, energy, oracle, item), context, policy, sampler, settings, i,
+                             gts[-1], split.spacing)
         preds["forward"].append(forward)
         for m, pred in plans.preds.items():
             preds[m].append(pred)
         for m, rho in plans.spearman.items():
             spearman_of.setdefault(m, []).append(rho)
         _plan_constrained(wm, context, energy_for, plans.cem_plan, constraints, constrained, settings, sampler, i,
-                          split.spacing)
+                          split.spacing, policy)
         examples.append({"traj_name": item["traj_name"], "curr_time": int(item["curr_time"]),
                          "forward_error": float(item["forward_error"]), "gt": gts[-1].tolist(),
                          "preds": {m: preds[m][-1].tolist() for m in preds}})
@@ -199,7 +200,7 @@ def _warnings(policy_source) -> list[str]:
 
 
 def _plan_constrained(wm, context, energy_for, plan, constraints: dict, constrained: dict, settings, sampler,
-                      index: int, spacing: float) -> None:
+                      index: int, spacing: float, policy) -> None:
     """Table 3 for one example: CEM again with each constraint, the same seed as the CEM row; appends each
     plan's Rel. du, Rel. dphi and whether it satisfies its constraint to ``constrained``."""
     if not constraints:
@@ -208,10 +209,12 @@ def _plan_constrained(wm, context, energy_for, plan, constraints: dict, constrai
     cem_seed = derive_seed(settings.seed, index, 0)
     reference = plan
     if constraint_config != cem_config:
-        reference = plan_cem(wm, context, energy_for(), constraint_config, sampler=sampler, seed=cem_seed)
+        reference = plan_cem(wm, context, energy_for(), constraint_config, sampler=sampler, seed=cem_seed,
+                             policy=policy)
     free = to_units(reference.poses[-1], spacing)  # the unconstrained plan's final pose
     for kind, constraint in constraints.items():
-        c_plan = plan_cem(wm, context, energy_for([constraint]), constraint_config, sampler=sampler, seed=cem_seed)
+        c_plan = plan_cem(wm, context, energy_for([constraint]), constraint_config, sampler=sampler, seed=cem_seed,
+                          policy=policy)
         final = to_units(c_plan.poses[-1], spacing)
         constrained[kind]["du"].append(float(np.linalg.norm(final[:2] - free[:2])))
         constrained[kind]["dphi"].append(float(abs(A.wrap_angle(final[2] - free[2]))))

@@ -129,7 +129,7 @@ def plan_example(backends, context: torch.Tensor, policy, sampler, settings, ind
             plans.preds[key] = to_units(pool.poses[pool.best], spacing)
             plans.spearman[key] = spearman(pool.energies.numpy(), truth_error(pool.poses))
         plan = plan_cem(model, context, energy, settings.cem_config(), sampler=sampler,
-                        seed=derive_seed(settings.seed, index, 0))
+                        seed=derive_seed(settings.seed, index, 0), policy=policy)
         first = plan.iterations[0]  # the same draws for every backend
         plans.preds[f"{backend}_cem"] = to_units(plan.poses, spacing)
         plans.spearman[f"{backend}_cem"] = spearman(first.energies.numpy(), truth_error(first.poses))
