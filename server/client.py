@@ -160,21 +160,21 @@ class ExplorerClient:
 
     def rank(self, *, world, start, goal, n=16, horizon=8, seed=None, steps=DEFAULT_SAMPLER_STEPS,
              sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, time_skip=1, feedback="latent", preset=None,
-             forbidden=()) -> dict:
+             forbidden=(), world_model="model") -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n,
                 "horizon": horizon,
                 "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing,
                              "time_skip": time_skip, "feedback": feedback, "seed": seed},
-                "preset": preset, "forbidden": list(forbidden), "wait": True, "wait_s": 600}
+                "preset": preset, "forbidden": list(forbidden), "world_model": world_model, "wait": True, "wait_s": 600}
         return self.post("/api/planning/rank", body)["result"]
 
     def plan(self, *, world, start, goal, n=120, topk=5, iterations=1, repeats=3, horizon=8, seed=None,
              steps=DEFAULT_SAMPLER_STEPS, sampler=DEFAULT_SAMPLER_KIND, timestep_spacing=None, time_skip=1,
-             feedback="latent", preset=None, forbidden=()) -> dict:
+             feedback="latent", preset=None, forbidden=(), world_model="model") -> dict:
         body = {"world": {"family": world[0], "seed": world[1]}, "start": start, "goal": goal, "n": n, "topk": topk,
                 "iterations": iterations, "repeats": repeats, "horizon": horizon,
                 "settings": {"sampler": sampler, "steps": steps, "timestep_spacing": timestep_spacing,
                              "time_skip": time_skip, "feedback": feedback, "seed": seed},
-                "preset": preset,
-                "forbidden": list(forbidden), "wait": True, "wait_s": 600}
+                "preset": preset, "forbidden": list(forbidden), "world_model": world_model, "wait": True,
+                "wait_s": 600}
         return self.post("/api/planning/cem", body)["result"]

@@ -1,7 +1,9 @@
 """Planning in the explorer (docs/design.md, What a person can do, items 5-7) on top of ``nwm.planning``: rank policy samples toward
 a goal (a fan coloured by energy, the best highlighted, click one to roll it out), plan with CEM (each
 iteration's population and elites, the energy curve), constraints (forbidden zones drawn on the map,
-action-rule presets). Importing this module fails cleanly when ``nwm.planning`` is absent.
+action-rule presets). Either planner rolls out with the learned model or, on request, its oracle
+(``nwm.planning.oracle``: the true views of the request's map), so a person sees where the two plans part.
+Importing this module fails cleanly when ``nwm.planning`` is absent.
 """
 from __future__ import annotations
 
@@ -18,15 +20,16 @@ from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
+from nwm.planning.oracle import OracleWorldModel
 from nwm.planning.problem import energy_colours
 from server.cache import BoundedCache
-from server.sources import render_truth
+from server.sources import get_map, render_truth, truth_render_settings
 from server.errors import ExplorerError
 from server.explorer import PathSpec, fresh_seed
 from server.explorer.edits import validated
 from server.jobs import Job
-from server.schemas import (Circle, PlanningSettings, PlanRequest, Pose, RankRequest, Rect, SamplerSettings, WorldRef,
-                            WorldSource)
+from server.schemas import (Circle, PlanningSettings, PlanningWorldModel, PlanRequest, Pose, RankRequest, Rect,
+                            SamplerSettings, WorldRef, WorldSource)
 from server.workspace import Workspace
 
 PRESETS = {
@@ -53,7 +56,8 @@ class PlanningResult:
 
 @dataclass
 class _Problem:
-    """What a ranking or a plan scores candidates with."""
+    """What a ranking or a plan scores candidates with: ``wm`` rolls them out (the learned model or its
+    oracle); the latents, the energy and the sampler are the learned model's either way."""
     wm: object
     latents: object
     context: object
@@ -105,7 +109,7 @@ class PlanningHost:
                                                else fresh_seed()})
         meta = {"kind": kind, "world": body.world.model_dump(), "start": body.start.as_list(),
                 "goal": body.goal.as_list(), "seed": ran.seed, "preset": body.preset, "forbidden": forbidden,
-                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon}
+                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon, "world_model": body.world_model}
         if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
@@ -117,7 +121,8 @@ class PlanningHost:
                 family=body.world.family, seed=body.world.seed)), start))
             goal_img = T.to_tensor(render_truth(body.world.family, body.world.seed, np.array([body.goal.as_list()]),
                                                 ex.engine.image_size)[0])
-            problem = _Problem(wm=wm, latents=wm.encode(context), context=context, goal_image=goal_img,
+            problem = _Problem(wm=self._roller(body, wm, start), latents=wm.encode(context), context=context,
+                               goal_image=goal_img,
                                energy=Energy(wm, goal_image=goal_img, constraints=constraints),  # default similarity
                                sampler=wm.sampler(ran.sampler, ran.steps, timestep_spacing=ran.timestep_spacing),
                                start=start, settings=ran)
@@ -128,12 +133,25 @@ class PlanningHost:
             else:
                 record = self._plan(ctx, problem, body, ws, meta)
             record.json["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
+            if body.world_model == "oracle":
+                record.json["message"] += " (rolled out by the oracle: the true views)"
             self.results.put(record.json["id"], record)
             return record.json
+        # The learned model's cost for the oracle too: an upper bound (it renders and encodes instead of
+        # sampling), kept because the renderer's speed is not measured at start-up as the model's is.
         estimate = ex.engine.cost_s(body.horizon, ran.steps, body.n)
         if kind != "rank":
             estimate *= body.iterations * body.repeats
         return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=estimate, on_done=on_done)
+
+    @staticmethod
+    def _roller(body: RankRequest, wm, start: np.ndarray):
+        """What rolls the candidates out: the learned model, or the oracle of the request's map from its start
+        pose, drawn with the map and render settings of the server's truth frames."""
+        if body.world_model == "model":
+            return wm
+        return OracleWorldModel(wm, get_map(body.world.family, body.world.seed), start,
+                                render_settings=truth_render_settings())
 
     def _rank(self, ctx, problem: _Problem, body: RankRequest, source, meta: dict) -> PlanningResult:
         horizon = body.horizon
@@ -233,9 +251,9 @@ class PlanningHost:
 
     # ------------------------------------------------------------------ workspace glue
     def workspace_run(self, ws: Workspace, kind: str, n: int = 16, preset: Optional[str] = None,
-                      horizon: int = 8) -> Job:
+                      horizon: int = 8, world_model: PlanningWorldModel = "model") -> Job:
         """Rank (``rank``) or plan (``plan``) from the workspace's start toward its goal, with its settings,
-        forbidden zones and preset."""
+        forbidden zones and preset, rolling out with ``world_model``."""
         ex = self.explorer
         if ws.goal is None:
             raise ExplorerError(422, "Set a goal first (Click adds: goal, or 'Goal = end of path').")
@@ -252,7 +270,7 @@ class PlanningHost:
                           settings=PlanningSettings(**ws.settings.model_dump(include=set(PlanningSettings.model_fields))),
                           forbidden=[Rect(xmin=r[0], ymin=r[1], xmax=r[2], ymax=r[3]) for r in ws.forbidden],
                           forbidden_circles=[Circle(x=c[0], y=c[1], radius=c[2]) for c in ws.circles],
-                          preset=preset if preset is not None else ws.preset)
+                          preset=preset if preset is not None else ws.preset, world_model=world_model)
         # e.g. a horizon that is not a multiple of the workspace's time skip is refused here
         body = validated(RankRequest if kind == "rank" else PlanRequest, **fields)
         ws.emit("plan_started", kind=kind)

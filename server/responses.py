@@ -7,7 +7,8 @@ from typing import Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.schemas import MAX_SAMPLES, MAX_ZONES, Finite, Id, Pose, SamplerSettings, SessionDoc, WorldRef
+from server.schemas import (MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id, PlanningWorldModel, Pose,
+                            SamplerSettings, SessionDoc, WorldRef)
 
 LIST = 100_000  # the largest list a response carries (poses, steps, frames of a long trajectory)
 
@@ -63,6 +64,7 @@ class Options(Out):
     samplers: list[str] = Field(..., max_length=32)
     timestep_spacings: list[str] = Field(..., max_length=32)
     feedback_modes: list[str] = Field(..., max_length=32)
+    world_models: list[str] = Field(..., max_length=8, description="what a planner may roll out with")
     families: list[str] = Field(..., max_length=32)
     defaults: SamplerDefaults
     limits: dict[str, Limit] = Field(..., max_length=32, description="field -> the values it accepts "
@@ -293,6 +295,7 @@ class PlanningOut(Open):
     """A ranking or a CEM plan (``server.planning_host``): candidates, the best, energies."""
     id: str = Field(..., max_length=64)
     kind: Literal["rank", "plan"]
+    world_model: PlanningWorldModel = Field(..., description=f"the one that planned: {PLANNING_WORLD_MODEL_HELP}")
 
 
 class ABOut(Open):

@@ -26,6 +26,13 @@ Family = Literal[FAMILIES]
 SamplerKind = Literal[SAMPLERS]
 TimestepSpacing = Literal[TIMESTEP_SPACINGS]
 Feedback = Literal[FEEDBACK_MODES]
+# What rolls a planner's candidates out: the learned model, or the oracle (nwm.planning.oracle).
+PlanningWorldModel = Literal["model", "oracle"]
+PLANNING_WORLD_MODEL_HELP = (
+    "what rolls each candidate out: 'model', the learned world model, or 'oracle', the map's renderer drawing "
+    "the true view at each pose the candidate reaches (nwm.planning.oracle: a perfect world model, no sampling "
+    "noise), to see where the model's plan and the perfect model's plan part; the energy is the same image "
+    "energy either way")
 Seed = Annotated[int, Field(ge=0, le=2**31 - 1)]
 MAX_WAYPOINTS = 256
 MAX_ZONES = 32  # forbidden rectangles, and as many circles, per request or workspace
@@ -312,6 +319,7 @@ class RankRequest(Strict):
     forbidden: list[Rect] = Field(default_factory=list, max_length=MAX_ZONES)
     forbidden_circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
+    world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
 

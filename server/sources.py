@@ -29,11 +29,18 @@ def get_map(family: str, seed: int):
         raise ExplorerError(404, str(e)) from None
 
 
+def truth_render_settings() -> dict:
+    """How the server draws the truth: anti-aliased as the embedded datasets are. Its frames and the
+    planners' oracle world model share these, so an oracle plan sees the views the page shows as truth."""
+    from nwm.worlds import DATASET_SUPERSAMPLE
+    return {"supersample": DATASET_SUPERSAMPLE}
+
+
 def render_truth(family: str, seed: int, poses, size: int = 64) -> np.ndarray:
-    """The oracle's frames, anti-aliased as the embedded datasets are (the model's context, goals, truth)."""
-    from nwm.worlds import DATASET_SUPERSAMPLE, render
+    """The oracle's frames (the model's context, goals, truth)."""
+    from nwm.worlds import render
     return render(get_map(family, seed), np.asarray(poses, np.float64).reshape(-1, 3), size=size,
-                  supersample=DATASET_SUPERSAMPLE)
+                  **truth_render_settings())
 
 
 @dataclass

@@ -490,10 +490,11 @@ def test_python_client_covers_the_api(client, start):
         goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
         ranked = c.rank(world=("rooms", 3), start=start, goal=goal, n=4, horizon=4, seed=1, steps=2)
         assert len(ranked["candidates"]) == 4 and ranked["best"] == ranked["order"][0]
+        assert ranked["world_model"] == "model"
         planned = c.plan(world=("rooms", 3), start=start, goal=goal, n=6, topk=2, repeats=1, horizon=4, seed=1,
-                         steps=2, time_skip=2)
+                         steps=2, time_skip=2, world_model="oracle")
         assert len(planned["iterations"]) == 1 and len(planned["plan"]["steps"]) == 4
-        assert planned["settings"]["time_skip"] == 2
+        assert planned["settings"]["time_skip"] == 2 and planned["world_model"] == "oracle"
 
 
 def test_config_file_and_cli(tmp_path):

@@ -135,3 +135,106 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         r = client.post("/api/planning/workspaces/plan-tab/candidates/2/rollout")
         assert r.status_code in (200, 202)
         wait_for(lambda: ws.rollout_id is not None and view.client.scene.get_handle_by_name("/rollout/pred/3"), 60)
+
+
+# --- the oracle as the planners' world model (issue 21: where the model's plan and the perfect model's part) --
+
+# The poses a result gives are rounded to 1e-5 m, so views drawn there differ from the planner's by a hair
+# (energies within 0.1 %); an untrained model's energies differ from the true views' by 4-8 %.
+TRUE_RTOL = 5e-3
+
+
+def _true_energies(client, world, final_poses, goal) -> np.ndarray:
+    """The server's energy (the default similarity, no constraints) of each final pose, from the true renders:
+    the true view there, through the autoencoder, against the true view of the goal."""
+    from nwm.data import transforms as T
+    from nwm.planning import Energy
+    from server.sources import render_truth
+    engine = client.app_state.explorer.engine
+    views = render_truth(world["family"], world["seed"], np.asarray(final_poses), engine.image_size)
+    goal_view = render_truth(world["family"], world["seed"], [[goal["x"], goal["y"], goal["yaw"]]], engine.image_size)
+    energy = Energy(engine.wm, goal_image=T.images_to_tensor(goal_view))
+    latents = engine.wm.encode(T.images_to_tensor(views))
+    pred = latents if energy.similarity.space == "latent" else engine.wm.decode(latents)
+    return -energy.similarity(pred, energy.goal).double().numpy()
+
+
+def _energies(res) -> list:
+    return [c["energy"] for c in res["candidates"]]
+
+
+def test_oracle_ranking_scores_the_true_views(client, start):
+    world = {"family": "yard", "seed": 5}
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": start["yaw"]}
+    body = {"world": world, "start": start, "goal": goal, "n": 6, "horizon": 4, "settings": FAST, "wait": True}
+    runs = {}
+    for world_model in ("model", "oracle"):
+        for steps in (2, 3):   # the same seed: the same policy samples, another denoising
+            r = client.post("/api/planning/rank", json={**body, "world_model": world_model,
+                                                         "settings": {**FAST, "steps": steps}})
+            assert r.status_code == 200, r.text
+            runs[world_model, steps] = r.json()["result"]
+    oracle = runs["oracle", 2]
+    assert oracle["world_model"] == "oracle" and runs["model", 2]["world_model"] == "model"
+    assert "oracle" in oracle["message"]
+    assert client.get(f"/api/planning/results/{oracle['id']}").json()["world_model"] == "oracle"
+    assert [c["steps"] for c in oracle["candidates"]] == [c["steps"] for c in runs["model", 2]["candidates"]]
+    # each energy is the true views' (a learned model's imagined frames would give others)
+    np.testing.assert_allclose(_energies(oracle), _true_energies(client, world, [c["poses"][-1] for c in
+                                                                                 oracle["candidates"]], goal),
+                               rtol=TRUE_RTOL)
+    # no sampling noise: the sampler's settings change nothing for the oracle, everything for the model
+    assert _energies(runs["oracle", 3]) == _energies(oracle)
+    assert _energies(runs["model", 3]) != _energies(runs["model", 2])
+    for route in ("rank", "cem"):
+        bad = client.post(f"/api/planning/{route}", json={**body, "world_model": "perfect"})
+        assert bad.status_code == 422 and "world_model" in bad.text
+
+
+def test_oracle_cem_plans_on_the_true_views(client, start):
+    world = {"family": "yard", "seed": 5}
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": start["yaw"]}
+    body = {"world": world, "start": start, "goal": goal, "n": 6, "topk": 2, "iterations": 2, "horizon": 4,
+            "world_model": "oracle", "wait": True}
+    plans = [client.post("/api/planning/cem", json={**body, "settings": {**FAST, "steps": steps}}) for steps in (2, 3)]
+    assert all(r.status_code == 200 for r in plans), plans[0].text
+    first, second = (r.json()["result"] for r in plans)
+    assert first["world_model"] == "oracle" and len(first["plan"]["steps"]) == 4
+    np.testing.assert_allclose(_energies(first), _true_energies(client, world, [c["poses"][-1] for c in
+                                                                                first["candidates"]], goal),
+                               rtol=TRUE_RTOL)
+    # the same seed draws the same populations, and the truth scores them alike: the same plan
+    assert second["plan"]["steps"] == first["plan"]["steps"] and second["energy_curve"] == first["energy_curve"]
+
+
+def test_page_and_scene_send_the_world_model_with_their_plans(client):
+    from server.viser_protocol import gui_click_message
+    from viser._messages import GuiUpdateMessage
+    ex, scene, wid = client.app_state.explorer, client.app_state.scene, "plan-oracle"
+    assert client.get("/api/options").json()["world_models"] == ["model", "oracle"]
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        pc = ProtocolClient(sock)
+        pc.handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == wid), None))
+        ws = view.ws
+        ex.update_settings(ws, steps=2, seed=1)
+        g = ws.start.copy()
+        g[0] += 1.0
+        client.patch(f"/api/workspaces/{wid}", json={"goal": {"x": g[0], "y": g[1], "yaw": g[2]}})
+        # the page's route
+        route = f"/api/planning/workspaces/{wid}/rank"
+        assert client.post(route, json={"n": 4, "horizon": 4, "world_model": "perfect"}).status_code == 422
+        r = client.post(route, json={"n": 4, "horizon": 4, "world_model": "oracle"})
+        assert r.status_code in (200, 202), r.text
+        wait_for(lambda: ws.rank_id is not None, 60)
+        assert ex.planner.get(ws.rank_id).json["world_model"] == "oracle"
+        # the scene's Plan tab: choose the model in its dropdown, then plan with CEM
+        labelled = lambda kind, label: lambda m: m.get("type") == kind and m["props"]["label"] == label
+        pc.read_until(labelled("GuiButtonMessage", "Plan (CEM)"))
+        dropdown = next(filter(labelled("GuiDropdownMessage", "World model"), pc.messages))
+        assert list(dropdown["props"]["options"]) == ["model", "oracle"]
+        pc.send(GuiUpdateMessage(uuid=dropdown["uuid"], updates={"value": "oracle"}))
+        pc.send(gui_click_message(next(filter(labelled("GuiButtonMessage", "Plan (CEM)"), pc.messages))["uuid"]))
+        wait_for(lambda: ws.plan_id is not None, 120)
+        assert ex.planner.get(ws.plan_id).json["world_model"] == "oracle"
+        wait_for(lambda: "CEM:" in view.md_plan.content and "oracle" in view.md_plan.content)  # drawn, and says so

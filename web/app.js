@@ -359,7 +359,7 @@ async function planRun(kind) {
   try { const n = readField($("rank-n")), plan = state.limits.plan_n;
     if (kind === "plan" && n < plan.minimum) { say(`Not sent: a CEM population needs at least ${plan.minimum} samples.`); return; }
     if (!(await pushSettings(say))) return;
-    const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null }, say);
+    const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null, world_model: $("world-model").value }, say);
     state.jobId = j.id; say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
   } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }

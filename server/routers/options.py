@@ -8,7 +8,7 @@ from fastapi import APIRouter
 from server import responses as R
 from server.deps import ExplorerDep
 from server.limits import request_limits
-from server.schemas import Family, Feedback, SamplerKind, TimestepSpacing
+from server.schemas import Family, Feedback, PlanningWorldModel, SamplerKind, TimestepSpacing
 
 router = APIRouter(prefix="/api", tags=["options"])
 
@@ -16,7 +16,8 @@ router = APIRouter(prefix="/api", tags=["options"])
 @router.get("/options", response_model=R.Options, summary="The names the settings fields accept, the values each numeric field accepts, and the server's sampler defaults")
 def options(ex: ExplorerDep):
     return {"samplers": list(get_args(SamplerKind)), "timestep_spacings": list(get_args(TimestepSpacing)),
-            "feedback_modes": list(get_args(Feedback)), "families": list(get_args(Family)),
+            "feedback_modes": list(get_args(Feedback)),
+            "world_models": list(get_args(PlanningWorldModel)), "families": list(get_args(Family)),
             # The spacing has no server default: each model has its own (its card's default_timestep_spacing).
             "defaults": {"sampler": ex.settings.default_sampler, "steps": ex.settings.default_sampler_steps},
             "limits": {name: limit.to_json() for name, limit in request_limits(ex.settings).items()}}

@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
-from server.schemas import MAX_ZONES, Circle, PlanRequest, RankRequest, Rect
+from server.schemas import (MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Circle, PlanningWorldModel, PlanRequest, RankRequest,
+                            Rect)
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
 
@@ -55,6 +56,7 @@ class WorkspacePlan(BaseModel):
     n: int = Field(16, ge=2, le=64)
     horizon: int = Field(8, ge=1, le=32)
     preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
+    world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
 
 
 class ZonesBody(BaseModel):
@@ -65,13 +67,13 @@ class ZonesBody(BaseModel):
 
 @router.post("/workspaces/{wid}/rank", response_model=R.JobState, summary="Rank policy samples toward the workspace's goal")
 def ws_rank(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon)
+    job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon, body.world_model)
     return job_response(ex, job, waited=False)
 
 
 @router.post("/workspaces/{wid}/plan", response_model=R.JobState, summary="Plan with CEM toward the workspace's goal")
 def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon)
+    job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon, body.world_model)
     return job_response(ex, job, waited=False)
 
 

@@ -1,11 +1,14 @@
-"""The Plan tab: rank policy samples toward the goal, plan with CEM under a constraint preset, clear the
-forbidden zones, roll out a candidate; the planner (``server.planning_host``) draws the fans and
-populations and fills this tab's energy plot and text."""
+"""The Plan tab: rank policy samples toward the goal, plan with CEM under a constraint preset, with the
+learned model or the oracle (the true views), clear the forbidden zones, roll out a candidate; the planner
+(``server.planning_host``) draws the fans and populations and fills this tab's energy plot and text."""
 from __future__ import annotations
+
+from typing import get_args
 
 import numpy as np
 
 from server.limits import request_limits
+from server.schemas import PlanningWorldModel
 from server.scene.base import ViewBase
 
 NO_PRESET = "none"
@@ -22,13 +25,17 @@ class PlanTab(ViewBase):
         def _(event) -> None:
             ex.set_preset(self.ws, None if self.dd_preset.value == NO_PRESET else self.dd_preset.value)
 
+        # Read by the buttons below, as the samples are: the oracle's plan shows where the model's plan parts
+        # from a perfect model's.
+        dd_world_model = gui.add_dropdown("World model", get_args(PlanningWorldModel), initial_value="model")
+
         def plan_button(label: str, kind: str) -> None:
             @gui.add_button(label).on_click
             @self.guarded
             def _(event) -> None:
                 if ex.planner is None:
                     raise RuntimeError("Planning is not available in this build yet (nwm.planning is missing).")
-                ex.planner.workspace_run(self.ws, kind, n=int(sl_n.value))
+                ex.planner.workspace_run(self.ws, kind, n=int(sl_n.value), world_model=dd_world_model.value)
         plan_button("Rank samples toward goal", "rank")
         plan_button("Plan (CEM)", "plan")
 
