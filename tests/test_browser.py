@@ -3,8 +3,9 @@
 Opens `/`, waits for the viser scene (and closes its "Software WebGL rendering detected" notice, which
 would cover the scene), clicks 3 waypoints on the ground, rolls out, checks that frames arrive on the
 frustums and in the film strip with the truth and the error curve, runs an A/B of two sampler settings,
-ranks 16 policy samples toward a goal (the fan appears coloured by energy), drags a forbidden rectangle on
-the page's minimap, exports a GIF, and saves screenshots under docs/screenshots/.
+ranks 16 policy samples toward a goal (the fan appears coloured by energy, the ranking table sorted by
+energy; a row click selects that sample), drags a forbidden rectangle on the page's minimap, exports a GIF,
+and saves screenshots under docs/screenshots/.
 """
 from __future__ import annotations
 
@@ -167,6 +168,24 @@ def test_explorer_in_chromium(live):
                 const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let k = 0;
                 for (let i = 3; i < d.length; i += 4) if (d[i] > 0) k++; return k; }""")
             assert bars > 500
+            # the ranking table: one row per candidate, best first by energy; a row click selects the
+            # candidate in the table and on the minimap, and neither rolls it out nor touches the drawn path
+            rows = page.locator("#ranking-table tbody tr")
+            page.wait_for_function("document.querySelectorAll('#ranking-table tbody tr').length === 16", timeout=10_000)
+            shown = rows.evaluate_all("rs => rs.map(r => +r.dataset.index)")
+            energies = [res.json["candidates"][i]["energy"] for i in shown]
+            assert sorted(shown) == list(range(16)) and shown[0] == res.json["best"]
+            assert [e for e in energies if e is not None] == sorted(e for e in energies if e is not None)
+            assert "Spearman" in page.locator("#ranking-table .rank-corr").text_content()
+            amber = """() => { const d = document.getElementById('minimap-overlay').getContext('2d').getImageData(0, 0, 256, 256).data;
+                let k = 0; for (let i = 0; i < d.length; i += 4) if (d[i] > 230 && d[i+1] > 140 && d[i+1] < 175 && d[i+2] < 30) k++; return k; }"""
+            before, rollout_id, waypoints = page.evaluate(amber), ws.rollout_id, list(ws.waypoints)
+            rows.nth(3).click()
+            page.wait_for_function("document.querySelectorAll('#ranking-table tr.sel').length === 1")
+            assert "sel" in rows.nth(3).get_attribute("class") and rows.nth(3).get_attribute("aria-selected") == "true"
+            assert page.evaluate(amber) > before + 30
+            time.sleep(1.0)
+            assert ws.rollout_id == rollout_id and list(ws.waypoints) == waypoints
             time.sleep(2.0)
             page.screenshot(path=str(SHOTS / "explorer-rank.png"))
 

@@ -1,7 +1,8 @@
 """The house rules that a reader checks by eye, checked by the suite so that they stay true.
 
-Rooms stay small (no file over 500 lines, no function over 80, outside tests and benches), the server's
-routes document what they answer, settings travel typed, and nothing cites a path outside the repository.
+Rooms stay small (no file over 500 lines, the page's included, no function over 80, outside tests and benches),
+the server's routes document what they answer, settings travel typed, and nothing cites a path outside the
+repository.
 """
 from __future__ import annotations
 
@@ -19,7 +20,8 @@ def sources(*folders: str) -> list[Path]:
 
 
 def test_no_file_over_500_lines():
-    long = {str(p.relative_to(ROOT)): n for p in sources(*PACKAGES)
+    page = sorted((ROOT / "web").glob("*.*"))
+    long = {str(p.relative_to(ROOT)): n for p in [*sources(*PACKAGES), *page]
             if (n := len(p.read_text().splitlines())) > MAX_FILE_LINES}
     assert not long, f"files over {MAX_FILE_LINES} lines: {long}"
 

@@ -1,9 +1,12 @@
 """What the page and the scene read from the server to tell a new user the truth: the model host's start-up
 (GET /api/ready), the limits of every numeric field (GET /api/options, from the request schemas' bounds),
-and the frames of a drawn path that stand in or cross a wall (server.paths.wall_frames)."""
+the frames of a drawn path that stand in or cross a wall (server.paths.wall_frames), and the fields of a
+ranking or a plan that the page's ranking table (web/ranking.js) shows."""
 from __future__ import annotations
 
+import re
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +15,8 @@ pytest.importorskip("fastapi")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from polling import wait_for, wait_ready  # noqa: E402
+
+WEB = Path(__file__).resolve().parents[1] / "web"
 
 
 def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
@@ -89,3 +94,20 @@ def test_wall_frames_marks_the_steps_through_a_wall():
     assert preview.model_dump()["wall_warning"].startswith(
         f"{len(bad)} of {len(poses)} frames are inside or across a wall; their truth shows the wall")
     assert PathPreview().model_dump()["wall_warning"] == ""
+
+
+def ranking_table_reads() -> tuple[set[str], set[str]]:
+    """The fields web/ranking.js reads from a planning result and from each of its candidates (the checks in
+    tests/test_server_planning.py hold them to the results the API answers)."""
+    source = (WEB / "ranking.js").read_text()
+    return set(re.findall(r"\bresult\.(\w+)", source)), set(re.findall(r"\bcandidate\.(\w+)", source))
+
+
+def test_the_page_shows_a_ranking_in_the_ranking_table():
+    assert 'id="ranking-table"' in (WEB / "index.html").read_text()
+    app = (WEB / "app.js").read_text()
+    assert 'import { showRankingTable } from "./ranking.js";' in app
+    assert 'showRankingTable($("ranking-table"), r,' in app   # on each rank_done / plan_done result
+    result, candidate = ranking_table_reads()
+    assert result == {"order", "candidates", "best", "energy_truth_spearman"}
+    assert candidate == {"index", "energy", "feasible", "poses", "goal_error_m"}

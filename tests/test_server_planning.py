@@ -11,6 +11,7 @@ pytest.importorskip("nwm.planning")
 from fastapi.testclient import TestClient  # noqa: E402
 
 from polling import wait_for  # noqa: E402
+from test_page_contract import ranking_table_reads  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
 from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
@@ -60,6 +61,8 @@ def test_rank_16_toward_goal(client, start):
     errors = [np.hypot(c["poses"][-1][0] - goal["x"], c["poses"][-1][1] - goal["y"]) for c in res["candidates"]]
     np.testing.assert_allclose([c["goal_error_m"] for c in res["candidates"]], errors, atol=1e-3)
     assert res["energy_truth_spearman"] == pytest.approx(spearman(energies, errors), abs=1e-3)
+    result_fields, candidate_fields = ranking_table_reads()   # what the page's ranking table shows
+    assert result_fields <= res.keys() and all(candidate_fields <= c.keys() for c in res["candidates"])
     assert client.get(f"/api/planning/results/{res['id']}").json()["id"] == res["id"]
     # a hard forbidden zone over everything: all rejected, the least-violating one shown
     zone = {"xmin": start["x"] - 50, "ymin": start["y"] - 50, "xmax": start["x"] + 50, "ymax": start["y"] + 50}
@@ -84,6 +87,8 @@ def test_cem(client, start):
     assert len(res["iterations"]) == 2 and len(res["iterations"][0]["elites"]) == 2
     assert len(res["energy_curve"]) == 2 and len(res["plan"]["steps"]) == 4
     assert all(c["goal_error_m"] >= 0 for c in res["candidates"]) and -1 <= res["energy_truth_spearman"] <= 1
+    result_fields, candidate_fields = ranking_table_reads()   # the table sorts a population with no "order"
+    assert result_fields - {"order"} <= res.keys() and all(candidate_fields <= c.keys() for c in res["candidates"])
     for curve, it in zip(res["energy_curve"], res["iterations"]):  # elites: the top-k of each population
         order = np.argsort(it["energies"], kind="stable")
         assert curve == it["best_energy"] == min(it["energies"]) and it["elites"] == order[:2].tolist()

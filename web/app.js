@@ -3,6 +3,7 @@ import { api, followReadiness } from "./api.js";
 import * as charts from "./charts.js";
 import { setUpDrive } from "./drive.js";
 import { FormError, readField, readFields, setLimits, showServerErrors } from "./forms.js";
+import { showRankingTable } from "./ranking.js";
 
 const $ = (id) => document.getElementById(id);
 // Show a value set through the API even when the menu does not list it (else it would read back as "").
@@ -11,7 +12,7 @@ function selectValue(id, value) {
   if (![...el.options].some((o) => o.value === v)) el.add(new Option(v, v));
   el.value = v;
 }
-const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, es: null, ready: null };
+const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, selected: null, es: null, ready: null };
 
 function toast(msg, isErr) { const el = $("rollout-info"); el.textContent = msg; el.className = isErr ? "err" : "muted"; }
 
@@ -368,14 +369,14 @@ $("plan").addEventListener("click", () => planRun("plan"));
 async function onPlanEvent(type, d) {
   if (type === "plan_failed") { $("plan-info").textContent = `planning failed: ${d.error}`; return; }
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
-  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r;
+  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r; state.selected = null;
   const viol = r.candidates.filter((k) => !k.feasible).length;
-  const rho = r.energy_truth_spearman, near = Math.min(...r.candidates.map((k) => k.goal_error_m));
+  const near = Math.min(...r.candidates.map((k) => k.goal_error_m));
   $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
     (viol ? ` · ${viol} violate a constraint (grey)` : "") +
-    ` · best ends ${r.candidates[r.best].goal_error_m.toFixed(2)} m from the goal (nearest candidate ${near.toFixed(2)} m)` +
-    (rho === null ? "" : ` · energy vs true distance: Spearman ${rho.toFixed(2)} (1 = the energy ranks as the truth)`);
+    ` · best ends ${r.candidates[r.best].goal_error_m.toFixed(2)} m from the goal (nearest candidate ${near.toFixed(2)} m)`;
   charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo();
+  showRankingTable($("ranking-table"), r, (i) => { state.selected = i; drawMinimapOverlay(); });
 }
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
   const r = state.plan; if (!r) return;
@@ -388,11 +389,13 @@ $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: rol
   } catch (e) { $("plan-info").textContent = e.message; }
 });
 function drawFanOnMinimap(g) {
-  const r = state.plan;
+  const r = state.plan, sel = r.candidates[state.selected];
+  const trace = (k) => { g.beginPath(); [[r.start[0], r.start[1]], ...k.poses].forEach(([x, y], j) => { const [px, py] = mapPx(x, y); j ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke(); };
   r.candidates.forEach((k, i) => { g.strokeStyle = `rgb(${k.colour})`; g.lineWidth = i === r.best ? 3 : 1;
-    g.setLineDash(k.feasible === false ? [3, 3] : []); g.beginPath();
-    [[r.start[0], r.start[1]], ...k.poses].forEach(([x, y], j) => { const [px, py] = mapPx(x, y); j ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke(); });
+    g.setLineDash(k.feasible === false ? [3, 3] : []); trace(k); });
   g.setLineDash([]);
+  if (sel) { g.strokeStyle = "#f59e0b"; g.lineWidth = 4; trace(sel);   // the ranking table's pick, last: on top
+    const [ex, ey] = mapPx(...sel.poses.at(-1)); g.beginPath(); g.arc(ex, ey, 5, 0, 7); g.stroke(); }
 }
 
 // ------------------------------------------------------------------------------------- export + sessions
@@ -418,8 +421,6 @@ async function refreshSessions() {
       li.innerHTML = `<a href="/?session=${s.id}&frame=${s.frame}">${s.id}</a> ${s.name.replace(/[<>&]/g, "")} · ${s.steps} steps · seed ${s.seed}`; ul.appendChild(li); });
   } catch (e) { /* ignore */ }
 }
-
-// ------------------------------------------------------------------------------------- model card
 
 // ------------------------------------------------------------------------------------- datasets
 function truthLabel(t) { const k = t && t.kind; return k === "recorded" ? "real frames" : k === "nearest_recorded" ? "nearest recorded" : k === "none" ? "no truth" : "truth (oracle)"; }

@@ -1,0 +1,52 @@
+// The ranking table: the candidates of a ranking (or of a CEM plan's last population) best first, with their
+// energy, final pose and, where the result carries it, the true distance of that pose to the goal.
+// A row click selects a candidate; it never rolls it out (the energy bars do that).
+
+const dash = (v, digits) => (v === null || v === undefined ? "–" : v.toFixed(digits));
+
+// Best first. A ranking sends its own order, which also orders the candidates that violate a constraint
+// (by how much); a CEM population is sorted here by energy, a violating one (no energy) last.
+function candidateOrder(result) {
+  if (result.order) return result.order;
+  const energy = (i) => result.candidates[i].energy ?? Infinity;
+  return result.candidates.map((_, i) => i).sort((a, b) => energy(a) - energy(b) || a - b);
+}
+
+function correlationLine(rho) {
+  return rho === null || rho === undefined ? "energy vs true distance: too few finite energies to correlate"
+    : `energy vs true distance: Spearman ${rho.toFixed(2)} (1 = the energy ranks as the truth)`;
+}
+
+function candidateRow(candidate, rank, isBest) {
+  const [x, y, yaw] = candidate.poses[candidate.poses.length - 1];
+  const tr = document.createElement("tr");
+  tr.dataset.index = candidate.index;
+  tr.classList.toggle("best", isBest);
+  tr.classList.toggle("violates", candidate.feasible === false);
+  tr.title = `candidate #${candidate.index}` + (isBest ? " (the best)" : "") +
+    (candidate.feasible === false ? ": violates a hard constraint" : "") + " — click to highlight it on the minimap";
+  tr.innerHTML = `<td>${rank + 1}${isBest ? " ★" : ""}</td><td>#${candidate.index}</td><td>${dash(candidate.energy, 3)}</td>` +
+    `<td>${x.toFixed(2)}</td><td>${y.toFixed(2)}</td><td>${(yaw * 180 / Math.PI).toFixed(0)}</td><td>${dash(candidate.goal_error_m, 2)}</td>`;
+  return tr;
+}
+
+function markSelected(el, index) {
+  el.querySelectorAll("tbody tr").forEach((tr) => {
+    const on = +tr.dataset.index === index;
+    tr.classList.toggle("sel", on); tr.setAttribute("aria-selected", on ? "true" : "false");
+  });
+}
+
+// onSelect(index) is told the candidate a row click selects, for the other views to highlight it.
+export function showRankingTable(el, result, onSelect) {
+  el.innerHTML = `<div class="rank-corr muted">${correlationLine(result.energy_truth_spearman)}</div>` +
+    "<div class=\"rank-scroll\"><table><thead><tr><th>rank</th><th>cand.</th><th>energy</th><th>x m</th><th>y m</th>" +
+    "<th>yaw °</th><th title=\"distance of the final pose to the goal (the map's truth)\">error m</th></tr></thead><tbody></tbody></table></div>";
+  const body = el.querySelector("tbody");
+  candidateOrder(result).forEach((i, rank) => {
+    const tr = candidateRow(result.candidates[i], rank, i === result.best);
+    tr.addEventListener("click", () => { markSelected(el, i); onSelect(i); });
+    body.appendChild(tr);
+  });
+  el.hidden = false;
+}
