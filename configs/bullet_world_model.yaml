@@ -27,7 +27,7 @@ train:
   lr: 1.0e-4
   lr_schedule: cosine
   warmup: 200
-  total_steps: 4000    # ~1 s per step on one core: about 70 min
+  total_steps: 3000    # ~1-1.5 s per step on one busy core: about an hour
   ema_decay: 0.9995
   ema_warmup: true
   bf16: auto
