@@ -7,7 +7,7 @@ from pathlib import Path
 from nwm.data_cli import add_data_args, data_source_from_args
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.planning.cem import PARAMETERISATIONS
-from nwm.planning.energy import SIMILARITIES
+from nwm.planning.energy import DEFAULT_SIMILARITY, SIMILARITIES
 from nwm.planning.navigation_eval import PAPER_CONSTRAINTS
 from nwm.planning_cli import add_cem_args, cem_overrides
 from nwm.world_model import FEEDBACK_MODES
@@ -95,7 +95,7 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--sample-counts", type=int, nargs="+", default=[16, 32], help="--planning: ranking pools")
     p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
     p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
-    p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES), help="--planning: energy similarity")
+    p.add_argument("--similarity", default=DEFAULT_SIMILARITY, choices=list(SIMILARITIES), help="--planning: energy similarity")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
     p.add_argument("--constraints", nargs="*", choices=PAPER_CONSTRAINTS, default=list(PAPER_CONSTRAINTS),
                    help="--planning: the constraint table's constraints (none: skip the table, 3 CEM plans less "

@@ -9,7 +9,7 @@ from nwm.data import actions as A
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.planning import CEMConfig, Energy, constraint_from_dict, plan_cem, rank_policy_samples
 from nwm.planning.cem import FINAL_CHOICES, FIRST_POPULATIONS, PARAMETERISATIONS
-from nwm.planning.energy import SIMILARITIES
+from nwm.planning.energy import DEFAULT_SIMILARITY, SIMILARITIES
 from nwm.worlds.maps import FAMILIES
 
 
@@ -140,7 +140,7 @@ def _add_problem_args(p) -> None:
 
 
 def _add_energy_args(p) -> None:
-    p.add_argument("--similarity", default="psnr", choices=list(SIMILARITIES),
+    p.add_argument("--similarity", default=DEFAULT_SIMILARITY, choices=list(SIMILARITIES),
                    help="energy similarity (default psnr: it ranked best on the embedded world)")
     p.add_argument("--constraint", action="append", default=[],
                    help="constraint kind (e.g. forward_first) or JSON object; repeatable")

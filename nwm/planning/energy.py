@@ -79,12 +79,12 @@ def _dreamsim_similarity(cache_dir=None) -> Similarity:
     return _perceptual_similarity("dreamsim", cache_dir=cache_dir)
 
 
-# The default on the embedded world, by measurement (`nwm eval --planning --compare-similarities`, one pool
-# of 32 NoMaD samples per example scored by each similarity): PSNR picked the sample nearest the goal
-# best with the 4,250-step world model (final position 4.45 vs latent 4.68, SSIM 4.91 spacing units; pool
-# mean 4.71; docs/results/similarities_skip8.json); with the 9,750-step one the three were within one
-# standard error (docs/results/similarities_skip8_step9750.json).
-DEFAULT_SIMILARITY = "psnr"
+# The default, chosen on the validation world (`nwm eval --planning --compare-similarities --data
+# data/embedded-val --plan-time-skip 8 --planning-n 30`: one pool of 32 NoMaD samples per example scored by each
+# similarity, the sample nearest the goal by final position wins): latent 4.63 vs PSNR 4.77, SSIM 4.95 spacing
+# units (pool mean 5.23; docs/results/validation_similarities_skip8.json). The three are within one standard
+# error; latent is also the cheapest (no decode). On the test maps PSNR had come first (similarities_skip8.json).
+DEFAULT_SIMILARITY = "latent"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
     "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
