@@ -65,8 +65,9 @@ def test_a_rollout_clicked_before_the_model_is_ready_completes_by_itself(tmp_pat
         page.locator("#steps").dispatch_event("change")
         page.wait_for_function("!document.querySelector('.field-msg[data-for=\"steps\"]').textContent")
         page.locator("#rollout").click()
-        page.wait_for_function("document.getElementById('rollout-info').textContent.includes('retrying in')")
-        assert "waiting for the model" in page.locator("#rollout-info").text_content()
+        # one read of the text: a retry may replace it between two reads
+        page.wait_for_function("(t => t.includes('retrying in') && t.includes('waiting for the model'))"
+                               "(document.getElementById('rollout-info').textContent)")
         gate.set()
         page.wait_for_function("document.getElementById('ready-badge').textContent === 'ready'")
         page.wait_for_function("document.querySelectorAll('#strip-pred img').length > 0", timeout=120_000)

@@ -94,8 +94,14 @@ def test_cem(client, start):
         assert curve == it["best_energy"] == min(it["energies"]) and it["elites"] == order[:2].tolist()
     last = res["iterations"][-1]
     elite_steps = np.array([res["candidates"][i]["steps"] for i in last["elites"]])
-    assert res["plan"]["source"] == "mean" and res["plan"]["feasible"]  # the plan: the last elites' mean
-    np.testing.assert_allclose(res["plan"]["steps"], elite_steps.mean(0), atol=1e-3)
+    assert res["plan"]["source"] == "mean" and res["plan"]["feasible"]
+    # the plan: the official parameterisation at the mean of the last elites' parameters, i.e. their mean
+    # first-step displacement d, driven straight at |d| per step, heading atan2(d), and their mean final turn
+    plan, d = np.array(res["plan"]["steps"]), elite_steps[:, 0, :2].mean(0)
+    np.testing.assert_allclose(plan[0, :2], d, atol=1e-4)
+    np.testing.assert_allclose(plan[0, 2], np.arctan2(d[1], d[0]), atol=1e-4)
+    np.testing.assert_allclose(plan[1:, 0], np.linalg.norm(d), atol=1e-4)
+    np.testing.assert_allclose(plan[-1, 2], elite_steps[:, -1, 2].mean(), atol=1e-4)
 
 
 def test_planners_roll_out_with_the_requested_time_skip_and_feedback(client, start):
