@@ -47,6 +47,12 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     ae_path = autoencoder.train(ae_cfg, progress=False)
     ae_ckpt = load_checkpoint(ae_path)
     assert ae_ckpt["train_steps"] == 4 and float(ae_ckpt["ema"]["scale"]) > 0
+    # an autoencoder fine-tune starts from the source's EMA: at lr 0 its weights stay exactly those
+    ae_tune = {**ae_cfg, "run_name": "ae-tune", "from_checkpoint": str(ae_path),
+               "train": {**ae_cfg["train"], "lr": 0.0, "total_steps": 2}}
+    tuned_ae = load_checkpoint(autoencoder.train(ae_tune, progress=False))
+    for key, value in ae_ckpt["ema"].items():
+        torch.testing.assert_close(tuned_ae["ema"][key], value)
 
     latest = world_model.train(wm_cfg, max_steps=2, progress=False)  # stop early, then resume
     assert load_checkpoint(latest)["train_steps"] == 2

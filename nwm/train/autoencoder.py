@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_checkpoint, load_into, model_state_dict
 from nwm.data.transforms import images_to_tensor
 from nwm.metrics.image import psnr
 from nwm.models.autoencoder import TinyAutoencoder, reconstruction_loss
@@ -77,9 +76,7 @@ class AutoencoderTrainer(Trainer):
 
     def begin(self, step: int) -> None:
         if step == 0 and self.config.from_checkpoint:
-            load_into(self.model, model_state_dict(load_checkpoint(self.config.from_checkpoint), use_ema=True),
-                      "autoencoder")
-            self.ema.load_state_dict(self.model.state_dict())
+            self.start_from(self.config.from_checkpoint, "autoencoder")
         self.rng = np.random.default_rng(self.config.train.seed + step)
 
     def loss(self, step: int):

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_autoencoder, load_checkpoint, load_into, model_state_dict, sha256
+from nwm.checkpoints import load_autoencoder, sha256
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
@@ -235,7 +235,8 @@ class WorldModelTrainer(Trainer):
 
     def begin(self, step: int) -> None:
         if step == 0 and self.config.from_checkpoint:
-            self.start_from(self.config.from_checkpoint)
+            # a context-noise embedder the checkpoint lacks keeps its zero init
+            self.start_from(self.config.from_checkpoint, "CDiT", keep_fresh="context_noise_embedder.")
         self.network = self.model
         if self.run.dist.world_size > 1:
             self.network = torch.nn.parallel.DistributedDataParallel(
@@ -247,15 +248,6 @@ class WorldModelTrainer(Trainer):
                                           diffusion_kwargs=self.config.diffusion, device=self.run.device,
                                           precision="bf16" if self.run.bf16 else "fp32",
                                           use_actions=self.config.train.use_actions)
-
-    def start_from(self, path: str) -> None:
-        """A fine-tune's first weights: another run's EMA (an absent context-noise embedder keeps its zero init)."""
-        state = model_state_dict(load_checkpoint(path), use_ema=True)
-        if self.model.context_noise_embedder is not None:
-            fresh = {k: v for k, v in self.model.state_dict().items() if k.startswith("context_noise_embedder.")}
-            state = {**fresh, **state}
-        load_into(self.model, state, "CDiT")
-        self.ema.load_state_dict(self.model.state_dict())
 
     def loss(self, step: int):
         tc, device, info = self.config.train, self.run.device, self.run.dist
