@@ -60,11 +60,11 @@ class Obstacles:
         return best
 
 
-def stripe_texture(rng: np.random.Generator, folder: Path, index: int, size: int = 64) -> int:
-    """A random two-colour stripe or checker texture of ``size`` pixels (stretched over a box face), loaded into
-    Bullet; returns its id."""
+def stripe_texture(rng: np.random.Generator, folder: Path, index: int) -> int:
+    """A random two-colour stripe or checker texture (stretched over a box face), loaded into Bullet; returns its
+    id."""
     a, b = rng.uniform(40, 230, 3), rng.uniform(40, 230, 3)
-    period = int(rng.integers(4, 17))
+    size, period = 64, int(rng.integers(4, 17))
     u = np.arange(size)[None, :] // period
     v = np.arange(size)[:, None] // period
     mask = (u + v) % 2 if rng.random() < 0.5 else np.broadcast_to(u % 2, (size, size))

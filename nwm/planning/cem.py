@@ -233,7 +233,8 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     ``energy(rollout, steps, world_poses)`` is an :class:`~nwm.planning.energy.Energy` (or any callable
     returning its terms or (B,) energies); hard action rules are taken from ``energy.constraints``.
     ``policy(n, generator)`` (as :func:`~nwm.planning.ranking.rank_policy_samples` takes it) draws the first
-    population when ``config.first`` is "policy".    ``on_iteration(it)`` is called after each iteration (raise in it to cancel);
+    population when ``config.first`` is "policy".
+    ``on_iteration(it)`` is called after each iteration (raise in it to cancel);
     ``on_step(iteration, step, total)`` after each rollout step.
     """
     config = config or CEMConfig()
