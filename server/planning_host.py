@@ -41,6 +41,7 @@ PRESETS = {
     "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
 }
 MAX_RESULTS = 32
+SELECTED_COLOUR = (245, 158, 11)   # the page's highlight (web/style.css, #f59e0b)
 
 
 @dataclass
@@ -282,26 +283,45 @@ class PlanningHost:
                 ws.emit("plan_failed", status=job.status, error=job.error)
         return self.submit(kind, body, ws, on_done)
 
-    def rollout_candidate(self, ws: Workspace, index: int, which: Optional[str] = None) -> Job:
-        """Roll candidate ``index`` (-1: the CEM plan) of the workspace's last ranking or plan out, one frame
-        per step, with the settings it was scored with."""
-        pid = which or ws.rank_id or ws.plan_id
+    def _candidate(self, ws: Workspace, index: int,
+                   plan_id: Optional[str] = None) -> tuple[PlanningResult, np.ndarray]:
+        """(the result, the per-step actions) of candidate ``index`` (-1: the CEM plan) of ``plan_id``, one of
+        the workspace's latest ranking and plan (without it: the ranking, else the plan)."""
+        if plan_id is not None and plan_id not in (ws.rank_id, ws.plan_id):
+            raise ExplorerError(404, f"{plan_id} is not this workspace's latest ranking or plan; rank or plan again.")
+        pid = plan_id or ws.rank_id or ws.plan_id
         record = self.get(pid) if pid else None
         if record is None:
             raise ExplorerError(404, "Rank samples or plan first.")
         if index == -1 and record.plan_steps is not None:
-            steps = record.plan_steps
-        elif not 0 <= index < len(record.candidate_steps):
+            return record, record.plan_steps
+        if not 0 <= index < len(record.candidate_steps):
             raise ExplorerError(404, f"no candidate #{index} (there are {len(record.candidate_steps)})")
-        else:
-            steps = record.candidate_steps[index]
+        return record, record.candidate_steps[index]
+
+    def rollout_candidate(self, ws: Workspace, index: int, plan_id: Optional[str] = None) -> Job:
+        """Roll candidate ``index`` (-1: the CEM plan) out, one frame per step, with the settings it was scored
+        with. The drawn path stays as it is (``candidate_as_path`` makes the candidate the drawn path)."""
+        record, steps = self._candidate(ws, index, plan_id)
         ex, body = self.explorer, record.request
-        start = body.start.as_list()
-        path = PathSpec(source=WorldSource(family=body.world.family, seed=body.world.seed), start=start,
-                        actions=steps.tolist())
+        path = PathSpec(source=WorldSource(family=body.world.family, seed=body.world.seed),
+                        start=body.start.as_list(), actions=steps.tolist())
         spec = ex.spec_from(path, SamplerSettings(**record.settings.model_dump() | {"time_skip": 1}))
-        ex.show_path(ws, A.integrate(np.asarray(start), steps)[:, :2], "candidate")
         return ex.run_for_workspace(ws, spec, seeded=True)
+
+    def candidate_as_path(self, ws: Workspace, index: int, plan_id: Optional[str] = None) -> None:
+        """Make candidate ``index`` the drawn path: its poses become the waypoints, from the start it was
+        planned from."""
+        record, steps = self._candidate(ws, index, plan_id)
+        start = np.asarray(record.request.start.as_list(), np.float64)
+        if not np.allclose(start, ws.start):
+            self.explorer.set_start(ws, start)
+        self.explorer.show_path(ws, A.integrate(start, steps)[:, :2], "candidate")
+
+    def select_candidate(self, ws: Workspace, index: int, plan_id: str) -> None:
+        """Tell the workspace's views which candidate the page's ranking table selected (the scene rings it)."""
+        self._candidate(ws, index, plan_id)
+        ws.emit("candidate_selected", plan_id=plan_id, index=index)
 
     # ------------------------------------------------------------------ viser drawing
     def draw(self, view, kind: str, data: dict) -> None:
@@ -359,3 +379,20 @@ class PlanningHost:
         view.md_plan.content = (f"{res['message']}  \nbest #{res['best']} (gold), energy "
                                 f"{es[res['best']] if es[res['best']] is not None else 'inf'}; "
                                 f"green = low, red = high, grey = violates")
+
+    def draw_selected(self, view, data: dict) -> None:
+        """The candidate the page's ranking table selected: amber, over the fan, with a ring at its end (the
+        colour the page's table and minimap give it)."""
+        sc = view.client.scene
+        sc.remove_by_name("/fan_selected")
+        record = self.get(data["plan_id"])
+        if record is None:
+            return
+        res = record.json
+        poses = res["plan"]["poses"] if data["index"] == -1 else res["candidates"][data["index"]]["poses"]
+        pts = np.concatenate([np.asarray(res["start"])[None, :2], np.asarray(poses)[:, :2]], 0)
+        sc.add_spline_catmull_rom("/fan_selected/path", np.concatenate([pts, np.full((len(pts), 1), 0.14)], 1),
+                                  thickness=0.1, color=SELECTED_COLOUR, curve_type="catmullrom", tension=0.0)
+        sc.add_icosphere("/fan_selected/end", radius=0.11, color=SELECTED_COLOUR,
+                         position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.14))
+        view.md_plan.content = f"Selected candidate #{data['index']} (amber), from the page's ranking table."

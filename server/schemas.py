@@ -13,6 +13,7 @@ from nwm.worlds.maps import FAMILIES
 from server.paths import wall_warning
 
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
+PLAN_ID_PATTERN = r"^p-[0-9a-f]{12}$"   # a ranking's or a plan's id (server.planning_host)
 Id = Annotated[str, StringConstraints(pattern=ID_PATTERN)]
 ModelName = Annotated[str, StringConstraints(pattern=NAME_PATTERN)]
 Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, description="metres")]
@@ -307,6 +308,12 @@ class Circle(Strict):
     x: Coord
     y: Coord
     radius: float = Field(..., gt=0.0, le=100.0, allow_inf_nan=False, description="metres")
+
+
+class CandidateRef(Strict):
+    """One candidate of a workspace's ranking or plan: what the page selects, and offers as a new path."""
+    plan_id: str = Field(..., pattern=PLAN_ID_PATTERN, description="the ranking's or the plan's id")
+    index: int = Field(..., ge=-1, le=255, description="the candidate's index (-1: the CEM plan itself)")
 
 
 class RankRequest(Strict):

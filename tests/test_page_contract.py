@@ -106,8 +106,8 @@ def ranking_table_reads() -> tuple[set[str], set[str]]:
 def test_the_page_shows_a_ranking_in_the_ranking_table():
     assert 'id="ranking-table"' in (WEB / "index.html").read_text()
     app = (WEB / "app.js").read_text()
-    assert 'import { showRankingTable } from "./ranking.js";' in app
+    assert 'import { drawFan, forgetCandidates, pickCandidate, showRankingTable } from "./ranking.js";' in app
     assert 'showRankingTable($("ranking-table"), r,' in app   # on each rank_done / plan_done result
     result, candidate = ranking_table_reads()
-    assert result == {"order", "candidates", "best", "energy_truth_spearman"}
-    assert candidate == {"index", "energy", "feasible", "poses", "goal_error_m"}
+    assert result == {"id", "start", "order", "candidates", "best", "energy_truth_spearman"}
+    assert candidate == {"index", "energy", "feasible", "poses", "goal_error_m", "colour"}

@@ -2,6 +2,7 @@
 elites, constraints (presets, forbidden zones), candidate rollouts."""
 from __future__ import annotations
 
+import contextlib
 
 import numpy as np
 import pytest
@@ -249,3 +250,61 @@ def test_page_and_scene_send_the_world_model_with_their_plans(client):
         wait_for(lambda: ws.plan_id is not None, 120)
         assert ex.planner.get(ws.plan_id).json["world_model"] == "oracle"
         wait_for(lambda: "CEM:" in view.md_plan.content and "oracle" in view.md_plan.content)  # drawn, and says so
+
+
+
+@contextlib.contextmanager
+def ranked(client, wid: str):
+    """(the scene view, its workspace) of a viser client on ``wid``, with a drawn path and a ranking of 4."""
+    ex, scene = client.app_state.explorer, client.app_state.scene
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        ProtocolClient(sock).handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == wid), None))
+        ws = view.ws
+        ex.update_settings(ws, steps=2, seed=1)
+        ex.set_waypoints(ws, [[float(ws.start[0]) + 0.6, float(ws.start[1]) + 0.3]])
+        ex.set_goal(ws, ws.start + np.array([1.0, 0.0, 0.0]))
+        assert client.post(f"/api/planning/workspaces/{wid}/rank", json={"n": 4, "horizon": 4}).status_code in (200, 202)
+        wait_for(lambda: ws.rank_id is not None, 60)
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/3") is not None)
+        yield view, ws
+
+
+def test_a_candidate_rolls_out_beside_the_drawn_path_and_is_offered_as_one(client):
+    """A candidate's rollout leaves the drawn path alone; making it the path is a request of its own."""
+    ex = client.app_state.explorer
+    with ranked(client, "cand-path") as (view, ws):
+        drawn, pid = list(ws.waypoints), ws.rank_id
+        cands = ex.planner.get(pid).json["candidates"]
+        r = client.post(f"/api/planning/workspaces/cand-path/candidates/1/rollout?plan_id={pid}")
+        assert r.status_code in (200, 202), r.text
+        wait_for(lambda: ws.rollout_id is not None, 60)
+        assert ws.waypoints == drawn                                  # kept, not replaced
+        assert np.allclose(ex.engine.results.get(ws.rollout_id).spec.steps, cands[1]["steps"], atol=1e-5)
+        r = client.post("/api/planning/workspaces/cand-path/candidate-path", json={"plan_id": pid, "index": 1})
+        assert r.status_code == 200, r.text
+        assert np.allclose(r.json()["waypoints"], np.asarray(cands[1]["poses"])[:, :2], atol=1e-4)
+        bad = client.post("/api/planning/workspaces/cand-path/candidate-path", json={"plan_id": pid, "index": 7})
+        assert bad.status_code == 404 and "no candidate #7" in bad.json()["detail"]
+
+
+def test_the_selected_candidate_is_ringed_in_the_scene_until_the_map_changes(client):
+    """The candidate the page's ranking table selects is drawn amber in the scene's fan, as in the table; a
+    new map forgets the fan, the ring and their text."""
+    ex = client.app_state.explorer
+    with ranked(client, "cand-select") as (view, ws):
+        pid = ws.rank_id
+        cands = ex.planner.get(pid).json["candidates"]
+        r = client.put("/api/planning/workspaces/cand-select/selected", json={"plan_id": pid, "index": 2})
+        assert r.status_code == 200 and r.json() == {"plan_id": pid, "index": 2}
+        ring = wait_for(lambda: view.client.scene.get_handle_by_name("/fan_selected/end"))
+        assert np.allclose(ring.position[:2], cands[2]["poses"][-1][:2], atol=1e-4)
+        assert tuple(view.client.scene.get_handle_by_name("/fan_selected/path").color) == (245, 158, 11)
+        assert "#2" in view.md_plan.content
+        put = lambda body: client.put("/api/planning/workspaces/cand-select/selected", json=body).status_code
+        assert put({"plan_id": "p-000000000000", "index": 2}) == 404   # not this workspace's result
+        assert put({"plan_id": pid, "index": 9}) == 404 and put({"plan_id": pid, "index": 999}) == 422
+        client.patch("/api/workspaces/cand-select", json={"world": {"family": ws.family, "seed": int(ws.seed) + 1}})
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/0") is None)
+        assert view.client.scene.get_handle_by_name("/fan_selected/end") is None
+        assert "Set a goal" in view.md_plan.content

@@ -3,7 +3,7 @@ import { api, followReadiness } from "./api.js";
 import * as charts from "./charts.js";
 import { setUpDrive } from "./drive.js";
 import { FormError, readField, readFields, setLimits, showServerErrors } from "./forms.js";
-import { showRankingTable } from "./ranking.js";
+import { drawFan, forgetCandidates, pickCandidate, showRankingTable } from "./ranking.js";
 
 const $ = (id) => document.getElementById(id);
 // Show a value set through the API even when the menu does not list it (else it would read back as "").
@@ -153,16 +153,10 @@ async function refreshPath() {
     : `cost ≈ ${p.cost_s.toFixed(1)} s (${p.predictions} predictions${ws.settings.block > 1 ? ` in hops of ${ws.settings.block}` : ""} × ${ws.settings.steps} steps × ${ws.settings.samples} samples)`;
   drawMinimapOverlay(); zoneInfo();
 }
-function mapPx(x, y) {
-  const [xmin, ymin, xmax, ymax] = state.map.bounds, size = 256, margin = 8;
-  const s = (size - 2 * margin) / Math.max(xmax - xmin, ymax - ymin);
-  return [margin + (x - xmin) * s, size - margin - (y - ymin) * s, s];
-}
-function pxMap(px, py) {
-  const [xmin, ymin, xmax, ymax] = state.map.bounds, size = 256, margin = 8;
-  const s = (size - 2 * margin) / Math.max(xmax - xmin, ymax - ymin);
-  return [xmin + (px - margin) / s, ymin + (size - margin - py) / s];
-}
+// The 256-pixel minimap shows the map's bounds in a margin of 8 pixels: world <-> minimap pixels.
+function mapScale() { const [xmin, ymin, xmax, ymax] = state.map.bounds; return { xmin, ymin, s: 240 / Math.max(xmax - xmin, ymax - ymin) }; }
+function mapPx(x, y) { const { xmin, ymin, s } = mapScale(); return [8 + (x - xmin) * s, 248 - (y - ymin) * s, s]; }
+function pxMap(px, py) { const { xmin, ymin, s } = mapScale(); return [xmin + (px - 8) / s, ymin + (248 - py) / s]; }
 function drawMinimapOverlay() {
   const c = $("minimap-overlay"), g = c.getContext("2d"); c.width = 256; c.height = 256;
   g.clearRect(0, 0, 256, 256);
@@ -187,7 +181,7 @@ function drawMinimapOverlay() {
   g.fillStyle = "#000"; g.beginPath(); g.arc(sx, sy, 4, 0, 7); g.fill();
   g.strokeStyle = "#000"; g.beginPath(); g.moveTo(sx, sy); g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw)); g.stroke();
   if (ws.goal) { const [gx, gy] = mapPx(ws.goal[0], ws.goal[1]); g.fillStyle = "#c81ec8"; g.fillRect(gx - 4, gy - 4, 8, 8); }
-  if (state.plan && state.plan.candidates) drawFanOnMinimap(g);
+  if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, mapPx);
 }
 // minimap tools: click (waypoint / start / goal) or drag (forbidden rectangle / circle)
 function evMap(ev) { const r = $("minimap-overlay").getBoundingClientRect();
@@ -375,28 +369,22 @@ async function onPlanEvent(type, d) {
   $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
     (viol ? ` · ${viol} violate a constraint (grey)` : "") +
     ` · best ends ${r.candidates[r.best].goal_error_m.toFixed(2)} m from the goal (nearest candidate ${near.toFixed(2)} m)`;
-  charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo();
-  showRankingTable($("ranking-table"), r, (i) => { state.selected = i; drawMinimapOverlay(); });
+  charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo(); forgetCandidates();
+  showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
 }
+function selectCandidate(i) { state.selected = i; drawMinimapOverlay(); pickCandidate(state.ws, state.plan, i, (m) => { $("plan-info").textContent = m; }); }
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
   const r = state.plan; if (!r) return;
   const c = ev.target, rect = c.getBoundingClientRect(), x = (ev.clientX - rect.left) * c.width / rect.width;
   const es = r.candidates.map((k) => k.energy), n = es.length, bw = (c.width - 20) / n;
   const order = es.map((e, i) => i).sort((a, b) => (es[a] ?? 1e30) - (es[b] ?? 1e30));
   const rank = Math.floor((x - 10) / bw); if (rank < 0 || rank >= n) return;
-  try { await api("POST", `/api/planning/workspaces/${state.ws}/candidates/${order[rank]}/rollout`);
-    $("plan-info").textContent = `rolling out candidate #${order[rank]} (rank ${rank + 1}, energy ${es[order[rank]] === null ? "inf" : es[order[rank]].toFixed(3)})`;
+  try { await api("POST", `/api/planning/workspaces/${state.ws}/candidates/${order[rank]}/rollout?plan_id=${r.id}`);
+    selectCandidate(order[rank]);
+    $("plan-info").textContent = `rolling out candidate #${order[rank]} (rank ${rank + 1}, energy ${es[order[rank]] === null ? "inf" : es[order[rank]].toFixed(3)}); ` +
+      "your drawn path stays as it is (the button below makes the candidate the path)";
   } catch (e) { $("plan-info").textContent = e.message; }
 });
-function drawFanOnMinimap(g) {
-  const r = state.plan, sel = r.candidates[state.selected];
-  const trace = (k) => { g.beginPath(); [[r.start[0], r.start[1]], ...k.poses].forEach(([x, y], j) => { const [px, py] = mapPx(x, y); j ? g.lineTo(px, py) : g.moveTo(px, py); }); g.stroke(); };
-  r.candidates.forEach((k, i) => { g.strokeStyle = `rgb(${k.colour})`; g.lineWidth = i === r.best ? 3 : 1;
-    g.setLineDash(k.feasible === false ? [3, 3] : []); trace(k); });
-  g.setLineDash([]);
-  if (sel) { g.strokeStyle = "#f59e0b"; g.lineWidth = 4; trace(sel);   // the ranking table's pick, last: on top
-    const [ex, ey] = mapPx(...sel.poses.at(-1)); g.beginPath(); g.arc(ex, ey, 5, 0, 7); g.stroke(); }
-}
 
 // ------------------------------------------------------------------------------------- export + sessions
 async function exportAs(fmt) {

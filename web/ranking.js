@@ -1,6 +1,8 @@
 // The ranking table: the candidates of a ranking (or of a CEM plan's last population) best first, with their
 // energy, final pose and, where the result carries it, the true distance of that pose to the goal.
-// A row click selects a candidate; it never rolls it out (the energy bars do that).
+// A row click selects a candidate; it never rolls it out (the energy bars do that). The selected one is
+// highlighted in the table, on the minimap and in the scene's fan, and offered as the drawn path.
+import { api } from "./api.js";
 
 const dash = (v, digits) => (v === null || v === undefined ? "–" : v.toFixed(digits));
 
@@ -24,7 +26,7 @@ function candidateRow(candidate, rank, isBest) {
   tr.classList.toggle("best", isBest);
   tr.classList.toggle("violates", candidate.feasible === false);
   tr.title = `candidate #${candidate.index}` + (isBest ? " (the best)" : "") +
-    (candidate.feasible === false ? ": violates a hard constraint" : "") + " — click to highlight it on the minimap";
+    (candidate.feasible === false ? ": violates a hard constraint" : "") + " — click to highlight it here and in the scene";
   tr.innerHTML = `<td>${rank + 1}${isBest ? " ★" : ""}</td><td>#${candidate.index}</td><td>${dash(candidate.energy, 3)}</td>` +
     `<td>${x.toFixed(2)}</td><td>${y.toFixed(2)}</td><td>${(yaw * 180 / Math.PI).toFixed(0)}</td><td>${dash(candidate.goal_error_m, 2)}</td>`;
   return tr;
@@ -49,4 +51,34 @@ export function showRankingTable(el, result, onSelect) {
     body.appendChild(tr);
   });
   el.hidden = false;
+}
+
+// A candidate picked in the table or on the energy bars: the scene rings it as the table does, and the button
+// below offers it as the drawn path (rolling a candidate out never replaces that path). say(text) reports.
+export function pickCandidate(wid, result, index, say) {
+  markSelected(document.getElementById("ranking-table"), index);
+  api("PUT", `/api/planning/workspaces/${wid}/selected`, { plan_id: result.id, index }).catch((e) => say(e.message));
+  const button = document.getElementById("candidate-path");
+  button.hidden = false; button.textContent = `Use candidate #${index} as the drawn path`;
+  button.onclick = () => api("POST", `/api/planning/workspaces/${wid}/candidate-path`, { plan_id: result.id, index })
+    .then(() => say(`candidate #${index} is now the drawn path (Undo or Clear edit it)`)).catch((e) => say(e.message));
+}
+
+// A result of the map before: its table and its offer go.
+export function forgetCandidates() {
+  document.getElementById("ranking-table").hidden = true;
+  document.getElementById("candidate-path").hidden = true;
+}
+
+// The fan on the minimap: each candidate in its energy's colour (the best thicker, a violating one dashed),
+// the selected one amber on top. toPx(x, y) -> [px, py] places a world point.
+export function drawFan(g, result, selected, toPx) {
+  const trace = (poses) => { g.beginPath(); [[result.start[0], result.start[1]], ...poses].forEach(([x, y], j) => {
+    const [px, py] = toPx(x, y); if (j) g.lineTo(px, py); else g.moveTo(px, py); }); g.stroke(); };
+  result.candidates.forEach((candidate, i) => { g.strokeStyle = `rgb(${candidate.colour})`; g.lineWidth = i === result.best ? 3 : 1;
+    g.setLineDash(candidate.feasible === false ? [3, 3] : []); trace(candidate.poses); });
+  g.setLineDash([]);
+  const sel = result.candidates[selected]; if (!sel) return;
+  g.strokeStyle = "#f59e0b"; g.lineWidth = 4; trace(sel.poses);
+  const [ex, ey] = toPx(...sel.poses.at(-1)); g.beginPath(); g.arc(ex, ey, 5, 0, 7); g.stroke();
 }

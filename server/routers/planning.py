@@ -2,14 +2,14 @@
 ``server.planning_host`` when ``nwm.planning`` is present; otherwise these answer 409 with the reason."""
 from typing import Optional
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
-from server.schemas import (MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Circle, PlanningWorldModel, PlanRequest, RankRequest,
-                            Rect)
+from server.schemas import (MAX_ZONES, PLAN_ID_PATTERN, PLANNING_WORLD_MODEL_HELP, CandidateRef, Circle,
+                            PlanningWorldModel, PlanRequest, RankRequest, Rect)
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
 
@@ -78,11 +78,27 @@ def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
 
 
 @router.post("/workspaces/{wid}/candidates/{index}/rollout", response_model=R.JobState, summary="Roll out one candidate (-1: the CEM plan)")
-def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep):
+def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep,
+                 plan_id: Optional[str] = Query(None, pattern=PLAN_ID_PATTERN,
+                                                description="whose candidate (default: the ranking, else the plan)")):
     if not -1 <= index <= 255:
         raise ExplorerError(422, "candidate index out of range")
-    job = _planner(ex).rollout_candidate(ws, index)
+    job = _planner(ex).rollout_candidate(ws, index, plan_id)
     return job_response(ex, job, waited=False)
+
+
+@router.post("/workspaces/{wid}/candidate-path", response_model=R.WorkspaceState,
+             summary="Make a candidate the drawn path (its poses become the waypoints)")
+def ws_candidate_path(ws: WorkspaceDep, body: CandidateRef, ex: ExplorerDep):
+    _planner(ex).candidate_as_path(ws, body.index, body.plan_id)
+    return ws.to_json()
+
+
+@router.put("/workspaces/{wid}/selected", response_model=CandidateRef,
+            summary="Select a candidate: the scene highlights it as the page's ranking table does")
+def ws_select(ws: WorkspaceDep, body: CandidateRef, ex: ExplorerDep):
+    _planner(ex).select_candidate(ws, body.index, body.plan_id)
+    return body
 
 
 @router.put("/workspaces/{wid}/forbidden", response_model=R.WorkspaceState, summary="Set the forbidden zones (S_safe) of a workspace")

@@ -12,6 +12,8 @@ from server.schemas import PlanningWorldModel
 from server.scene.base import ViewBase
 
 NO_PRESET = "none"
+PLAN_HINT = "Set a goal (Click adds: goal), then rank or plan."
+BLANK_ENERGIES = np.full((120, 300, 3), 255, np.uint8)
 
 
 class PlanTab(ViewBase):
@@ -53,8 +55,16 @@ class PlanTab(ViewBase):
                 raise RuntimeError("Planning is not available in this build yet.")
             ex.planner.rollout_candidate(self.ws, int(num_cand.value))
 
-        self.img_energy = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="energies")
-        self.md_plan = gui.add_markdown("Set a goal (Click adds: goal), then rank or plan.")
+        # A rollout leaves the drawn path alone; this makes the candidate the path, when that is what is wanted.
+        @gui.add_button("Use candidate # as the path").on_click
+        @self.guarded
+        def _(event) -> None:
+            if ex.planner is None:
+                raise RuntimeError("Planning is not available in this build yet.")
+            ex.planner.candidate_as_path(self.ws, int(num_cand.value))
+
+        self.img_energy = gui.add_image(BLANK_ENERGIES, label="energies")
+        self.md_plan = gui.add_markdown(PLAN_HINT)
 
     def sync_plan(self) -> None:
         """Offer the planner's presets by name (it may start after this view) and show the workspace's."""
@@ -65,7 +75,19 @@ class PlanTab(ViewBase):
             self.dd_preset.options = options
         self.dd_preset.value = self.ws.preset or NO_PRESET
 
+    def clear_planning(self) -> None:
+        """Forget the drawn fans and populations and their text: they belonged to the map before."""
+        for name in ("/fan", "/fan_ends", "/fan_selected", "/plan"):
+            self.client.scene.remove_by_name(name)
+        self.img_energy.image = BLANK_ENERGIES
+        self.md_plan.content = PLAN_HINT
+
     def draw_planning(self, kind: str, data: dict) -> None:
         planner = self.explorer.planner
-        if planner is not None:
+        if planner is None:
+            return
+        if kind == "candidate_selected":
+            planner.draw_selected(self, data)
+        else:
+            self.client.scene.remove_by_name("/fan_selected")   # a new result: nothing of it is selected yet
             planner.draw(self, kind, data)

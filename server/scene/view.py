@@ -28,7 +28,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             with tabs.add_tab(title):
                 build()
         self.event_handlers = {
-            "world": lambda data: self.redraw_all(),
+            "world": lambda data: (self.clear_planning(), self.redraw_all()),
             "start": lambda data: (self.draw_start(), self.draw_path()),
             "waypoints": self.on_waypoints,
             "settings": lambda data: (self.sync_gui(), self.draw_path()),
@@ -41,7 +41,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "forbidden": lambda data: (self.draw_forbidden(), self.draw_path()),
             "goal": lambda data: self.draw_goal(),
             **{kind: lambda data, kind=kind: self.draw_planning(kind, data)
-               for kind in ("rank_done", "plan_progress", "plan_done")},
+               for kind in ("rank_done", "plan_progress", "plan_done", "candidate_selected")},
             "ab_done": self.on_ab_done,
             "ab_failed": self.on_ab_failed,
         }
