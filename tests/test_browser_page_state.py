@@ -1,8 +1,10 @@
 """What the page says stays true as the workspace changes (headless Debian Chromium, Playwright; the viser
 scene is not loaded: these are the page's own panels).
 
-A ranked candidate picked in the table is selected for the scene too and offered as the drawn path, and
-rolling one out keeps the drawn path.
+The film strip follows the timeline; a ranked candidate picked in the table is selected for the scene too and
+offered as the drawn path, and rolling one out keeps the drawn path; a new map forgets the ranking (its
+table, its "N/M candidates violate" line); a dataset start says which truth a drawn path and a replay
+compare with, and leaving it for a map start forgets that line.
 """
 from __future__ import annotations
 
@@ -64,6 +66,21 @@ def rank_four(page, ws, ex) -> None:
     page.wait_for_function("document.getElementById('zone-info').textContent.includes('candidates violate')")
 
 
+def test_the_film_strip_follows_the_timeline(opened):
+    page, ws, ex = opened
+    x, y = float(ws.start[0]), float(ws.start[1])
+    ex.set_waypoints(ws, [[x + 4.0, y], [x + 4.0, y + 4.0]])    # 32 frames: wider than the strip
+    page.locator("#rollout").click()
+    page.wait_for_function("document.querySelectorAll('#strip-pred img').length >= 24")
+    n = page.locator("#strip-pred img").count()
+    page.evaluate(f"""() => {{ const t = document.getElementById('timeline'); t.value = {n - 1};
+        t.dispatchEvent(new Event('input')); }}""")
+    shown = page.evaluate("""() => { const s = document.getElementById('strip-pred'), img = s.querySelector('img.sel');
+        const a = img.getBoundingClientRect(), b = s.getBoundingClientRect();
+        return [s.scrollLeft, a.left >= b.left - 1 && a.right <= b.right + 1, +img.dataset.i]; }""")
+    assert shown[0] > 0 and shown[1] and shown[2] == n - 1, shown
+
+
 def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])
@@ -87,3 +104,26 @@ def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(ope
     page.locator("#candidate-path").click()
     page.wait_for_function(f"document.getElementById('plan-info').textContent.startsWith('candidate #{best} is now')")
     assert len(ws.waypoints) == 8 and [list(w) for w in ws.waypoints] != drawn
+
+
+def test_a_new_map_forgets_the_ranking_and_its_lines(opened):
+    page, ws, ex = opened
+    rank_four(page, ws, ex)
+    page.locator("#map-seed").fill(str(int(ws.seed) + 1))
+    page.locator("#load-map").click()
+    page.wait_for_function("document.getElementById('ranking-table').hidden && document.getElementById('zone-info')"
+                           ".textContent === 'no forbidden zones'")
+    assert text(page, "#plan-info") == ""
+    assert not page.locator("#candidate-path").is_visible()
+
+
+def test_a_dataset_start_names_both_truths_and_a_map_start_forgets_it(opened):
+    page, ws, ex = opened
+    page.locator("#ds-traj").select_option(page.locator("#ds-traj option").first.get_attribute("value"))
+    page.locator("#ds-start").click()
+    page.wait_for_function("document.getElementById('ds-info').textContent.startsWith('start: world')")
+    assert "the recorded frames for a replay" in text(page, "#ds-info")
+    page.locator("#map-seed").fill("4")
+    page.locator("#load-map").click()
+    page.wait_for_function("document.getElementById('ds-info').textContent.startsWith('start: a pose on the map')")
+    assert ws.dataset is None

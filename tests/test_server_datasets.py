@@ -133,6 +133,8 @@ def test_workspace_dataset_start_scene_and_replay(client):
         assert st["dataset"] == {"name": "world", "traj": row["name"], "t": 2}
         assert st["world"] == {"family": row["map"]["family"], "seed": row["map"]["seed"]}   # its map is loaded
         wait_for(lambda: view.client.scene.get_handle_by_name("/dataset/frame") is not None)
+        # the replay's truth row shows the recorded frames, whatever a drawn path is compared with: both named
+        assert "oracle's render of its map for a drawn path, the recorded frames for a replay" in view.md_dataset.content
         assert view.client.scene.get_handle_by_name("/dataset/recorded") is not None
         job = client.post(f"/api/workspaces/{wid}/replay", params={"wait": True}, json={"steps": 3}).json()
         assert job["status"] == "done" and job["result"]["truth"]["kind"] == "recorded"

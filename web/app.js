@@ -123,6 +123,7 @@ function setField(id, value) { const el = $(id); if (el !== document.activeEleme
 async function refreshWorkspace() {
   const ws = await api("GET", `/api/workspaces/${state.ws}`);
   state.wsState = ws;
+  if (state.plan && ws.last_event >= state.planSeq && ![ws.rank_id, ws.plan_id].includes(state.plan.id)) forgetPlan();
   $("family").value = ws.world.family; setField("map-seed", ws.world.seed);
   $("sampler").value = ws.settings.sampler; setField("steps", ws.settings.steps);
   $("spacing").value = ws.settings.timestep_spacing ?? "";
@@ -314,6 +315,7 @@ function selectFrame(i, push) {
   i = Math.max(0, Math.min(i, r.n_predictions - 1)); state.frame = i;
   $("timeline").value = i; $("frame-label").textContent = `${i + 1}/${r.n_predictions}`;
   document.querySelectorAll(".strip img").forEach((img) => img.classList.toggle("sel", +img.dataset.i === i && img.parentElement.id !== "strip-context"));
+  document.querySelectorAll(".strip img.sel").forEach(centreInStrip);
   document.querySelectorAll("#actions tbody tr").forEach((tr) => tr.classList.toggle("sel", +tr.dataset.i === i));
   $("big-pred").src = r.images.pred[i];
   $("big-truth").src = r.images.truth ? r.images.truth[i] : ""; $("big-diff").src = r.images.diff ? r.images.diff[i] : "";
@@ -321,6 +323,10 @@ function selectFrame(i, push) {
   if (push) api("POST", `/api/workspaces/${state.ws}/frame`, { frame: i }).catch(() => {});
 }
 $("timeline").addEventListener("input", () => selectFrame(parseInt($("timeline").value, 10), true));
+function centreInStrip(img) {   // the strip follows the timeline: its selected frame scrolled to the middle
+  const strip = img.parentElement, a = img.getBoundingClientRect(), b = strip.getBoundingClientRect();
+  strip.scrollLeft += a.left + a.width / 2 - (b.left + strip.clientWidth / 2);
+}
 
 
 // ------------------------------------------------------------------------------------- live drive
@@ -363,7 +369,7 @@ $("plan").addEventListener("click", () => planRun("plan"));
 async function onPlanEvent(type, d) {
   if (type === "plan_failed") { $("plan-info").textContent = `planning failed: ${d.error}`; return; }
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
-  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r; state.selected = null;
+  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r; state.selected = null; state.planSeq = d.seq;
   const viol = r.candidates.filter((k) => !k.feasible).length;
   const near = Math.min(...r.candidates.map((k) => k.goal_error_m));
   $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
@@ -373,6 +379,10 @@ async function onPlanEvent(type, d) {
   showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
 }
 function selectCandidate(i) { state.selected = i; drawMinimapOverlay(); pickCandidate(state.ws, state.plan, i, (m) => { $("plan-info").textContent = m; }); }
+function forgetPlan() {   // the workspace left it behind (a new map, a dataset start): so do its views here
+  state.plan = state.selected = null; $("plan-info").textContent = ""; forgetCandidates(); zoneInfo();
+  const bars = $("energy-bars"); bars.getContext("2d").clearRect(0, 0, bars.width, bars.height);
+}
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
   const r = state.plan; if (!r) return;
   const c = ev.target, rect = c.getBoundingClientRect(), x = (ev.clientX - rect.left) * c.width / rect.width;
@@ -411,7 +421,7 @@ async function refreshSessions() {
 }
 
 // ------------------------------------------------------------------------------------- datasets
-function truthLabel(t) { const k = t && t.kind; return k === "recorded" ? "real frames" : k === "nearest_recorded" ? "nearest recorded" : k === "none" ? "no truth" : "truth (oracle)"; }
+function truthLabel(t) { const k = t && t.kind; return k === "recorded" ? "recorded frames" : k === "nearest_recorded" ? "nearest recorded" : k === "none" ? "no truth" : "truth (oracle)"; }
 async function loadDatasets() {
   try { const d = await api("GET", "/api/datasets"); const sel = $("ds-name"); sel.innerHTML = ""; state.datasets = {};
     d.datasets.forEach((x) => { state.datasets[x.name] = x; const o = document.createElement("option"); o.value = x.name;
@@ -451,12 +461,13 @@ $("ds-replay").addEventListener("click", async () => {
 });
 async function refreshDatasetStart(ws) {
   const ref = ws.dataset;
-  if (!ref) { state.dsTraj = null; state.dsMapless = false; return; }
+  if (!ref) { if (state.dsTraj) $("ds-info").textContent = "start: a pose on the map (no dataset frame)";
+    state.dsTraj = null; state.dsMapless = false; return; }
   if (!state.dsTraj || state.dsTraj.dataset !== ref.name || state.dsTraj.name !== ref.traj)
     state.dsTraj = await api("GET", `/api/datasets/${encodeURIComponent(ref.name)}/trajectories/${encodeURIComponent(ref.traj)}`);
   state.dsMapless = !state.dsTraj.map;
   $("ds-info").textContent = `start: ${ref.name} / ${ref.traj}, frame ${ref.t} of ${state.dsTraj.length}; context = its recorded frames; ` +
-    `truth = ${state.dsTraj.map ? "the oracle render of its map (" + state.dsTraj.map.name + ")" : "the nearest recorded frame (by pose)"}`;
+    `truth = ${state.dsTraj.map ? "the oracle render of its map (" + state.dsTraj.map.name + ")" : "the nearest recorded frame (by pose)"} for a drawn path, the recorded frames for a replay`;
   $("ds-frame").src = `/api/datasets/${encodeURIComponent(ref.name)}/trajectories/${encodeURIComponent(ref.traj)}/frames/${ref.t}.png`;
 }
 

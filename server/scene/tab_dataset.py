@@ -76,4 +76,4 @@ class DatasetTab(ViewBase):
         truth = "the oracle's render of its map" if info["map"] else "the nearest recorded frame"
         self.md_dataset.content = (f"Start: `{ref.name}` / `{ref.traj}` frame **{t}** of {info['length']} "
                                    f"({info['split']}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
-                                   f"{truth}.")
+                                   f"{truth} for a drawn path, the recorded frames for a replay.")
