@@ -259,6 +259,9 @@ class SessionDoc(OneSource, Strict):
     waypoints: Optional[list[tuple[Coord, Coord]]] = Field(None, max_length=MAX_WAYPOINTS)
     speed: Speed = 1.0
     settings: SessionSettings
+    goal: Optional[Pose] = Field(None, description="the planning goal of the workspace it was saved from")
+    forbidden: list[Rect] = Field(default_factory=list, max_length=MAX_ZONES, description="its forbidden rectangles")
+    circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES, description="its forbidden circles")
     frame: int = Field(0, ge=0, le=MAX_ACTIONS)
     created: float = Field(0.0, ge=0, le=1e11, allow_inf_nan=False)
     frames_sha256: Optional[Annotated[str, StringConstraints(pattern=r"^[0-9a-f]{64}$")]] = None

@@ -14,8 +14,9 @@ from pathlib import Path
 
 from pydantic import ValidationError
 
+from nwm.data import actions as A
 from nwm.data.trajectory_folder import atomic_write_bytes
-from server.schemas import SessionDoc
+from server.schemas import Circle, Pose, Rect, SessionDoc
 from server.errors import ExplorerError
 
 SESSION_ID = re.compile(r"^s-[0-9a-f]{12}$")
@@ -85,3 +86,20 @@ class SessionStore:
             path.unlink()
             return True
         return False
+
+
+def with_goal_and_zones(doc: SessionDoc, ws) -> SessionDoc:
+    """``doc`` carrying the planning goal and the forbidden zones of the workspace it is saved from."""
+    with ws.lock:
+        goal = None if ws.goal is None else Pose(x=ws.goal[0], y=ws.goal[1], yaw=float(A.wrap_angle(ws.goal[2])))
+        rects = [Rect(xmin=r[0], ymin=r[1], xmax=r[2], ymax=r[3]) for r in ws.forbidden]
+        circles = [Circle(x=c[0], y=c[1], radius=c[2]) for c in ws.circles]
+    return doc.model_copy(update={"goal": goal, "forbidden": rects, "circles": circles})
+
+
+def restore_goal_and_zones(explorer, ws, doc: SessionDoc) -> None:
+    """Give the workspace a session opens into the session's goal (when it has one) and its zones."""
+    if doc.goal is not None:
+        explorer.set_goal(ws, doc.goal.as_list())
+    explorer.set_forbidden(ws, [[r.xmin, r.ymin, r.xmax, r.ymax] for r in doc.forbidden],
+                           [[c.x, c.y, c.radius] for c in doc.circles])

@@ -355,6 +355,33 @@ def test_options_list_what_the_settings_accept(client, start):
     assert client.post("/api/rollouts", json=rollout_body(start, settings={"sampler": "euler"})).status_code == 422
 
 
+def test_a_session_restores_the_goal_and_the_forbidden_zones(client):
+    """Saved from a workspace, a session keeps its planning goal and zones; opening it restores them, over
+    whatever the workspace it opens into had."""
+    wid = "sess-goal"
+    ws = client.get(f"/api/workspaces/{wid}").json()
+    x, y = ws["start"]["x"], ws["start"]["y"]
+    client.post(f"/api/workspaces/{wid}/waypoints", json={"x": x + 0.75, "y": y})
+    client.patch(f"/api/workspaces/{wid}", json={"goal": {"x": x + 1.0, "y": y, "yaw": 0.5},
+                                                 "settings": {**FAST, "seed": 4}})
+    zone, circle = {"xmin": x - 2, "ymin": y - 2, "xmax": x - 1, "ymax": y - 1}, {"x": x + 2, "y": y + 2, "radius": 0.5}
+    client.put(f"/api/planning/workspaces/{wid}/forbidden", json={"zones": [zone], "circles": [circle]})
+    job = client.post(f"/api/workspaces/{wid}/rollout", params={"wait": True}).json()
+    saved = client.post("/api/sessions", params={"workspace": wid},
+                        json={"rollout_id": job["result"]["id"]}).json()
+    doc = client.get(f"/api/sessions/{saved['id']}").json()
+    assert doc["goal"] == {"x": x + 1.0, "y": y, "yaw": 0.5} and doc["forbidden"] == [zone] and doc["circles"] == [circle]
+    other = "sess-open"
+    client.patch(f"/api/workspaces/{other}", json={"goal": {"x": 0.0, "y": 0.0, "yaw": 0.0}})
+    client.put(f"/api/planning/workspaces/{other}/forbidden", json={"zones": [], "circles": []})
+    opened = client.post(f"/api/sessions/{saved['id']}/replay", params={"workspace": other, "wait": True})
+    assert opened.status_code == 200
+    ws = client.get(f"/api/workspaces/{other}").json()
+    assert ws["goal"] == [x + 1.0, y, 0.5]
+    assert ws["forbidden"] == [[zone["xmin"], zone["ymin"], zone["xmax"], zone["ymax"]]]
+    assert ws["circles"] == [[circle["x"], circle["y"], circle["radius"]]]
+
+
 def test_session_save_replay_exact_and_export(client, start):
     res = client.post("/api/rollouts", json=rollout_body(start, settings={**FAST, "seed": 77})).json()["result"]
     saved = client.post("/api/sessions", json={"rollout_id": res["id"], "name": "demo", "frame": 2}).json()

@@ -7,7 +7,7 @@ from server import responses as R
 from server.deps import ExplorerDep, IdPath, job_response
 from server.errors import ExplorerError
 from server.schemas import ID_PATTERN, SaveSession, SessionDoc
-from server.sessions import SessionStore
+from server.sessions import SessionStore, restore_goal_and_zones, with_goal_and_zones
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -21,6 +21,8 @@ def list_sessions(ex: ExplorerDep):
 def save_session(body: SaveSession, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN)):
     ws = ex.workspaces.get(workspace) if workspace else None
     doc = ex.session_of(body.rollout_id, body.name, body.frame, ws)
+    if ws is not None:
+        doc = with_goal_and_zones(doc, ws)
     sid = ex.sessions.save(doc)
     if ws is not None:
         ws.emit("session_saved", session_id=sid)
@@ -61,7 +63,9 @@ async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(Non
                  wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     doc: SessionDoc = ex.sessions.load(sid)
     if workspace:
-        job = await asyncio.to_thread(ex.open_session, ex.workspaces.get(workspace), doc)
+        ws = ex.workspaces.get(workspace)
+        job = await asyncio.to_thread(ex.open_session, ws, doc)
+        restore_goal_and_zones(ex, ws, doc)
     else:
         job = ex.submit_rollout(ex.spec_of_session(doc), seeded=True)
     if wait:
