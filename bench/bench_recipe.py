@@ -68,11 +68,16 @@ def main(argv=None):
     parser.add_argument("--results-dir", default="runs", help="the arms train under <results-dir>/recipe-<arm>")
     parser.add_argument("--eval-data", default=VALIDATION_WORLD,
                         help="the world each arm's one-shot quality is scored on (default: the validation world)")
+    parser.add_argument("--autoencoder", default=None,
+                        help="whose latents the arms train on (default: the config's; the shipped "
+                             "checkpoints/embedded-ti/autoencoder.pt has the same encoder)")
     parser.add_argument("--out", default="bench/results/recipe.json")
     args = parser.parse_args(argv)
     if "shipped" not in args.arms:
         parser.error("the shipped arm is the baseline every other arm is compared with")
     base = load_config(args.config)
+    if args.autoencoder:
+        base["autoencoder"] = args.autoencoder
     data = parse_config(base, WorldModelConfig).data
     root = Path(data.root)
     load = MachineLoad()
@@ -95,7 +100,7 @@ def main(argv=None):
     for arm, result in arms.items():
         result["delta_vs_shipped"] = {k: {m: round(result["one_shot"][k][m] - baseline[k][m], 4) for m in METRICS}
                                       for k in baseline if k.startswith("k")}
-    result = {"config": args.config, "steps_per_arm": args.steps, "eval": {"n": args.n, "horizons": args.horizons,
+    result = {"config": args.config, "autoencoder": base["autoencoder"], "steps_per_arm": args.steps, "eval": {"n": args.n, "horizons": args.horizons,
               "sampler": f"{settings.sampler}{settings.steps}", "seed": settings.seed},
               "arms": arms, "machine_load": load.stop()}
     print(f"wrote {write_result(args.out, result)}")
