@@ -127,3 +127,29 @@ def test_a_dataset_start_names_both_truths_and_a_map_start_forgets_it(opened):
     page.locator("#load-map").click()
     page.wait_for_function("document.getElementById('ds-info').textContent.startsWith('start: a pose on the map')")
     assert ws.dataset is None
+
+
+def test_a_press_drives_one_step_and_a_held_key_drives_on_with_two_steps_in_flight(opened):
+    page, ws, ex = opened
+    page.wait_for_function("!document.querySelector('.drive-keys button').disabled")  # the model is ready
+    page.evaluate("""() => { const w = window.__drive = { sent: 0, open: 0, most: 0 }, f = window.fetch;
+        window.fetch = async (url, opts) => { if (!String(url).includes('/api/drive/step')) return f(url, opts);
+            w.sent++; w.open++; w.most = Math.max(w.most, w.open);
+            try { return await f(url, opts); } finally { w.open--; } };
+        document.activeElement && document.activeElement.blur(); }""")
+    page.keyboard.press("j")  # keydown and keyup, no auto-repeat: one step
+    page.wait_for_function("window.__drive.sent === 1 && window.__drive.open === 0")
+    page.wait_for_timeout(400)
+    assert page.evaluate("window.__drive.sent") == 1
+    page.evaluate("""() => { window.__repeat = setInterval(() => document.dispatchEvent(
+        new KeyboardEvent('keydown', { key: 'j', repeat: true, bubbles: true })), 100); }""")  # auto-repeat: held
+    page.wait_for_function("window.__drive.sent >= 8")
+    page.evaluate("""() => { clearInterval(window.__repeat);
+        document.dispatchEvent(new KeyboardEvent('keyup', { key: 'j', bubbles: true })); }""")
+    page.wait_for_function("window.__drive.open === 0")
+    sent = page.evaluate("window.__drive.sent")
+    page.wait_for_timeout(400)
+    assert page.evaluate("window.__drive.sent") == sent  # the keyup ended the drive
+    assert page.evaluate("window.__drive.most") == 2  # never more than two steps on their way
+    wait_for(lambda: ws.drive is not None and ws.drive.last is not None, 10)
+    assert text(page, "#drive-info").startswith(f"t={ws.drive.last.t} ")  # the last answer is the one shown
