@@ -41,6 +41,9 @@ PRESETS = {
     "turn_limit": ("Turn limit 0.2 rad/step", lambda: [MaxTurnRate(0.2)]),
 }
 MAX_RESULTS = 32
+# Planning imagines the goal frame in one prediction: on the validation world the energies ranked NoMaD's samples
+# better so than through 8 imagined frames (docs/planning.md, Which similarity), at an eighth of the cost.
+PLANNING_TIME_SKIP = 8
 SELECTED_COLOUR = (245, 158, 11)   # the page's highlight (web/style.css, #f59e0b)
 
 
@@ -102,8 +105,12 @@ class PlanningHost:
         forbidden = [[r.xmin, r.ymin, r.xmax, r.ymax] for r in body.forbidden]
         circles = [[c.x, c.y, c.radius] for c in body.forbidden_circles]
         constraints = self.constraints(body.preset, forbidden, circles)
-        source = self.policy_source() if kind == "rank" else None
+        source = self.policy_source() if kind == "rank" or body.first == "policy" else None
         if source is not None and body.horizon > source.horizon:
+            if kind == "plan":
+                raise ExplorerError(422, f"CEM starts from the policy's samples ({source.name}: {source.horizon} "
+                                         f"steps); ask for a horizon of at most that (got {body.horizon}), or for "
+                                         "first: gaussian.")
             raise ExplorerError(422, f"The policy ({source.name}) proposes {source.horizon} steps; ask for a horizon "
                                      f"of at most that (got {body.horizon}), or plan with CEM.")
         ran = body.settings.model_copy(update={"seed": body.settings.seed if body.settings.seed is not None
@@ -132,7 +139,7 @@ class PlanningHost:
             if kind == "rank":
                 record = self._rank(ctx, problem, body, source, meta)
             else:
-                record = self._plan(ctx, problem, body, ws, meta)
+                record = self._plan(ctx, problem, body, source, ws, meta)
             record.json["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
             if body.world_model == "oracle":
                 record.json["message"] += " (rolled out by the oracle: the true views)"
@@ -154,11 +161,17 @@ class PlanningHost:
         return OracleWorldModel(wm, get_map(body.world.family, body.world.seed), start,
                                 render_settings=truth_render_settings())
 
-    def _rank(self, ctx, problem: _Problem, body: RankRequest, source, meta: dict) -> PlanningResult:
-        horizon = body.horizon
+    @staticmethod
+    def _policy(problem: _Problem, source, horizon: int):
+        """The policy toward the problem's goal, ``policy(n, generator)``: its paths cut to ``horizon`` steps."""
         policy = source(problem.context[None], problem.goal_image[None])
         if horizon < source.horizon:  # a prefix of each proposed path
             policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
+        return policy
+
+    def _rank(self, ctx, problem: _Problem, body: RankRequest, source, meta: dict) -> PlanningResult:
+        horizon = body.horizon
+        policy = self._policy(problem, source, horizon)
         res = rank_policy_samples(problem.wm, problem.latents, policy, problem.energy, n=body.n,
                                   start_pose=tuple(problem.start), sampler=problem.sampler, seed=problem.settings.seed,
                                   time_skip=problem.settings.time_skip, feedback=problem.settings.feedback,
@@ -168,10 +181,13 @@ class PlanningHost:
         return PlanningResult(request=body, settings=problem.settings, candidate_steps=steps, plan_steps=None,
                               json=self._rank_json(res, meta, steps))
 
-    def _plan(self, ctx, problem: _Problem, body: PlanRequest, ws: Optional[Workspace], meta: dict) -> PlanningResult:
+    def _plan(self, ctx, problem: _Problem, body: PlanRequest, source, ws: Optional[Workspace],
+              meta: dict) -> PlanningResult:
         s = problem.settings
         cfg = CEMConfig(horizon=body.horizon, n_candidates=body.n, topk=min(body.topk, body.n),
-                        iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback)
+                        iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback,
+                        parameterisation=body.parameterisation, first=body.first)
+        policy = self._policy(problem, source, body.horizon) if body.first == "policy" else None
 
         def on_iteration(it):
             ctx.check()
@@ -179,7 +195,7 @@ class PlanningHost:
                 ws.emit("plan_progress", iteration=it.index, best=it.best_energy,
                         population=np.round(it.world_poses.numpy(), 4).tolist(), elites=it.elites.tolist())
         res = plan_cem(problem.wm, problem.latents, problem.energy, cfg, start_pose=tuple(problem.start),
-                       sampler=problem.sampler, seed=s.seed, on_iteration=on_iteration,
+                       sampler=problem.sampler, seed=s.seed, on_iteration=on_iteration, policy=policy,
                        on_step=lambda it, i, total: ctx.progress(it * total + i, body.iterations * total + 1,
                                                                 f"iteration {it + 1}"))
         last = res.iterations[-1]
@@ -252,9 +268,11 @@ class PlanningHost:
 
     # ------------------------------------------------------------------ workspace glue
     def workspace_run(self, ws: Workspace, kind: str, n: int = 16, preset: Optional[str] = None,
-                      horizon: int = 8, world_model: PlanningWorldModel = "model") -> Job:
+                      horizon: int = 8, world_model: PlanningWorldModel = "model",
+                      time_skip: Optional[int] = None) -> Job:
         """Rank (``rank``) or plan (``plan``) from the workspace's start toward its goal, with its settings,
-        forbidden zones and preset, rolling out with ``world_model``."""
+        forbidden zones and preset, rolling out with ``world_model``; ``time_skip`` None: ``PLANNING_TIME_SKIP``
+        where it divides the horizon, else the workspace's."""
         ex = self.explorer
         if ws.goal is None:
             raise ExplorerError(422, "Set a goal first (Click adds: goal, or 'Goal = end of path').")
@@ -266,9 +284,11 @@ class PlanningHost:
                                      "starts from a frame of a dataset without one. Choose a world start to plan.")
         pose = lambda p: Pose(x=p[0], y=p[1], yaw=float(A.wrap_angle(p[2])))
         with ws.lock:
+            settings = ws.settings.model_dump(include=set(PlanningSettings.model_fields))
+            settings["time_skip"] = time_skip or (PLANNING_TIME_SKIP if horizon % PLANNING_TIME_SKIP == 0
+                                                  else ws.settings.time_skip)
             fields = dict(world=WorldRef(family=ws.family, seed=ws.seed), start=pose(ws.start), goal=pose(ws.goal),
-                          n=n if kind == "rank" else max(n, 2), horizon=horizon,
-                          settings=PlanningSettings(**ws.settings.model_dump(include=set(PlanningSettings.model_fields))),
+                          n=n if kind == "rank" else max(n, 2), horizon=horizon, settings=PlanningSettings(**settings),
                           forbidden=[Rect(xmin=r[0], ymin=r[1], xmax=r[2], ymax=r[3]) for r in ws.forbidden],
                           forbidden_circles=[Circle(x=c[0], y=c[1], radius=c[2]) for c in ws.circles],
                           preset=preset if preset is not None else ws.preset, world_model=world_model)

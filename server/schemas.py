@@ -7,6 +7,7 @@ from typing import Annotated, Literal, Optional, Union
 from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, StringConstraints, computed_field,
                       field_validator, model_validator)
 from nwm.checkpoints import NAME_PATTERN
+from nwm.planning.cem import FIRST_POPULATIONS, PARAMETERISATIONS
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
 from nwm.world_model import FEEDBACK_MODES
 from nwm.worlds.maps import FAMILIES
@@ -346,6 +347,18 @@ class PlanRequest(RankRequest):
     topk: int = Field(5, ge=1, le=64)
     iterations: int = Field(2, ge=1, le=10)
     repeats: int = Field(1, ge=1, le=8)
+    # The defaults: on the validation world CEM per step from the policy's samples reached ATE 2.72 against 5.51 for
+    # the official straight-line fan (paired -2.79 +- 0.46 spacing units; docs/planning.md)
+    parameterisation: Literal[PARAMETERISATIONS] = Field(
+        "per_step", description="per_step: a (dx, dy, dyaw) per step; official: one straight segment and a turn")
+    first: Literal[FIRST_POPULATIONS] = Field(
+        "policy", description="the first population: the policy's samples (per_step only) or Gaussian draws")
+
+    @model_validator(mode="after")
+    def _policy_first_per_step(self):
+        if self.first == "policy" and self.parameterisation != "per_step":
+            raise ValueError("a first population of policy samples needs parameterisation 'per_step'")
+        return self
 
 
 # --- datasets (item 1), A/B (docs/design.md, Also expected) --------------------------------------------

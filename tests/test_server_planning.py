@@ -78,10 +78,26 @@ def test_rank_16_toward_goal(client, start):
     assert client.post("/api/planning/rank", json={**body, "n": 100000}).status_code == 422
 
 
+def test_cem_defaults_start_per_step_from_the_policys_samples(client, start):
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
+    body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 6, "topk": 2,
+            "iterations": 2, "repeats": 1, "horizon": 4, "settings": FAST, "wait": True}
+    r = client.post("/api/planning/cem", json=body)
+    assert r.status_code == 200, r.text
+    res = r.json()["result"]
+    assert res["policy"]["name"]  # the policy that drew the first population is named
+    last = res["iterations"][-1]  # the plan: the per-step mean of the last elites' steps
+    elite_steps = np.array([res["candidates"][i]["steps"] for i in last["elites"]])
+    np.testing.assert_allclose(np.array(res["plan"]["steps"]), elite_steps.mean(0), atol=1e-4)
+    refused = client.post("/api/planning/cem", json={**body, "parameterisation": "official"})
+    assert refused.status_code == 422 and "per_step" in refused.text
+
+
 def test_cem(client, start):
     goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
     body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 8, "topk": 2,
-            "iterations": 2, "repeats": 1, "horizon": 4, "settings": FAST, "wait": True}
+            "iterations": 2, "repeats": 1, "horizon": 4, "settings": FAST, "wait": True,
+            "parameterisation": "official", "first": "gaussian"}
     r = client.post("/api/planning/cem", json=body)
     assert r.status_code == 200, r.text
     res = r.json()["result"]
@@ -147,6 +163,24 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         r = client.post("/api/planning/workspaces/plan-tab/candidates/2/rollout")
         assert r.status_code in (200, 202)
         wait_for(lambda: ws.rollout_id is not None and view.client.scene.get_handle_by_name("/rollout/pred/3"), 60)
+
+
+def test_workspace_planning_imagines_the_goal_frame_in_one_prediction_where_the_horizon_allows(client):
+    ex = client.app_state.explorer
+    wid = client.post("/api/workspaces").json()["id"]
+    ws = ex.workspaces.get(wid)
+    ex.update_settings(ws, steps=2, seed=1, time_skip=1)
+    g = ws.start.copy()
+    g[0] += 1.0
+    client.patch(f"/api/workspaces/{wid}", json={"goal": {"x": g[0], "y": g[1], "yaw": g[2]}})
+    ran = {}
+    for body in ({"n": 2, "horizon": 8}, {"n": 2, "horizon": 6}, {"n": 2, "horizon": 8, "time_skip": 2}):
+        before = ws.rank_id
+        assert client.post(f"/api/planning/workspaces/{wid}/rank", json=body).status_code in (200, 202)
+        wait_for(lambda: ws.rank_id not in (None, before), 60)
+        ran[str(body)] = ex.planner.get(ws.rank_id).settings.time_skip
+    assert list(ran.values()) == [8, 1, 2]  # 8 divides the horizon; 6 takes the workspace's 1; asked for 2
+    assert ws.settings.time_skip == 1  # the workspace's own rollouts keep theirs
 
 
 # --- the oracle as the planners' world model (issue 21: where the model's plan and the perfect model's part) --

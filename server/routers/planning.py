@@ -57,6 +57,9 @@ class WorkspacePlan(BaseModel):
     horizon: int = Field(8, ge=1, le=32)
     preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
     world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
+    time_skip: Optional[int] = Field(None, ge=1, le=16, description=(
+        "frames composed into one prediction while planning; omit for 8 where it divides the horizon (the planning "
+        "time skip of docs/planning.md), else the workspace's"))
 
 
 class ZonesBody(BaseModel):
@@ -67,13 +70,13 @@ class ZonesBody(BaseModel):
 
 @router.post("/workspaces/{wid}/rank", response_model=R.JobState, summary="Rank policy samples toward the workspace's goal")
 def ws_rank(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon, body.world_model)
+    job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon, body.world_model, body.time_skip)
     return job_response(ex, job, waited=False)
 
 
 @router.post("/workspaces/{wid}/plan", response_model=R.JobState, summary="Plan with CEM toward the workspace's goal")
 def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
-    job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon, body.world_model)
+    job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon, body.world_model, body.time_skip)
     return job_response(ex, job, waited=False)
 
 
