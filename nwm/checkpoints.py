@@ -122,6 +122,18 @@ def load_autoencoder(path, device="cpu"):
     return autoencoder.to(device).eval(), config
 
 
+def load_goal_distance(path, device="cpu"):
+    """A goal-distance checkpoint (``nwm train goal-distance``; EMA weights, config inside) -> (module in eval
+    mode, its checkpoint config: the model's and the sha256 of the autoencoder whose latents it reads)."""
+    from nwm.models.goal_distance import GoalDistance
+    ckpt = load_checkpoint(path)
+    if "goal_distance" not in (ckpt.get("config") or {}):
+        raise CheckpointError(f"{path} is not a goal-distance checkpoint (its config names no goal_distance).")
+    model = GoalDistance(**ckpt["config"]["goal_distance"])
+    load_into(model, model_state_dict(ckpt, use_ema=True), "goal distance")
+    return model.to(device).eval(), ckpt["config"]
+
+
 def atomic_torch_save(obj, path) -> None:
     """torch.save through an atomic write: never a torn checkpoint."""
     buffer = io.BytesIO()

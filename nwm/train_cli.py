@@ -7,9 +7,9 @@ from nwm.train.common import add_config_arguments, config_from_args
 
 
 def add_train_command(subparsers) -> None:
-    p = subparsers.add_parser("train", help="train the autoencoder, the world model, the decoder on its predictions "
-                                            "or the NoMaD policy, or plot a log")
-    p.add_argument("what", choices=["autoencoder", "world-model", "decoder", "policy", "plot"])
+    p = subparsers.add_parser("train", help="train the autoencoder, the world model, the decoder on its predictions, "
+                                            "the NoMaD policy or the goal distance, or plot a log")
+    p.add_argument("what", choices=["autoencoder", "world-model", "decoder", "policy", "goal-distance", "plot"])
     p.add_argument("config", help="YAML config, or for `plot` the run's log.jsonl")
     p.add_argument("--out", default="loss.png", help="`plot` only: output PNG")
     add_config_arguments(p)
@@ -25,6 +25,8 @@ def run_train(args) -> int:
         from nwm.train.decoder import train
     elif args.what == "policy":
         from nwm.train.policy import train
+    elif args.what == "goal-distance":
+        from nwm.train.goal_distance import train
     else:
         from nwm.train.plot import plot_log
         plot_log(args.config, args.out)
@@ -64,6 +66,24 @@ def add_ship_policy_command(subparsers) -> None:
     p.add_argument("--eval", default=None, help="a JSON of the policy's measured metrics to ship beside it")
     p.add_argument("--description", default=None, help="the manifest's description (default: keep the current one)")
     p.set_defaults(func=run_ship_policy)
+
+
+def add_ship_goal_distance_command(subparsers) -> None:
+    p = subparsers.add_parser("ship-goal-distance", help="add a trained goal distance (a learned planning energy) "
+                                                         "to a shipped model")
+    p.add_argument("name", nargs="?", default="embedded-ti", help="the shipped model whose latents it reads")
+    p.add_argument("--checkpoint", default="runs/embedded-goal-distance/checkpoints/latest.pt")
+    p.add_argument("--eval", default=None, help="a JSON of its measured metrics to record in the manifest")
+    p.set_defaults(func=run_ship_goal_distance)
+
+
+def run_ship_goal_distance(args) -> int:
+    from nwm.train.ship import ship_goal_distance
+    entry = ship_goal_distance(args.name, checkpoint=Path(args.checkpoint),
+                               eval_json=Path(args.eval) if args.eval else None)
+    info = entry["components"]["goal_distance"]
+    print(f"goal distance: {info['file']} ({info['bytes'] / 1e6:.1f} MB, sha256 {info['sha256'][:12]}...)")
+    return 0
 
 
 def run_ship_policy(args) -> int:

@@ -365,7 +365,7 @@ def test_decoder_losses_train_only_the_decoder_and_score_a_true_latent_as_its_re
 
 
 SHIPPED = {"autoencoder": "embedded_autoencoder", "world_model": "embedded_world_model",
-           "decoder": "embedded_decoder", "policy": "embedded_nomad"}
+           "decoder": "embedded_decoder", "policy": "embedded_nomad", "goal_distance": "embedded_goal_distance"}
 
 
 @pytest.mark.parametrize("trainer", sorted(SHIPPED))
@@ -399,14 +399,14 @@ def test_the_shipped_configs_parse_with_their_recipes_defaults(trainer):
     from nwm.train.config import parse_config
     module = importlib.import_module(f"nwm.train.{trainer}")
     schema = {"autoencoder": "AutoencoderConfig", "world_model": "WorldModelConfig", "decoder": "DecoderConfig",
-              "policy": "PolicyConfig"}[trainer]
+              "policy": "PolicyConfig", "goal_distance": "GoalDistanceConfig"}[trainer]
     config = parse_config(load_config(REPO / "configs" / f"{SHIPPED[trainer]}.yaml"), getattr(module, schema))
     assert config.train.bf16 == (False if trainer == "policy" else "auto")
     # the EMA each recipe trained its shipped weights with
     assert (config.train.ema_decay, config.train.ema_warmup, config.train.ema_power) == {
         "autoencoder": (0.999, True, None), "world_model": (0.9995, True, None), "decoder": (0.99, False, None),
-        "policy": (0.9999, False, 0.75)}[trainer]
-    assert config.train.grad_clip == (10.0 if trainer in ("world_model", "policy") else None)
+        "policy": (0.9999, False, 0.75), "goal_distance": (0.999, True, None)}[trainer]
+    assert config.train.grad_clip == (10.0 if trainer in ("world_model", "policy", "goal_distance") else None)
 
 
 def test_ema_decay_schedules_match_the_official_the_ramped_and_nomads():

@@ -5,7 +5,8 @@
 - S is a similarity of the last predicted state and the goal, pluggable by name (``SIMILARITIES``):
   "latent" (negative MSE in the autoencoder's latent space; no decoding, the cheapest), "ssim" and
   "psnr" (on decoded pixels, via ``nwm.metrics.image``), "lpips" (negative LPIPS-Alex, the official
-  planning cost, when its weights file is present). Higher S = more similar.
+  planning cost, when its weights file is present), "goal_distance" (minus the metres between the two views that a
+  learned :mod:`nwm.models.goal_distance` reads off their latents, when trained and shipped). Higher S = more similar.
 - The constraint sums come from :mod:`nwm.planning.constraints`: soft constraints add weight x
   violating steps, hard ones +inf (hard action rules are projected before a rollout, so they only
   ever add 0 to a planner's candidates).
@@ -23,11 +24,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
+from nwm.checkpoints import SHIPPED_DIR
 from nwm.data import actions as A
 from nwm.planning import constraints as C
 
@@ -71,6 +74,29 @@ def _perceptual_similarity(name: str, **kwargs) -> Similarity:
     return Similarity(name, "pixels", lambda p, g: -distance(p, g))
 
 
+GOAL_DISTANCE_WEIGHTS = SHIPPED_DIR / "embedded-ti" / "goal_distance.pt"  # where ``nwm ship-goal-distance`` puts it
+
+
+def _goal_distance_similarity(weights=None) -> Similarity:
+    """Minus the metres a learned :class:`~nwm.models.goal_distance.GoalDistance` reads between a predicted
+    latent and the goal's: a pose-aware energy where pixel similarities are drawn to look-alikes."""
+    from nwm.checkpoints import load_goal_distance
+    path = Path(weights) if weights is not None else GOAL_DISTANCE_WEIGHTS
+    if not path.is_file():
+        raise FileNotFoundError(f"the 'goal_distance' similarity needs its weights at {path} "
+                                "(nwm train goal-distance, then nwm ship-goal-distance). Or use 'latent' or 'psnr'.")
+    model, _ = load_goal_distance(path)
+    expected = (model.latent_channels, model.latent_size, model.latent_size)
+
+    def similarity(pred, goal):
+        if tuple(pred.shape[1:]) != expected:
+            raise ValueError(f"the goal distance at {path} reads latents {expected}, got {tuple(pred.shape[1:])}: "
+                             "it was trained on another autoencoder's latents")
+        return -model.distance(pred, goal)
+
+    return Similarity("goal_distance", "latent", similarity)
+
+
 def _lpips_similarity(weights=None) -> Similarity:
     return _perceptual_similarity("lpips", weights=weights)
 
@@ -88,7 +114,7 @@ DEFAULT_SIMILARITY = "latent"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
     "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
-    "dreamsim": _dreamsim_similarity,
+    "dreamsim": _dreamsim_similarity, "goal_distance": _goal_distance_similarity,
 }
 
 

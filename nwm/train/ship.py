@@ -118,6 +118,27 @@ def ship_policy(name: str, *, checkpoint: Path, eval_json: Path | None = None, d
     return entry
 
 
+def ship_goal_distance(name: str, *, checkpoint: Path, eval_json: Path | None = None,
+                       manifest: Path = MANIFEST) -> dict:
+    """Add a trained goal distance (EMA weights) to the shipped model ``name`` as ``goal_distance.pt``; it must
+    read the latents of that model's autoencoder (the checkpoint names the autoencoder's sha256)."""
+    data = read_manifest(manifest)
+    entry = data.get("models", {}).get(name)
+    if entry is None:
+        raise CheckpointError(f"no shipped model {name!r} to add a goal distance to")
+    config = load_checkpoint(checkpoint)["config"]
+    if config.get("autoencoder_sha256") != entry["components"]["autoencoder"]["sha256"]:
+        raise CheckpointError(f"{checkpoint} was trained on the latents of another autoencoder than {name!r}'s "
+                              "(autoencoder sha256 differs): train it with that model's autoencoder.pt")
+    component = _inference_copy(Path(checkpoint), manifest.parent / name / "goal_distance.pt", config, half=False)
+    entry["components"]["goal_distance"] = {**component, "config": config["goal_distance"]}
+    if eval_json is not None:
+        entry["goal_distance_metrics"] = json.loads(Path(eval_json).read_text())
+    data["models"][name] = entry
+    atomic_write_bytes(manifest, json.dumps(data, indent=1).encode())
+    return entry
+
+
 def _kept_description(manifest: Path, section: str, name: str, description: str | None) -> str:
     """``description``, or when None the one ``name`` already has in the manifest's ``section`` (or "")."""
     if description is not None:
