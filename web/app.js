@@ -12,7 +12,7 @@ function selectValue(id, value) {
   if (![...el.options].some((o) => o.value === v)) el.add(new Option(v, v));
   el.value = v;
 }
-const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, selected: null, es: null, ready: null };
+const state = { ws: null, wsState: null, rollout: null, frame: 0, map: null, jobId: null, plan: null, selected: null, es: null, ready: null, pushed: null };
 
 function toast(msg, isErr) { const el = $("rollout-info"); el.textContent = msg; el.className = isErr ? "err" : "muted"; }
 
@@ -238,6 +238,7 @@ function followEvents() {
   let refreshTimer = null;
   const soon = () => { clearTimeout(refreshTimer); refreshTimer = setTimeout(() => refreshWorkspace().catch(() => {}), 80); };
   ["world", "start", "waypoints", "settings", "goal", "forbidden", "source"].forEach((t) => es.addEventListener(t, soon));
+  es.addEventListener("settings", () => { state.pushed = null; });  // changed elsewhere: send the page's again
   es.addEventListener("model", () => { refreshModel(); loadModels(); });
   es.addEventListener("ab_done", (e) => loadAB(JSON.parse(e.data).ab_id));
   es.addEventListener("ab_failed", (e) => { const d = JSON.parse(e.data); $("ab-info").textContent = `A/B ${d.status}: ${d.error}`; });
@@ -260,11 +261,12 @@ function knobSettings() {
   return { sampler: $("sampler").value, steps: v.steps, timestep_spacing: $("spacing").value || null,
            time_skip: parseInt($("time-skip").value, 10), block: parseInt($("block").value, 10), samples: v.samples, seed: v.seed };
 }
-// Send the knobs (then show the cost they make at once); false, saying why, when a field is wrong.
+// Send the knobs unless the server has them from this page already (then show their cost); false, saying why, if wrong.
 async function pushSettings(say = toast) {
   let settings;
   try { settings = knobSettings(); } catch (e) { if (!(e instanceof FormError)) throw e; say(`Not sent: ${e.message}`, true); return false; }
-  try { state.wsState = await api("PATCH", `/api/workspaces/${state.ws}`, { settings }); await refreshPath(); return true; }
+  const sent = JSON.stringify(settings); if (sent === state.pushed) return true;
+  try { state.wsState = await api("PATCH", `/api/workspaces/${state.ws}`, { settings }); state.pushed = sent; await refreshPath(); return true; }
   catch (e) { showServerErrors(e); say(e.message, true); return false; }
 }
 ["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) => $(id).addEventListener("change", () => pushSettings()));
