@@ -429,6 +429,8 @@ def run_page(server: Server, args, out: dict, loads: list):
             for name in ACTIONS:
                 if name == "rank_16":
                     set_goal_at_path_end(page, server, wid, args.step_timeout)
+                if name == "cem_defaults":  # the page's own population, not the 16 ranked above
+                    page.evaluate("() => { const f = document.getElementById('rank-n'); f.value = f.defaultValue; }")
                 loads.append((name, os.getloadavg()[0]))
                 out[name] = repeated(page, server, name, args.repeats, args.step_timeout)
             time.sleep(3.0)

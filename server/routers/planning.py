@@ -53,7 +53,7 @@ def result(plan_id: IdPath, ex: ExplorerDep):
 
 class WorkspacePlan(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    n: int = Field(16, ge=2, le=64)
+    n: int = Field(32, ge=2, le=64, description="samples ranked, or the CEM population (32: as Table 2 measured)")
     horizon: int = Field(8, ge=1, le=32)
     preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
     world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
