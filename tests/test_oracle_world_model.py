@@ -45,7 +45,9 @@ def test_rollout_frames_are_the_renders_at_the_composed_poses(wm, world):
     world_poses = A.compose(np.broadcast_to(start, (3, 8, 3)), rel.double().numpy())
     views = images_to_tensor(render(world_map, world_poses.reshape(-1, 3), 64, supersample=DATASET_SUPERSAMPLE))
     torch.testing.assert_close(rollout.latents.flatten(0, 1), wm.encode(views))
-    torch.testing.assert_close(rollout.frames(oracle).flatten(0, 1), wm.decode(wm.encode(views)))  # AE round trip
+    # the AE round trip; decoded in other batch shapes, whose conv kernels may differ by a few float32 ulps (1.2e-5
+    # was seen on an AMD EPYC without avx512_bf16)
+    torch.testing.assert_close(rollout.frames(oracle).flatten(0, 1), wm.decode(wm.encode(views)), atol=1e-4, rtol=1e-4)
     again = oracle.rollout(None, steps.repeat(2, 1, 1), seed=9)  # no noise: repeats and seeds change nothing
     torch.testing.assert_close(again.latents, rollout.latents.repeat(2, 1, 1, 1, 1))
 
