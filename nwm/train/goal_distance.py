@@ -30,6 +30,7 @@ from nwm.checkpoints import load_autoencoder, sha256
 from nwm.data import actions as A
 from nwm.data.transforms import images_to_tensor
 from nwm.models.goal_distance import GoalDistance, pose_target
+from nwm.planning.navigation_rows import spearman
 from nwm.train.common import Run, Trainer, command_line, keyed_cache, open_split, start_run, train_loop
 from nwm.train.config import RunConfig, TrainConfig, parse_config
 from nwm.worlds import WorldMap, make_map, render
@@ -145,11 +146,6 @@ def encode_pairs(split, truth: DatasetTruth, autoencoder, pairs: PairsConfig, n:
     return out
 
 
-def spearman(a: torch.Tensor, b: torch.Tensor) -> float:
-    ra, rb = a.argsort().argsort().double(), b.argsort().argsort().double()
-    return float(torch.corrcoef(torch.stack([ra, rb]))[0, 1])
-
-
 class GoalDistanceTrainer(Trainer):
     """Random pairs of the training maps; the test maps' pairs score the EMA."""
     desc = "train goal distance"
@@ -187,7 +183,7 @@ class GoalDistanceTrainer(Trainer):
                           for j in range(0, len(pairs["relative"]), 512)])
         true_xy = pairs["relative"][:, :2]
         return {"test_position_error_m": float((pred[:, :2] - true_xy).norm(dim=1).mean()),
-                "test_distance_spearman": spearman(pred[:, :2].norm(dim=1), true_xy.norm(dim=1))}
+                "test_distance_spearman": spearman(pred[:, :2].norm(dim=1).numpy(), true_xy.norm(dim=1).numpy())}
 
     def checkpoint_config(self) -> dict:
         return {"goal_distance": self.ema.config(), "autoencoder_sha256": self.autoencoder_sha256}
