@@ -394,13 +394,24 @@ def repeated(page, server: Server, name: str, repeats: int, timeout_s: float) ->
     button, shown, arg, post, result = ACTIONS[name]
     runs = []
     for _ in range(repeats):
+        wait_quiet(page, timeout_s)
         prev = (latest(page, result) or {}).get("id")
         run = timed_action(page, server, button, shown, arg(prev), (post, result), timeout_s, f"{name}: click -> shown")
         r = latest(page, result)
         run.update({k: r[k] for k in ("timing", "n_predictions", "n", "horizon", "candidates", "settings") if k in r})
         runs.append(run)
-        time.sleep(0.5)
     return {"runs": runs, "click_to_shown_s": stats(r["click_to_shown_s"] for r in runs)}
+
+
+QUIET_MS = 500
+
+
+def wait_quiet(page, timeout_s: float) -> None:
+    """Until the page's main thread has run no long task for QUIET_MS (the scene's drawing of the last result
+    included), so that each click starts from a page at rest, as a person's next click would."""
+    time.sleep(QUIET_MS / 1000)
+    wait_page(page, """(quiet) => { const l = window.__bench.longtasks, last = l.length ? l[l.length - 1] : [0, 0];
+        return performance.now() - (last[0] + last[1]) >= quiet; }""", QUIET_MS, timeout_s, "the page at rest")
 
 
 def set_goal_at_path_end(page, server: Server, wid: str, timeout_s: float):

@@ -172,9 +172,10 @@ class WorldModel:
         return torch.autocast(self.device.type, dtype=torch.bfloat16)
 
     @torch.no_grad()
-    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None) -> dict:
+    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None, on_batch=None) -> dict:
         """Run one prediction per batch size so that compilation, weight packing and allocation happen
-        now rather than on a user's first click. Returns seconds per batch size."""
+        now rather than on a user's first click. Returns seconds per batch size; ``on_batch(n, seconds)``
+        is told as each one finishes (the server's start-up progress)."""
         import time
         sampler = sampler or self.sampler("ddim", 2)
         c, h = self.cdit.in_channels, self.cdit.input_size
@@ -184,6 +185,8 @@ class WorldModel:
             context = torch.zeros(n, self.context_size, c, h, h, device=self.device)
             self.decode(self.predict(context, torch.zeros(n, 3), 1, sampler, seed=0))
             seconds[int(n)] = round(time.perf_counter() - t0, 3)
+            if on_batch is not None:
+                on_batch(int(n), seconds[int(n)])
         return seconds
 
     # ------------------------------------------------------------------ latents

@@ -2,6 +2,7 @@
 steps. Everything here runs inside the worker thread that owns the model (``server.jobs``)."""
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import secrets
@@ -19,6 +20,7 @@ from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
+from server.model_host import WarmUpProgress
 from server.schemas import SamplerSettings, Source
 from server.sources import SourceFrames, frames_of
 
@@ -159,18 +161,23 @@ class RolloutResult:
     def frames_digest(self) -> str:
         return hashlib.sha256(np.ascontiguousarray(self.pred).tobytes()).hexdigest()
 
-    def to_json(self, base: str = "/api/rollouts") -> dict:
+    def to_json(self, base: str = "/api/rollouts", inline: bool = False) -> dict:
+        """The result with its frames as URLs of their PNGs; ``inline``: the first sample's frames (imagined,
+        context, spread, truth, difference) as PNG data URIs instead, so that a page gets them in this one
+        response (every other sample's stay URLs: there may be 64 of them)."""
         spacing = 0.25
         n, p = self.pred.shape[:2]
         url = lambda kind, i, s=0: f"{base}/{self.id}/images/{kind}/{i}.png" + (f"?sample={s}" if s else "")
-        images = {"pred": [url("pred", i) for i in range(p)],
-                  "context": [url("context", i) for i in range(len(self.context))]}
+        frame = (lambda kind, i: "data:image/png;base64," + base64.b64encode(self.image_png(kind, i)).decode()) \
+            if inline else url
+        images = {"pred": [frame("pred", i) for i in range(p)],
+                  "context": [frame("context", i) for i in range(len(self.context))]}
         if n > 1:
             images["samples"] = [[url("pred", i, s) for i in range(p)] for s in range(n)]
-            images["spread"] = [url("spread", i) for i in range(p)]
+            images["spread"] = [frame("spread", i) for i in range(p)]
         if self.truth is not None:
-            images["truth"] = [url("truth", i) for i in range(p)]
-            images["diff"] = [url("diff", i) for i in range(p)]
+            images["truth"] = [frame("truth", i) for i in range(p)]
+            images["diff"] = [frame("diff", i) for i in range(p)]
         spacing = self.timing.get("spacing", spacing)
         return {
             "id": self.id, "seed": self.spec.seed, "model": self.spec.model, "source": self.spec.source.to_json(),
@@ -202,6 +209,7 @@ class Engine:
         self.results: BoundedCache[str, RolloutResult] = BoundedCache(settings.result_cache)
         self.uploads: BoundedCache[str, np.ndarray] = BoundedCache(MAX_UPLOADS)
         self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
+        self.warm_up = WarmUpProgress()  # the start-up's warm-up as it runs (readiness reads it)
         from server.datasets import DatasetHost
         self.datasets = DatasetHost(getattr(settings, "datasets", None))
         # other loaded models (A/B, switch back): name -> (wm, card)
@@ -229,8 +237,10 @@ class Engine:
         s = self.settings
         self._apply_speed(wm)
         # Without compilation only batch 1 is worth warming (the eager kernels are ready at once).
+        batches = s.warm_up_batches if s.compile else [1]
+        self.warm_up.start(batches)
         card["speed"] = {"precision": s.precision, "compile": s.compile,
-                         "warm_up_s": wm.warm_up(s.warm_up_batches if s.compile else [1])}
+                         "warm_up_s": wm.warm_up(batches, on_batch=self.warm_up.finished)}
 
     def _apply_speed(self, wm) -> None:
         """The settings' precision and compilation on ``wm`` (a no-op when it has them: a kept model keeps

@@ -7,7 +7,8 @@ random-weights tiny model used by tests and development; its card says it is unt
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from typing import Literal, Optional
 
 import torch
@@ -20,13 +21,46 @@ Phase = Literal["loading", "warming_up", "measuring", "ready", "failed", "stoppe
 
 
 @dataclass
+class WarmUpProgress:
+    """The warm-up as it runs (``server.engine.Engine``): its batch sizes, the seconds of those finished and
+    when it started, so that readiness can say which graph is compiling and how long the rest will take."""
+    batch_sizes: tuple[int, ...] = ()
+    seconds: dict[int, float] = field(default_factory=dict)
+    started: Optional[float] = None
+
+    def start(self, batch_sizes) -> None:
+        self.batch_sizes, self.seconds, self.started = tuple(int(n) for n in batch_sizes), {}, time.monotonic()
+
+    def finished(self, batch: int, seconds: float) -> None:
+        self.seconds[batch] = seconds
+
+    @property
+    def elapsed_s(self) -> float:
+        return 0.0 if self.started is None else time.monotonic() - self.started
+
+    def eta_s(self) -> Optional[float]:
+        """Seconds left: the mean of the finished graphs' times for each one left, less the running one's time so
+        far; None until one has finished (the first graph's time is the estimate of the others)."""
+        if not self.seconds:
+            return None
+        left = len(self.batch_sizes) - len(self.seconds)
+        mean = sum(self.seconds.values()) / len(self.seconds)
+        running = self.elapsed_s - sum(self.seconds.values())
+        return max(mean * left - running, 0.0)
+
+
+@dataclass
 class Readiness:
     """Where the model host stands at start-up, in the order it goes through it (``server.engine.Engine.load``):
     loading the weights, warming up (compiling one graph per warm-up batch size when ``compile`` is on),
-    measuring one forward pass (the unit cost of the estimates), then ready; or failed / stopped."""
+    measuring one forward pass (the unit cost of the estimates), then ready; or failed / stopped. While warming
+    up, ``graphs_done`` of ``batch_sizes`` have finished, ``elapsed_s`` into it, about ``eta_s`` left."""
     phase: Phase
     message: str
     batch_sizes: tuple[int, ...] = ()   # what the warm-up runs, one prediction each
+    graphs_done: int = 0
+    elapsed_s: float = 0.0
+    eta_s: Optional[float] = None
 
     @property
     def ready(self) -> bool:
@@ -42,14 +76,28 @@ def readiness(engine, queue, settings) -> Readiness:
         return Readiness("stopped", "The model worker has stopped; restart the server.")
     batches = tuple(settings.warm_up_batches) if settings.compile else (1,)
     if queue.ready.is_set() and engine.wm is not None:
-        return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches)
+        return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches, len(batches))
     if engine.wm is None:
         return Readiness("loading", "Loading the model's weights…", batches)
     if "speed" not in engine.card:
-        what = (f"compiling it for batch sizes {', '.join(map(str, batches))} ({len(batches)} graphs)"
-                if settings.compile else "one prediction")
-        return Readiness("warming_up", f"Warming the model up: {what}…", batches)
-    return Readiness("measuring", "Measuring the model's speed (the unit cost of the estimates)…", batches)
+        return warming_up(engine.warm_up, batches, settings.compile)
+    return Readiness("measuring", "Measuring the model's speed (the unit cost of the estimates)…", batches,
+                     len(batches))
+
+
+def warming_up(progress: WarmUpProgress, batches: tuple[int, ...], compiled: bool) -> Readiness:
+    """The warm-up in words: which graph of how many, the time so far and, once one graph has finished, the
+    time left."""
+    batches = progress.batch_sizes or batches
+    done, elapsed, eta = len(progress.seconds), progress.elapsed_s, progress.eta_s()
+    running = batches[min(done, len(batches) - 1)]
+    what = (f"compiling graph {min(done + 1, len(batches))} of {len(batches)} (batch {running})" if compiled
+            else "one prediction")
+    when = (f"{elapsed:.0f} s so far, about {eta:.0f} s left" if eta is not None
+            else f"{elapsed:.0f} s so far; the first graph's time will estimate the rest" if compiled and
+            len(batches) > 1 else f"{elapsed:.0f} s so far")
+    return Readiness("warming_up", f"Warming the model up: {what}; {when}…", batches, done, round(elapsed, 1),
+                     None if eta is None else round(eta, 1))
 
 
 class ModelUnavailable(RuntimeError):

@@ -36,6 +36,10 @@ class Ready(Out):
     message: str = Field(..., max_length=4096, description="the phase in words, for the page and the scene")
     warm_up_batches: list[int] = Field(default_factory=list, max_length=8,
                                        description="the batch sizes the warm-up runs (compiles, with compile on)")
+    graphs_done: int = Field(0, ge=0, le=8, description="warm-up batch sizes finished (graphs compiled)")
+    elapsed_s: float = Field(0.0, ge=0.0, description="seconds into the warm-up")
+    eta_s: Optional[float] = Field(None, ge=0.0, description="about how long the warm-up has left (known once "
+                                                             "its first graph has finished)")
     retry_after_s: int = Field(..., ge=1, le=600, description="when to ask again while not ready")
     model: Optional[str] = Field(None, max_length=128)
     worker_alive: bool
@@ -109,12 +113,17 @@ class WorkspaceState(Out):
     frame: int = Field(..., ge=0)
     job_id: Optional[str] = Field(None, max_length=64)
     viser_clients: list[int] = Field(..., max_length=1024)
+    pages: int = Field(0, ge=0, description="pages following the workspace's events (open event streams)")
     drive: Optional[DriveAt]
     last_event: int = Field(..., ge=-1)
 
 
 class FrameAt(Out):
     frame: int = Field(..., ge=0)
+
+
+class Shown(Out):
+    rollout_id: str = Field(..., max_length=64)
 
 
 class Resampled(Out):
@@ -159,7 +168,7 @@ class Cancelled(Out):
 
 # --- rollouts, uploads, drive, export -------------------------------------------------------------------
 class Rollout(Open):
-    """A rollout's result (``server.engine.RolloutResult.to_json``): poses, actions, metrics, image URLs."""
+    """A rollout's result (``server.engine.RolloutResult.to_json``): poses, actions, metrics, image URLs (or data URIs)."""
     id: str = Field(..., max_length=64)
     seed: int = Field(..., ge=0)
     model: str = Field(..., max_length=128)

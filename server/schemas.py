@@ -235,6 +235,10 @@ class SelectFrame(Strict):
     frame: int = Field(..., ge=0, le=MAX_ACTIONS)
 
 
+class RolloutShown(Strict):
+    rollout_id: Id
+
+
 class ExportRequest(Strict):
     rollout_id: Id
     format: Literal["gif", "mp4"] = "gif"

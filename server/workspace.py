@@ -11,6 +11,7 @@ import re
 import secrets
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Optional
 
@@ -50,11 +51,23 @@ class Workspace:
     job_id: Optional[str] = None
     drive: Optional[DriveState] = None
     viser_clients: set = field(default_factory=set)
+    pages: int = 0                                     # pages following the events (open SSE streams)
     events: list = field(default_factory=list)
     touched: float = field(default_factory=time.time)
     _seq: object = field(default_factory=itertools.count)
     lock: threading.RLock = field(default_factory=threading.RLock)
     listeners: list = field(default_factory=list)
+
+    @contextmanager
+    def followed(self):
+        """A page follows this workspace's events for as long as the block runs."""
+        with self.lock:
+            self.pages += 1
+        try:
+            yield
+        finally:
+            with self.lock:
+                self.pages -= 1
 
     def emit(self, kind: str, /, **data) -> None:
         with self.lock:
@@ -93,6 +106,7 @@ class Workspace:
                 "circles": [list(map(float, c)) for c in self.circles],
                 "rollout_id": self.rollout_id, "rank_id": self.rank_id, "plan_id": self.plan_id,
                 "frame": self.frame, "job_id": self.job_id, "viser_clients": sorted(self.viser_clients),
+                "pages": self.pages,
                 "drive": None if self.drive is None else {"pose": list(map(float, self.drive.pose)),
                                                            "t": self.drive.t},
                 "last_event": self.events[-1]["seq"] if self.events else -1,

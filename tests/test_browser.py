@@ -121,7 +121,10 @@ def test_explorer_in_chromium(live):
         assert result.spec.block == 2 and n % 2 == 0 and "2 per hop" in page.locator("#strip-info").text_content()
         assert page.locator("#strip-pred img").count() == n == page.locator("#strip-truth img").count()
         assert page.locator("#strip-diff img").count() == n
-        # frames on the frustums: the scene's handles carry the imagined and true frames
+        # frames on the frustums: the scene's handles carry the imagined and true frames (drawn once the page
+        # has shown them: the page first)
+        wait_for(lambda: view.awaiting_page is None and view.client.scene.get_handle_by_name(f"/rollout/truth/{n - 1}"),
+                 10, "the scene draws the rollout after the page")
         for i in range(n):
             assert (view.client.scene.get_handle_by_name(f"/rollout/pred/{i}").image == result.pred[0, i]).all()
             assert (view.client.scene.get_handle_by_name(f"/rollout/truth/{i}").image == result.truth[i]).all()

@@ -38,17 +38,25 @@ def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
         gate.set()
         ready = wait_ready(c)
         assert ready["phase"] == "ready" and ready["ready"] and ready["warm_up_batches"] == [1]
+        assert ready["graphs_done"] == 1 and ready["eta_s"] is None
 
 
 def test_readiness_names_the_warm_up_and_the_failure():
     from types import SimpleNamespace
 
-    from server.model_host import readiness
+    from server.model_host import WarmUpProgress, readiness
     from server.settings import Settings
     queue = SimpleNamespace(init_error=None, alive=True, ready=threading.Event())
-    engine = SimpleNamespace(wm=object(), card={"name": "m"})
-    state = readiness(engine, queue, Settings(compile=True, warm_up_batches=[1, 16, 32]))
-    assert state.phase == "warming_up" and "1, 16, 32 (3 graphs)" in state.message
+    engine = SimpleNamespace(wm=object(), card={"name": "m"}, warm_up=WarmUpProgress())
+    settings = Settings(compile=True, warm_up_batches=[1, 16, 32])
+    engine.warm_up.start(settings.warm_up_batches)
+    state = readiness(engine, queue, settings)
+    assert state.phase == "warming_up" and "graph 1 of 3 (batch 1)" in state.message and state.eta_s is None
+    engine.warm_up.started -= 50.0   # the first graph took 40 s, the second has run for 10
+    engine.warm_up.finished(1, 40.0)
+    state = readiness(engine, queue, settings)
+    assert "graph 2 of 3 (batch 16)" in state.message and state.graphs_done == 1
+    assert state.eta_s == pytest.approx(70.0, abs=0.5) and "about 70 s left" in state.message
     engine.card["speed"] = {}
     assert readiness(engine, queue, Settings()).phase == "measuring"
     queue.ready.set()

@@ -109,6 +109,12 @@ def test_rollout_seed_echo_cache_images(client, start):
     assert client.get(f"/api/rollouts/{res['id']}/images/pred/99.png").status_code == 404
     assert client.get(f"/api/rollouts/{res['id']}/images/bogus/0.png").status_code == 404
     assert client.get(f"/api/rollouts/{res['id']}").json()["id"] == res["id"]
+    inline = client.get(f"/api/rollouts/{res['id']}?inline=true").json()["images"]
+    for kind in ("pred", "truth", "diff", "context"):   # the same PNGs, in the one response
+        assert len(inline[kind]) == len(res["images"][kind])
+        for uri, url in zip(inline[kind], res["images"][kind]):
+            prefix, data = uri.split(",", 1)
+            assert prefix == "data:image/png;base64" and base64.b64decode(data) == client.get(url).content
 
     unseeded = rollout_body(start, settings=FAST)
     a = client.post("/api/rollouts", json=unseeded).json()

@@ -162,6 +162,40 @@ def test_two_tabs_have_their_own_state(client):
         assert vb.client.scene.get_handle_by_name("/waypoints/0") is None
 
 
+def test_a_following_page_shows_a_rollout_before_the_scene_draws_it(client, monkeypatch):
+    """With a page following the workspace, the scene draws a finished rollout once the page says it has shown
+    it (POST .../shown), not before; an unrelated id does not release it; without the page's word, after
+    PAGE_FIRST_S."""
+    from server.scene import tab_model
+    monkeypatch.setattr(tab_model, "PAGE_FIRST_S", 60.0)
+    ex, scene = client.app_state.explorer, client.app_state.scene
+    with client.websocket_connect("/viser/ws/tab-first", subprotocols=[SUBPROTOCOL]) as sock:
+        ProtocolClient(sock).handshake()
+        view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == "tab-first"), None))
+        ws = ex.workspaces.get("tab-first")
+        ex.add_waypoint(ws, (ws.start[0] + 1.0, ws.start[1]))
+        with ws.followed():
+            assert client.get("/api/workspaces/tab-first").json()["pages"] == 1
+            assert client.post("/api/workspaces/tab-first/rollout?wait=true").status_code == 200
+            wait_for(lambda: view.awaiting_page == ws.rollout_id)
+            drawn = lambda: view.client.scene.get_handle_by_name("/rollout/pred/0")
+            assert client.post("/api/workspaces/tab-first/shown", json={"rollout_id": "r-000000000000"}).status_code == 200
+            time.sleep(0.3)
+            assert drawn() is None and view.awaiting_page == ws.rollout_id
+            r = client.post("/api/workspaces/tab-first/shown", json={"rollout_id": ws.rollout_id})
+            assert r.status_code == 200 and r.json() == {"rollout_id": ws.rollout_id}
+            handle = wait_for(drawn, 5)
+            assert np.array_equal(handle.image, ex.engine.results.get(ws.rollout_id).pred[0, 0])
+            monkeypatch.setattr(tab_model, "PAGE_FIRST_S", 0.2)   # a page that never says so
+            first = ws.rollout_id
+            ex.update_settings(ws, seed=5)
+            assert client.post("/api/workspaces/tab-first/rollout?wait=true").status_code == 200
+            assert ws.rollout_id != first
+            handle = wait_for(lambda: view.awaiting_page is None and drawn(), 5)
+            assert np.array_equal(handle.image, ex.engine.results.get(ws.rollout_id).pred[0, 0])
+        assert client.get("/api/workspaces/tab-first").json()["pages"] == 0
+
+
 def test_token_on_http_and_websocket(tmp_path):
     with pytest.raises(SettingsError, match="token"):
         create_app(Settings(host="0.0.0.0", untrained=True, data_dir=str(tmp_path)))

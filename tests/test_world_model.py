@@ -159,6 +159,12 @@ def test_bf16_prediction_stays_near_fp32(wm):
     assert 0 < rel < 0.05, rel  # bf16 changes the numbers a little, never the picture
 
 
+def test_warm_up_reports_each_batch_size_as_it_finishes(wm):
+    told = []
+    seconds = wm.warm_up((1, 3), wm.sampler("ddim", 2), on_batch=lambda n, s: told.append((n, s)))
+    assert told == list(seconds.items()) and [n for n, _ in told] == [1, 3]
+
+
 @pytest.mark.slow
 def test_compiled_denoiser_matches_eager_and_warms_up(wm):
     fast = WorldModel(wm.cdit, wm.autoencoder, device="cpu", compile=True)

@@ -242,12 +242,12 @@ function followEvents() {
   es.addEventListener("model", () => { refreshModel(); loadModels(); });
   es.addEventListener("ab_done", (e) => loadAB(JSON.parse(e.data).ab_id));
   es.addEventListener("ab_failed", (e) => { const d = JSON.parse(e.data); $("ab-info").textContent = `A/B ${d.status}: ${d.error}`; });
-  es.addEventListener("rollout_started", (e) => { const d = JSON.parse(e.data);
-    state.expected = d.n; $("progress").value = 0; $("cancel").disabled = false; toast(`rolling out ${d.n} predictions, seed ${d.seed}…`); });
+  es.addEventListener("rollout_started", (e) => { const d = JSON.parse(e.data); state.expected = d.n; $("progress").value = 0; $("cancel").disabled = false; toast(`rolling out ${d.n} predictions, seed ${d.seed}…`); });
   es.addEventListener("rollout_frame", (e) => { const d = JSON.parse(e.data); $("progress").value = (d.step + 1) / (state.expected || 1); });
   es.addEventListener("rollout_done", async (e) => { const d = JSON.parse(e.data); $("progress").value = 1; $("cancel").disabled = true;
     const f = state.pendingFrame || 0; state.pendingFrame = 0; await loadRollout(d.rollout_id, f);
-    if (f) api("POST", `/api/workspaces/${state.ws}/frame`, { frame: f }).catch(() => {}); });
+    const tell = (what, body) => api("POST", `/api/workspaces/${state.ws}/${what}`, body).catch(() => {}); if (f) tell("frame", { frame: f });
+    requestAnimationFrame(() => setTimeout(() => tell("shown", { rollout_id: d.rollout_id }))); });  // painted: the 3D scene draws it now
   es.addEventListener("rollout_failed", (e) => { const d = JSON.parse(e.data); $("cancel").disabled = true; toast(`rollout ${d.status}: ${d.error}`, true); });
   es.addEventListener("frame", (e) => selectFrame(JSON.parse(e.data).frame, false));
   es.addEventListener("session_saved", () => refreshSessions());
@@ -286,7 +286,7 @@ $("load-map").addEventListener("click", () => api("PATCH", `/api/workspaces/${st
 $("random-start").addEventListener("click", () => api("POST", `/api/workspaces/${state.ws}/random-start`).catch((e) => toast(e.message, true)));
 
 async function loadRollout(id, frame) {
-  const r = await api("GET", `/api/rollouts/${id}`);
+  const r = await api("GET", `/api/rollouts/${id}?inline=true`);  // every frame in this one response
   state.rollout = r;
   const mk = (urls, row) => { const el = $(row); el.innerHTML = "";
     (urls || []).forEach((u, i) => { const img = new Image(); img.src = u; img.dataset.i = i; img.title = `step ${i + 1}`;

@@ -32,11 +32,12 @@ async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request
 
 
 @router.get("/rollouts/{rollout_id}", response_model=R.Rollout, summary="A rollout's result (poses, actions, metrics, image URLs)")
-def get_rollout(rollout_id: IdPath, ex: ExplorerDep):
+def get_rollout(rollout_id: IdPath, ex: ExplorerDep, inline: bool = Query(
+        False, description="the frames as PNG data URIs in this response instead of URLs (one request, not one a frame)")):
     result = ex.engine.results.get(rollout_id)
     if result is None:
         raise ExplorerError(404, f"No rollout {rollout_id!r} (the {ex.settings.result_cache} most recent are kept).")
-    return result.to_json()
+    return result.to_json(inline=inline)
 
 
 @router.get("/rollouts/{rollout_id}/images/{kind}/{index}.png", response_class=Response, responses={200: {"content": {"image/png": {}}}}, summary="One frame of a rollout as PNG")

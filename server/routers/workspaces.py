@@ -7,7 +7,7 @@ from fastapi.responses import StreamingResponse
 
 from server import responses as R
 from server.deps import ExplorerDep, WorkspaceDep, job_response, sse
-from server.schemas import PointBody, SelectFrame, WaypointsBody, WorkspaceUpdate
+from server.schemas import PointBody, RolloutShown, SelectFrame, WaypointsBody, WorkspaceUpdate
 from server.schemas import PathPreview
 
 router = APIRouter(prefix="/api/workspaces", tags=["workspaces"])
@@ -110,24 +110,31 @@ def select_frame(ws: WorkspaceDep, body: SelectFrame, ex: ExplorerDep):
     return {"frame": ws.frame}
 
 
+@router.post("/{wid}/shown", response_model=R.Shown, summary="The page has shown a rollout's frames (the scene draws it now)")
+def rollout_shown(ws: WorkspaceDep, body: RolloutShown):
+    ws.emit("rollout_shown", rollout_id=body.rollout_id)
+    return {"rollout_id": body.rollout_id}
+
+
 @router.get("/{wid}/events", response_class=StreamingResponse, responses={200: {"content": {"text/event-stream": {}}}}, summary="Server-sent events of a workspace (waypoints, rollouts, frames, drive, plans)")
 async def events(ws: WorkspaceDep, since: int = Query(-1, ge=-1)):
 
     async def stream():
-        yield sse(ws.to_json(), "state")
-        last = since
-        idle = 0.0
-        while True:
-            fresh = [e for e in list(ws.events) if e["seq"] > last]
-            for ev in fresh:
-                last = ev["seq"]
-                yield sse(ev, ev["type"])
-            if not fresh:
-                await asyncio.sleep(0.1)
-                idle += 0.1
-                if idle >= 15:
+        with ws.followed():   # while it runs, the scene lets the page show a rollout's frames first
+            yield sse(ws.to_json(), "state")
+            last = since
+            idle = 0.0
+            while True:
+                fresh = [e for e in list(ws.events) if e["seq"] > last]
+                for ev in fresh:
+                    last = ev["seq"]
+                    yield sse(ev, ev["type"])
+                if not fresh:
+                    await asyncio.sleep(0.1)
+                    idle += 0.1
+                    if idle >= 15:
+                        idle = 0.0
+                        yield ": ping\n\n"
+                else:
                     idle = 0.0
-                    yield ": ping\n\n"
-            else:
-                idle = 0.0
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"cache-control": "no-store"})

@@ -2,7 +2,9 @@
 (a client's ``client.scene``); the tabs decide what to draw and when."""
 from __future__ import annotations
 
+import json
 import math
+import struct
 
 import cv2
 import numpy as np
@@ -11,6 +13,9 @@ EYE = 0.5      # metres: the camera height the frames were rendered at
 WALL_H = 2.0
 FOV = math.radians(90)
 ZONE_RED = (230, 30, 30)
+# The frames on the scene's frustums: JPEG, which viser encodes in 1.1 ms a 64x64 frame against 5.4 for PNG (this
+# AMD EPYC); a rollout draws 16 and a held drive key one per step. The page's strips stay lossless PNG.
+FRUSTUM_IMAGE = {"format": "jpeg", "jpeg_quality": 90}
 
 
 def yaw_wxyz(yaw: float) -> tuple:
@@ -36,15 +41,15 @@ def ground_points(xy, z: float) -> np.ndarray:
     return np.concatenate([xy, np.full((len(xy), 1), z)], 1).astype(np.float32)
 
 
-def map_mesh(world_map, wall_height: float = WALL_H):
-    """One vertex-coloured trimesh of the wall faces, the solid tops and the pillars."""
+def map_mesh(world_map, wall_height: float = WALL_H) -> bytes:
+    """One vertex-coloured mesh of the wall faces, the solid tops and the pillars, as matte GLB."""
     import trimesh
     verts, faces, colours = [], [], []
 
     def quad(p0, p1, rgb, z0=0.0, z1=wall_height):
         base = sum(len(v) for v in verts)
         verts.append(np.array([[p0[0], p0[1], z0], [p1[0], p1[1], z0], [p1[0], p1[1], z1], [p0[0], p0[1], z1]]))
-        faces.append(np.array([[0, 1, 2], [0, 2, 3], [0, 2, 1], [0, 3, 2]]) + base)
+        faces.append(np.array([[0, 1, 2], [0, 2, 3]]) + base)   # one winding: the material is double-sided
         colours.append(np.tile(np.append(rgb, 255), (4, 1)))
     for seg, rgb in zip(world_map.segments, world_map.segment_rgb()):
         quad(seg[:2], seg[2:], rgb)
@@ -61,8 +66,28 @@ def map_mesh(world_map, wall_height: float = WALL_H):
             z0, z1 = half * wall_height / 2, (half + 1) * wall_height / 2
             for i in range(n):
                 quad(ring[i], ring[(i + 1) % n], rgb, z0, z1)
-    return trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), vertex_colors=np.concatenate(colours),
+    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), vertex_colors=np.concatenate(colours),
                            process=False)
+    return matte_glb(mesh)
+
+
+def matte_glb(mesh) -> bytes:
+    """The mesh as GLB with one matte, double-sided material (no metal, fully rough). Exported bare, a vertex-coloured mesh gets
+    glTF's default material, metallic 1, which only an environment map lights; the scene has none (see
+    ``server.scene.host``: in software WebGL image-based lighting costs most of each render)."""
+    glb = mesh.export(file_type="glb")
+    json_len = struct.unpack_from("<I", glb, 12)[0]
+    doc = json.loads(glb[20:20 + json_len])
+    doc["materials"] = [{"pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": 1.0},
+                         "doubleSided": True}]
+    for m in doc["meshes"]:
+        for primitive in m["primitives"]:
+            primitive["material"] = 0
+    text = json.dumps(doc, separators=(",", ":")).encode()
+    text += b" " * (-len(text) % 4)                       # chunks are 4-byte aligned, JSON padded with spaces
+    rest = glb[20 + json_len:]                            # the binary chunk, as exported
+    return struct.pack("<III", 0x46546C67, 2, 12 + 8 + len(text) + len(rest)) + \
+        struct.pack("<II", len(text), 0x4E4F534A) + text + rest
 
 
 def plot_curve(values: dict, width: int = 300, height: int = 120, title: str = "") -> np.ndarray:
@@ -93,12 +118,12 @@ def look_down_at(client, cx: float, cy: float, size: float) -> None:
         pass
 
 
-def draw_map(sc, world_map, mesh) -> None:
+def draw_map(sc, world_map, mesh: bytes) -> None:
     xmin, ymin, xmax, ymax = world_map.bounds
     cx, cy = (xmin + xmax) / 2, (ymin + ymax) / 2
     sc.add_box("/map/floor", color=tuple(int(c) for c in world_map.floor_rgb),
                dimensions=(xmax - xmin, ymax - ymin, 0.02), position=(cx, cy, -0.011))
-    sc.add_mesh_trimesh("/map/walls", mesh)
+    sc.add_glb("/map/walls", glb_data=mesh)
     sc.add_grid("/map/grid", width=xmax - xmin, height=ymax - ymin, cell_size=1.0, section_size=5.0,
                 position=(cx, cy, 0.001))
 
@@ -118,7 +143,7 @@ def draw_recorded(sc, poses: np.ndarray, t: int, frame: np.ndarray) -> None:
     sc.add_point_cloud("/dataset/recorded", ground_points(poses, 0.03), colors=(120, 120, 140), point_size=0.05)
     p = poses[t]
     sc.add_camera_frustum("/dataset/frame", fov=FOV, aspect=1.0, scale=0.35, color=(120, 60, 160), image=frame,
-                          format="png", position=(p[0], p[1], EYE + 0.4), wxyz=yaw_wxyz(float(p[2])))
+                          **FRUSTUM_IMAGE, position=(p[0], p[1], EYE + 0.4), wxyz=yaw_wxyz(float(p[2])))
 
 
 def draw_start(sc, s) -> None:
@@ -188,10 +213,10 @@ def draw_rollout(sc, result) -> dict:
         wxyz = yaw_wxyz(float(pose[2]))
         frustums[i] = sc.add_camera_frustum(
             f"/rollout/pred/{i}", fov=FOV, aspect=1.0, scale=0.3, color=(40, 90, 220),
-            image=result.pred[0, i], format="png", position=(pose[0], pose[1], EYE), wxyz=wxyz)
+            image=result.pred[0, i], **FRUSTUM_IMAGE, position=(pose[0], pose[1], EYE), wxyz=wxyz)
         if result.truth is not None:
             sc.add_camera_frustum(f"/rollout/truth/{i}", fov=FOV, aspect=1.0, scale=0.3, color=(30, 160, 60),
-                                  image=result.truth[i], format="png", position=(pose[0], pose[1], EYE + 0.75),
+                                  image=result.truth[i], **FRUSTUM_IMAGE, position=(pose[0], pose[1], EYE + 0.75),
                                   wxyz=wxyz)
     sc.add_label("/rollout/label_pred", "imagined", position=(*result.poses[0][:2], EYE - 0.25))
     if result.truth is not None:
@@ -207,4 +232,4 @@ def highlight_frustum(frustums: dict, i: int) -> None:
 
 def draw_drive_camera(sc, pose, image) -> None:
     sc.add_camera_frustum("/drive/cam", fov=FOV, aspect=1.0, scale=0.4, color=(240, 120, 20), image=image,
-                          format="png", position=(pose[0], pose[1], EYE), wxyz=yaw_wxyz(float(pose[2])))
+                          **FRUSTUM_IMAGE, position=(pose[0], pose[1], EYE), wxyz=yaw_wxyz(float(pose[2])))

@@ -26,6 +26,13 @@ class ExplorerScene:
         self.explorer = explorer
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.server.gui.configure_theme(show_share_button=False, control_width="medium", dark_mode=False)
+        # No environment map and no shadows: in software WebGL (a machine without a GPU) image-based lighting and
+        # shadow maps cost most of each render; without them an idle page used 0.07 cores instead of 0.16 and a
+        # rollout's 16 frustums held the page's main thread (the scene's iframe shares it) for 0.3 s less (this
+        # AMD EPYC; runs/ probe, docs/performance.md). The map is matte (draw.matte_glb), lit by the default lights.
+        self.server.scene.configure_environment_map(hdri=None)
+        self.server.scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.server.scene.add_light_ambient("/ambient", intensity=1.5)   # lights the walls' vertical faces
         self.views: dict[int, ClientView] = {}
         self.pending_links: dict[int, str] = {}
         self._lock = threading.Lock()

@@ -3,6 +3,7 @@ rollout itself: its progress, its frustums, the timeline and the frame and metri
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -12,6 +13,7 @@ from server.limits import request_limits
 from server.scene import draw
 from server.scene.base import ViewBase
 
+PAGE_FIRST_S = 1.5  # the longest the scene waits for a following page to show a finished rollout
 BLOCKS = ["1", "2", "4", "8"]  # predictions per hop offered; past the trained time shifts a rollout warns
 MODEL_DEFAULT = "model default"
 SPACING_CHOICES = [MODEL_DEFAULT, *TIMESTEP_SPACINGS]  # the sampler's timestep spacing (nwm.diffusion.Sampler)
@@ -35,6 +37,7 @@ class ModelTab(ViewBase):
     def build_model_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
         self.frustums: dict[int, object] = {}
+        self.awaiting_page: str | None = None   # a finished rollout the page shows before the scene draws it
         limits = self.limits = request_limits(ex.settings)   # the API's own bounds (GET /api/options)
         self.dd_sampler = gui.add_dropdown("Sampler", SAMPLERS, initial_value=ex.settings.default_sampler)
         self.sl_steps = gui.add_slider("Denoising steps", *limits["steps"].bounds, 1,
@@ -109,8 +112,23 @@ class ModelTab(ViewBase):
         self.progress.value = min(100.0, 100.0 * (data["step"] + 1) / max(int(data["n"]), 1))
 
     def on_rollout_done(self, data: dict) -> None:
+        """Draw the finished rollout; when a page follows the workspace, once it has shown the frames (or after
+        ``PAGE_FIRST_S``): without a GPU the scene's iframe renders on the page's main thread, and drawing 16
+        frustums there first held the page's frames back by 0.3-0.7 s (docs/performance.md)."""
         self.progress.visible = False
-        self.draw_rollout()
+        if not self.ws.pages:
+            self.draw_rollout()
+            return
+        self.awaiting_page = data["rollout_id"]
+        timer = threading.Timer(PAGE_FIRST_S, self.on_rollout_shown, args=({"rollout_id": data["rollout_id"]},))
+        timer.daemon = True
+        timer.start()
+
+    def on_rollout_shown(self, data: dict) -> None:
+        with self.lock:
+            if self.awaiting_page is not None and self.awaiting_page == data.get("rollout_id"):
+                self.awaiting_page = None
+                self.draw_rollout()
 
     def on_rollout_failed(self, data: dict) -> None:
         self.progress.visible = False

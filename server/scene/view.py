@@ -35,6 +35,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "rollout_started": self.on_rollout_started,
             "rollout_frame": self.on_rollout_frame,
             "rollout_done": self.on_rollout_done,
+            "rollout_shown": self.on_rollout_shown,
             "rollout_failed": self.on_rollout_failed,
             "frame": lambda data: self.show_frame(),
             "drive": lambda data: self.draw_drive(),
