@@ -57,17 +57,21 @@ class Workspace:
     _seq: object = field(default_factory=itertools.count)
     lock: threading.RLock = field(default_factory=threading.RLock)
     listeners: list = field(default_factory=list)
+    wakers: list = field(default_factory=list)         # one per following page: told of each new event
 
     @contextmanager
-    def followed(self):
-        """A page follows this workspace's events for as long as the block runs."""
+    def followed(self, wake: Callable[[], None]):
+        """A page follows this workspace's events for as long as the block runs; ``wake()`` is called (from the
+        emitting thread) after each new event."""
         with self.lock:
             self.pages += 1
+            self.wakers.append(wake)
         try:
             yield
         finally:
             with self.lock:
                 self.pages -= 1
+                self.wakers.remove(wake)
 
     def emit(self, kind: str, /, **data) -> None:
         with self.lock:
@@ -75,6 +79,9 @@ class Workspace:
             if len(self.events) > MAX_EVENTS:
                 del self.events[: len(self.events) - MAX_EVENTS]
             self.touched = time.time()
+            wakers = list(self.wakers)
+        for wake in wakers:
+            wake()
         for cb in list(self.listeners):
             try:
                 cb(self, kind, data)

@@ -462,11 +462,20 @@ def test_workspace_flow_and_events(client):
     assert client.post(f"/api/workspaces/{wid}/frame", json={"frame": 1}).json()["frame"] == 1
     types = []
     with client.stream("GET", f"/api/workspaces/{wid}/events", params={"since": -1}) as s:
-        for line in s.iter_lines():
+        lines = s.iter_lines()
+        for line in lines:
             if line.startswith("event: "):
                 types.append(line[7:])
                 if line == "event: frame":
                     break
+        # an event emitted while the stream idles wakes it (not the next keep-alive ping, 15 s on)
+        later = threading.Timer(0.3, lambda: client.post(f"/api/workspaces/{wid}/frame", json={"frame": 0}))
+        t0 = time.time()
+        later.start()
+        for line in lines:
+            if line == "event: frame":
+                break
+        assert time.time() - t0 < 10
     assert {"waypoints", "rollout_started", "rollout_frame", "rollout_done", "frame"} <= set(types)
     empty = client.post("/api/workspaces").json()["id"]
     assert client.post(f"/api/workspaces/{empty}/rollout").status_code == 422

@@ -174,7 +174,7 @@ def test_a_following_page_shows_a_rollout_before_the_scene_draws_it(client, monk
         view = wait_for(lambda: next((v for v in scene.views.values() if v.ws.id == "tab-first"), None))
         ws = ex.workspaces.get("tab-first")
         ex.add_waypoint(ws, (ws.start[0] + 1.0, ws.start[1]))
-        with ws.followed():
+        with ws.followed(lambda: None):
             assert client.get("/api/workspaces/tab-first").json()["pages"] == 1
             assert client.post("/api/workspaces/tab-first/rollout?wait=true").status_code == 200
             wait_for(lambda: view.awaiting_page == ws.rollout_id)

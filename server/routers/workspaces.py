@@ -10,6 +10,7 @@ from server.deps import ExplorerDep, WorkspaceDep, job_response, sse
 from server.schemas import PointBody, RolloutShown, SelectFrame, WaypointsBody, WorkspaceUpdate
 from server.schemas import PathPreview
 
+SSE_PING_S = 15.0   # a comment line on an idle event stream, so that proxies keep it open
 router = APIRouter(prefix="/api/workspaces", tags=["workspaces"])
 
 
@@ -120,21 +121,25 @@ def rollout_shown(ws: WorkspaceDep, body: RolloutShown):
 async def events(ws: WorkspaceDep, since: int = Query(-1, ge=-1)):
 
     async def stream():
-        with ws.followed():   # while it runs, the scene lets the page show a rollout's frames first
+        loop, woken = asyncio.get_running_loop(), asyncio.Event()
+
+        def wake():   # called from the emitting thread
+            try:
+                loop.call_soon_threadsafe(woken.set)
+            except RuntimeError:   # the loop has closed: the page has gone
+                pass
+        with ws.followed(wake):   # while it runs, the scene lets the page show a rollout's frames first
             yield sse(ws.to_json(), "state")
             last = since
-            idle = 0.0
             while True:
+                woken.clear()     # before reading: an event emitted from here on wakes the wait below
                 fresh = [e for e in list(ws.events) if e["seq"] > last]
                 for ev in fresh:
                     last = ev["seq"]
                     yield sse(ev, ev["type"])
                 if not fresh:
-                    await asyncio.sleep(0.1)
-                    idle += 0.1
-                    if idle >= 15:
-                        idle = 0.0
+                    try:
+                        await asyncio.wait_for(woken.wait(), SSE_PING_S)
+                    except asyncio.TimeoutError:
                         yield ": ping\n\n"
-                else:
-                    idle = 0.0
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"cache-control": "no-store"})
