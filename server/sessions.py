@@ -98,8 +98,8 @@ def with_goal_and_zones(doc: SessionDoc, ws) -> SessionDoc:
 
 
 def restore_goal_and_zones(explorer, ws, doc: SessionDoc) -> None:
-    """Give the workspace a session opens into the session's goal (when it has one) and its zones."""
-    if doc.goal is not None:
-        explorer.set_goal(ws, doc.goal.as_list())
+    """Give the workspace a session opens into the session's goal (none when it was saved without one) and its
+    zones."""
+    explorer.set_goal(ws, None if doc.goal is None else doc.goal.as_list())
     explorer.set_forbidden(ws, [[r.xmin, r.ymin, r.xmax, r.ymax] for r in doc.forbidden],
                            [[c.x, c.y, c.radius] for c in doc.circles])

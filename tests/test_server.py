@@ -386,6 +386,15 @@ def test_a_session_restores_the_goal_and_the_forbidden_zones(client):
     assert ws["goal"] == [x + 1.0, y, 0.5]
     assert ws["forbidden"] == [[zone["xmin"], zone["ymin"], zone["xmax"], zone["ymax"]]]
     assert ws["circles"] == [[circle["x"], circle["y"], circle["radius"]]]
+    # a session saved without a goal opens without one, not with the goal the workspace had
+    bare = "sess-bare"
+    client.post(f"/api/workspaces/{bare}/waypoints", json={"x": x + 0.75, "y": y})
+    client.patch(f"/api/workspaces/{bare}", json={"settings": {**FAST, "seed": 4}})
+    job = client.post(f"/api/workspaces/{bare}/rollout", params={"wait": True}).json()
+    goalless = client.post("/api/sessions", params={"workspace": bare}, json={"rollout_id": job["result"]["id"]}).json()
+    assert client.get(f"/api/sessions/{goalless['id']}").json()["goal"] is None
+    assert client.post(f"/api/sessions/{goalless['id']}/replay", params={"workspace": other, "wait": True}).status_code == 200
+    assert client.get(f"/api/workspaces/{other}").json()["goal"] is None
 
 
 def test_session_save_replay_exact_and_export(client, start):

@@ -87,9 +87,10 @@ class WorkspaceEdits:
         ws.emit("start", start=pose.tolist())
 
     def set_goal(self, ws: Workspace, pose) -> None:
+        """The planning goal, (x, y, yaw); None clears it."""
         with ws.lock:
-            ws.goal = np.asarray(pose, np.float64)
-        ws.emit("goal", goal=ws.goal.tolist())
+            ws.goal = None if pose is None else np.asarray(pose, np.float64)
+        ws.emit("goal", goal=None if ws.goal is None else ws.goal.tolist())
 
     def set_speed(self, ws: Workspace, speed: float) -> None:
         with ws.lock:
