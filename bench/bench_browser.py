@@ -28,24 +28,19 @@ import argparse
 import json
 import math
 import os
-import re
 import statistics
-import subprocess
 import sys
 import tempfile
-import threading
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
 
+from bench.browser_processes import Server, StepTimeout, chromium_pids, cpu_ticks, descendants, wait_until  # noqa: E402
 from bench.costs import MachineLoad, write_result  # noqa: E402
 from chromium import CHROMIUM, LAUNCH_ARGS, launch  # noqa: E402  (the browser tests' launcher: one owner)
 
-MODEL = "embedded-ti"
 TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep the scene from eating a core" (the
     # larger of the two idles with the scene open; the bound is this bench's reading of it)
     "live_drive_updates_per_s": (">=", 10.0),
@@ -89,10 +84,6 @@ window.__bench.latest = (pattern) => { const re = new RegExp(pattern), calls = w
 """
 
 
-class StepTimeout(RuntimeError):
-    """A step of the bench that did not finish in its time: says which."""
-
-
 def stats(values) -> dict:
     values = [v for v in values if v is not None]
     if not values:
@@ -107,129 +98,14 @@ def verdict(name: str, value) -> dict:
     return {"value": value, "target": f"{op} {target}", "meets_target": met}
 
 
-def wait_until(pred, timeout: float, step: str, every: float = 0.1):
-    end = time.time() + timeout
-    while time.time() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(every)
-    raise StepTimeout(f"step '{step}' timed out after {timeout:.0f} s")
-
-
-# ------------------------------------------------------------------------------------------ the server
-class Server:
-    """``nwm serve`` in a subprocess on a free loopback port (its own process group, ended by its pid)."""
-
-    def __init__(self, data_dir: str, compile_model: bool):
-        self.t0 = time.time()
-        self.cmd = [str(ROOT / ".venv" / "bin" / "nwm"), "serve", *(["--compile"] if compile_model else []),
-                    "--shipped", MODEL, "--host", "127.0.0.1", "--port", "0", "--data-dir", data_dir]
-        self.proc = subprocess.Popen(self.cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                     start_new_session=True)
-        self.lines: list[str] = []
-        self.url, self.last_ready = None, None
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def wait_ready(self, timeout: float):
-        """Cold start: the process prints its URL, then /api/ready answers 200 (the model is warmed up)."""
-        self.url = wait_until(lambda: self._url_or_exit(), 120, "server prints its URL")
-        self.url_s = round(time.time() - self.t0, 2)
-        self.ready = wait_until(self._ready, timeout, "server ready (/api/ready)", every=0.5)
-        self.ready_s = round(time.time() - self.t0, 2)
-
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-
-    def _alive(self):
-        if self.proc.poll() is not None:
-            raise RuntimeError(f"nwm serve exited ({self.proc.returncode}): " + "\n".join(self.lines[-20:]))
-
-    def _url_or_exit(self):
-        self._alive()
-        m = next((re.search(r"(http://127\.0\.0\.1:\d+)/", l) for l in self.lines if "http://" in l), None)
-        return m.group(1) if m else None
-
-    def _ready(self):
-        self._alive()
-        try:
-            with urllib.request.urlopen(self.url + "/api/ready", timeout=5) as r:
-                return json.loads(r.read())
-        except urllib.error.HTTPError as e:   # 503 while warming up; its body says how far
-            self.last_ready = json.loads(e.read() or b"null")
-            if self.last_ready and self.last_ready.get("error"):
-                raise RuntimeError(f"the server's model worker failed: {self.last_ready['error']}") from None
-        except (urllib.error.URLError, OSError):
-            pass
-        return None
-
-    def api(self, method: str, path: str, body=None, timeout: float = 30):
-        data = None if body is None else json.dumps(body).encode()
-        req = urllib.request.Request(self.url + path, data=data, method=method,
-                                     headers={"content-type": "application/json"} if data else {})
-        with urllib.request.urlopen(req, timeout=timeout) as r:
-            return json.loads(r.read())
-
-    def job_times(self, job_id) -> dict:
-        """The job's queue wait and run time as the server saw them."""
-        j = self.api("GET", f"/api/jobs/{job_id}") if job_id else {}
-        if j.get("started") is None or j.get("finished") is None:
-            return {"status": j.get("status")}
-        return {"status": j["status"], "queue_wait_s": round(j["started"] - j["created"], 3),
-                "run_s": round(j["finished"] - j["started"], 3)}
-
-    def stop(self):
-        self.proc.terminate()
-        try:
-            self.proc.wait(20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(10)
-
-
-# ------------------------------------------------------------------------------------------ CPU of a tree
-def _stat(pid) -> list[str]:
-    """/proc/<pid>/stat after the command name: [state, ppid, ...]; [] once the process is gone."""
-    try:
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
-    except (OSError, IndexError):
-        return []
-
-
-def descendants(pid: int) -> list[int]:
-    kids: dict[int, list[int]] = {}
-    for d in filter(str.isdigit, os.listdir("/proc")):
-        if fields := _stat(d):
-            kids.setdefault(int(fields[1]), []).append(int(d))
-    out, todo = [], [pid]
-    while todo:
-        out.append(todo.pop())
-        todo += kids.get(out[-1], [])
-    return out
-
-
-def _cpu_ticks(pids) -> int:
-    return sum(int(f[11]) + int(f[12]) for f in map(_stat, pids) if f)  # utime + stime
-
-
-def chromium_pids() -> list[int]:
-    def comm(p):
-        try:
-            return open(f"/proc/{p}/comm").read()
-        except OSError:
-            return ""
-    return [p for p in descendants(os.getpid()) if comm(p).startswith("chrom")]
-
-
 def idle_cpu(page, server: Server, seconds: float) -> dict:
     """Cores used by Chromium and by the server over ``seconds`` with nothing moving (one core = 1.0), and
     the share of the page's main thread spent in long tasks meanwhile."""
     browser, srv = chromium_pids(), descendants(server.proc.pid)
     a = page.evaluate("performance.now()")
-    b0, s0, t0 = _cpu_ticks(browser), _cpu_ticks(srv), time.time()
+    b0, s0, t0 = cpu_ticks(browser), cpu_ticks(srv), time.time()
     time.sleep(seconds)
-    b1, s1, dt = _cpu_ticks(browser), _cpu_ticks(srv), time.time() - t0
+    b1, s1, dt = cpu_ticks(browser), cpu_ticks(srv), time.time() - t0
     hz = os.sysconf("SC_CLK_TCK")
     return {"seconds": round(dt, 1), "chromium_processes": len(browser),
             "chromium_cores": round((b1 - b0) / hz / dt, 3), "server_cores": round((s1 - s0) / hz / dt, 3),
@@ -474,6 +350,8 @@ def main(argv=None) -> int:
     ap.add_argument("--no-compile", action="store_true", help="the eager model (to try the bench quickly; "
                     "not what `make serve` runs)")
     ap.add_argument("--step-timeout", type=float, default=90.0, help="limit of each timed step in the page")
+    ap.add_argument("--fresh-kernels", action="store_true", help="start the server with an empty compiler cache "
+                    "(a first start on a machine; without it, later starts reuse the kernels the last one built)")
     args = ap.parse_args(argv)
     if not Path(CHROMIUM).exists():
         print(f"{CHROMIUM} is absent: apt-get install -y chromium (Debian's package)", file=sys.stderr)
@@ -481,10 +359,12 @@ def main(argv=None) -> int:
     load, loads = MachineLoad(), [("start", os.getloadavg()[0])]
     out = {"bench": "browser", "what": __doc__.split("\n\n")[0], "targets": {k: f"{op} {v}" for k, (op, v) in TARGETS.items()},
            "settings": {"viewport": "1366x768", "chromium": CHROMIUM, "launch_args": LAUNCH_ARGS, "repeats": args.repeats,
-                        "hold_s": args.hold_s, "idle_s": args.idle_s, "compile": not args.no_compile}, "page": {}}
+                        "hold_s": args.hold_s, "idle_s": args.idle_s, "compile": not args.no_compile,
+                        "fresh_kernels": args.fresh_kernels}, "page": {}}
     error = None
     with tempfile.TemporaryDirectory(prefix="bench-browser-") as data_dir:
-        server = Server(data_dir, compile_model=not args.no_compile)
+        server = Server(data_dir, compile_model=not args.no_compile,
+                        kernel_cache=tempfile.mkdtemp(dir=data_dir) if args.fresh_kernels else None)
         try:
             server.wait_ready(args.ready_timeout)
             out["settings"]["server_command"] = " ".join(server.cmd[1:]).replace(data_dir, "<tmp>")

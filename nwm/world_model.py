@@ -124,6 +124,7 @@ class WorldModel:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision, self.compiled = precision, bool(compile)
         self._bf16_by_bucket: dict[int, bool] = {}
+        self._graph_batches: set[int] | None = None   # None: a graph for every batch size met (see warm_up)
         self._forward = self._compile(self.cdit.forward_with_context) if compile else self.cdit.forward_with_context
         self._decode = self._compile(self.autoencoder.decode) if compile else self.autoencoder.decode
         return self
@@ -135,8 +136,15 @@ class WorldModel:
         # A planner meets many batch sizes (1, 16, 32, 120, 360, ...): allow a graph for each.
         torch._dynamo.config.recompile_limit = max(torch._dynamo.config.recompile_limit, 32)
         if self.device.type == "cuda":
-            return torch.compile(fn, dynamic=False, mode="reduce-overhead")
-        return torch.compile(fn, dynamic=False, options={"freezing": True})
+            compiled = torch.compile(fn, dynamic=False, mode="reduce-overhead")
+        else:
+            compiled = torch.compile(fn, dynamic=False, options={"freezing": True})
+
+        def run(x, *args):
+            if self._graph_batches is not None and x.shape[0] not in self._graph_batches:
+                return fn(x, *args)   # no graph for this batch size: eager, rather than compiling one now
+            return compiled(x, *args)
+        return run
 
     def uses_bf16(self, batch: int) -> bool:
         if self.precision != "auto":
@@ -172,10 +180,12 @@ class WorldModel:
         return torch.autocast(self.device.type, dtype=torch.bfloat16)
 
     @torch.no_grad()
-    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None, on_batch=None) -> dict:
+    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None, on_batch=None, only: bool = False) -> dict:
         """Run one prediction per batch size so that compilation, weight packing and allocation happen
         now rather than on a user's first click. Returns seconds per batch size; ``on_batch(n, seconds)``
-        is told as each one finishes (the server's start-up progress)."""
+        is told as each one finishes (the server's start-up progress). ``only``: a compiled model keeps graphs
+        for these batch sizes alone and runs any other eager (a graph costs 10-45 s to build on a 2-core CPU,
+        which a click must not wait for; eager is 1.2-1.3x slower there: docs/performance.md)."""
         import time
         sampler = sampler or self.sampler("ddim", 2)
         c, h = self.cdit.in_channels, self.cdit.input_size
@@ -187,6 +197,8 @@ class WorldModel:
             seconds[int(n)] = round(time.perf_counter() - t0, 3)
             if on_batch is not None:
                 on_batch(int(n), seconds[int(n)])
+        if only and self.compiled:
+            self._graph_batches = (self._graph_batches or set()) | set(seconds)
         return seconds
 
     # ------------------------------------------------------------------ latents

@@ -240,7 +240,7 @@ class Engine:
         batches = s.warm_up_batches if s.compile else [1]
         self.warm_up.start(batches)
         card["speed"] = {"precision": s.precision, "compile": s.compile,
-                         "warm_up_s": wm.warm_up(batches, on_batch=self.warm_up.finished)}
+                         "warm_up_s": wm.warm_up(batches, on_batch=self.warm_up.finished, only=True)}
 
     def _apply_speed(self, wm) -> None:
         """The settings' precision and compilation on ``wm`` (a no-op when it has them: a kept model keeps

@@ -94,7 +94,8 @@ def warming_up(progress: WarmUpProgress, batches: tuple[int, ...], compiled: boo
     what = (f"compiling graph {min(done + 1, len(batches))} of {len(batches)} (batch {running})" if compiled
             else "one prediction")
     when = (f"{elapsed:.0f} s so far, about {eta:.0f} s left" if eta is not None
-            else f"{elapsed:.0f} s so far; the first graph's time will estimate the rest" if compiled and
+            else f"{elapsed:.0f} s so far; the first graph's time will estimate the rest (a first start on a "
+                 "machine builds every kernel; later starts reuse them, about 4x faster)" if compiled and
             len(batches) > 1 else f"{elapsed:.0f} s so far")
     return Readiness("warming_up", f"Warming the model up: {what}; {when}…", batches, done, round(elapsed, 1),
                      None if eta is None else round(eta, 1))

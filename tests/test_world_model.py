@@ -166,6 +166,21 @@ def test_warm_up_reports_each_batch_size_as_it_finishes(wm):
 
 
 @pytest.mark.slow
+def test_warmed_only_runs_other_batch_sizes_eager(wm):
+    from torch._dynamo.utils import counters
+    fast = WorldModel(wm.cdit, wm.autoencoder, device="cpu", compile=True)
+    fast.warm_up((2,), wm.sampler("ddim", 2), only=True)
+    graphs = counters["stats"]["unique_graphs"]
+    ctx, deltas = torch.randn(3, 4, 4, 16, 16), torch.tensor([[0.25, 0.0, 0.0]]).repeat(3, 1)
+    sampler = wm.sampler("ddim", 2)
+    torch.testing.assert_close(fast.decode(fast.predict(ctx, deltas, 2, sampler, seed=1)),
+                               wm.decode(wm.predict(ctx, deltas, 2, sampler, seed=1)))
+    assert counters["stats"]["unique_graphs"] == graphs   # batch 3 built no graph
+    fast.decode(fast.predict(ctx[:2], deltas[:2], 2, sampler, seed=1))
+    assert counters["stats"]["unique_graphs"] == graphs   # batch 2 reused its own
+
+
+@pytest.mark.slow
 def test_compiled_denoiser_matches_eager_and_warms_up(wm):
     fast = WorldModel(wm.cdit, wm.autoencoder, device="cpu", compile=True)
     seconds = fast.warm_up((2,), wm.sampler("ddim", 2))
