@@ -11,12 +11,13 @@ Last, the fast path (that setting, latent feedback, compiled denoiser, precision
 official protocol (DDPM 250, decode -> re-encode feedback, eager fp32) each roll out the same 8 steps at
 batch 1, in this run, and their one-shot quality is compared.
 
-    nice -n 19 python bench/bench_frontier.py [--n 64] [--out bench/results/frontier.json] [--png docs/frontier.png]
+    nice -n 19 python bench/bench_frontier.py [--n 64] [--out docs/results/frontier.json] [--png docs/frontier.png]
 """
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import sys
 from pathlib import Path
@@ -129,7 +130,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, default=64, help="held-out one-shot examples per setting")
     add_world_args(p, ROOT)
-    p.add_argument("--out", default=str(ROOT / "bench" / "results" / "frontier.json"))
+    p.add_argument("--out", default=str(ROOT / "docs" / "results" / "frontier.json"))  # a choice record
     p.add_argument("--png", default=str(ROOT / "docs" / "frontier.png"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -169,7 +170,7 @@ def main(argv=None) -> int:
     }
     machine_load = load.stop()
     print("fast path:", fast_row, "\nvs official:", comparison, flush=True)
-    out = {"model": eager.name, "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
+    out = {"model": eager.name, "data": os.path.relpath(args.data, ROOT), "threads": 1, "torch": torch.__version__, "machine": platform.machine(),
            "machine_load": machine_load, "protocol": f"one-shot k=4, n={args.n} held-out examples, seed 0",
            "rule": RULE, "rows": rows, "chosen": chosen, "fast_path": fast_row,
            "official_protocol": {"feedback": "decode", "compile": False, "precision": "fp32", **official},

@@ -7,8 +7,8 @@ override set (below), for the same number of steps with the same seed, data and 
 ``runs/recipe-<arm>/`` (resumable: a rerun continues or reuses a finished arm). Every arm is then scored on the
 validation world (``--eval-data``, never the test maps) by the one-shot protocol of ``nwm eval`` (same examples,
 same sampler, same seed): PSNR / SSIM against
-the copy-last and mean-frame baselines, pose retrieval, and the shuffled-action test. Deltas are against
-the ``shipped`` arm of the same run. The loops' test-split losses are not compared across prediction targets (v and
+the copy-last and mean-frame baselines, pose retrieval, and the shuffled-action test. Deltas are paired
+differences against the ``shipped`` arm of the same run, on the same examples, with their standard errors. The loops' test-split losses are not compared across prediction targets (v and
 eps losses have different scales); the one-shot metrics are.
 """
 from __future__ import annotations
@@ -25,6 +25,7 @@ from bench.costs import VALIDATION_WORLD, MachineLoad, scored_split_and_mean_fra
 
 from nwm.evaluate import EvalSettings, evaluate_one_shot  # noqa: E402
 from nwm.evaluation.oracle import Oracle  # noqa: E402
+from nwm.metrics.stats import paired_difference  # noqa: E402
 from nwm.train.common import load_config, read_jsonl, with_overrides  # noqa: E402
 from nwm.train.config import parse_config  # noqa: E402
 from nwm.train.world_model import WorldModelConfig, train  # noqa: E402
@@ -37,7 +38,7 @@ ARMS = {  # arm -> config overrides; "shipped" is the recipe configs/embedded_wo
     "official-lr": {"train.lr": 8e-5, "train.lr_schedule": "constant", "train.warmup": 0},
     "official-ema": {"train.ema_decay": 0.9999, "train.ema_warmup": False},
 }
-METRICS = ("model_psnr", "model_ssim", "model_hit")
+METRICS = ("psnr", "ssim", "hit", "hard_hit")  # each arm's model scores, paired against the shipped arm's
 
 
 def arm_config(base: dict, arm: str, steps: int, results_dir: str) -> dict:
@@ -71,7 +72,7 @@ def main(argv=None):
     parser.add_argument("--autoencoder", default=None,
                         help="whose latents the arms train on (default: the config's; the shipped "
                              "checkpoints/embedded-ti/autoencoder.pt has the same encoder)")
-    parser.add_argument("--out", default="bench/results/recipe.json")
+    parser.add_argument("--out", default="docs/results/recipe.json")  # a choice record, beside the other validation runs
     args = parser.parse_args(argv)
     if "shipped" not in args.arms:
         parser.error("the shipped arm is the baseline every other arm is compared with")
@@ -84,7 +85,7 @@ def main(argv=None):
     settings = EvalSettings(horizons=tuple(args.horizons), n_one_shot=args.n, shuffle_horizon=args.horizons[0])
     test, mean_img = scored_split_and_mean_frame(args.eval_data, root, data.image_size)
     retrieval = Oracle(args.eval_data, data.image_size) if Oracle.available(args.eval_data) else None
-    arms = {}
+    arms, books = {}, {}
     for arm in args.arms:
         config = arm_config(base, arm, args.steps, args.results_dir)
         latest = train(config)
@@ -92,15 +93,18 @@ def main(argv=None):
         start = time.time()
         one_shot = evaluate_one_shot(wm, test, mean_img, settings, retrieval, progress=True)
         one_shot.pop("_examples")
+        books[arm] = one_shot.pop("_books")
         arms[arm] = {"overrides": ARMS[arm], "training": arm_training(latest.parent.parent, config["train"]["log_every"]),
                      "eval_seconds": round(time.time() - start, 1), "one_shot": one_shot}
-        print(arm, {k: {m: round(v[m], 3) for m in METRICS} for k, v in one_shot.items() if k.startswith("k")},
-              one_shot.get("shuffled_actions"))
-    baseline = arms["shipped"]["one_shot"]
-    for arm, result in arms.items():
-        result["delta_vs_shipped"] = {k: {m: round(result["one_shot"][k][m] - baseline[k][m], 4) for m in METRICS}
-                                      for k in baseline if k.startswith("k")}
-    result = {"config": args.config, "autoencoder": base["autoencoder"], "steps_per_arm": args.steps, "eval": {"n": args.n, "horizons": args.horizons,
+        print(arm, {k: {m: round(v[f"model_{m}"], 3) for m in METRICS} for k, v in one_shot.items()
+                    if k.startswith("k")}, one_shot.get("shuffled_actions"))
+    for arm, result in arms.items():  # the same examples in the same order for every arm: paired differences
+        result["delta_vs_shipped"] = {
+            f"k{k}": {m: paired_difference(book.get("model", m), books["shipped"][k].get("model", m)).as_json()
+                      for m in METRICS}
+            for k, book in books[arm].items()}
+    result = {"config": args.config, "autoencoder": base["autoencoder"], "steps_per_arm": args.steps,
+              "eval": {"data": args.eval_data, "n": args.n, "horizons": args.horizons,
               "sampler": f"{settings.sampler}{settings.steps}", "seed": settings.seed},
               "arms": arms, "machine_load": load.stop()}
     print(f"wrote {write_result(args.out, result)}")

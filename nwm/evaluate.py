@@ -192,6 +192,7 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             "error_ratio": float(shuf_err.mean() / max(true_err.mean(), 1e-12)),
         }
     result["_examples"] = examples
+    result["_books"] = books  # per-example scores, for differences against another model on the same examples
     return result
 
 
@@ -254,7 +255,8 @@ def evaluate_rollouts(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
         per_step["model_fid"] = [fid.value() for fid in step_fids]
     return {"feedback": feedback, "block": block, "steps": settings.rollout_steps, "fps": settings.rollout_fps,
             "context_noise": context_noise, "n": len(ds), "per_step": per_step,
-            "differences": book.differences(ROLLOUT_PAIRS), "_examples": examples}
+            "differences": book.differences(ROLLOUT_PAIRS), "_examples": examples,
+            "_book": book}  # per-example scores, for differences against another setting on the same rollouts
 
 
 def _public(d):

@@ -5,12 +5,12 @@ from .sampler import SAMPLERS, TIMESTEP_SPACINGS, Sampler
 
 # The default sampler everywhere (CLI, server, planners, eval), chosen by measurement on the shipped model:
 # the cheapest setting of bench/bench_frontier.py within 0.5 dB PSNR and 5 points of pose retrieval of the
-# best (bench/results/frontier.json). The official protocol is ("ddpm", 250) with the leading timestep spacing.
+# best (docs/results/frontier.json). The official protocol is ("ddpm", 250) with the leading timestep spacing.
 DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS = "ddim", 2  # with the trailing spacing (frontier.json, "chosen")
 
 
 def default_timestep_spacing(predict_v: bool) -> str:
-    """Trailing for a v-prediction model (measured on the shipped one, bench/results/frontier.json: DDIM 2
+    """Trailing for a v-prediction model (measured on the shipped one, docs/results/frontier.json: DDIM 2
     trailing beats leading by about 1 dB at k = 4, at the same cost). An
     epsilon model keeps the official leading spacing: its first x0 estimate at step 999 divides the
     predicted noise's error by sqrt(alpha_bar_999) = 0.006."""
