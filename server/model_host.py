@@ -87,16 +87,17 @@ def readiness(engine, queue, settings) -> Readiness:
 
 def warming_up(progress: WarmUpProgress, batches: tuple[int, ...], compiled: bool) -> Readiness:
     """The warm-up in words: which graph of how many, the time so far and, once one graph has finished, the
-    time left."""
+    time left (the mean of those finished for each one left)."""
     batches = progress.batch_sizes or batches
     done, elapsed, eta = len(progress.seconds), progress.elapsed_s, progress.eta_s()
     running = batches[min(done, len(batches) - 1)]
     what = (f"compiling graph {min(done + 1, len(batches))} of {len(batches)} (batch {running})" if compiled
             else "one prediction")
-    when = (f"{elapsed:.0f} s so far, about {eta:.0f} s left" if eta is not None
-            else f"{elapsed:.0f} s so far; the first graph's time will estimate the rest (a first start on a "
-                 "machine builds every kernel; later starts reuse them, about 4x faster)" if compiled and
-            len(batches) > 1 else f"{elapsed:.0f} s so far")
+    when = f"{elapsed:.0f} s so far"
+    if eta is not None:
+        when += f", about {eta:.0f} s left"
+    elif compiled:   # nothing has finished to estimate from
+        when += " (a first start on a machine builds every kernel; later starts reuse them, about 4x faster)"
     return Readiness("warming_up", f"Warming the model up: {what}; {when}…", batches, done, round(elapsed, 1),
                      None if eta is None else round(eta, 1))
 

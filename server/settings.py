@@ -81,8 +81,10 @@ class Settings(BaseModel):
                           "`make serve` turns it on")
     precision: Literal[PRECISIONS] = Field("auto", description="auto: bf16 where it measured faster")
     warm_up_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
-        default_factory=lambda: [1, 16, 32], max_length=8,
-        description="batch sizes run once at start (drive, rank 16, rank/CEM 32), so no click pays the warm-up")
+        default_factory=lambda: [1], max_length=8,
+        description="batch sizes compiled at start (batch 1: the drive and rollouts); every other runs eager, "
+                    "1.3x slower at 16-32 on a 2-core AVX2 CPU, where each more graph adds ~40 s to a first start "
+                    "(docs/performance.md)")
     torch_threads: int = Field(1, ge=1, le=64, description="torch intra-op threads in the model worker "
                                "(1 by default: 2 threads ran 11-50x slower on a busy 2-core CPU).")
     # Queue and jobs
