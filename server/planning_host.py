@@ -346,6 +346,7 @@ class PlanningHost:
     # ------------------------------------------------------------------ viser drawing
     def draw(self, view, kind: str, data: dict) -> None:
         from server.scene import plot_curve
+        from server.scene.draw import draw_fan
         sc = view.client.scene
         if kind == "plan_progress":
             pop = np.asarray(data["population"])
@@ -375,16 +376,9 @@ class PlanningHost:
         if kind == "plan_done":
             sc.remove_by_name(root)
         start = np.asarray(res["start"])
-        for c in res["candidates"]:
-            pts = np.concatenate([start[None, :2], np.asarray(c["poses"])[:, :2]], 0)
-            best = c["index"] == res["best"]
-            colour = (255, 215, 0) if best else tuple(c["colour"])
-            sc.add_spline_catmull_rom(f"{root}/{c['index']}", np.concatenate([pts, np.full((len(pts), 1), 0.1 if best else 0.07)], 1),
-                                      thickness=0.08 if best else 0.04, color=colour, curve_type="catmullrom", tension=0.0)
-            if kind == "rank_done":   # click the end of a sample to see its rollout
-                knob = sc.add_icosphere(f"/fan_ends/{c['index']}", radius=0.07 if best else 0.05, color=colour,
-                                        position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.1))
-                view.clickable(knob, lambda i=c["index"], ws=view.ws: self.rollout_candidate(ws, i))
+        knobs = draw_fan(sc, root, start, res["candidates"], res["best"], knobs=kind == "rank_done")
+        for i, knob in knobs.items():   # click the end of a sample to see its rollout
+            view.clickable(knob, lambda i=i, ws=view.ws: self.rollout_candidate(ws, i))
         if kind == "plan_done" and "plan" in res:
             pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
             sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),

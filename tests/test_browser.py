@@ -162,10 +162,11 @@ def test_explorer_in_chromium(live):
             page.locator("#rank").click()
             page.wait_for_function("document.getElementById('plan-info').textContent.includes('ranked')", timeout=240_000)
             timings["rank16_s"] = round(time.time() - t2, 2)
-            wait_for(lambda: view.client.scene.get_handle_by_name("/fan/15") is not None, 30, "fan in the scene")
+            wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/15") is not None, 30, "fan in the scene")
             res = ex.planner.get(ws.rank_id)
             assert len(res.json["candidates"]) == 16
-            colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(16)}
+            assert view.client.scene.get_handle_by_name("/fan/lines") is not None
+            colours = {tuple(view.client.scene.get_handle_by_name(f"/fan_ends/{i}").color) for i in range(16)}
             assert (255, 215, 0) in colours and len(colours) > 3
             bars = page.evaluate("""() => { const c = document.getElementById('energy-bars');
                 const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; let k = 0;

@@ -154,12 +154,17 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         r = client.post("/api/planning/workspaces/plan-tab/rank", json={"n": 8, "horizon": 4})
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rank_id is not None, 60)
-        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/7") is not None)
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/7") is not None)
         res = ex.planner.get(ws.rank_id).json
-        best = view.client.scene.get_handle_by_name(f"/fan/{res['best']}")
+        best = view.client.scene.get_handle_by_name("/fan/best")
         assert tuple(best.color) == (255, 215, 0)
-        colours = {tuple(view.client.scene.get_handle_by_name(f"/fan/{i}").color) for i in range(8)}
+        assert np.allclose(best.points[-1][:2], res["candidates"][res["best"]]["poses"][-1][:2], atol=1e-4)
+        lines = view.client.scene.get_handle_by_name("/fan/lines")   # the other 7, one node
+        assert len(lines.points) == 7 * len(res["candidates"][0]["poses"])
+        colours = {tuple(c) for c in np.asarray(lines.colors).reshape(-1, 3)}
         assert len(colours) > 2    # coloured by energy
+        assert {tuple(view.client.scene.get_handle_by_name(f"/fan_ends/{i}").color) for i in range(8)} == \
+            colours | {(255, 215, 0)}
         r = client.post("/api/planning/workspaces/plan-tab/candidates/2/rollout")
         assert r.status_code in (200, 202)
         wait_for(lambda: ws.rollout_id is not None and view.client.scene.get_handle_by_name("/rollout/pred/3"), 60)
@@ -300,7 +305,7 @@ def ranked(client, wid: str):
         ex.set_goal(ws, ws.start + np.array([1.0, 0.0, 0.0]))
         assert client.post(f"/api/planning/workspaces/{wid}/rank", json={"n": 4, "horizon": 4}).status_code in (200, 202)
         wait_for(lambda: ws.rank_id is not None, 60)
-        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/3") is not None)
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/3") is not None)
         yield view, ws
 
 
@@ -339,6 +344,6 @@ def test_the_selected_candidate_is_ringed_in_the_scene_until_the_map_changes(cli
         assert put({"plan_id": "p-000000000000", "index": 2}) == 404   # not this workspace's result
         assert put({"plan_id": pid, "index": 9}) == 404 and put({"plan_id": pid, "index": 999}) == 422
         client.patch("/api/workspaces/cand-select", json={"world": {"family": ws.family, "seed": int(ws.seed) + 1}})
-        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/0") is None)
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan/lines") is None)
         assert view.client.scene.get_handle_by_name("/fan_selected/end") is None
         assert "Set a goal" in view.md_plan.content
