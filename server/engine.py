@@ -20,7 +20,7 @@ from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from server import paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
-from server.model_host import WarmUpProgress
+from server.model_host import WarmUpProgress, warm_up_batches
 from server.schemas import SamplerSettings, Source
 from server.sources import SourceFrames, frames_of
 
@@ -236,8 +236,7 @@ class Engine:
         weight packing happen here, in the worker, before the server reports ready)."""
         s = self.settings
         self._apply_speed(wm)
-        # Without compilation only batch 1 is worth warming (the eager kernels are ready at once).
-        batches = s.warm_up_batches if s.compile else [1]
+        batches = warm_up_batches(s)
         self.warm_up.start(batches)
         card["speed"] = {"precision": s.precision, "compile": s.compile,
                          "warm_up_s": wm.warm_up(batches, on_batch=self.warm_up.finished, only=True)}

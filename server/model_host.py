@@ -67,6 +67,12 @@ class Readiness:
         return self.phase == "ready"
 
 
+def warm_up_batches(settings) -> tuple[int, ...]:
+    """The batch sizes the start-up warms: the settings' when compiling (one graph each), else batch 1 alone
+    (the eager kernels are ready at once)."""
+    return tuple(settings.warm_up_batches) if settings.compile else (1,)
+
+
 def readiness(engine, queue, settings) -> Readiness:
     """The model host's state, read from what the worker has done so far: the card appears when the weights
     are loaded, its ``speed`` after the warm-up, its ``forward_ms_batch1`` after the measurement."""
@@ -74,7 +80,7 @@ def readiness(engine, queue, settings) -> Readiness:
         return Readiness("failed", f"The model failed to load: {queue.init_error}")
     if queue.ready.is_set() and not queue.alive:
         return Readiness("stopped", "The model worker has stopped; restart the server.")
-    batches = tuple(settings.warm_up_batches) if settings.compile else (1,)
+    batches = warm_up_batches(settings)
     if queue.ready.is_set() and engine.wm is not None:
         return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches, len(batches))
     if engine.wm is None:

@@ -51,7 +51,6 @@ class Workspace:
     job_id: Optional[str] = None
     drive: Optional[DriveState] = None
     viser_clients: set = field(default_factory=set)
-    pages: int = 0                                     # pages following the events (open SSE streams)
     events: list = field(default_factory=list)
     touched: float = field(default_factory=time.time)
     _seq: object = field(default_factory=itertools.count)
@@ -59,18 +58,21 @@ class Workspace:
     listeners: list = field(default_factory=list)
     wakers: list = field(default_factory=list)         # one per following page: told of each new event
 
+    @property
+    def pages(self) -> int:
+        """Pages following the events (open event streams)."""
+        return len(self.wakers)
+
     @contextmanager
     def followed(self, wake: Callable[[], None]):
         """A page follows this workspace's events for as long as the block runs; ``wake()`` is called (from the
         emitting thread) after each new event."""
         with self.lock:
-            self.pages += 1
             self.wakers.append(wake)
         try:
             yield
         finally:
             with self.lock:
-                self.pages -= 1
                 self.wakers.remove(wake)
 
     def emit(self, kind: str, /, **data) -> None:
