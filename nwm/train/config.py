@@ -99,7 +99,7 @@ def parse_section(values: dict, schema: type[Config], where: str = "") -> Config
     hints = typing.get_type_hints(schema)
     kwargs = {}
     for name, value in values.items():
-        hint = hints[name]
+        hint = _section_schema(hints[name], value)
         if dataclasses.is_dataclass(hint):
             kwargs[name] = parse_section(value, hint, f"{where}{name}.")
         else:
@@ -109,6 +109,13 @@ def parse_section(values: dict, schema: type[Config], where: str = "") -> Config
     if missing:
         raise ConfigError(f"missing key {where}{missing[0]}")
     return schema(**kwargs)
+
+
+def _section_schema(hint, value):
+    """A section's dataclass, also for an optional section (``Schema | None``) given as key: value lines."""
+    if isinstance(hint, types.UnionType) and isinstance(value, dict):
+        return next((o for o in typing.get_args(hint) if dataclasses.is_dataclass(o)), hint)
+    return hint
 
 
 def _checked(value, hint, key: str):

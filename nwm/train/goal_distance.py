@@ -10,10 +10,17 @@ planner's candidates end) or, with probability ``on_trajectory`` where there is 
 ``goal_offset`` frames before or after it. The target is the goal's pose in the candidate's frame. The pairs are
 made once and cached by what made them.
 
+Or, with an ``imagined`` section, the pairs a planner meets (:mod:`nwm.train.imagined_pairs`): pools of the
+policy's candidates toward explored goals on maps made for the pairs, each candidate's last frame imagined by the
+world model ``world_model``; held-out pools on maps of another seed block score the EMA.
+
 Loss: smooth L1 on (dx, dy, sin dyaw, cos dyaw). The candidate latents get Gaussian noise of a random share of
-``latent_noise`` per example: the world model's imagined latents are less clean than encoded renders. The
-test split's pairs (its own maps) score the EMA: the mean position error and the Spearman correlation of the
-predicted with the true distance, the property a planner needs.
+``latent_noise`` per example: the world model's imagined latents are less clean than encoded renders. With
+pools, batches are whole pools and ``rank_weight`` adds a ranking loss within each (a planner only ever compares
+candidates of one pool): a logistic loss on every pair of candidates whose true distances to the goal differ by
+more than ``rank_margin``. The test pairs score the EMA: the mean position error and the Spearman correlation of
+the predicted with the true distance (within each pool, averaged, where there are pools), the property a planner
+needs.
 """
 from __future__ import annotations
 
@@ -33,6 +40,7 @@ from nwm.models.goal_distance import GoalDistance, pose_target
 from nwm.planning.navigation_rows import spearman
 from nwm.train.common import Run, Trainer, command_line, keyed_cache, open_split, start_run, train_loop
 from nwm.train.config import RunConfig, TrainConfig, parse_config
+from nwm.train.imagined_pairs import ImaginedPairsConfig, imagine_pairs
 from nwm.worlds import WorldMap, make_map, render
 from nwm.worlds.dataset import DatasetTruth, split_maps
 
@@ -68,12 +76,16 @@ class GoalDistanceTrainConfig(TrainConfig):
     ema_decay: float = 0.999
     ema_warmup: bool = True
     latent_noise: float = 0.1        # the largest std of the noise added to candidate latents
+    rank_weight: float = 0.0         # the within-pool ranking loss's weight (imagined pairs only)
+    rank_margin: float = 0.1         # m: pairs whose true distances differ by less are not ranked
 
 
 @dataclass(frozen=True, kw_only=True)
 class GoalDistanceConfig(RunConfig):
     autoencoder: str                 # whose latents the goal distance reads (the shipped world model's)
     pairs: PairsConfig = field(default_factory=PairsConfig)
+    imagined: ImaginedPairsConfig | None = None  # set: imagined pairs instead of rendered ones
+    world_model: str = "embedded-ti"  # the shipped world model that imagines them (and its policy, NoMaD)
     model: GoalDistanceModelConfig = field(default_factory=GoalDistanceModelConfig)
     train: GoalDistanceTrainConfig
 
@@ -146,35 +158,89 @@ def encode_pairs(split, truth: DatasetTruth, autoencoder, pairs: PairsConfig, n:
     return out
 
 
+def rendered_pairs(config: GoalDistanceConfig, run_dir: Path, autoencoder_sha256: str) -> tuple[dict, dict]:
+    """Rendered pairs (:func:`encode_pairs`) of the training maps and of the test split's, cached in ``run_dir``."""
+    autoencoder, _ = load_autoencoder(config.autoencoder)
+    truth = DatasetTruth(config.data.root)
+    return tuple(
+        keyed_cache(run_dir / f"pairs_{split}.pt", f"{autoencoder_sha256} {config.pairs} {split}",
+                    lambda: encode_pairs(open_split(config.data, split, preload=False), truth, autoencoder,
+                                         config.pairs, n, seed, extra_maps=split == "train"))
+        for split, n, seed in (("train", config.pairs.train, config.train.seed), ("test", config.pairs.test, 1)))
+
+
+def imagined_pairs(config: GoalDistanceConfig, run_dir: Path, autoencoder_sha256: str) -> tuple[dict, dict]:
+    """Imagined pools (:mod:`nwm.train.imagined_pairs`): the training ones on maps of the ``map_seed`` block, the
+    held-out ones of ``test_map_seed``'s, cached in ``run_dir`` by the weights and settings that made them."""
+    from nwm.checkpoints import resolve_shipped
+    from nwm.planning.policy import load_policy
+    from nwm.world_model import WorldModel
+    imagined, components = config.imagined, resolve_shipped(config.world_model)["components"]
+    if components["autoencoder"]["sha256"] != autoencoder_sha256:
+        raise ValueError(f"autoencoder {config.autoencoder} is not world model {config.world_model}'s: the goal "
+                         "distance must read the latents that model imagines")
+    wm = WorldModel.from_shipped(config.world_model)
+    policy = load_policy(spacing=wm.spacing, horizon=imagined.goal_offset)
+    truth = DatasetTruth(config.data.root)
+    key = f"{components['world_model']['sha256']} {autoencoder_sha256} {policy.name} {imagined}"
+    out = []
+    for split, n, block in (("train", imagined.examples, imagined.map_seed),
+                            ("test", imagined.test_examples, imagined.test_map_seed)):
+        maps = [make_map(family, seed) for family, seed in split_maps("train", imagined.maps, block)]
+        out.append(keyed_cache(run_dir / f"imagined_{split}.pt", f"{key} {split}",
+                               lambda: imagine_pairs(wm, policy, maps, truth.render_settings, imagined, range(n),
+                                                     config.train.seed if split == "train" else 1)))
+    return tuple(out)
+
+
+def pool_ranking_loss(predicted: torch.Tensor, true: torch.Tensor, pools: torch.Tensor, margin: float) -> torch.Tensor:
+    """Mean logistic loss softplus(d_i - d_j) over the pairs of one pool whose true distances to the goal order
+    them (true_i + margin < true_j): it asks the nearer candidate to be predicted nearer. 0 without such pairs."""
+    ordered = (pools[:, None] == pools[None, :]) & (true[:, None] + margin < true[None, :])
+    if not ordered.any():
+        return predicted.sum() * 0
+    return F.softplus(predicted[:, None] - predicted[None, :])[ordered].mean()
+
+
 class GoalDistanceTrainer(Trainer):
-    """Random pairs of the training maps; the test maps' pairs score the EMA."""
+    """Random pairs of the training maps, or whole imagined pools; held-out pairs score the EMA."""
     desc = "train goal distance"
 
     def __init__(self, config: GoalDistanceConfig, run: Run):
         self.config, self.run = config, run
         torch.manual_seed(config.train.seed)
-        autoencoder, _ = load_autoencoder(config.autoencoder)
         self.autoencoder_sha256 = sha256(config.autoencoder)
-        truth = DatasetTruth(config.data.root)
-        self.train_pairs, self.test_pairs = (
-            keyed_cache(run.dir / f"pairs_{split}.pt", f"{self.autoencoder_sha256} {config.pairs} {split}",
-                        lambda: encode_pairs(open_split(config.data, split, preload=False), truth, autoencoder,
-                                             config.pairs, n, seed, extra_maps=split == "train"))
-            for split, n, seed in (("train", config.pairs.train, config.train.seed), ("test", config.pairs.test, 1)))
+        self.train_pairs, self.test_pairs = (imagined_pairs(config, run.dir, self.autoencoder_sha256) if config.imagined
+                                             else rendered_pairs(config, run.dir, self.autoencoder_sha256))
         channels, size = self.train_pairs["candidate"].shape[1:3]
         self.model = GoalDistance(channels, size, config.model.width, config.model.hidden).to(run.device)
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
         self.generator = torch.Generator().manual_seed(config.train.seed)
 
+    def batch(self) -> torch.Tensor:
+        """Indices of a batch: random pairs, or whole random pools where the pairs come in pools."""
+        pairs, size = self.train_pairs, self.config.train.batch_size
+        if "pool" not in pairs:
+            return torch.randint(len(pairs["relative"]), (size,), generator=self.generator)
+        pool = int((pairs["pool"] == pairs["pool"][0]).sum())
+        first = pool * torch.randint(len(pairs["pool"]) // pool, (max(1, size // pool),), generator=self.generator)
+        return (first[:, None] + torch.arange(pool)).flatten()
+
     def loss(self, step: int):
         tc, pairs = self.config.train, self.train_pairs
-        i = torch.randint(len(pairs["relative"]), (tc.batch_size,), generator=self.generator)
+        i = self.batch()
         candidate = pairs["candidate"][i].float()
-        noise_std = tc.latent_noise * torch.rand(tc.batch_size, 1, 1, 1, generator=self.generator)
+        noise_std = tc.latent_noise * torch.rand(len(i), 1, 1, 1, generator=self.generator)
         candidate = candidate + noise_std * torch.randn(candidate.shape, generator=self.generator)
         with self.run.autocast():
-            pred = self.model(candidate.to(self.run.device), pairs["goal"][i].float().to(self.run.device))
-        return F.smooth_l1_loss(pred.float(), pose_target(pairs["relative"][i]).to(self.run.device)), {}
+            pred = self.model(candidate.to(self.run.device), pairs["goal"][i].float().to(self.run.device)).float()
+        relative = pairs["relative"][i].to(self.run.device)
+        regression = F.smooth_l1_loss(pred, pose_target(relative))
+        if not tc.rank_weight or "pool" not in pairs:
+            return regression, {}
+        ranking = pool_ranking_loss(pred[:, :2].norm(dim=1), relative[:, :2].norm(dim=1),
+                                    pairs["pool"][i].to(self.run.device), tc.rank_margin)
+        return regression + tc.rank_weight * ranking, {"regression": float(regression.detach()), "ranking": float(ranking.detach())}
 
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
@@ -182,8 +248,17 @@ class GoalDistanceTrainer(Trainer):
         pred = torch.cat([self.ema(pairs["candidate"][j:j + 512].float(), pairs["goal"][j:j + 512].float())
                           for j in range(0, len(pairs["relative"]), 512)])
         true_xy = pairs["relative"][:, :2]
-        return {"test_position_error_m": float((pred[:, :2] - true_xy).norm(dim=1).mean()),
-                "test_distance_spearman": spearman(pred[:, :2].norm(dim=1).numpy(), true_xy.norm(dim=1).numpy())}
+        predicted, true = pred[:, :2].norm(dim=1).numpy(), true_xy.norm(dim=1).numpy()
+        metrics = {"test_position_error_m": float((pred[:, :2] - true_xy).norm(dim=1).mean()),
+                   "test_distance_spearman": spearman(predicted, true)}
+        if "pool" in pairs:
+            pools = pairs["pool"].numpy()
+            metrics["test_pool_spearman"] = float(np.mean([spearman(predicted[pools == k], true[pools == k])
+                                                           for k in np.unique(pools)]))
+            latent = (pairs["candidate"].float() - pairs["goal"].float()).pow(2).flatten(1).mean(1).numpy()
+            metrics["test_pool_spearman_latent_mse"] = float(np.mean([spearman(latent[pools == k], true[pools == k])
+                                                                      for k in np.unique(pools)]))
+        return metrics
 
     def checkpoint_config(self) -> dict:
         return {"goal_distance": self.ema.config(), "autoencoder_sha256": self.autoencoder_sha256}
