@@ -96,6 +96,9 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--rank-repeats", type=int, default=1, help="--planning: rollouts per policy sample")
     p.add_argument("--policy", default=None, help="--planning: NoMaD checkpoint (default: shipped, else fallback)")
     p.add_argument("--similarity", default=DEFAULT_SIMILARITY, choices=list(SIMILARITIES), help="--planning: energy similarity")
+    p.add_argument("--look-around", type=float, nargs="+", default=[0.0], metavar="RAD",
+                   help="--planning: yaw offsets (rad) the energy looks around by from each candidate's final "
+                        "position, the best view scoring it (docs/planning.md, Looking around); one rollout each")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
     p.add_argument("--constraints", nargs="*", choices=PAPER_CONSTRAINTS, default=list(PAPER_CONSTRAINTS),
                    help="--planning: the constraint table's constraints (none: skip the table, 3 CEM plans less "
@@ -162,7 +165,8 @@ def _eval_planning(args, wm, data) -> int:
     settings = NavigationSettings(n=args.planning_n, sampler=args.sampler, steps=args.sampler_steps,
                                   timestep_spacing=args.timestep_spacing,
                                   sample_counts=tuple(args.sample_counts), rank_repeats=args.rank_repeats,
-                                  similarity=args.similarity, cem=cem_overrides(args), seed=args.plan_seed,
+                                  similarity=args.similarity, look_around=tuple(args.look_around),
+                                  cem=cem_overrides(args), seed=args.plan_seed,
                                   constraints=tuple(args.constraints),
                                   constraint_parameterisation=args.constraint_parameterisation,
                                   time_skip=args.plan_time_skip, oracle_rows=not args.no_oracle_rows)

@@ -142,3 +142,35 @@ def test_dataset_oracle_renders_as_the_dataset_was_made(wm, tmp_path):
     recorded = images_to_tensor(split.frames.frames(name, [0, 1, 2, 3]))
     rendered = oracle.views(split.poses[name])
     assert float(capped_psnr(rendered, recorded).min()) > 30  # the same views, up to the JPEG files
+
+
+def test_looking_around_scores_where_a_candidate_stands_not_where_it_faces(wm, world):
+    """A candidate at the goal's position facing 0.6 rad away looks unlike the goal; turned back it is the goal."""
+    from nwm.planning.energy import look_around_offsets, score_candidates, turned_last_step
+    world_map, start = world
+    oracle = OracleWorldModel(wm, world_map, start)
+    steps = _turning_steps(2)
+    rel = A.integrate(torch.zeros(2, 3), steps)
+    goal_pose = A.compose(start, rel[0, -1].double().numpy())  # candidate 0 ends exactly at the goal pose
+    steps[0, -1, 2] += 0.6                                      # ... but facing 0.6 rad to its left
+    goal_view = images_to_tensor(render(world_map, goal_pose[None], 64, supersample=DATASET_SUPERSAMPLE))
+    straight = Energy(oracle, goal_image=goal_view[0])
+    around = Energy(oracle, goal_image=goal_view[0], look_around=(-0.6, 0.6))
+    assert around.look_around == (0.0, -0.6, 0.6) == look_around_offsets([0, -0.6, 0.6, -0.6])
+    scored_straight = score_candidates(oracle, torch.zeros(1, 4, 4, 16, 16), steps, straight)
+    scored = score_candidates(oracle, torch.zeros(1, 4, 4, 16, 16), steps, around)
+    assert float(scored.energies[0]) == pytest.approx(0.0, abs=1e-6)  # latent MSE 0: the goal's own view
+    assert float(scored_straight.energies[0]) > 1e-4
+    assert float(scored.energies[1]) <= float(scored_straight.energies[1])  # the best view is never worse
+    torch.testing.assert_close(scored.rollout.latents, scored_straight.rollout.latents)  # the shown views: straight
+    # turning the last step keeps every position and turns only the final yaw
+    turned = turned_last_step(steps, (0.0, 0.6))
+    moved = A.integrate(torch.zeros(4, 3), turned)
+    torch.testing.assert_close(moved[2:, :, :2], moved[:2, :, :2])
+    torch.testing.assert_close(moved[2:, -1, 2] - moved[:2, -1, 2], torch.full((2,), 0.6))
+    with pytest.raises(ValueError, match="once per offset"):
+        around(oracle.rollout(None, steps), steps, rel)
+    with pytest.raises(ValueError, match="within"):
+        look_around_offsets([float("nan")])
+    with pytest.raises(ValueError, match="goal_term"):
+        Energy.pose_target(goal_pose, look_around=(0.3,))

@@ -13,6 +13,11 @@
 - Optionally a predicate on the predicted frames: ``frame_predicate(frames (B, T, 3, H, W) in [-1, 1])
   -> (B, T) bool``, True where a frame is unsafe (e.g. "a wall fills the view"); hard (+inf) or soft
   (``predicate_weight`` per flagged frame). It needs every frame decoded, so it costs a decode per step.
+- Looking around (``look_around``, yaw offsets in rad): S of a candidate is its best over views imagined from its
+  final position turned by each offset (the last step's yaw changed, so the position stays). A view's similarity
+  to the goal image mixes where the robot stands with where it faces; the navigation metrics score where it
+  stands, and the best turned view separates the two (docs/planning.md, Looking around). ``score_candidates``
+  rolls each candidate out once per offset.
 - Instead of -S, a ``goal_term(rollout, steps, world_poses) -> (B,)`` may be given: any analytic
   objective, e.g. :meth:`Energy.pose_target` (distance of the final pose to a target pose), which
   plans with the embedded world's ground truth and tests a planner independently of image quality.
@@ -159,8 +164,11 @@ class Energy:
     def __init__(self, world_model=None, *, goal_image: torch.Tensor | None = None,
                  goal_latent: torch.Tensor | None = None, similarity: str | Similarity = DEFAULT_SIMILARITY,
                  constraints: Sequence[C.Constraint] = (), frame_predicate=None, predicate_hard: bool = True,
-                 predicate_weight: float = 1.0, goal_term=None):
+                 predicate_weight: float = 1.0, goal_term=None, look_around: Sequence[float] = (0.0,)):
         self.world_model = world_model
+        self.look_around = look_around_offsets(look_around)
+        if goal_term is not None and len(self.look_around) > 1:
+            raise ValueError("look_around turns imagined views for an image similarity; a goal_term reads poses")
         self.constraints = list(constraints)
         self.frame_predicate = frame_predicate
         self.predicate_hard, self.predicate_weight = predicate_hard, float(predicate_weight)
@@ -202,9 +210,8 @@ class Energy:
         if self.goal_term is not None:
             goal = self.goal_term(rollout, steps, world_poses).double()
         else:
-            last = rollout.latents[:, -1]
-            pred = last if self.similarity.space == "latent" else self.world_model.decode(last)
-            goal = -self.similarity(pred, self.goal.to(pred.device)).double()
+            goal = -self._best_look(rollout, steps.shape[0])
+        rollout = self.straight_ahead(rollout, steps.shape[0])
         goal = goal.to(steps.device)
         action_rules = [c for c in self.constraints if c.is_action_rule]
         state_rules = [c for c in self.constraints if not c.is_action_rule]
@@ -219,6 +226,37 @@ class Energy:
                 if self.predicate_hard else self.predicate_weight * flagged
         total = goal + action_penalty + state_penalty + predicate_penalty
         return EnergyTerms(total, goal, action_penalty, state_penalty, predicate_penalty, report)
+
+    def _best_look(self, rollout, rows: int) -> torch.Tensor:
+        """(rows,) S of each candidate's last imagined frame, the best over its ``look_around`` views."""
+        looks = len(self.look_around)
+        if rollout.latents.shape[0] != looks * rows:
+            raise ValueError(f"this energy looks around {looks} ways: roll each of the {rows} candidates out once per "
+                             f"offset (score_candidates does), got {rollout.latents.shape[0]} rows")
+        last = rollout.latents[:, -1]
+        pred = last if self.similarity.space == "latent" else self.world_model.decode(last)
+        return self.similarity(pred, self.goal.to(pred.device)).double().reshape(looks, rows).max(0).values
+
+    def straight_ahead(self, rollout, rows: int):
+        """The rows of ``rollout`` that were not turned (offset 0 comes first)."""
+        if rollout.latents.shape[0] == rows:
+            return rollout
+        return type(rollout)(rollout.latents[:rows], rollout.poses[:rows], rollout.seed, rollout.context_noise)
+
+
+def look_around_offsets(offsets: Sequence[float]) -> tuple[float, ...]:
+    """Yaw offsets (rad) with 0 first, each once: the straight view is always among them."""
+    values = [float(x) for x in offsets]
+    if not all(math.isfinite(x) and abs(x) <= math.pi for x in values):
+        raise ValueError(f"look_around offsets must be finite yaws within +-pi rad, got {values}")
+    return (0.0, *dict.fromkeys(x for x in values if x != 0.0))
+
+
+def turned_last_step(steps: torch.Tensor, offsets: Sequence[float]) -> torch.Tensor:
+    """(len(offsets) * B, T, 3): the B candidates once per offset (offset-major), the last step's yaw turned by it."""
+    turned = steps.repeat(len(offsets), 1, 1)
+    turned[:, -1, 2] += torch.tensor(offsets, dtype=steps.dtype, device=steps.device).repeat_interleave(steps.shape[0])
+    return turned
 
 
 # ------------------------------------------------------------------ Eq. 4: expectation over rollouts
@@ -272,7 +310,8 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
 
     ``context`` latents (ctx, C, h, w) or (1, ctx, C, h, w), shared by all candidates; ``steps`` (B, T, 3)
     metric per-step actions (already projected). Repeat r of candidate i is batch row r*B + i, so it
-    has its own noise (the world model derives a generator per row from ``seed``).
+    has its own noise (the world model derives a generator per row from ``seed``); an energy that looks around
+    (``Energy.look_around``) adds the R*B rows once per further offset, after them.
     ``on_step(i, total)`` reports rollout progress.
     """
     if repeats < 1:
@@ -283,10 +322,11 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
         raise ValueError(f"planners take one shared context (1, ctx, C, h, w), got {tuple(context.shape)}")
     rows = b * repeats
     batch_steps = steps.repeat(repeats, 1, 1)
+    rolled = turned_last_step(batch_steps, getattr(energy, "look_around", (0.0,)))  # offset 0 first: rows unchanged
     rel, world = poses_of(steps, start_pose)
     total_steps = steps.shape[1] // time_skip
     hook = None if on_step is None else (lambda i, z: on_step(i + 1, total_steps))
-    rollout = world_model.rollout(context.expand(rows, *context.shape[1:]), batch_steps, sampler, seed=seed,
+    rollout = world_model.rollout(context.expand(len(rolled), *context.shape[1:]), rolled, sampler, seed=seed,
                                   time_skip=time_skip, feedback=feedback, on_step=hook)
     terms = energy(rollout, batch_steps, world.repeat(repeats, 1, 1))
     if isinstance(terms, torch.Tensor):  # a bare energy function: no constraint terms

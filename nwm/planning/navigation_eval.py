@@ -58,7 +58,7 @@ from nwm.data.source import DataSource
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
-from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed
+from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed, look_around_offsets
 from nwm.planning.navigation_rows import (ORACLE_BACKENDS, decomposition, example_backends, format_decomposition,
                                           mean_se, method_rows, plan_example, planner_labels, spearman, to_units,
                                           trajectory_errors)
@@ -79,6 +79,7 @@ class NavigationSettings:
     sample_counts: tuple = (16, 32)     # ranking pools
     rank_repeats: int = 1               # rollouts per policy sample, energies averaged
     similarity: str = DEFAULT_SIMILARITY  # energy similarity (nwm.planning.energy.SIMILARITIES)
+    look_around: tuple = (0.0,)         # yaw offsets (rad) the energy looks around by (Energy.look_around)
     cem: dict = field(default_factory=dict)  # CEMConfig overrides (n_candidates, topk, iterations, repeats, ...)
     constraints: tuple = PAPER_CONSTRAINTS
     constraint_parameterisation: str | None = None  # None: as the CEM row; "per_step": free per-step actions
@@ -93,6 +94,7 @@ class NavigationSettings:
                              f"got {self.sample_counts}")
         self.sample_counts = tuple(sorted(set(int(n) for n in self.sample_counts)))
         self.constraints = tuple(self.constraints)
+        self.look_around = look_around_offsets(self.look_around)
         self.cem_config(self.constraint_parameterisation)  # fail now, not after the first example
 
     def cem_config(self, parameterisation: str | None = None) -> CEMConfig:
@@ -157,7 +159,8 @@ def evaluate_navigation(wm, split: TrajectorySplit, policy_source, settings: Nav
         context = wm.encode(context_images)
         goal_latent = wm.encode(goal_image)[0]
         energy_for = lambda cs=(): Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent,
-                                          similarity=settings.similarity, constraints=cs)
+                                          similarity=settings.similarity, constraints=cs,
+                                          look_around=settings.look_around)
         energy = energy_for()
         gts.append(item["gt_waypoints"].numpy())
         policy = policy_source(context_images, goal_image)
