@@ -20,6 +20,7 @@ from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
+from nwm.planning.energy import look_around_offsets
 from nwm.planning.oracle import OracleWorldModel
 from nwm.planning.problem import energy_colours
 from server.cache import BoundedCache
@@ -117,7 +118,8 @@ class PlanningHost:
                                                else fresh_seed()})
         meta = {"kind": kind, "world": body.world.model_dump(), "start": body.start.as_list(),
                 "goal": body.goal.as_list(), "seed": ran.seed, "preset": body.preset, "forbidden": forbidden,
-                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon, "world_model": body.world_model}
+                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon, "world_model": body.world_model,
+                "look_around": list(look_around_offsets(body.look_around))}
         if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
@@ -131,7 +133,8 @@ class PlanningHost:
                                                 ex.engine.image_size)[0])
             problem = _Problem(wm=self._roller(body, wm, start), latents=wm.encode(context), context=context,
                                goal_image=goal_img,
-                               energy=Energy(wm, goal_image=goal_img, constraints=constraints),  # default similarity
+                               energy=Energy(wm, goal_image=goal_img, constraints=constraints,  # default similarity
+                                             look_around=body.look_around),
                                sampler=wm.sampler(ran.sampler, ran.steps, timestep_spacing=ran.timestep_spacing),
                                start=start, settings=ran)
             ran.timestep_spacing = problem.sampler.timestep_spacing  # as resolved by the model that ran

@@ -7,7 +7,7 @@ from typing import Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.schemas import (MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id, PlanningWorldModel, Pose,
+from server.schemas import (MAX_LOOKS, MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id, PlanningWorldModel, Pose,
                             SamplerSettings, SessionDoc, WorldRef)
 
 LIST = 100_000  # the largest list a response carries (poses, steps, frames of a long trajectory)
@@ -305,6 +305,8 @@ class PlanningOut(Open):
     id: str = Field(..., max_length=64)
     kind: Literal["rank", "plan"]
     world_model: PlanningWorldModel = Field(..., description=f"the one that planned: {PLANNING_WORLD_MODEL_HELP}")
+    look_around: list[Finite] = Field(..., max_length=MAX_LOOKS, description="the yaw offsets (rad) its energy "
+                                                                             "looked around by, 0 first")
 
 
 class ABOut(Open):

@@ -40,6 +40,7 @@ MAX_WAYPOINTS = 256
 MAX_ZONES = 32  # forbidden rectangles, and as many circles, per request or workspace
 MAX_ACTIONS = 512
 MAX_SAMPLES = 64  # samples per step
+MAX_LOOKS = 9  # look_around offsets: each one more rollout of every candidate
 
 
 def _printable(v: str) -> str:
@@ -335,6 +336,11 @@ class RankRequest(Strict):
     forbidden_circles: list[Circle] = Field(default_factory=list, max_length=MAX_ZONES)
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
+    # Straight ahead by default: on the validation world looking around moved the learned model's plans within error
+    # (CEM -0.12 +- 0.10) and the oracle's by -0.37 +- 0.09 (docs/planning.md, Looking around)
+    look_around: list[StepYaw] = Field(default_factory=lambda: [0.0], max_length=MAX_LOOKS,
+                                       description="yaw offsets (rad): each candidate's final position is imagined "
+                                                   "once per offset and its best view scores it")
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
 

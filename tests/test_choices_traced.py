@@ -5,6 +5,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from nwm.train.common import load_config, with_overrides
@@ -65,6 +66,34 @@ def test_the_chosen_planning_record_beats_what_it_replaced_on_the_same_examples(
     chosen, other = record("navigation_validation_latent.json"), record(rejected)
     assert other["provenance"]["dataset"]["path"] == VALIDATION_WORLD and other["n"] == chosen["n"]
     assert chosen["methods"]["nwm_cem"]["ate"]["mean"] < other["methods"]["nwm_cem"]["ate"]["mean"]
+
+
+CEM_LEVERS = {  # record of a search or energy lever tried on the validation world -> the setting it changed
+    "navigation_validation_cem_final_best.json": ("final", "best"),
+    "navigation_validation_cem_n64_it3.json": ("n_candidates", 64),
+    "navigation_validation_look_around3.json": ("look_around", [0.0, -0.6, 0.6]),
+    "navigation_validation_look_around5.json": ("look_around", [0.0, -0.6, -0.3, 0.3, 0.6]),
+}
+
+
+@pytest.mark.parametrize("lever", sorted(CEM_LEVERS))
+def test_no_planning_lever_left_out_beat_the_default_cem_by_two_standard_errors(lever):
+    """Each lever's record: the same validation examples and pools as the chosen settings' with one setting changed;
+    its CEM's paired ATE difference is within two standard errors, and the defaults keep the chosen setting."""
+    from nwm.planning.energy import Energy
+    from nwm.planning.navigation_eval import NavigationSettings
+    chosen, other = record("navigation_validation_latent.json"), record(lever)
+    assert other["provenance"]["dataset"]["path"] == VALIDATION_WORLD
+    key, value = CEM_LEVERS[lever]
+    settings = {**other["settings"], **other["settings"]["cem"]}
+    default = {"look_around": [0.0], **chosen["settings"], **chosen["settings"]["cem"]}  # it looked straight ahead
+    assert settings[key] == value != default[key]
+    base = {(e["traj_name"], e["curr_time"]): e["errors"]["nwm_cem"]["ate"] for e in chosen["examples"]}
+    diff = np.array([e["errors"]["nwm_cem"]["ate"] - base[(e["traj_name"], e["curr_time"])]
+                     for e in other["examples"]])
+    assert len(diff) == chosen["n"]
+    assert diff.mean() > -2 * diff.std(ddof=1) / np.sqrt(len(diff)), f"{lever} beat the default CEM: adopt it"
+    assert NavigationSettings().look_around == (0.0,) and Energy.__init__.__kwdefaults__["look_around"] == (0.0,)
 
 
 def test_the_shipped_recipe_is_the_recipe_records_baseline():

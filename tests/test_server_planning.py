@@ -3,6 +3,7 @@ elites, constraints (presets, forbidden zones), candidate rollouts."""
 from __future__ import annotations
 
 import contextlib
+import json
 
 import numpy as np
 import pytest
@@ -240,6 +241,24 @@ def test_oracle_ranking_scores_the_true_views(client, start):
     for route in ("rank", "cem"):
         bad = client.post(f"/api/planning/{route}", json={**body, "world_model": "perfect"})
         assert bad.status_code == 422 and "world_model" in bad.text
+
+
+def test_looking_around_scores_each_candidate_by_its_best_turned_true_view(client, start):
+    world = {"family": "yard", "seed": 5}
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": start["yaw"] + 0.5}
+    body = {"world": world, "start": start, "goal": goal, "n": 6, "horizon": 4, "settings": FAST, "wait": True,
+            "world_model": "oracle"}
+    straight = client.post("/api/planning/rank", json=body).json()["result"]
+    around = client.post("/api/planning/rank", json={**body, "look_around": [0.5, -0.5, 0.5]}).json()["result"]
+    assert straight["look_around"] == [0.0] and around["look_around"] == [0.0, 0.5, -0.5]
+    assert [c["steps"] for c in around["candidates"]] == [c["steps"] for c in straight["candidates"]]
+    by_steps = lambda result: {json.dumps(c["steps"]): c["energy"] for c in result["candidates"]}
+    e_straight, e_around = by_steps(straight), by_steps(around)
+    assert all(e_around[k] <= e_straight[k] + 1e-9 for k in e_straight)  # the straight view is among the looks
+    assert any(e_around[k] < e_straight[k] - 1e-6 for k in e_straight)    # and a turned one is nearer the goal's
+    for bad in ([4.0], [0.1] * 10):
+        r = client.post("/api/planning/rank", json={**body, "look_around": bad})
+        assert r.status_code == 422 and "look_around" in r.text
 
 
 def test_oracle_cem_plans_on_the_true_views(client, start):
