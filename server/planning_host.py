@@ -20,7 +20,6 @@ from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSpeed, MaxTurnRate, NoLeftTurns,
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
-from nwm.planning.energy import look_around_offsets
 from nwm.planning.oracle import OracleWorldModel
 from nwm.planning.problem import energy_colours
 from server.cache import BoundedCache
@@ -119,7 +118,7 @@ class PlanningHost:
         meta = {"kind": kind, "world": body.world.model_dump(), "start": body.start.as_list(),
                 "goal": body.goal.as_list(), "seed": ran.seed, "preset": body.preset, "forbidden": forbidden,
                 "forbidden_circles": circles, "n": body.n, "horizon": body.horizon, "world_model": body.world_model,
-                "look_around": list(look_around_offsets(body.look_around))}
+                "look_around": body.look_around}
         if source is not None:
             meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
 
@@ -150,7 +149,7 @@ class PlanningHost:
             return record.json
         # The learned model's cost for the oracle too: an upper bound (it renders and encodes instead of
         # sampling), kept because the renderer's speed is not measured at start-up as the model's is.
-        estimate = ex.engine.cost_s(body.horizon, ran.steps, body.n)
+        estimate = ex.engine.cost_s(body.horizon, ran.steps, body.n) * len(body.look_around)  # a rollout per look
         if kind != "rank":
             estimate *= body.iterations * body.repeats
         return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=estimate, on_done=on_done)

@@ -7,8 +7,8 @@ from typing import Any, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from server.schemas import (MAX_LOOKS, MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id, PlanningWorldModel, Pose,
-                            SamplerSettings, SessionDoc, WorldRef)
+from server.schemas import (MAX_LOOKS, MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id,
+                            PlanningWorldModel, Pose, SamplerSettings, SessionDoc, WorldRef)
 
 LIST = 100_000  # the largest list a response carries (poses, steps, frames of a long trajectory)
 

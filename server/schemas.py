@@ -8,6 +8,7 @@ from pydantic import (AfterValidator, BaseModel, ConfigDict, Field, Strict, Stri
                       field_validator, model_validator)
 from nwm.checkpoints import NAME_PATTERN
 from nwm.planning.cem import FIRST_POPULATIONS, PARAMETERISATIONS
+from nwm.planning.energy import look_around_offsets
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, SAMPLERS, TIMESTEP_SPACINGS
 from nwm.world_model import FEEDBACK_MODES
 from nwm.worlds.maps import FAMILIES
@@ -21,6 +22,7 @@ Coord = Annotated[float, Field(ge=-1000.0, le=1000.0, allow_inf_nan=False, descr
 Yaw = Annotated[float, Field(ge=-4 * math.pi, le=4 * math.pi, allow_inf_nan=False, description="radians")]
 StepLen = Annotated[float, Field(ge=-5.0, le=5.0, allow_inf_nan=False, description="metres per step")]
 StepYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians per step")]
+LookYaw = Annotated[float, Field(ge=-math.pi, le=math.pi, allow_inf_nan=False, description="radians")]
 # Strict: a JSON number (integers too), never a boolean coerced to 1.0.
 Speed = Annotated[float, Strict(), Field(ge=0.1, le=4.0, allow_inf_nan=False,
                                          description="x metric_waypoint_spacing per frame")]
@@ -337,12 +339,20 @@ class RankRequest(Strict):
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
     # Straight ahead by default: on the validation world looking around moved the learned model's plans within error
-    # (CEM -0.12 +- 0.10) and the oracle's by -0.37 +- 0.09 (docs/planning.md, Looking around)
-    look_around: list[StepYaw] = Field(default_factory=lambda: [0.0], max_length=MAX_LOOKS,
-                                       description="yaw offsets (rad): each candidate's final position is imagined "
-                                                   "once per offset and its best view scores it")
+    # and the oracle's by far more (docs/planning.md, Looking around)
+    look_around: list[LookYaw] = Field(default_factory=lambda: [0.0], max_length=MAX_LOOKS,
+                                       description="yaw offsets (rad), 0 among them: each candidate's final position "
+                                                   "is imagined once per offset and its best view scores it")
     wait: bool = False
     wait_s: float = Field(120.0, ge=0.0, le=600.0, allow_inf_nan=False)
+
+    @field_validator("look_around")
+    @classmethod
+    def _straight_first(cls, offsets: list[float]) -> list[float]:
+        looks = list(look_around_offsets(offsets))  # 0 first, each once: what the energy looks by
+        if len(looks) > MAX_LOOKS:
+            raise ValueError(f"at most {MAX_LOOKS} look_around offsets, the straight view (0) included; got {looks}")
+        return looks
 
     @model_validator(mode="after")
     def _whole_hops(self):

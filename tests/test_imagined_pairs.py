@@ -1,11 +1,12 @@
 """Imagined pairs for the goal distance: each candidate's target is the truth, pools are seeded by number, the
 ranking loss orders within a pool only, and a trainer learns from whole pools."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from nwm.data import actions as A
-from nwm.planning.energy import poses_of
 from nwm.planning.policy import RandomSmoothPolicy
 from nwm.train.imagined_pairs import ImaginedPairsConfig, explored_example, imagine_pairs, imagine_pool, perturb
 from nwm.worlds import make_map
@@ -43,23 +44,33 @@ def test_perturbed_candidates_replace_the_pools_tail_and_keep_its_head():
     torch.testing.assert_close(perturb(steps, 0.0, torch.Generator()), steps)
 
 
+class Proposes:
+    """A policy that proposes the same metric steps (T, 3) for every sample."""
+
+    def __init__(self, steps):
+        self.steps = torch.as_tensor(steps, dtype=torch.float32)
+
+    def __call__(self, context_images=None, goal_image=None):
+        return lambda n, generator=None: self.steps.expand(n, -1, -1)
+
+
 def test_each_candidates_target_is_the_goals_pose_in_its_true_final_frame(tiny_wm):
     world_map = make_map("rooms", 30_000)
     path = explored_example(world_map, np.random.default_rng(0), 4, 8, tiny_wm.spacing, draws=2)
-    policy = RandomSmoothPolicy(tiny_wm.spacing, 8)
-    pool = imagine_pool(tiny_wm, policy, world_map, path, {"supersample": 1}, CONFIG, tiny_wm.sampler(), seed=5)
+    on_path = A.relative_pose(path[3:-1], path[4:])  # (8, 3) the recorded steps from the start to the goal
+    exact = dataclasses.replace(CONFIG, perturbed_share=0.0)
+    pool = imagine_pool(tiny_wm, Proposes(on_path), world_map, path, {"supersample": 1}, exact, tiny_wm.sampler(), 5)
     assert pool["candidate"].shape == (6, 4, 16, 16) and pool["goal"].shape == (4, 16, 16)
-    # the same candidates, drawn again: the target is where each ends, seen from the goal
-    from nwm.planning import constraints as C
-    from nwm.planning.energy import derive_seed
-    generator = torch.Generator().manual_seed(derive_seed(5, 0))
-    _, steps = C.policy_steps(policy()(6, generator), 6)
-    steps = perturb(steps, 0.5, generator)
-    final = A.compose(np.broadcast_to(path[3], (6, 3)), poses_of(steps)[0][:, -1].double().numpy())
-    expected = A.relative_pose(final, np.broadcast_to(path[-1], (6, 3)))
-    np.testing.assert_allclose(pool["relative"].numpy(), expected, atol=1e-5)
+    np.testing.assert_allclose(pool["relative"].numpy(), 0.0, atol=1e-4)  # driven to the goal: it is right there
+    still = imagine_pool(tiny_wm, Proposes(np.zeros((8, 3))), world_map, path, {"supersample": 1}, exact,
+                         tiny_wm.sampler(), 5)
+    goal_from_start = A.relative_pose(path[3], path[-1])  # standing at the start: the goal where the start sees it
+    np.testing.assert_allclose(still["relative"].numpy(), np.broadcast_to(goal_from_start, (6, 3)), atol=1e-4)
+    policy = RandomSmoothPolicy(tiny_wm.spacing, 8)
+    once = imagine_pool(tiny_wm, policy, world_map, path, {"supersample": 1}, CONFIG, tiny_wm.sampler(), seed=5)
     again = imagine_pool(tiny_wm, policy, world_map, path, {"supersample": 1}, CONFIG, tiny_wm.sampler(), seed=5)
-    torch.testing.assert_close(again["candidate"], pool["candidate"])  # seeded
+    torch.testing.assert_close(again["candidate"], once["candidate"])  # seeded
+    torch.testing.assert_close(again["relative"], once["relative"])
 
 
 def test_pools_depend_on_their_number_only_so_ranges_made_apart_join(tiny_wm):
@@ -107,7 +118,8 @@ def test_a_trainer_learns_from_whole_imagined_pools_of_the_shipped_model_and_log
     assert all(-1 <= r["test_pool_spearman"] <= 1 and "test_pool_spearman_latent_mse" in r for r in scored)
     assert all("ranking" in r and "regression" in r for r in log if "loss" in r)
     pairs = torch.load(tmp_path / "gd" / "imagined_train.pt", weights_only=True)["contents"]
-    assert pairs["candidate"].shape == (16, 4, 16, 16) and pairs["pool"].tolist() == [0] * 4 + [1] * 4 + [2] * 4 + [3] * 4
+    assert pairs["candidate"].shape == (16, 4, 16, 16)
+    assert pairs["pool"].tolist() == [0] * 4 + [1] * 4 + [2] * 4 + [3] * 4
     config["autoencoder"] = str(tmp_path / "other.pt")
     (tmp_path / "other.pt").write_bytes(b"not the model's autoencoder")
     with pytest.raises(ValueError, match="must read the latents that model imagines"):

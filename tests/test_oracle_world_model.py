@@ -161,16 +161,30 @@ def test_looking_around_scores_where_a_candidate_stands_not_where_it_faces(wm, w
     scored = score_candidates(oracle, torch.zeros(1, 4, 4, 16, 16), steps, around)
     assert float(scored.energies[0]) == pytest.approx(0.0, abs=1e-6)  # latent MSE 0: the goal's own view
     assert float(scored_straight.energies[0]) > 1e-4
-    assert float(scored.energies[1]) <= float(scored_straight.energies[1])  # the best view is never worse
     torch.testing.assert_close(scored.rollout.latents, scored_straight.rollout.latents)  # the shown views: straight
+    # two repeats: the rows are laid out per look, then per repeat
+    repeated = score_candidates(oracle, torch.zeros(1, 4, 4, 16, 16), steps, around, repeats=2)
+    torch.testing.assert_close(repeated.energies, scored.energies)
     # turning the last step keeps every position and turns only the final yaw
-    turned = turned_last_step(steps, (0.0, 0.6))
-    moved = A.integrate(torch.zeros(4, 3), turned)
-    torch.testing.assert_close(moved[2:, :, :2], moved[:2, :, :2])
-    torch.testing.assert_close(moved[2:, -1, 2] - moved[:2, -1, 2], torch.full((2,), 0.6))
+    moved, kept = A.integrate(torch.zeros(2, 3), turned_last_step(steps, 0.6)), A.integrate(torch.zeros(2, 3), steps)
+    torch.testing.assert_close(moved[..., :2], kept[..., :2])
+    torch.testing.assert_close(moved[:, -1, 2] - kept[:, -1, 2], torch.full((2,), 0.6))
     with pytest.raises(ValueError, match="once per offset"):
         around(oracle.rollout(None, steps), steps, rel)
     with pytest.raises(ValueError, match="within"):
         look_around_offsets([float("nan")])
     with pytest.raises(ValueError, match="goal_term"):
         Energy.pose_target(goal_pose, look_around=(0.3,))
+
+
+def test_a_learned_model_imagines_every_look_with_the_rows_own_noise(wm):
+    """A look turned by a hair is the straight imagining again, not another draw: the looks share their noise."""
+    from nwm.planning.energy import score_candidates
+    steps = _turning_steps(3)
+    goal = torch.randn(4, 16, 16)
+    context = torch.randn(1, 4, 4, 16, 16)
+    straight = score_candidates(wm, context, steps, Energy(wm, goal_latent=goal), seed=4, time_skip=8)
+    hair = score_candidates(wm, context, steps, Energy(wm, goal_latent=goal, look_around=(1e-6,)), seed=4, time_skip=8)
+    torch.testing.assert_close(hair.energies, straight.energies, atol=1e-5, rtol=1e-4)
+    other_seed = score_candidates(wm, context, steps, Energy(wm, goal_latent=goal), seed=5, time_skip=8)
+    assert not torch.allclose(other_seed.energies, straight.energies, atol=1e-5, rtol=1e-4)  # the noise matters

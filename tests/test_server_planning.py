@@ -256,7 +256,8 @@ def test_looking_around_scores_each_candidate_by_its_best_turned_true_view(clien
     e_straight, e_around = by_steps(straight), by_steps(around)
     assert all(e_around[k] <= e_straight[k] + 1e-9 for k in e_straight)  # the straight view is among the looks
     assert any(e_around[k] < e_straight[k] - 1e-6 for k in e_straight)    # and a turned one is nearer the goal's
-    for bad in ([4.0], [0.1] * 10):
+    nine_turns = [0.1 * k for k in range(1, 10)]  # with the straight view, ten looks
+    for bad in ([4.0], [0.1] * 10, nine_turns):
         r = client.post("/api/planning/rank", json={**body, "look_around": bad})
         assert r.status_code == 422 and "look_around" in r.text
 

@@ -17,7 +17,7 @@
   final position turned by each offset (the last step's yaw changed, so the position stays). A view's similarity
   to the goal image mixes where the robot stands with where it faces; the navigation metrics score where it
   stands, and the best turned view separates the two (docs/planning.md, Looking around). ``score_candidates``
-  rolls each candidate out once per offset.
+  rolls each candidate out once per offset, with the same noise.
 - Instead of -S, a ``goal_term(rollout, steps, world_poses) -> (B,)`` may be given: any analytic
   objective, e.g. :meth:`Energy.pose_target` (distance of the final pose to a target pose), which
   plans with the embedded world's ground truth and tests a planner independently of image quality.
@@ -211,7 +211,7 @@ class Energy:
             goal = self.goal_term(rollout, steps, world_poses).double()
         else:
             goal = -self._best_look(rollout, steps.shape[0])
-        rollout = self.straight_ahead(rollout, steps.shape[0])
+        rollout = self._straight_ahead(rollout, steps.shape[0])
         goal = goal.to(steps.device)
         action_rules = [c for c in self.constraints if c.is_action_rule]
         state_rules = [c for c in self.constraints if not c.is_action_rule]
@@ -237,7 +237,7 @@ class Energy:
         pred = last if self.similarity.space == "latent" else self.world_model.decode(last)
         return self.similarity(pred, self.goal.to(pred.device)).double().reshape(looks, rows).max(0).values
 
-    def straight_ahead(self, rollout, rows: int):
+    def _straight_ahead(self, rollout, rows: int):
         """The rows of ``rollout`` that were not turned (offset 0 comes first)."""
         if rollout.latents.shape[0] == rows:
             return rollout
@@ -252,11 +252,29 @@ def look_around_offsets(offsets: Sequence[float]) -> tuple[float, ...]:
     return (0.0, *dict.fromkeys(x for x in values if x != 0.0))
 
 
-def turned_last_step(steps: torch.Tensor, offsets: Sequence[float]) -> torch.Tensor:
-    """(len(offsets) * B, T, 3): the B candidates once per offset (offset-major), the last step's yaw turned by it."""
-    turned = steps.repeat(len(offsets), 1, 1)
-    turned[:, -1, 2] += torch.tensor(offsets, dtype=steps.dtype, device=steps.device).repeat_interleave(steps.shape[0])
+def turned_last_step(steps: torch.Tensor, offset: float) -> torch.Tensor:
+    """(B, T, 3) the candidates with their last step's yaw turned by ``offset``: the same positions, turned at the
+    end."""
+    turned = steps.clone()
+    turned[:, -1, 2] += offset
     return turned
+
+
+def _rollout_looks(world_model, context, steps, offsets, sampler, *, seed, time_skip, feedback, on_step):
+    """One rollout of the rows (N, T, 3) per look-around offset, each with the same seed, so a row draws the same
+    noise in every look (its turned views differ by the turn only, not by another imagining), joined offset-major
+    into one Rollout. ``on_step(i, total)`` counts every look's predictions."""
+    per_look = steps.shape[1] // time_skip
+    rollouts = []
+    for k, offset in enumerate(offsets):
+        hook = None if on_step is None else (lambda i, z, k=k: on_step(k * per_look + i + 1, len(offsets) * per_look))
+        rollouts.append(world_model.rollout(context, turned_last_step(steps, offset) if offset else steps, sampler,
+                                            seed=seed, time_skip=time_skip, feedback=feedback, on_step=hook))
+    if len(rollouts) == 1:
+        return rollouts[0]
+    first = rollouts[0]
+    return type(first)(torch.cat([r.latents for r in rollouts]), torch.cat([r.poses for r in rollouts]), first.seed,
+                       first.context_noise)
 
 
 # ------------------------------------------------------------------ Eq. 4: expectation over rollouts
@@ -311,7 +329,7 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
     ``context`` latents (ctx, C, h, w) or (1, ctx, C, h, w), shared by all candidates; ``steps`` (B, T, 3)
     metric per-step actions (already projected). Repeat r of candidate i is batch row r*B + i, so it
     has its own noise (the world model derives a generator per row from ``seed``); an energy that looks around
-    (``Energy.look_around``) adds the R*B rows once per further offset, after them.
+    (``Energy.look_around``) gets the R*B rows once more per further offset, after them, with the same noise.
     ``on_step(i, total)`` reports rollout progress.
     """
     if repeats < 1:
@@ -322,12 +340,10 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
         raise ValueError(f"planners take one shared context (1, ctx, C, h, w), got {tuple(context.shape)}")
     rows = b * repeats
     batch_steps = steps.repeat(repeats, 1, 1)
-    rolled = turned_last_step(batch_steps, getattr(energy, "look_around", (0.0,)))  # offset 0 first: rows unchanged
     rel, world = poses_of(steps, start_pose)
-    total_steps = steps.shape[1] // time_skip
-    hook = None if on_step is None else (lambda i, z: on_step(i + 1, total_steps))
-    rollout = world_model.rollout(context.expand(len(rolled), *context.shape[1:]), rolled, sampler, seed=seed,
-                                  time_skip=time_skip, feedback=feedback, on_step=hook)
+    rollout = _rollout_looks(world_model, context.expand(rows, *context.shape[1:]), batch_steps,
+                             getattr(energy, "look_around", (0.0,)), sampler, seed=seed, time_skip=time_skip,
+                             feedback=feedback, on_step=on_step)
     terms = energy(rollout, batch_steps, world.repeat(repeats, 1, 1))
     if isinstance(terms, torch.Tensor):  # a bare energy function: no constraint terms
         t = terms.double()

@@ -182,14 +182,15 @@ def imagined_pairs(config: GoalDistanceConfig, run_dir: Path, autoencoder_sha256
     wm = WorldModel.from_shipped(config.world_model)
     policy = load_policy(spacing=wm.spacing, horizon=imagined.goal_offset)
     truth = DatasetTruth(config.data.root)
-    key = f"{components['world_model']['sha256']} {autoencoder_sha256} {policy.name} {imagined}"
+    sampler = wm.sampler()  # what imagine_pairs imagines with
+    key = (f"{components['world_model']['sha256']} {autoencoder_sha256} {policy.name} {imagined} "
+           f"{truth.render_settings} {sampler.kind} {sampler.steps} {sampler.timestep_spacing}")
     out = []
-    for split, n, block in (("train", imagined.examples, imagined.map_seed),
-                            ("test", imagined.test_examples, imagined.test_map_seed)):
-        maps = [make_map(family, seed) for family, seed in split_maps("train", imagined.maps, block)]
-        out.append(keyed_cache(run_dir / f"imagined_{split}.pt", f"{key} {split}",
-                               lambda: imagine_pairs(wm, policy, maps, truth.render_settings, imagined, range(n),
-                                                     config.train.seed if split == "train" else 1)))
+    for split, n, block, seed in (("train", imagined.examples, imagined.map_seed, config.train.seed),
+                                  ("test", imagined.test_examples, imagined.test_map_seed, 1)):
+        maps = [make_map(family, map_seed) for family, map_seed in split_maps("train", imagined.maps, block)]
+        make = lambda: imagine_pairs(wm, policy, maps, truth.render_settings, imagined, range(n), seed)
+        out.append(keyed_cache(run_dir / f"imagined_{split}.pt", f"{key} {split} seed {seed}", make))
     return tuple(out)
 
 
@@ -240,7 +241,8 @@ class GoalDistanceTrainer(Trainer):
             return regression, {}
         ranking = pool_ranking_loss(pred[:, :2].norm(dim=1), relative[:, :2].norm(dim=1),
                                     pairs["pool"][i].to(self.run.device), tc.rank_margin)
-        return regression + tc.rank_weight * ranking, {"regression": float(regression.detach()), "ranking": float(ranking.detach())}
+        extras = {"regression": float(regression.detach()), "ranking": float(ranking.detach())}
+        return regression + tc.rank_weight * ranking, extras
 
     @torch.no_grad()
     def evaluate(self) -> dict[str, float]:
