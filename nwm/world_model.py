@@ -37,6 +37,17 @@ class Rollout:
     seed: int
     context_noise: float = 0.0  # the std added to each fed-back frame (WorldModel.rollout)
 
+    def head(self, n: int) -> "Rollout":
+        """The first ``n`` rows."""
+        return Rollout(self.latents[:n], self.poses[:n], self.seed, self.context_noise)
+
+    @staticmethod
+    def joined(rollouts: list["Rollout"]) -> "Rollout":
+        """The rows of several rollouts, in order, as one (the first's seed and context noise)."""
+        first = rollouts[0]
+        return Rollout(torch.cat([r.latents for r in rollouts]), torch.cat([r.poses for r in rollouts]), first.seed,
+                       first.context_noise)
+
     def frames(self, wm: "WorldModel") -> torch.Tensor:
         """Decoded frames (N, T, 3, H, W) in [-1, 1]."""
         n, t = self.latents.shape[:2]

@@ -38,6 +38,7 @@ import torch
 from nwm.checkpoints import SHIPPED_DIR
 from nwm.data import actions as A
 from nwm.planning import constraints as C
+from nwm.world_model import Rollout
 
 # ----------------------------------------------------------------------------------- similarities
 
@@ -211,7 +212,7 @@ class Energy:
             goal = self.goal_term(rollout, steps, world_poses).double()
         else:
             goal = -self._best_look(rollout, steps.shape[0])
-        rollout = self._straight_ahead(rollout, steps.shape[0])
+        rollout = rollout.head(steps.shape[0])  # the straight views (the turned ones follow them)
         goal = goal.to(steps.device)
         action_rules = [c for c in self.constraints if c.is_action_rule]
         state_rules = [c for c in self.constraints if not c.is_action_rule]
@@ -236,12 +237,6 @@ class Energy:
         last = rollout.latents[:, -1]
         pred = last if self.similarity.space == "latent" else self.world_model.decode(last)
         return self.similarity(pred, self.goal.to(pred.device)).double().reshape(looks, rows).max(0).values
-
-    def _straight_ahead(self, rollout, rows: int):
-        """The rows of ``rollout`` that were not turned (offset 0 comes first)."""
-        if rollout.latents.shape[0] == rows:
-            return rollout
-        return type(rollout)(rollout.latents[:rows], rollout.poses[:rows], rollout.seed, rollout.context_noise)
 
 
 def look_around_offsets(offsets: Sequence[float]) -> tuple[float, ...]:
@@ -270,11 +265,7 @@ def _rollout_looks(world_model, context, steps, offsets, sampler, *, seed, time_
         hook = None if on_step is None else (lambda i, z, k=k: on_step(k * per_look + i + 1, len(offsets) * per_look))
         rollouts.append(world_model.rollout(context, turned_last_step(steps, offset) if offset else steps, sampler,
                                             seed=seed, time_skip=time_skip, feedback=feedback, on_step=hook))
-    if len(rollouts) == 1:
-        return rollouts[0]
-    first = rollouts[0]
-    return type(first)(torch.cat([r.latents for r in rollouts]), torch.cat([r.poses for r in rollouts]), first.seed,
-                       first.context_noise)
+    return rollouts[0] if len(rollouts) == 1 else Rollout.joined(rollouts)
 
 
 # ------------------------------------------------------------------ Eq. 4: expectation over rollouts
@@ -351,7 +342,7 @@ def score_candidates(world_model, context: torch.Tensor, steps: torch.Tensor, en
         terms = EnergyTerms(t, t, z, z, z, C.evaluate(batch_steps, world.repeat(repeats, 1, 1), ()))
     per_repeat = torch.nan_to_num(terms.total.reshape(repeats, b), nan=math.inf, posinf=math.inf).T  # (B, R)
     grouped = lambda x: x.reshape(repeats, b)
-    first = type(rollout)(rollout.latents[:b], rollout.poses[:b], rollout.seed)
+    first = rollout.head(b)
     return Scores(
         energies=per_repeat.mean(1), per_repeat=per_repeat,
         soft=torch.nan_to_num(grouped(terms.soft_total), nan=math.inf, posinf=math.inf).mean(0),

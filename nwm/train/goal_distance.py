@@ -37,6 +37,7 @@ from nwm.checkpoints import load_autoencoder, sha256
 from nwm.data import actions as A
 from nwm.data.transforms import images_to_tensor
 from nwm.models.goal_distance import GoalDistance, pose_target
+from nwm.planning.energy import make_similarity
 from nwm.planning.navigation_rows import spearman
 from nwm.train.common import Run, Trainer, command_line, keyed_cache, open_split, start_run, train_loop
 from nwm.train.config import RunConfig, TrainConfig, parse_config
@@ -203,6 +204,11 @@ def pool_ranking_loss(predicted: torch.Tensor, true: torch.Tensor, pools: torch.
     return F.softplus(predicted[:, None] - predicted[None, :])[ordered].mean()
 
 
+def pool_spearman(values: np.ndarray, true: np.ndarray, pools: np.ndarray) -> float:
+    """The Spearman correlation of ``values`` with ``true`` within each pool, averaged over the pools."""
+    return float(np.mean([spearman(values[pools == k], true[pools == k]) for k in np.unique(pools)]))
+
+
 class GoalDistanceTrainer(Trainer):
     """Random pairs of the training maps, or whole imagined pools; held-out pairs score the EMA."""
     desc = "train goal distance"
@@ -213,6 +219,8 @@ class GoalDistanceTrainer(Trainer):
         self.autoencoder_sha256 = sha256(config.autoencoder)
         self.train_pairs, self.test_pairs = (imagined_pairs(config, run.dir, self.autoencoder_sha256) if config.imagined
                                              else rendered_pairs(config, run.dir, self.autoencoder_sha256))
+        pools = self.train_pairs.get("pool")  # pools are contiguous and all one size (imagine_pairs)
+        self.pool_size = None if pools is None else int((pools == pools[0]).sum())
         channels, size = self.train_pairs["candidate"].shape[1:3]
         self.model = GoalDistance(channels, size, config.model.width, config.model.hidden).to(run.device)
         self.ema = copy.deepcopy(self.model).requires_grad_(False)
@@ -220,10 +228,9 @@ class GoalDistanceTrainer(Trainer):
 
     def batch(self) -> torch.Tensor:
         """Indices of a batch: random pairs, or whole random pools where the pairs come in pools."""
-        pairs, size = self.train_pairs, self.config.train.batch_size
-        if "pool" not in pairs:
+        pairs, size, pool = self.train_pairs, self.config.train.batch_size, self.pool_size
+        if pool is None:
             return torch.randint(len(pairs["relative"]), (size,), generator=self.generator)
-        pool = int((pairs["pool"] == pairs["pool"][0]).sum())
         first = pool * torch.randint(len(pairs["pool"]) // pool, (max(1, size // pool),), generator=self.generator)
         return (first[:, None] + torch.arange(pool)).flatten()
 
@@ -237,7 +244,7 @@ class GoalDistanceTrainer(Trainer):
             pred = self.model(candidate.to(self.run.device), pairs["goal"][i].float().to(self.run.device)).float()
         relative = pairs["relative"][i].to(self.run.device)
         regression = F.smooth_l1_loss(pred, pose_target(relative))
-        if not tc.rank_weight or "pool" not in pairs:
+        if not tc.rank_weight or self.pool_size is None:
             return regression, {}
         ranking = pool_ranking_loss(pred[:, :2].norm(dim=1), relative[:, :2].norm(dim=1),
                                     pairs["pool"][i].to(self.run.device), tc.rank_margin)
@@ -255,11 +262,9 @@ class GoalDistanceTrainer(Trainer):
                    "test_distance_spearman": spearman(predicted, true)}
         if "pool" in pairs:
             pools = pairs["pool"].numpy()
-            metrics["test_pool_spearman"] = float(np.mean([spearman(predicted[pools == k], true[pools == k])
-                                                           for k in np.unique(pools)]))
-            latent = (pairs["candidate"].float() - pairs["goal"].float()).pow(2).flatten(1).mean(1).numpy()
-            metrics["test_pool_spearman_latent_mse"] = float(np.mean([spearman(latent[pools == k], true[pools == k])
-                                                                      for k in np.unique(pools)]))
+            latent_mse = -make_similarity("latent")(pairs["candidate"], pairs["goal"]).numpy()  # the default energy
+            metrics["test_pool_spearman"] = pool_spearman(predicted, true, pools)
+            metrics["test_pool_spearman_latent_mse"] = pool_spearman(latent_mse, true, pools)
         return metrics
 
     def checkpoint_config(self) -> dict:
