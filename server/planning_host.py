@@ -105,7 +105,11 @@ class PlanningHost:
         forbidden = [[r.xmin, r.ymin, r.xmax, r.ymax] for r in body.forbidden]
         circles = [[c.x, c.y, c.radius] for c in body.forbidden_circles]
         constraints = self.constraints(body.preset, forbidden, circles)
-        source = self.policy_source() if kind == "rank" or body.first == "policy" else None
+        source = self.policy_source() if kind == "rank" or body.first == "policy" or \
+            getattr(body, "parameterisation", None) == "policy_noise" else None
+        if kind == "plan" and body.parameterisation == "policy_noise" and source.fallback:
+            raise ExplorerError(422, f"CEM in the policy's latent space needs NoMaD; the policy is {source.name}. "
+                                     "Ask for parameterisation per_step.")
         if source is not None and body.horizon > source.horizon:
             if kind == "plan":
                 raise ExplorerError(422, f"CEM starts from the policy's samples ({source.name}: {source.horizon} "
@@ -189,7 +193,10 @@ class PlanningHost:
         cfg = CEMConfig(horizon=body.horizon, n_candidates=body.n, topk=min(body.topk, body.n),
                         iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback,
                         parameterisation=body.parameterisation, first=body.first)
-        policy = self._policy(problem, source, body.horizon) if body.first == "policy" else None
+        if body.parameterisation == "policy_noise":  # CEM takes its latent space whole and cuts the paths
+            policy = source(problem.context[None], problem.goal_image[None])
+        else:
+            policy = self._policy(problem, source, body.horizon) if body.first == "policy" else None
 
         def on_iteration(it):
             ctx.check()

@@ -375,9 +375,10 @@ class PlanRequest(RankRequest):
         "policy", description="the first population: the policy's samples (per_step only) or Gaussian draws")
 
     @model_validator(mode="after")
-    def _policy_first_per_step(self):
-        if self.first == "policy" and self.parameterisation != "per_step":
-            raise ValueError("a first population of policy samples needs parameterisation 'per_step'")
+    def _policy_first_not_official(self):
+        if self.first == "policy" and self.parameterisation == "official":
+            raise ValueError("a first population of policy samples needs parameterisation 'per_step' or "
+                             "'policy_noise'")
         return self
 
 

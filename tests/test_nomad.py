@@ -7,7 +7,7 @@ import torch
 from nwm.checkpoints import CheckpointError, save_checkpoint
 from nwm.data.trajectory_folder import write_trajectory
 from nwm.models.nomad import DDPMSchedule, NoMaD
-from nwm.planning.policy import (as_policy, deltas_to_waypoints, load_nomad, load_nomad_state_dict, sample_waypoints,
+from nwm.planning.policy import (NoMaDSampler, deltas_to_waypoints, load_nomad, load_nomad_state_dict, sample_waypoints,
                                  waypoints_to_deltas)
 from nwm.train.policy import NoMaDDataset
 
@@ -110,11 +110,27 @@ def test_tiny_samples_have_the_right_shape_and_are_deterministic():
     assert torch.equal(a, b) and not torch.equal(a, c)
     steps = torch.diff(a, dim=-2, prepend=torch.zeros_like(a[..., :1, :]))  # within the action_stats box
     assert (steps[..., 0] >= -2.5 - 1e-4).all() and (steps[..., 0] <= 5 + 1e-4).all() and steps[..., 1].abs().max() <= 4 + 1e-4
-    policy = as_policy(model, ctx[:1], None, spacing=0.25)
+    policy = NoMaDSampler(model, ctx[:1], None, spacing=0.25)
     metric = policy(5, torch.Generator().manual_seed(0))
     assert metric.shape == (5, 8, 2)
     with pytest.raises(ValueError, match="context frames"):
         model.sample_deltas(ctx[:, :2])
+
+
+def test_a_sample_is_the_function_of_its_noises_cem_searches():
+    torch.manual_seed(0)
+    model = NoMaD("tiny").eval()
+    ctx, goal = torch.rand(1, 4, 3, 64, 64) * 2 - 1, torch.rand(1, 3, 64, 64) * 2 - 1
+    policy = NoMaDSampler(model, ctx, goal, spacing=0.25)
+    k, t, _ = model.noise_shape
+    assert (k, t) == (10, 8) and policy.noise_dim == 160
+    g = torch.Generator().manual_seed(3)  # the draws sample_deltas makes, in its order: x_T, then each step's
+    noise = torch.stack([torch.randn(5, t, 2, generator=g) for _ in range(k)], 1)
+    torch.testing.assert_close(policy.from_noise(noise.reshape(5, -1)), policy(5, torch.Generator().manual_seed(3)))
+    moved = policy.from_noise(noise.reshape(5, -1) + 0.5)
+    assert not torch.allclose(moved, policy(5, torch.Generator().manual_seed(3)))
+    with pytest.raises(ValueError, match="noise must be"):
+        model.sample_deltas(ctx, goal, 5, noise=noise[:, :3])
 
 
 def _tiny_split(tmp_path):

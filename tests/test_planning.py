@@ -196,6 +196,39 @@ def test_cem_seeded_by_policy_samples_reaches_a_sharp_turn_the_gaussian_fan_miss
         CEMConfig(first="policy")
 
 
+class ArcPolicy:
+    """A policy with a 2-number latent space: z -> an arc turning 0.2 z0 rad per step at (1 + 0.2 z1) spacings."""
+    noise_dim = 2
+
+    def from_noise(self, z):
+        z = torch.as_tensor(z, dtype=torch.float32)
+        steps = torch.zeros(len(z), 8, 3)
+        steps[..., 0], steps[..., 2] = 0.25 * (1 + 0.2 * z[:, 1:2]), 0.2 * z[:, 0:1]
+        return steps
+
+    def __call__(self, n, generator=None):
+        return self.from_noise(torch.randn(n, 2, generator=generator))
+
+
+def test_cem_in_the_policy_latent_space_stays_on_the_policy_and_finds_its_tail():
+    """The goal is where the policy's z = (1.8, -1.2) leads, a sample it rarely draws: CEM over z finds it, and
+    every candidate of every iteration (and the plan) is a sample the policy could have drawn."""
+    policy = ArcPolicy()
+    target = A.integrate(torch.zeros(1, 3), policy.from_noise(torch.tensor([[1.8, -1.2]])))[0, -1]
+    config = CEMConfig(parameterisation="policy_noise", n_candidates=30, topk=5, iterations=5, repeats=1)
+    result = plan_cem(PoseOnlyModel(), CTX, Energy.pose_target(target), config, seed=0, policy=policy)
+    for it in result.iterations:
+        assert it.params.shape == (30, 2)
+        torch.testing.assert_close(it.steps, policy.from_noise(it.params))
+    torch.testing.assert_close(result.steps, policy.from_noise(result.params[None])[0])
+    assert result.iterations[0].std.tolist() == [1.0, 1.0] and result.iterations[0].mu.tolist() == [0.0, 0.0]
+    first_miss = (result.iterations[0].world_poses[result.iterations[0].elites[0], -1, :2] - target[:2]).norm()
+    miss = (result.world_poses[-1, :2] - target[:2]).norm()
+    assert miss < 0.05 < first_miss, (float(miss), float(first_miss))
+    with pytest.raises(ValueError, match="latent space"):
+        plan_cem(PoseOnlyModel(), CTX, Energy.pose_target(target), config, seed=0, policy=lambda n, g: None)
+
+
 def test_cem_hard_plans_satisfy_their_constraints_on_many_seeds():
     rules = [[ForwardFirst()], [LeftRightFirst()], [StraightThenForward()], [NoLeftTurns(), MaxSpeed(0.2)],
              [MaxTurnRate(0.05)]]

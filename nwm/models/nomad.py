@@ -365,8 +365,9 @@ class DDPMSchedule:
         ab = self.alphas_cumprod.to(x0.device)[t].to(x0.dtype).reshape(-1, *([1] * (x0.dim() - 1)))
         return ab.sqrt() * x0 + (1 - ab).sqrt() * noise
 
-    def step(self, eps, t: int, x, generator=None):
-        """x_t -> x_{t-1} given the model's eps at integer step t."""
+    def step(self, eps, t: int, x, generator=None, noise=None):
+        """x_t -> x_{t-1} given the model's eps at integer step t; ``noise`` (x's shape) is the step's draw,
+        taken from ``generator`` when None (step 0 draws none)."""
         ab = float(self.alphas_cumprod[t])
         ab_prev = float(self.alphas_cumprod[t - 1]) if t > 0 else 1.0
         beta = float(self.betas[t])
@@ -375,7 +376,8 @@ class DDPMSchedule:
         if t == 0:
             return mean
         variance = max((1 - ab_prev) / (1 - ab) * beta, 1e-20)
-        noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
+        if noise is None:
+            noise = torch.randn(x.shape, generator=generator, dtype=x.dtype, device=x.device)
         return mean + math.sqrt(variance) * noise
 
 
@@ -440,16 +442,27 @@ class NoMaD(nn.Module):
         """Predicted temporal distance (in frames) from the current observation to the goal: (B,)."""
         return self.dist_pred_net(self.encode(context_images, goal_image))[:, 0]
 
+    @property
+    def noise_shape(self) -> tuple[int, int, int]:
+        """One sample's diffusion noises (K, T, 2): x_T, then the draws of steps K-1..1. A sample is a
+        deterministic function of them: the policy's latent space, where CEM can search (nwm.planning.cem)."""
+        return self.schedule.num_train_timesteps, self.len_traj_pred, 2
+
     @torch.no_grad()
     def sample_deltas(self, context_images, goal_image=None, n_samples: int = 8,
-                      generator: torch.Generator | None = None):
+                      generator: torch.Generator | None = None, noise: torch.Tensor | None = None):
         """n action samples per context: (B, n, T, 2) normalised per-step deltas (dx, dy) in [-1, 1], the
         diffusion's output before NoMaD's ``get_action`` unnormalises and sums it (that step lives in
-        :func:`nwm.planning.policy.deltas_to_waypoints`). Goal None: explore (goal masked)."""
+        :func:`nwm.planning.policy.deltas_to_waypoints`). Goal None: explore (goal masked).
+        ``noise`` (B n, K, T, 2) (``noise_shape``) fixes every draw; None draws them from ``generator``."""
         cond = self.encode(context_images, goal_image).repeat_interleave(n_samples, 0)  # (B n, d)
-        x = torch.randn(cond.shape[0], self.len_traj_pred, 2, generator=generator, dtype=cond.dtype,
-                        device=cond.device)
-        for t in reversed(range(self.schedule.num_train_timesteps)):
+        shape = (cond.shape[0], self.len_traj_pred, 2)
+        if noise is not None and tuple(noise.shape) != (shape[0], *self.noise_shape):
+            raise ValueError(f"noise must be {(shape[0], *self.noise_shape)}, got {tuple(noise.shape)}")
+        draw = lambda i: (noise[:, i].to(cond) if noise is not None else
+                          torch.randn(shape, generator=generator, dtype=cond.dtype, device=cond.device))
+        x = draw(0)
+        for i, t in enumerate(reversed(range(self.schedule.num_train_timesteps))):
             eps = self.noise_pred_net(x, t, cond)
-            x = self.schedule.step(eps, t, x, generator)
+            x = self.schedule.step(eps, t, x, noise=draw(i + 1) if t > 0 else None)
         return x.reshape(context_images.shape[0], n_samples, self.len_traj_pred, 2)

@@ -3,7 +3,7 @@
 Each iteration samples N candidates from a Gaussian, maps them to T metric per-step actions, projects
 them onto the hard action rules, rolls out all N x R (repeats) of them as ONE batch through
 ``WorldModel.rollout`` (repeat r of candidate i is another noise draw), averages their energies over
-the repeats, keeps the top-k and refits the Gaussian to them. Two parameterisations:
+the repeats, keeps the top-k and refits the Gaussian to them. Three parameterisations:
 
 ``official`` — one 3-vector s = (s0, s1, s2) per candidate in the official normalised action space:
     (s0, s1) is the normalised per-step (dx, dy), the same for every step; unnormalised
@@ -28,8 +28,15 @@ the repeats, keeps the top-k and refits the Gaussian to them. Two parameterisati
     from the same dataset preset (``per_step_init``). Candidates are refit after projection, so the
     distribution follows the hard action rules.
 
+``policy_noise`` — a Gaussian over the policy's latent space: the noises its diffusion denoises
+    (``NoMaDSampler.from_noise``, 160 numbers for NoMaD: x_T and every step's draw), N(0, I) at the start,
+    so every candidate of every iteration is a sample the policy could have drawn, and the search moves
+    the policy's distribution toward the elites' samples instead of leaving it. Refit in that space; the
+    final mean is the sample its mean noise denoises to.
+
 First population (``first``): "gaussian" (official) — N draws from the init above; "policy" — N samples of
-the policy the caller passes (``plan_cem(policy=...)``, e.g. NoMaD toward the goal image), per_step only:
+the policy the caller passes (``plan_cem(policy=...)``, e.g. NoMaD toward the goal image; for
+``policy_noise`` the Gaussian's first draws already are):
 the search then starts where the policy puts its mass (turns of 90 degrees and more, which the official
 straight-line fan of +-20 degrees never reaches) and refits the per-step Gaussian to the best of them.
 
@@ -51,7 +58,7 @@ from nwm.data import actions as A
 from nwm.planning import constraints as C
 from nwm.planning.energy import EnergyTerms, Scores, derive_seed, poses_of, score_candidates
 
-PARAMETERISATIONS = ("official", "per_step")
+PARAMETERISATIONS = ("official", "per_step", "policy_noise")
 FINAL_CHOICES = ("mean", "best")
 FIRST_POPULATIONS = ("gaussian", "policy")
 
@@ -115,8 +122,9 @@ class CEMConfig:
             raise ValueError("official_yaw_quirk only applies to the official parameterisation")
         if self.first not in FIRST_POPULATIONS:
             raise ValueError(f"first must be one of {FIRST_POPULATIONS}, got {self.first!r}")
-        if self.first == "policy" and self.parameterisation != "per_step":
-            raise ValueError("a first population of policy samples needs the per_step parameterisation")
+        if self.first == "policy" and self.parameterisation == "official":
+            raise ValueError("a first population of policy samples needs the per_step or policy_noise "
+                             "parameterisation")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -142,8 +150,15 @@ def official_params_to_steps(params: torch.Tensor, horizon: int, spacing: float)
     return A.relative_pose(previous, poses)
 
 
-def _init(config: CEMConfig, spacing: float) -> tuple[torch.Tensor, torch.Tensor]:
-    if config.parameterisation == "official":
+def _init(config: CEMConfig, spacing: float, policy) -> tuple[torch.Tensor, torch.Tensor]:
+    if config.parameterisation == "policy_noise":
+        if not hasattr(policy, "from_noise"):
+            raise ValueError("the policy_noise parameterisation searches a policy's latent space: pass a policy "
+                             f"with from_noise (NoMaD), got {getattr(policy, 'name', type(policy).__name__)}")
+        shape = (policy.noise_dim,)
+        mu = torch.as_tensor(config.mu if config.mu is not None else torch.zeros(shape), dtype=torch.float64)
+        std = torch.as_tensor(config.std if config.std is not None else torch.ones(shape), dtype=torch.float64)
+    elif config.parameterisation == "official":
         mu, std = OFFICIAL_INIT.get(config.dataset, (None, None))
         mu = torch.as_tensor(config.mu if config.mu is not None else mu, dtype=torch.float64)
         std = torch.as_tensor(config.std if config.std is not None else std, dtype=torch.float64)
@@ -241,12 +256,17 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     spacing = float(world_model.spacing)
     constraints = list(getattr(energy, "constraints", ()))
     sampler = sampler or world_model.sampler()
-    mu, std = _init(config, spacing)
+    mu, std = _init(config, spacing, policy)
     n, t = config.n_candidates, config.horizon
 
     def to_steps(params):
         if config.parameterisation == "official":
             steps = official_params_to_steps(params, t, spacing)
+        elif config.parameterisation == "policy_noise":
+            steps = C.policy_steps(policy.from_noise(params), len(params))[1]
+            if steps.shape[1] < t:
+                raise ValueError(f"the policy plans {steps.shape[1]} steps, fewer than CEM's horizon {t}")
+            steps = steps[:, :t]  # a prefix of each path, as the planners cut the policy's samples
         else:
             steps = params.reshape(-1, t, 3)
         return C.project(steps.float(), constraints)
@@ -306,9 +326,10 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
 
 
 def _population(config: CEMConfig, mu, std, iteration: int, seed: int, policy) -> torch.Tensor:
-    """Iteration ``iteration``'s N candidate parameters: draws from N(mu, std), or the policy's samples first."""
+    """Iteration ``iteration``'s N candidate parameters: draws from N(mu, std), or the policy's samples first
+    (in the policy's latent space its first N(0, I) draws are those samples)."""
     n, generator = config.n_candidates, torch.Generator().manual_seed(seed)
-    if iteration == 0 and config.first == "policy":
+    if iteration == 0 and config.first == "policy" and config.parameterisation == "per_step":
         if policy is None:
             raise ValueError("CEM's first population is the policy's samples (first='policy'): pass policy=")
         return C.policy_steps(policy(n, generator), n)[1].double().reshape(n, -1)

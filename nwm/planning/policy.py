@@ -16,6 +16,7 @@ checkpoint loading (strict, weights only), so that ``nwm/models/nomad.py`` stays
 """
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import torch
@@ -51,12 +52,27 @@ def sample_waypoints(model: NoMaD, context_images, goal_image=None, n_samples: i
     return deltas_to_waypoints(model.sample_deltas(context_images, goal_image, n_samples, generator))
 
 
-def as_policy(model: NoMaD, context_images, goal_image=None, spacing: float = 0.25):
-    """A policy for :func:`~nwm.planning.ranking.rank_policy_samples`: ``policy(n, generator)`` -> metric
-    waypoints (n, T, 2) for ONE context (1, C+1, 3, H, W) and goal (1, 3, H, W) or None (explore)."""
-    def policy(n, generator=None):
-        return waypoints_to_metric(sample_waypoints(model, context_images, goal_image, n, generator)[0], spacing)
-    return policy
+class NoMaDSampler:
+    """A policy for :func:`~nwm.planning.ranking.rank_policy_samples` for ONE context (1, C+1, 3, H, W) and
+    goal (1, 3, H, W) or None (explore): ``sampler(n, generator)`` -> metric waypoints (n, T, 2).
+    ``from_noise(z)`` maps points of the diffusion's latent space (n, ``noise_dim``), standard normal under
+    the policy, to the samples they denoise to, for CEM in that space (``parameterisation="policy_noise"``)."""
+
+    def __init__(self, model: NoMaD, context_images, goal_image=None, spacing: float = 0.25):
+        self.model, self.context_images, self.goal_image, self.spacing = model, context_images, goal_image, spacing
+        self.noise_dim = math.prod(model.noise_shape)
+
+    def __call__(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self._waypoints(self.model.sample_deltas(self.context_images, self.goal_image, n, generator))
+
+    def from_noise(self, z: torch.Tensor) -> torch.Tensor:
+        device = self.context_images.device
+        noise = z.reshape(-1, *self.model.noise_shape).to(device=device, dtype=torch.float32)
+        return self._waypoints(self.model.sample_deltas(self.context_images, self.goal_image, len(noise),
+                                                        noise=noise))
+
+    def _waypoints(self, deltas: torch.Tensor) -> torch.Tensor:
+        return waypoints_to_metric(deltas_to_waypoints(deltas[0]), self.spacing)
 
 
 # ---------------------------------------------------------------------------------------- sources
@@ -76,7 +92,7 @@ class NoMaDPolicy:
             raise ValueError(f"{self.name} needs {frames} context frames, the example has {context_images.shape[1]}")
         device = next(self.model.parameters()).device
         goal_image = None if goal_image is None else goal_image.to(device)
-        return as_policy(self.model, context_images[:, -frames:].to(device), goal_image, self.spacing)
+        return NoMaDSampler(self.model, context_images[:, -frames:].to(device), goal_image, self.spacing)
 
 
 class RandomSmoothPolicy:
