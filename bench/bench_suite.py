@@ -88,19 +88,21 @@ def main(argv=None) -> int:
     from server.schemas import PlanRequest
     d = PlanRequest(world={"family": "rooms", "seed": 0}, start={"x": 0, "y": 0, "yaw": 0},
                     goal={"x": 1, "y": 0, "yaw": 0})
-    cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats)
+    from server.planning_host import PLANNING_TIME_SKIP
+    cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats,
+                            parameterisation=d.parameterisation, first=d.first, time_skip=PLANNING_TIME_SKIP)
     path = drawn_path()
     drive = lambda: fast.decode(fast.predict(context_of(fast), path[:, 0], 1, sampler, seed=0))
     rank = lambda n, skip=1: lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=n,
                                                          sampler=sampler, time_skip=skip)
-    cem = lambda config: lambda: plan_cem(fast, context_of(fast)[0], energy, config, sampler=sampler)
+    cem = lambda config: lambda: plan_cem(fast, context_of(fast)[0], energy, config, sampler=sampler, policy=policy)
     workloads = {  # name: (rows per batch, frames of motion, time skip, iterations, timed call)
         "live_drive_frame": (1, 1, 1, 1, drive),
         "rollout_8": (1, HORIZON, 1, 1, lambda: fast.rollout(context_of(fast), path, sampler, seed=0).frames(fast)),
         "rank_16": (16, HORIZON, 1, 1, rank(16)),
         "rank_32": (32, HORIZON, 1, 1, rank(32)),
-        "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, 1, cem_default.iterations,
-                        cem(cem_default)),
+        "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, PLANNING_TIME_SKIP,
+                        cem_default.iterations, cem(cem_default)),
         "cem_official_120x8_r1": (120, HORIZON, 1, 1, cem(cem_single)),
         "cem_official_120x8_r3": (360, HORIZON, 1, 1, cem(cem_official)),
         # + time skip 8: the goal frame in one prediction (Eq. 2); the energy needs only the last frame

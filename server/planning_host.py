@@ -107,9 +107,6 @@ class PlanningHost:
         constraints = self.constraints(body.preset, forbidden, circles)
         source = self.policy_source() if kind == "rank" or body.first == "policy" or \
             getattr(body, "parameterisation", None) == "policy_noise" else None
-        if kind == "plan" and body.parameterisation == "policy_noise" and source.fallback:
-            raise ExplorerError(422, f"CEM in the policy's latent space needs NoMaD; the policy is {source.name}. "
-                                     "Ask for parameterisation per_step.")
         if source is not None and body.horizon > source.horizon:
             if kind == "plan":
                 raise ExplorerError(422, f"CEM starts from the policy's samples ({source.name}: {source.horizon} "

@@ -367,12 +367,13 @@ class PlanRequest(RankRequest):
     topk: int = Field(5, ge=1, le=64)
     iterations: int = Field(2, ge=1, le=10)
     repeats: int = Field(1, ge=1, le=8)
-    # The defaults: on the validation world CEM per step from the policy's samples reached ATE 2.72 against 5.51 for
-    # the official straight-line fan (paired -2.79 +- 0.46 spacing units; docs/planning.md)
+    # The defaults: on the validation world CEM in the policy's latent space reached ATE 2.35, per step from the
+    # policy's samples 2.72 (paired -0.37 +- 0.13), the official straight-line fan 5.51 (docs/planning.md)
     parameterisation: Literal[PARAMETERISATIONS] = Field(
-        "per_step", description="per_step: a (dx, dy, dyaw) per step; official: one straight segment and a turn")
+        "policy_noise", description="policy_noise: the policy's diffusion noises (every candidate a policy sample); "
+                                    "per_step: a (dx, dy, dyaw) per step; official: one straight segment and a turn")
     first: Literal[FIRST_POPULATIONS] = Field(
-        "policy", description="the first population: the policy's samples (per_step only) or Gaussian draws")
+        "policy", description="the first population: the policy's samples (not official) or Gaussian draws")
 
     @model_validator(mode="after")
     def _policy_first_not_official(self):

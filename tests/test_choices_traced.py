@@ -32,11 +32,15 @@ def test_the_default_sampler_is_the_frontier_records_choice():
         DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS, default_timestep_spacing(predict_v))
 
 
+CHOSEN_PLANNING = "navigation_validation_policy_noise.json"  # CEM in the policy's latent space
+PER_STEP_PLANNING = "navigation_validation_latent.json"       # the default before it: CEM per step
+
+
 def test_the_planning_defaults_are_the_validation_records_settings():
     from nwm.planning.energy import DEFAULT_SIMILARITY
     from server.planning_host import PLANNING_TIME_SKIP
     from server.schemas import PlanRequest
-    chosen = record("navigation_validation_latent.json")
+    chosen = record(CHOSEN_PLANNING)
     assert chosen["provenance"]["dataset"]["path"] == VALIDATION_WORLD
     assert chosen["provenance"]["dataset"]["world"] == "validation"
     settings, cem = chosen["settings"], chosen["settings"]["cem"]
@@ -59,40 +63,58 @@ def test_the_planning_time_skip_is_the_better_of_the_validation_comparisons():
         assert row["ate"]["mean"] < other["similarities"][name]["ate"]["mean"], name
 
 
-@pytest.mark.parametrize("rejected", ["navigation_validation.json", "navigation_validation_goal_distance.json"])
+def paired_cem_ate(other: dict, baseline: dict) -> np.ndarray:
+    """Per example, ``other``'s CEM ATE minus ``baseline``'s (the same validation examples)."""
+    base = {(e["traj_name"], e["curr_time"]): e["errors"]["nwm_cem"]["ate"] for e in baseline["examples"]}
+    diff = np.array([e["errors"]["nwm_cem"]["ate"] - base[(e["traj_name"], e["curr_time"])]
+                     for e in other["examples"]])
+    assert len(diff) == baseline["n"]
+    return diff
+
+
+def two_se_below_zero(diff: np.ndarray) -> bool:
+    return diff.mean() < -2 * diff.std(ddof=1) / np.sqrt(len(diff))
+
+
+@pytest.mark.parametrize("rejected", ["navigation_validation.json", "navigation_validation_goal_distance.json",
+                                      PER_STEP_PLANNING])
 def test_the_chosen_planning_record_beats_what_it_replaced_on_the_same_examples(rejected):
-    """The official straight-line CEM (PSNR energy) and the learned goal distance, each measured on the same
-    validation examples: the chosen settings' CEM ATE is lower than theirs."""
-    chosen, other = record("navigation_validation_latent.json"), record(rejected)
+    """The official straight-line CEM (PSNR energy), the learned goal distance and CEM per step, each measured on
+    the same validation examples: the chosen settings' CEM ATE is lower than theirs, and lower than per step's by
+    more than two standard errors of the paired difference."""
+    chosen, other = record(CHOSEN_PLANNING), record(rejected)
     assert other["provenance"]["dataset"]["path"] == VALIDATION_WORLD and other["n"] == chosen["n"]
     assert chosen["methods"]["nwm_cem"]["ate"]["mean"] < other["methods"]["nwm_cem"]["ate"]["mean"]
+    if rejected == PER_STEP_PLANNING:
+        assert two_se_below_zero(paired_cem_ate(chosen, other))
 
 
-CEM_LEVERS = {  # record of a search or energy lever tried on the validation world -> the setting it changed
-    "navigation_validation_cem_final_best.json": ("final", "best"),
-    "navigation_validation_cem_n64_it3.json": ("n_candidates", 64),
-    "navigation_validation_look_around3.json": ("look_around", [0.0, -0.6, 0.6]),
-    "navigation_validation_look_around5.json": ("look_around", [0.0, -0.6, -0.3, 0.3, 0.6]),
+CEM_LEVERS = {  # record of a lever tried on the validation world -> (its baseline's record, the setting it changed)
+    "navigation_validation_cem_final_best.json": (PER_STEP_PLANNING, "final", "best"),
+    "navigation_validation_cem_n64_it3.json": (PER_STEP_PLANNING, "n_candidates", 64),
+    "navigation_validation_look_around3.json": (PER_STEP_PLANNING, "look_around", [0.0, -0.6, 0.6]),
+    "navigation_validation_look_around5.json": (PER_STEP_PLANNING, "look_around", [0.0, -0.6, -0.3, 0.3, 0.6]),
+    "navigation_validation_noise_final_best.json": (CHOSEN_PLANNING, "final", "best"),
+    "navigation_validation_noise_n64_it3.json": (CHOSEN_PLANNING, "n_candidates", 64),
+    "navigation_validation_noise_it1.json": (CHOSEN_PLANNING, "iterations", 1),
+    "navigation_validation_noise_top10.json": (CHOSEN_PLANNING, "topk", 10),
+    "navigation_validation_noise_repeats2.json": (CHOSEN_PLANNING, "repeats", 2),
 }
 
 
 @pytest.mark.parametrize("lever", sorted(CEM_LEVERS))
-def test_no_planning_lever_left_out_beat_the_default_cem_by_two_standard_errors(lever):
-    """Each lever's record: the same validation examples and pools as the chosen settings' with one setting changed;
+def test_no_planning_lever_left_out_beat_its_baseline_cem_by_two_standard_errors(lever):
+    """Each lever's record: the same validation examples and pools as its baseline's with one setting changed;
     its CEM's paired ATE difference is within two standard errors, and the defaults keep the chosen setting."""
     from nwm.planning.energy import Energy
     from nwm.planning.navigation_eval import NavigationSettings
-    chosen, other = record("navigation_validation_latent.json"), record(lever)
+    baseline_name, key, value = CEM_LEVERS[lever]
+    baseline, other = record(baseline_name), record(lever)
     assert other["provenance"]["dataset"]["path"] == VALIDATION_WORLD
-    key, value = CEM_LEVERS[lever]
     settings = {**other["settings"], **other["settings"]["cem"]}
-    default = {"look_around": [0.0], **chosen["settings"], **chosen["settings"]["cem"]}  # it looked straight ahead
+    default = {"look_around": [0.0], **baseline["settings"], **baseline["settings"]["cem"]}  # it looked ahead
     assert settings[key] == value != default[key]
-    base = {(e["traj_name"], e["curr_time"]): e["errors"]["nwm_cem"]["ate"] for e in chosen["examples"]}
-    diff = np.array([e["errors"]["nwm_cem"]["ate"] - base[(e["traj_name"], e["curr_time"])]
-                     for e in other["examples"]])
-    assert len(diff) == chosen["n"]
-    assert diff.mean() > -2 * diff.std(ddof=1) / np.sqrt(len(diff)), f"{lever} beat the default CEM: adopt it"
+    assert not two_se_below_zero(paired_cem_ate(other, baseline)), f"{lever} beat its baseline's CEM: adopt it"
     assert NavigationSettings().look_around == (0.0,) and Energy.__init__.__kwdefaults__["look_around"] == (0.0,)
 
 

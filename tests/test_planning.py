@@ -229,6 +229,20 @@ def test_cem_in_the_policy_latent_space_stays_on_the_policy_and_finds_its_tail()
         plan_cem(PoseOnlyModel(), CTX, Energy.pose_target(target), config, seed=0, policy=lambda n, g: None)
 
 
+def test_the_fallback_policy_has_a_latent_space_too():
+    """Without a NoMaD the planners fall back to random smooth paths; CEM's default (policy_noise) runs on them."""
+    from nwm.planning.policy import RandomSmoothPolicy
+    policy = RandomSmoothPolicy(0.25, 8)(None, None)
+    z = torch.randn(6, policy.noise_dim, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    torch.testing.assert_close(policy.from_noise(z), policy(6, torch.Generator().manual_seed(1)))
+    lengths = torch.diff(policy.from_noise(3 * z), dim=1, prepend=torch.zeros(6, 1, 2)).norm(dim=-1)
+    assert lengths.min() >= 0.7 * 0.25 * 0.99 and lengths.max() <= 1.3 * 0.25 * 1.01  # tails clamp, not escape
+    config = CEMConfig(parameterisation="policy_noise", n_candidates=16, topk=4, iterations=2, repeats=1)
+    result = plan_cem(PoseOnlyModel(), CTX, Energy.pose_target((2.0, 0.0, 0.0)), config, seed=0, policy=policy)
+    assert result.feasible and result.iterations[1].params.shape == (16, 18)
+    torch.testing.assert_close(result.steps, waypoints_to_steps(policy.from_noise(result.params[None]))[0])
+
+
 def test_cem_hard_plans_satisfy_their_constraints_on_many_seeds():
     rules = [[ForwardFirst()], [LeftRightFirst()], [StraightThenForward()], [NoLeftTurns(), MaxSpeed(0.2)],
              [MaxTurnRate(0.05)]]

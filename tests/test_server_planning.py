@@ -79,17 +79,27 @@ def test_rank_16_toward_goal(client, start):
     assert client.post("/api/planning/rank", json={**body, "n": 100000}).status_code == 422
 
 
-def test_cem_defaults_start_per_step_from_the_policys_samples(client, start):
+def test_cem_defaults_search_the_policys_latent_space(client, start):
     goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": 0.0}
     body = {"world": {"family": "yard", "seed": 5}, "start": start, "goal": goal, "n": 6, "topk": 2,
             "iterations": 2, "repeats": 1, "horizon": 4, "settings": FAST, "wait": True}
     r = client.post("/api/planning/cem", json=body)
     assert r.status_code == 200, r.text
     res = r.json()["result"]
-    assert res["policy"]["name"]  # the policy that drew the first population is named
-    last = res["iterations"][-1]  # the plan: the per-step mean of the last elites' steps
-    elite_steps = np.array([res["candidates"][i]["steps"] for i in last["elites"]])
-    np.testing.assert_allclose(np.array(res["plan"]["steps"]), elite_steps.mean(0), atol=1e-4)
+    assert res["policy"]["name"]  # the policy whose latent space was searched is named
+    # every candidate of the last population, and the plan, is a policy sample (a 4-step prefix of its 8):
+    # a sample carries no yaw of its own, each step turns to face its own displacement
+    paths = [np.array(c["steps"]) for c in res["candidates"]] + [np.array(res["plan"]["steps"])]
+    for steps in paths:
+        assert steps.shape == (4, 3)
+        np.testing.assert_allclose(steps[:, 2], np.arctan2(steps[:, 1], steps[:, 0]), atol=1e-4)
+    assert res["plan"]["source"] == "mean"
+    per_step = client.post("/api/planning/cem", json={**body, "parameterisation": "per_step"}).json()["result"]
+    last = per_step["iterations"][-1]  # per step, the plan is the per-step mean of the last elites' steps
+    elite_steps = np.array([per_step["candidates"][i]["steps"] for i in last["elites"]])
+    np.testing.assert_allclose(np.array(per_step["plan"]["steps"]), elite_steps.mean(0), atol=1e-4)
+    drawn = np.array([c["steps"] for c in per_step["candidates"]])  # its refit Gaussian leaves the policy
+    assert np.abs(drawn[..., 2] - np.arctan2(drawn[..., 1], drawn[..., 0])).max() > 1e-3
     refused = client.post("/api/planning/cem", json={**body, "parameterisation": "official"})
     assert refused.status_code == 422 and "per_step" in refused.text
 

@@ -111,21 +111,44 @@ class RandomSmoothPolicy:
         self.spacing, self.horizon = float(spacing), int(horizon)
 
     def __call__(self, context_images=None, goal_image=None):
-        return self.sample
+        return SmoothSampler(self)
+
+    @property
+    def noise_dim(self) -> int:
+        return 2 + 2 * self.horizon  # the start's speed factor and turn rate, then each step's two increments
 
     def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        randn = lambda *shape: torch.randn(*shape, generator=generator, dtype=torch.float64)
+        return self.from_noise(torch.randn(n, self.noise_dim, generator=generator, dtype=torch.float64))
+
+    def from_noise(self, z: torch.Tensor) -> torch.Tensor:
+        """Standard normals (n, ``noise_dim``) -> metric waypoints (n, T, 2): the fallback's latent space, so
+        CEM's ``policy_noise`` parameterisation runs without a NoMaD too. The start's speed factor is the
+        normal's quantile in [0.7, 1.3], uniform as above."""
+        z = torch.as_tensor(z, dtype=torch.float64)
         lo, hi = SPEED_FACTOR_RANGE
-        f = lo + (hi - lo) * torch.rand(n, generator=generator, dtype=torch.float64)
-        w = (0.15 * randn(n)).clamp(-MAX_TURN, MAX_TURN)
+        f = lo + (hi - lo) * torch.special.ndtr(z[:, 0])
+        w = (0.15 * z[:, 1]).clamp(-MAX_TURN, MAX_TURN)
         steps = []
-        for _ in range(self.horizon):
-            f = (f + 0.06 * randn(n)).clamp(lo, hi)
-            w = (WANDER_DECAY * w + WANDER_STD * randn(n)).clamp(-MAX_TURN, MAX_TURN)
+        for i in range(self.horizon):
+            f = (f + 0.06 * z[:, 2 + 2 * i]).clamp(lo, hi)
+            w = (WANDER_DECAY * w + WANDER_STD * z[:, 3 + 2 * i]).clamp(-MAX_TURN, MAX_TURN)
             d = f * self.spacing
             steps.append(torch.stack([d * torch.cos(w / 2), d * torch.sin(w / 2), w], -1))
-        poses = A.integrate(torch.zeros(n, 3, dtype=torch.float64), torch.stack(steps, 1))
+        poses = A.integrate(torch.zeros(len(z), 3, dtype=torch.float64), torch.stack(steps, 1))
         return poses[..., :2].float()
+
+
+class SmoothSampler:
+    """The fallback's policy for one example (it ignores the context and the goal), as :class:`NoMaDSampler`."""
+
+    def __init__(self, source: RandomSmoothPolicy):
+        self.source, self.noise_dim = source, source.noise_dim
+
+    def __call__(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        return self.source.sample(n, generator)
+
+    def from_noise(self, z: torch.Tensor) -> torch.Tensor:
+        return self.source.from_noise(z)
 
 
 def load_policy(path=None, *, spacing: float, horizon: int = 8, device="cpu"):
