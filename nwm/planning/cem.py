@@ -257,19 +257,9 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     constraints = list(getattr(energy, "constraints", ()))
     sampler = sampler or world_model.sampler()
     mu, std = _init(config, spacing, policy)
-    n, t = config.n_candidates, config.horizon
+    n = config.n_candidates
 
-    def to_steps(params):
-        if config.parameterisation == "official":
-            steps = official_params_to_steps(params, t, spacing)
-        elif config.parameterisation == "policy_noise":
-            steps = C.policy_steps(policy.from_noise(params), len(params))[1]
-            if steps.shape[1] < t:
-                raise ValueError(f"the policy plans {steps.shape[1]} steps, fewer than CEM's horizon {t}")
-            steps = steps[:, :t]  # a prefix of each path, as the planners cut the policy's samples
-        else:
-            steps = params.reshape(-1, t, 3)
-        return C.project(steps.float(), constraints)
+    to_steps = lambda params: _to_steps(config, params, spacing, constraints, policy)
 
     def score(steps, rollout_seed, hook=None):
         return score_candidates(world_model, context, steps, energy, start_pose=start_pose, sampler=sampler,
@@ -323,6 +313,21 @@ def plan_cem(world_model, context: torch.Tensor, energy, config: CEMConfig | Non
     return CEMResult(config, iterations, params[0], scores.steps[0], scores.poses[0], scores.world_poses[0],
                      scores.rollout, float(scores.energies[0]), scores.terms,
                      bool(scores.feasible[0]), message, seed, source, [r.best_energy for r in iterations])
+
+
+def _to_steps(config: CEMConfig, params: torch.Tensor, spacing: float, constraints, policy) -> torch.Tensor:
+    """Candidate parameters (N, D) -> metric per-step actions (N, T, 3), projected onto the hard action rules."""
+    t = config.horizon
+    if config.parameterisation == "official":
+        steps = official_params_to_steps(params, t, spacing)
+    elif config.parameterisation == "policy_noise":
+        steps = C.policy_steps(policy.from_noise(params), len(params))[1]
+        if steps.shape[1] < t:
+            raise ValueError(f"the policy plans {steps.shape[1]} steps, fewer than CEM's horizon {t}")
+        steps = steps[:, :t]  # a prefix of each path, as the planners cut the policy's samples
+    else:
+        steps = params.reshape(-1, t, 3)
+    return C.project(steps.float(), constraints)
 
 
 def _population(config: CEMConfig, mu, std, iteration: int, seed: int, policy) -> torch.Tensor:
