@@ -52,6 +52,15 @@ def test_the_planning_defaults_are_the_validation_records_settings():
         assert fields[name].default == cem[key], name
 
 
+def test_the_test_maps_were_scored_with_the_settings_chosen_on_the_validation_world():
+    """docs/results/navigation_test.json (Table 2 in docs/planning.md): the test world, at least 150 examples, and
+    the planners' settings exactly those of the chosen validation record."""
+    chosen, scored = record(CHOSEN_PLANNING), record("navigation_test.json")
+    assert scored["provenance"]["dataset"]["world"] == "test" and scored["n"] >= 150
+    for key in ("similarity", "time_skip", "sample_counts", "rank_repeats", "cem", "seed"):
+        assert scored["settings"][key] == chosen["settings"][key], key
+
+
 def test_the_planning_time_skip_is_the_better_of_the_validation_comparisons():
     """The same validation examples and pools, the goal frame imagined in one prediction (skip 8) or in eight (1):
     each similarity's best-ranked sample is nearer the goal at the skip the planners use."""
