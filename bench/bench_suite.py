@@ -19,6 +19,7 @@ import argparse
 import json
 import platform
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import torch
@@ -91,6 +92,7 @@ def main(argv=None) -> int:
     from server.planning_host import PLANNING_TIME_SKIP
     cem_default = CEMConfig(n_candidates=d.n, topk=d.topk, iterations=d.iterations, repeats=d.repeats,
                             parameterisation=d.parameterisation, first=d.first, time_skip=PLANNING_TIME_SKIP)
+    cem_per_step = replace(cem_default, parameterisation="per_step")  # the default before: its cost beside
     path = drawn_path()
     drive = lambda: fast.decode(fast.predict(context_of(fast), path[:, 0], 1, sampler, seed=0))
     rank = lambda n, skip=1: lambda: rank_policy_samples(fast, context_of(fast)[0], policy, energy, n=n,
@@ -103,6 +105,8 @@ def main(argv=None) -> int:
         "rank_32": (32, HORIZON, 1, 1, rank(32)),
         "cem_default": (cem_default.n_candidates * cem_default.repeats, HORIZON, PLANNING_TIME_SKIP,
                         cem_default.iterations, cem(cem_default)),
+        "cem_default_per_step": (cem_default.n_candidates * cem_default.repeats, HORIZON, PLANNING_TIME_SKIP,
+                                 cem_default.iterations, cem(cem_per_step)),
         "cem_official_120x8_r1": (120, HORIZON, 1, 1, cem(cem_single)),
         "cem_official_120x8_r3": (360, HORIZON, 1, 1, cem(cem_official)),
         # + time skip 8: the goal frame in one prediction (Eq. 2); the energy needs only the last frame
@@ -126,6 +130,7 @@ def main(argv=None) -> int:
                       "fast_over_floor": round(seconds / floor, 1)}
         print(name, rows[name], flush=True)
     rows["live_drive_frame"]["frames_per_second"] = round(1 / rows["live_drive_frame"]["fast_s"], 2)
+    rows["cem_default"]["over_per_step"] = round(rows["cem_default"]["fast_s"] / rows["cem_default_per_step"]["fast_s"], 3)
     sampling_cost = {}  # ms per imagined frame (denoise + decode) at the default sampler, eager and fast
     for label, wm in (("eager_fp32", eager), ("fast_path", fast)):
         for batch in (1, 16):
