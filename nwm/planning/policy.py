@@ -1,7 +1,9 @@
 """Policies that propose trajectories for the world model to rank (paper Table 2: NWM + NoMaD x16 / x32).
 
 A *policy* here is what :func:`nwm.planning.ranking.rank_policy_samples` takes: ``policy(n, generator)``
--> metric waypoints (n, T, 2) in the start frame. A *policy source* makes one for an example:
+-> metric waypoints (n, T, 2) in the start frame; both policies here also map points of their latent space
+(``noise_dim`` standard normals) to the samples they become (``from_noise``), where CEM's ``policy_noise``
+parameterisation searches. A *policy source* makes one for an example:
 ``source(context_images (1, ctx, 3, H, W), goal_image (1, 3, H, W)) -> policy``, and says what it is
 (``name``, ``uses_goal``, ``fallback``). Two sources:
 
