@@ -49,9 +49,10 @@ def waypoints_to_metric(waypoints: torch.Tensor, spacing: float) -> torch.Tensor
     return waypoints * spacing
 
 
-def sample_waypoints(model: NoMaD, context_images, goal_image=None, n_samples: int = 8, generator=None):
-    """NoMaD samples as waypoints (B, n, T, 2) in spacing units, in the frame of the current observation."""
-    return deltas_to_waypoints(model.sample_deltas(context_images, goal_image, n_samples, generator))
+def sample_waypoints(model: NoMaD, context_images, goal_image=None, n_samples: int = 8, generator=None, noise=None):
+    """NoMaD samples as waypoints (B, n, T, 2) in spacing units, in the frame of the current observation
+    (``noise``: the diffusion's draws, as ``NoMaD.sample_deltas`` takes them)."""
+    return deltas_to_waypoints(model.sample_deltas(context_images, goal_image, n_samples, generator, noise))
 
 
 class NoMaDSampler:
@@ -64,17 +65,13 @@ class NoMaDSampler:
         self.model, self.context_images, self.goal_image, self.spacing = model, context_images, goal_image, spacing
         self.noise_dim = math.prod(model.noise_shape)
 
-    def __call__(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self._waypoints(self.model.sample_deltas(self.context_images, self.goal_image, n, generator))
+    def __call__(self, n: int, generator: torch.Generator | None = None, noise=None) -> torch.Tensor:
+        waypoints = sample_waypoints(self.model, self.context_images, self.goal_image, n, generator, noise)
+        return waypoints_to_metric(waypoints[0], self.spacing)
 
     def from_noise(self, z: torch.Tensor) -> torch.Tensor:
-        device = self.context_images.device
-        noise = z.reshape(-1, *self.model.noise_shape).to(device=device, dtype=torch.float32)
-        return self._waypoints(self.model.sample_deltas(self.context_images, self.goal_image, len(noise),
-                                                        noise=noise))
-
-    def _waypoints(self, deltas: torch.Tensor) -> torch.Tensor:
-        return waypoints_to_metric(deltas_to_waypoints(deltas[0]), self.spacing)
+        noise = z.reshape(-1, *self.model.noise_shape).to(device=self.context_images.device, dtype=torch.float32)
+        return self(len(noise), noise=noise)
 
 
 # ---------------------------------------------------------------------------------------- sources
@@ -113,19 +110,24 @@ class RandomSmoothPolicy:
         self.spacing, self.horizon = float(spacing), int(horizon)
 
     def __call__(self, context_images=None, goal_image=None):
-        return SmoothSampler(self)
+        return SmoothSampler(self.spacing, self.horizon)
 
-    @property
-    def noise_dim(self) -> int:
-        return 2 + 2 * self.horizon  # the start's speed factor and turn rate, then each step's two increments
 
-    def sample(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+class SmoothSampler:
+    """The fallback's policy for one example (it ignores the context and the goal), as :class:`NoMaDSampler`:
+    :class:`RandomSmoothPolicy`'s random walk, a function of its standard normals (``from_noise``)."""
+
+    def __init__(self, spacing: float, horizon: int):
+        self.spacing, self.horizon = spacing, horizon
+        self.noise_dim = 2 + 2 * horizon  # the start's speed factor and turn rate, then each step's two increments
+
+    def __call__(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
         return self.from_noise(torch.randn(n, self.noise_dim, generator=generator, dtype=torch.float64))
 
     def from_noise(self, z: torch.Tensor) -> torch.Tensor:
-        """Standard normals (n, ``noise_dim``) -> metric waypoints (n, T, 2): the fallback's latent space, so
-        CEM's ``policy_noise`` parameterisation runs without a NoMaD too. The start's speed factor is the
-        normal's quantile in [0.7, 1.3], uniform as above."""
+        """Standard normals (n, ``noise_dim``) -> metric waypoints (n, T, 2), so CEM's ``policy_noise``
+        parameterisation runs without a NoMaD too. The start's speed factor is the normal's quantile in
+        [0.7, 1.3]: uniform, as the policy's description says."""
         z = torch.as_tensor(z, dtype=torch.float64)
         lo, hi = SPEED_FACTOR_RANGE
         f = lo + (hi - lo) * torch.special.ndtr(z[:, 0])
@@ -138,19 +140,6 @@ class RandomSmoothPolicy:
             steps.append(torch.stack([d * torch.cos(w / 2), d * torch.sin(w / 2), w], -1))
         poses = A.integrate(torch.zeros(len(z), 3, dtype=torch.float64), torch.stack(steps, 1))
         return poses[..., :2].float()
-
-
-class SmoothSampler:
-    """The fallback's policy for one example (it ignores the context and the goal), as :class:`NoMaDSampler`."""
-
-    def __init__(self, source: RandomSmoothPolicy):
-        self.source, self.noise_dim = source, source.noise_dim
-
-    def __call__(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        return self.source.sample(n, generator)
-
-    def from_noise(self, z: torch.Tensor) -> torch.Tensor:
-        return self.source.from_noise(z)
 
 
 def load_policy(path=None, *, spacing: float, horizon: int = 8, device="cpu"):
