@@ -190,10 +190,8 @@ class PlanningHost:
         cfg = CEMConfig(horizon=body.horizon, n_candidates=body.n, topk=min(body.topk, body.n),
                         iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback,
                         parameterisation=body.parameterisation, first=body.first)
-        if body.parameterisation == "policy_noise":  # CEM takes its latent space whole and cuts the paths
-            policy = source(problem.context[None], problem.goal_image[None])
-        else:
-            policy = self._policy(problem, source, body.horizon) if body.first == "policy" else None
+        # whole: CEM cuts the policy's paths to its horizon itself, and searches its latent space (policy_noise)
+        policy = None if source is None else source(problem.context[None], problem.goal_image[None])
 
         def on_iteration(it):
             ctx.check()

@@ -321,13 +321,18 @@ def _to_steps(config: CEMConfig, params: torch.Tensor, spacing: float, constrain
     if config.parameterisation == "official":
         steps = official_params_to_steps(params, t, spacing)
     elif config.parameterisation == "policy_noise":
-        steps = C.policy_steps(policy.from_noise(params), len(params))[1]
-        if steps.shape[1] < t:
-            raise ValueError(f"the policy plans {steps.shape[1]} steps, fewer than CEM's horizon {t}")
-        steps = steps[:, :t]  # a prefix of each path, as the planners cut the policy's samples
+        steps = _policy_steps(policy.from_noise(params), len(params), t)
     else:
         steps = params.reshape(-1, t, 3)
     return C.project(steps.float(), constraints)
+
+
+def _policy_steps(paths, n: int, horizon: int) -> torch.Tensor:
+    """A policy's ``n`` paths -> the metric per-step actions (n, horizon, 3) of their first ``horizon`` steps."""
+    steps = C.policy_steps(paths, n)[1]
+    if steps.shape[1] < horizon:
+        raise ValueError(f"the policy plans {steps.shape[1]} steps, fewer than CEM's horizon {horizon}")
+    return steps[:, :horizon]
 
 
 def _population(config: CEMConfig, mu, std, iteration: int, seed: int, policy) -> torch.Tensor:
@@ -337,7 +342,7 @@ def _population(config: CEMConfig, mu, std, iteration: int, seed: int, policy) -
     if iteration == 0 and config.first == "policy" and config.parameterisation == "per_step":
         if policy is None:
             raise ValueError("CEM's first population is the policy's samples (first='policy'): pass policy=")
-        return C.policy_steps(policy(n, generator), n)[1].double().reshape(n, -1)
+        return _policy_steps(policy(n, generator), n, config.horizon).double().reshape(n, -1)
     return mu + std * torch.randn(n, mu.numel(), generator=generator, dtype=torch.float64)
 
 
