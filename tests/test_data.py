@@ -274,6 +274,16 @@ def test_training_dataset_randomness(split):
         D.TrainingDataset(split, len_traj_pred=LENGTH)
 
 
+def test_training_dataset_pinned_offset(split):
+    ds = D.TrainingDataset(split, len_traj_pred=8, min_offset=1, max_offset=8, goals_per_obs=4, seed=0,
+                           pinned_offset=8)
+    offsets = torch.stack([ds[i]["offsets"] for i in range(len(ds))])
+    assert (offsets[:, 0] == 8).all()  # the planners' horizon in every window
+    assert ((offsets[:, 1:] >= 1) & (offsets[:, 1:] <= 8)).all() and len(offsets[:, 1:].unique()) == 8
+    with pytest.raises(ValueError, match="outside"):
+        D.TrainingDataset(split, len_traj_pred=8, min_offset=1, max_offset=8, pinned_offset=9)
+
+
 def test_training_batches_collate(split):
     ds = D.TrainingDataset(split, len_traj_pred=8, min_offset=1, max_offset=8, stride=4, seed=0)
     assert len(ds) == 4 * len(range(3, LENGTH - 8, 4))

@@ -104,3 +104,19 @@ def test_trailing_spacing_strides_down_from_the_last_training_step():
         assert seen == visited  # the model sees original step indices, the first one where sampling starts
     with pytest.raises(ValueError):
         Sampler("ddim", 2, timestep_spacing="linspace")
+
+
+def test_one_trailing_step_is_the_models_x0_prediction():
+    """From pure noise at step 999, one step returns the v-prediction's x_0 = sqrt(ab) x - sqrt(1 - ab) v,
+    for DDIM and DDPM alike (the last step draws no noise); one leading step (t = 0 only) is refused."""
+    v = torch.randn(2, 4, 2, 2)
+    model = lambda x, t: torch.cat([v, torch.zeros_like(v)], 1)
+    x_T = torch.randn(2, 4, 2, 2)
+    for kind in ("ddim", "ddpm"):
+        sampler = Sampler(kind, 1, timestep_spacing="trailing", diffusion_kwargs=(("predict_v", True),))
+        alpha_bar = float(sampler.diffusion.alphas_cumprod[0])
+        assert sampler.diffusion.timestep_map == [999]
+        torch.testing.assert_close(sampler.sample(model, x_T),
+                                   alpha_bar ** 0.5 * x_T - (1 - alpha_bar) ** 0.5 * v)
+    with pytest.raises(ValueError, match="leading"):
+        Sampler("ddim", 1, timestep_spacing="leading")

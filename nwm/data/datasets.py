@@ -228,7 +228,8 @@ class TrainingDataset(_WindowDataset):
     Index: for each trajectory of length L, curr_time = context_size-1, ..., L-len_traj_pred-1 (every
     ``stride``-th). Each item draws ``goals_per_obs`` integer offsets uniformly, with replacement, in
     [max(min_offset, -curr_time), min(max_offset, L-curr_time-1)]; negative offsets reach past frames
-    and 0 the current one (use min_offset=1 for future targets only).
+    and 0 the current one (use min_offset=1 for future targets only). With ``pinned_offset`` (a departure, for
+    a fine-tune on the planners' horizon) the first goal sits at that offset wherever the window reaches it.
 
     Randomness: with ``seed`` an item's offsets depend only on (seed, epoch, index) — call
     :meth:`set_epoch` each epoch; without, they come from torch's global RNG, which DataLoader seeds
@@ -241,11 +242,14 @@ class TrainingDataset(_WindowDataset):
 
     def __init__(self, split: TrajectorySplit, *, context_size: int = 4, len_traj_pred: int = 64,
                  min_offset: int = -64, max_offset: int = 64, goals_per_obs: int = 4, stride: int = 1,
-                 seed: int | None = None):
+                 seed: int | None = None, pinned_offset: int | None = None):
         super().__init__(split, context_size)
         if min_offset > max_offset:
             raise ValueError(f"min_offset {min_offset} is above max_offset {max_offset}")
+        if pinned_offset is not None and not min_offset <= pinned_offset <= max_offset:
+            raise ValueError(f"pinned_offset {pinned_offset} is outside [{min_offset}, {max_offset}]")
         self.goals_per_obs, self.seed, self.epoch = goals_per_obs, seed, 0
+        self.pinned_offset = pinned_offset
         names, currs, lows, highs = [], [], [], []
         for i, name in enumerate(split.names):
             length = split.length(name)
@@ -285,6 +289,8 @@ class TrainingDataset(_WindowDataset):
         name, curr = self.split.names[self._traj[index]], int(self._curr[index])
         low, high = self.offset_range(index)
         offsets = torch.randint(low, high + 1, (self.goals_per_obs,), generator=generator)
+        if self.pinned_offset is not None and low <= self.pinned_offset <= high:
+            offsets[0] = self.pinned_offset
         return name, curr, offsets.numpy()
 
     def __getitem__(self, index: int) -> dict:

@@ -77,10 +77,11 @@ class GaussianDiffusion:
 
         # q(x_{t-1} | x_t, x_0)
         self.posterior_variance = betas * (1.0 - self.alphas_cumprod_prev) / (1.0 - self.alphas_cumprod)
-        # The posterior variance is 0 at t = 0: clip its log with the next value.
+        # The posterior variance is 0 at t = 0: clip its log with the next value. A one-step respacing has
+        # none; its only step adds no noise, so beta's log stands in (it sets a variance nothing draws from).
         self.posterior_log_variance_clipped = (
             np.log(np.append(self.posterior_variance[1], self.posterior_variance[1:]))
-            if len(self.posterior_variance) > 1 else np.array([])
+            if len(self.posterior_variance) > 1 else np.log(betas)
         )
         self.posterior_mean_coef1 = betas * np.sqrt(self.alphas_cumprod_prev) / (1.0 - self.alphas_cumprod)
         self.posterior_mean_coef2 = (1.0 - self.alphas_cumprod_prev) * np.sqrt(alphas) / (1.0 - self.alphas_cumprod)

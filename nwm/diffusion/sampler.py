@@ -32,8 +32,11 @@ class Sampler:
     def __post_init__(self):
         if self.kind not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.kind!r}; choose one of {SAMPLERS}")
-        if not 2 <= self.steps <= 1000:  # one step has no posterior (and, leading, would be t = 0 only)
-            raise ValueError(f"steps must be in 2..1000, got {self.steps}")
+        # One trailing step is the model's single prediction of x_0 from pure noise (its conditional mean
+        # under the training loss); one leading step would visit t = 0 only, from pure noise.
+        lowest = 1 if self.timestep_spacing == "trailing" else 2
+        if not lowest <= self.steps <= 1000:
+            raise ValueError(f"steps must be in {lowest}..1000 with {self.timestep_spacing} spacing, got {self.steps}")
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"eta must be in [0, 1], got {self.eta}")
         if self.timestep_spacing not in TIMESTEP_SPACINGS:

@@ -129,6 +129,7 @@ class WorldModelDataConfig(DataConfig):
     min_offset: int
     max_offset: int
     len_traj_pred: int
+    pinned_offset: int | None = None  # official: absent; an offset (the planners' 8) every window's first goal takes
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,7 +216,8 @@ class WorldModelTrainer(Trainer):
         self.spacing = train_split.spacing
         make_ds = lambda split: TrainingDataset(split, context_size=data.context_size,
                                                 len_traj_pred=data.len_traj_pred, min_offset=data.min_offset,
-                                                max_offset=data.max_offset, goals_per_obs=data.goals_per_obs)
+                                                max_offset=data.max_offset, goals_per_obs=data.goals_per_obs,
+                                                pinned_offset=data.pinned_offset)
         self.generator = torch.Generator().manual_seed(config.train.seed * max(1, info.world_size) + info.rank)
         self.batches = LatentBatches(make_ds(train_split), self.latents(train_split, "train"), self.generator)
         test_batches = LatentBatches(make_ds(test_split), self.latents(test_split, "test"),
