@@ -303,7 +303,8 @@ def evaluate(wm, data: DataSource, *, train_data: DataSource | None = None, imag
     results["one_shot"] = evaluate_one_shot(wm, test, mean_img, settings, oracle, progress, distances, fid_network)
     results["rollouts"] = [evaluate_rollouts(wm, test, mean_img, settings, fb, block, progress, distances,
                                              fid_network, oracle)
-                           for block in settings.rollout_blocks for fb in settings.feedback_modes]
+                           for block in settings.rollout_blocks for fb in settings.feedback_modes
+                           if settings.n_rollouts > 0]  # 0: the one-shot protocol only
     results["seconds"] = time.time() - start
     # Last, so that readers that list a results file's numbers (a model card) meet the scores first.
     results["provenance"] = provenance(weights or {}, dataset_dir, train_dataset_dir)

@@ -73,7 +73,7 @@ def add_eval_command(subparsers) -> None:
                                                       "(default: --data; e.g. data/embedded for a validation world "
                                                       "made with `nwm world make --split test --seed 7`)")
     p.add_argument("--n", type=int, default=500, help="one-shot examples")
-    p.add_argument("--n-rollouts", type=int, default=150)
+    p.add_argument("--n-rollouts", type=int, default=150, help="rollouts per feedback mode and block (0: one-shot only)")
     p.add_argument("--horizons", type=int, nargs="+", default=[1, 2, 4, 8], help="one-shot horizons in frames")
     p.add_argument("--rollout-steps", type=int, default=16)
     p.add_argument("--rollout-fps", type=int, default=4, choices=[1, 2, 4])

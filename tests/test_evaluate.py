@@ -3,8 +3,10 @@ blur-oracle null, the sharpness ratio, the official sampler's rows, paired error
 import argparse
 import hashlib
 import subprocess
+from dataclasses import replace
 
 import numpy as np
+
 import pytest
 import torch
 
@@ -89,6 +91,10 @@ def test_a_test_only_world_takes_its_mean_frame_from_another_datasets_training_s
     assert results["mean_frame_dataset"] == str(tiny_world) and results["dataset"] == str(validation)
     with pytest.raises(FileNotFoundError):  # else the mean frame is looked for in the validation world: no train split
         evaluate(wm, DataSource.from_options(validation), **common)
+    one_shot_only = evaluate(wm, DataSource.from_options(validation), train_data=DataSource.from_options(tiny_world),
+                             settings=replace(settings, n_rollouts=0), progress=False, out_dir=tmp_path / "one-shot")
+    assert one_shot_only["rollouts"] == [] and one_shot_only["one_shot"]  # n_rollouts 0: the one-shot protocol only
+    assert "one-shot" in format_table(one_shot_only)
 
 
 def test_rollouts_noise_fed_back_frames_by_the_models_level_or_the_one_asked_for(tiny_world, tmp_path):
