@@ -76,7 +76,9 @@ class WorldRef(Strict):
 class PlanningSettings(Strict):
     """How a planner rolls out each candidate: the sampler, the time skip and the feedback."""
     sampler: SamplerKind = DEFAULT_SAMPLER_KIND
-    steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000, description="denoising steps (>= 2: a 1-step respacing has no posterior)")
+    steps: int = Field(DEFAULT_SAMPLER_STEPS, ge=2, le=1000,
+                       description="denoising steps (>= 2 here; one, the model's blurry x_0 guess, is for offline "
+                                   "evaluation)")
     timestep_spacing: Optional[TimestepSpacing] = Field(
         None, description="which training steps the sampler visits: leading (official) or trailing (from step "
                           "999 down); omit for the model's default (trailing for v-prediction)")

@@ -108,6 +108,10 @@ CEM_LEVERS = {  # record of a lever tried on the validation world -> (its baseli
     "navigation_validation_noise_it1.json": (CHOSEN_PLANNING, "iterations", 1),
     "navigation_validation_noise_top10.json": (CHOSEN_PLANNING, "topk", 10),
     "navigation_validation_noise_repeats2.json": (CHOSEN_PLANNING, "repeats", 2),
+    "navigation_validation_noise_n16.json": (CHOSEN_PLANNING, "n_candidates", 16),
+    "navigation_validation_noise_skip4.json": (CHOSEN_PLANNING, "time_skip", 4),
+    "navigation_validation_noise_ddim1.json": (CHOSEN_PLANNING, "steps", 1),
+    "navigation_validation_noise_ddim1_n64.json": ("navigation_validation_noise_ddim1.json", "n_candidates", 64),
 }
 
 
