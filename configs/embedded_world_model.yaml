@@ -18,6 +18,7 @@ data:
   min_offset: 1
   max_offset: 8
   len_traj_pred: 8
+  pinned_offset: null  # official: absent; 8 pins every window's first goal at the planners' horizon (not shipped)
 model:
   name: CDiT-Ti/2
   latent_size: 16
