@@ -32,6 +32,8 @@ class Sampler:
     def __post_init__(self):
         if self.kind not in SAMPLERS:
             raise ValueError(f"unknown sampler {self.kind!r}; choose one of {SAMPLERS}")
+        if self.timestep_spacing not in TIMESTEP_SPACINGS:
+            raise ValueError(f"unknown timestep spacing {self.timestep_spacing!r}; choose one of {TIMESTEP_SPACINGS}")
         # One trailing step is the model's single prediction of x_0 from pure noise (its conditional mean
         # under the training loss); one leading step would visit t = 0 only, from pure noise.
         lowest = 1 if self.timestep_spacing == "trailing" else 2
@@ -39,8 +41,6 @@ class Sampler:
             raise ValueError(f"steps must be in {lowest}..1000 with {self.timestep_spacing} spacing, got {self.steps}")
         if not 0.0 <= self.eta <= 1.0:
             raise ValueError(f"eta must be in [0, 1], got {self.eta}")
-        if self.timestep_spacing not in TIMESTEP_SPACINGS:
-            raise ValueError(f"unknown timestep spacing {self.timestep_spacing!r}; choose one of {TIMESTEP_SPACINGS}")
 
     @property
     def respacing(self) -> str:
