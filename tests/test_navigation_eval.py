@@ -218,16 +218,25 @@ def test_similarity_comparison_is_paired_and_bounded_by_the_oracle(tiny_world, t
     wm = WorldModel.from_checkpoint(tiny_checkpoint, device="cpu")
     split = TrajectorySplit.open(tiny_world, tiny_world / "splits" / "test", data_config=tiny_world / "data_config.yaml",
                                  image_size=64, preload=True, progress=False)
+    from nwm.planning.oracle import DatasetOracle
     res = compare_similarities(wm, split, RandomSmoothPolicy(split.spacing), n=2, n_samples=4,
-                               sampler=wm.sampler("ddim", 2), progress=False)
-    assert {"latent", "ssim", "psnr"} <= set(res["similarities"]) and res["n"] == 2
+                               sampler=wm.sampler("ddim", 2), oracle=DatasetOracle(tiny_world, wm), progress=False)
+    assert {"latent", "latent_shift", "ssim", "psnr"} <= set(res["similarities"]) and res["n"] == 2
+    assert set(res["oracle_similarities"]) == set(res["similarities"])  # the true views, the same pools
     oracle, mean = res["pool"]["oracle_pos_diff"]["mean"], res["pool"]["mean_pos_diff"]["mean"]
-    for row in res["similarities"].values():   # no ranking beats the truly nearest sample
+    for row in [*res["similarities"].values(), *res["oracle_similarities"].values()]:
+        # no ranking beats the truly nearest sample
         assert oracle - 1e-9 <= row["pos_diff"]["mean"] and -1 <= row["spearman"]["mean"] <= 1
+    assert res["similarities"]["latent"]["ate_vs_latent"] == {"mean": 0.0, "se": 0.0}
     assert oracle <= mean
+    without = compare_similarities(wm, split, RandomSmoothPolicy(split.spacing), similarities=("latent",), n=2,
+                                   n_samples=4, sampler=wm.sampler("ddim", 2), progress=False)
+    assert without["oracle_similarities"] == {} and without["similarities"]["latent"] == res["similarities"]["latent"]
     if "lpips" not in res["similarities"]:
         assert "lpips" in res["skipped"] and "weights" in res["skipped"]["lpips"]
     assert main(["eval", "--planning", "--compare-similarities", "--checkpoint", str(tiny_checkpoint), *FAST,
                  "--data", str(tiny_world), "--out", str(tmp_path), "--planning-n", "1", "--sample-counts", "3"]) == 0
-    assert "best by final position" in capsys.readouterr().out
-    assert json.loads((tmp_path / "similarities_skip1.json").read_text())["n_samples"] == 3
+    out = capsys.readouterr().out
+    assert "best by final position" in out and "true" in out  # the tiny world's maps are known: oracle rows
+    saved = json.loads((tmp_path / "similarities_skip1.json").read_text())
+    assert saved["n_samples"] == 3 and saved["oracle_similarities"]

@@ -315,6 +315,21 @@ def test_energy_terms_follow_eq_3(wm):
     assert soft(Rollout(latents, poses_of(steps)[0], 0), steps, poses_of(steps)[1]).predicate_penalty.tolist() == [1.5] * 2
 
 
+def test_latent_shift_similarity_forgives_a_small_sideways_shift_only():
+    from nwm.planning.energy import make_similarity
+    goal = torch.randn(1, 4, 16, 16)
+    turned = torch.cat([goal[..., 3:], torch.randn(1, 4, 16, 3)], -1)  # the view moved 3 columns sideways
+    pred = torch.cat([goal, turned, torch.randn(1, 4, 16, 16)])
+    latent, shift = make_similarity("latent"), make_similarity("latent_shift")
+    assert shift(pred, goal)[0].item() == 0 and shift(pred, goal)[1].item() == pytest.approx(0, abs=1e-12)
+    assert latent(pred, goal)[1] < -0.5                       # plain MSE sees only the shift
+    assert shift(pred, goal)[2] < -1.5                        # an unrelated view stays far
+    torch.testing.assert_close(make_similarity("latent_shift", max_shift=0)(pred, goal), latent(pred, goal))
+    assert make_similarity("latent_shift", max_shift=2)(pred, goal)[1] < -0.5   # 3 columns is beyond 2
+    with pytest.raises(ValueError, match="no overlap"):
+        make_similarity("latent_shift", max_shift=16)(pred, goal)
+
+
 def test_ranking_sorts_energies_and_picks_the_argmin(wm):
     ctx = torch.randn(1, 4, 4, 16, 16)
     energy = Energy(wm, goal_latent=torch.randn(4, 16, 16), similarity="latent",

@@ -3,7 +3,8 @@
     E(s_0, a_0..a_{T-1}, s_T) = -S(s_T, s*) + sum_t 1(a_t not in A_valid) + sum_t 1(s_t not in S_safe)
 
 - S is a similarity of the last predicted state and the goal, pluggable by name (``SIMILARITIES``):
-  "latent" (negative MSE in the autoencoder's latent space; no decoding, the cheapest), "ssim" and
+  "latent" (negative MSE in the autoencoder's latent space; no decoding, the cheapest), "latent_shift" (the
+  same at the best small horizontal shift: tolerant of a slight turn), "ssim" and
   "psnr" (on decoded pixels, via ``nwm.metrics.image``), "lpips" (negative LPIPS-Alex, the official
   planning cost, when its weights file is present), "goal_distance" (minus the metres between the two views that a
   learned :mod:`nwm.models.goal_distance` reads off their latents, when trained and shipped). Higher S = more similar.
@@ -58,6 +59,26 @@ class Similarity:
 
 def _latent_similarity() -> Similarity:
     return Similarity("latent", "latent", lambda p, g: -(p.float() - g.float()).pow(2).flatten(1).mean(1))
+
+
+def _latent_shift_similarity(max_shift: int = 4) -> Similarity:
+    """Minus the latent MSE at the best horizontal shift of the prediction against the goal, by up to
+    ``max_shift`` latent columns (the overlap compared): a turn moves the view sideways, so a candidate that
+    stands at the goal facing a little away still matches it. The cheap form of looking around (no extra
+    rollouts), measured on true and imagined views in docs/planning.md (Which similarity)."""
+    if max_shift < 0:
+        raise ValueError(f"max_shift must be non-negative, got {max_shift}")
+
+    def similarity(pred, goal):
+        pred, goal = pred.float(), goal.float().expand_as(pred)
+        width = pred.shape[-1]
+        if max_shift >= width:
+            raise ValueError(f"max_shift {max_shift} leaves no overlap of {width} latent columns")
+        per_shift = [(pred[..., max(s, 0):width + min(s, 0)] - goal[..., max(-s, 0):width + min(-s, 0)])
+                     .pow(2).flatten(1).mean(1) for s in range(-max_shift, max_shift + 1)]
+        return -torch.stack(per_shift).min(0).values
+
+    return Similarity("latent_shift", "latent", similarity)
 
 
 def _ssim_similarity() -> Similarity:
@@ -119,7 +140,7 @@ def _dreamsim_similarity(cache_dir=None) -> Similarity:
 DEFAULT_SIMILARITY = "latent"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
-    "latent": _latent_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
+    "latent": _latent_similarity, "latent_shift": _latent_shift_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
     "dreamsim": _dreamsim_similarity, "goal_distance": _goal_distance_similarity,
 }
 

@@ -60,7 +60,8 @@ from nwm.planning import constraints as C
 from nwm.planning.cem import CEMConfig, plan_cem
 from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed, look_around_offsets
 from nwm.planning.navigation_rows import (ORACLE_BACKENDS, decomposition, example_backends, format_decomposition,
-                                          mean_se, method_rows, plan_example, planner_labels, spearman, to_units,
+                                          mean_se, method_rows, paired_difference, plan_example, planner_labels,
+                                          spearman, to_units,
                                           trajectory_errors)
 from nwm.planning.navigation_set import PlanningEvalDataset
 from nwm.planning.oracle import DatasetOracle
@@ -288,17 +289,19 @@ def _save(results: dict, dataset_dir, out_dir, filename: str) -> dict:
 
 
 def compare_similarities(wm, split: TrajectorySplit, policy_source,
-                         similarities=("latent", "ssim", "psnr", "lpips", "dreamsim"),
+                         similarities=("latent", "latent_shift", "ssim", "psnr", "lpips", "dreamsim"),
                          *, n: int = 30, n_samples: int = 32, goal_offset: int = 8, sampler=None, seed: int = 0,
-                         time_skip: int = 1, progress: bool = True) -> dict:
+                         time_skip: int = 1, oracle: DatasetOracle | None = None, progress: bool = True) -> dict:
     """Which similarity S ranks best (issue: "measure which ranks best and make it the default").
 
     Per example (the least forward-predictable, as Table 2), one pool of ``n_samples`` policy samples is
     rolled out ONCE and every similarity scores the same predicted final frames, so the comparison is
-    paired. Per similarity: the ATE and final-position error of its best-ranked sample, and the Spearman
-    correlation of its energy with the samples' true final-position error (1 = ranks perfectly). The
-    pool's mean and oracle (the truly nearest sample) bound what ranking can do. A similarity whose
-    weights are absent (LPIPS) is reported as skipped, with the reason."""
+    paired. Per similarity: the ATE and final-position error of its best-ranked sample (and the ATE's paired
+    difference vs "latent"), and the Spearman correlation of its energy with the samples' true final-position
+    error (1 = ranks perfectly). With an ``oracle`` (the split's maps known) every similarity also scores the
+    true views at the same candidates (``oracle_similarities``): what the similarity loses by itself, apart
+    from the world model. The pool's mean and oracle (the truly nearest sample) bound what ranking can do. A
+    similarity whose weights are absent (LPIPS) is reported as skipped, with the reason."""
     from tqdm.auto import tqdm
     from nwm.planning.energy import make_similarity, poses_of
     sampler = sampler or wm.sampler()
@@ -309,8 +312,8 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
         except (FileNotFoundError, ImportError) as e:  # weights or a package absent here
             skipped[name] = str(e)
     dataset = PlanningEvalDataset(split, goal_offset=goal_offset, context_size=wm.context_size, n=n)
-    spacing = split.spacing
-    per = {name: {"ate": [], "pos_diff": [], "spearman": []} for name in scorers}
+    backends = ("nwm", "oracle_wm") if oracle is not None else ("nwm",)
+    per = {b: {name: {"ate": [], "pos_diff": [], "spearman": []} for name in scorers} for b in backends}
     pool = {"mean_ate": [], "oracle_ate": [], "mean_pos_diff": [], "oracle_pos_diff": []}
     for i in tqdm(range(len(dataset)), desc="similarities", disable=not progress):
         item = dataset[i]
@@ -320,37 +323,49 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
         generator = torch.Generator().manual_seed(derive_seed(seed, i))
         _, steps = C.policy_steps(policy_source(context_images, goal_image)(n_samples, generator), n_samples)
         rel, world = poses_of(steps)
-        rollout = wm.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler, seed=derive_seed(seed, i, 1),
-                             time_skip=time_skip)
-        gt = item["gt_waypoints"].numpy()[None].repeat(n_samples, 0)
-        errors = trajectory_errors(to_units(rel, spacing), gt)
-        pool["mean_ate"].append(errors["ate"].mean())
-        pool["oracle_ate"].append(errors["ate"][errors["pos_diff"].argmin()])
-        pool["mean_pos_diff"].append(errors["pos_diff"].mean())
-        pool["oracle_pos_diff"].append(errors["pos_diff"].min())
-        for name, similarity in scorers.items():
-            energy = Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent, similarity=similarity)
-            total = energy(rollout, steps, world).total.double().numpy()
-            best = int(np.argmin(total))
-            per[name]["ate"].append(errors["ate"][best])
-            per[name]["pos_diff"].append(errors["pos_diff"][best])
-            per[name]["spearman"].append(spearman(total, errors["pos_diff"]))
-    rows = {name: {k: mean_se(v) for k, v in values.items()} for name, values in per.items()}
-    best = min(rows, key=lambda name: rows[name]["pos_diff"]["mean"]) if rows else None
+        errors = trajectory_errors(to_units(rel, split.spacing), item["gt_waypoints"].numpy()[None].repeat(n_samples, 0))
+        for key, values in (("ate", errors["ate"]), ("pos_diff", errors["pos_diff"])):
+            pool[f"mean_{key}"].append(values.mean())
+            pool[f"oracle_{key}"].append(values[errors["pos_diff"].argmin()])
+        for backend in backends:
+            model = wm if backend == "nwm" else oracle.at(item["traj_name"], item["context_poses"][-1].double().numpy())
+            rollout = model.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler,
+                                    seed=derive_seed(seed, i, 1), time_skip=time_skip)
+            for name, similarity in scorers.items():
+                energy = Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent, similarity=similarity)
+                total = energy(rollout, steps, world).total.double().numpy()
+                best = int(np.argmin(total))
+                per[backend][name]["ate"].append(errors["ate"][best])
+                per[backend][name]["pos_diff"].append(errors["pos_diff"][best])
+                per[backend][name]["spearman"].append(spearman(total, errors["pos_diff"]))
+    rows = {b: _similarity_rows(per[b]) for b in backends}
+    best = min(rows["nwm"], key=lambda name: rows["nwm"][name]["pos_diff"]["mean"]) if rows["nwm"] else None
     return {"protocol": "paired ranking of one rolled-out pool per example by each similarity", "model": wm.name,
             "policy": policy_source.name, "n": len(dataset), "n_samples": n_samples, "goal_offset": goal_offset,
             "time_skip": time_skip, "sampler": {"kind": sampler.kind, "steps": sampler.steps,
                                                    "timestep_spacing": sampler.timestep_spacing},
-            "units": f"waypoint spacing ({spacing:g} m)", "similarities": rows,
-            "pool": {k: mean_se(v) for k, v in pool.items()}, "skipped": skipped, "best_by_final_position": best}
+            "units": f"waypoint spacing ({split.spacing:g} m)", "similarities": rows["nwm"],
+            "oracle_similarities": rows.get("oracle_wm", {}), "pool": {k: mean_se(v) for k, v in pool.items()},
+            "skipped": skipped, "best_by_final_position": best}
+
+
+def _similarity_rows(per: dict[str, dict[str, list]]) -> dict:
+    """Mean ± se per similarity and metric, and the ATE's paired difference vs the "latent" similarity."""
+    rows = {name: {k: mean_se(v) for k, v in values.items()} for name, values in per.items()}
+    if "latent" in per:
+        for name, row in rows.items():
+            row["ate_vs_latent"] = paired_difference(per[name]["ate"], per["latent"]["ate"])
+    return rows
 
 
 def run_similarity_comparison(wm, data: DataSource, *, policy=None, out_dir=None, progress: bool = True,
                               **kwargs) -> dict:
     """Open the test split and the policy as :func:`run_navigation_eval` does, run
-    :func:`compare_similarities` (``kwargs``), write ``similarities_skip<time skip>.json``."""
+    :func:`compare_similarities` (``kwargs``; with the split's oracle where its maps are known), write
+    ``similarities_skip<time skip>.json``."""
     split, source = _split_and_policy(wm, data, policy, kwargs.get("goal_offset", 8), progress)
-    results = compare_similarities(wm, split, source, progress=progress, **kwargs)
+    oracle = None if DatasetOracle.unavailable_reason(split.root) else DatasetOracle(split.root, wm)
+    results = compare_similarities(wm, split, source, progress=progress, oracle=oracle, **kwargs)
     return _save(results, data.root, out_dir, f"similarities_skip{results['time_skip']}.json")
 
 
@@ -359,12 +374,16 @@ def format_similarity_table(results: dict) -> str:
     lines = [f"Similarity comparison: {results['n']} examples x {results['n_samples']} {results['policy']} samples, "
              f"one rollout each (time skip {results['time_skip']}), scored by every similarity; "
              f"units: {results['units']}",
-             f"  {'similarity':<12} {'ATE of best':>16} {'final pos':>16} {'Spearman(E, err)':>18}"]
-    for name, r in results["similarities"].items():
-        lines.append(f"  {name:<12} {pm(r['ate']):>16} {pm(r['pos_diff']):>16} {pm(r['spearman']):>18}")
+             f"  {'views':<12} {'similarity':<14} {'ATE of best':>16} {'vs latent':>16} {'final pos':>16} "
+             f"{'Spearman(E, err)':>18}"]
+    for views, rows in (("imagined", results["similarities"]), ("true", results.get("oracle_similarities", {}))):
+        for name, r in rows.items():
+            versus = pm(r["ate_vs_latent"]) if "ate_vs_latent" in r else ""
+            lines.append(f"  {views:<12} {name:<14} {pm(r['ate']):>16} {versus:>16} {pm(r['pos_diff']):>16} "
+                         f"{pm(r['spearman']):>18}")
     p = results["pool"]
-    lines.append(f"  {'pool mean':<12} {pm(p['mean_ate']):>16} {pm(p['mean_pos_diff']):>16}")
-    lines.append(f"  {'oracle':<12} {pm(p['oracle_ate']):>16} {pm(p['oracle_pos_diff']):>16}")
+    lines.append(f"  {'pool mean':<27} {pm(p['mean_ate']):>16} {'':>16} {pm(p['mean_pos_diff']):>16}")
+    lines.append(f"  {'oracle':<27} {pm(p['oracle_ate']):>16} {'':>16} {pm(p['oracle_pos_diff']):>16}")
     lines += [f"  skipped {name}: {why}" for name, why in results["skipped"].items()]
-    lines.append(f"  best by final position: {results['best_by_final_position']}")
+    lines.append(f"  best by final position (imagined views): {results['best_by_final_position']}")
     return "\n".join(lines)
