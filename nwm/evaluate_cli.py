@@ -98,7 +98,7 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--similarity", default=DEFAULT_SIMILARITY, choices=list(SIMILARITIES), help="--planning: energy similarity")
     p.add_argument("--look-around", type=float, nargs="+", default=[0.0], metavar="RAD",
                    help="--planning: yaw offsets (rad) the energy looks around by from each candidate's final "
-                        "position, the best view scoring it (docs/planning.md, Looking around); one rollout each")
+                        "position, the best view scoring it (docs/planning-validation.md, Looking around); one rollout each")
     p.add_argument("--plan-seed", type=int, default=0, help="--planning: seed of the planners' samples and rollouts")
     p.add_argument("--constraints", nargs="*", choices=PAPER_CONSTRAINTS, default=list(PAPER_CONSTRAINTS),
                    help="--planning: the constraint table's constraints (none: skip the table, 3 CEM plans less "

@@ -42,7 +42,7 @@ PRESETS = {
 }
 MAX_RESULTS = 32
 # Planning imagines the goal frame in one prediction: on the validation world the energies ranked NoMaD's samples
-# better so than through 8 imagined frames (docs/planning.md, Which similarity), at an eighth of the cost.
+# better so than through 8 imagined frames (docs/planning-validation.md, Which similarity), at an eighth of the cost.
 PLANNING_TIME_SKIP = 8
 SELECTED_COLOUR = (245, 158, 11)   # the page's highlight (web/style.css, #f59e0b)
 

@@ -341,7 +341,7 @@ class RankRequest(Strict):
     preset: Optional[Annotated[str, StringConstraints(pattern=r"^[a-z_]{1,40}$")]] = None
     world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
     # Straight ahead by default: on the validation world looking around moved the learned model's plans within error
-    # and the oracle's by far more (docs/planning.md, Looking around)
+    # and the oracle's by far more (docs/planning-validation.md, Looking around)
     look_around: list[LookYaw] = Field(default_factory=lambda: [0.0], max_length=MAX_LOOKS,
                                        description="yaw offsets (rad), 0 among them: each candidate's final position "
                                                    "is imagined once per offset and its best view scores it")

@@ -72,6 +72,19 @@ def test_the_planning_time_skip_is_the_better_of_the_validation_comparisons():
         assert row["ate"]["mean"] < other["similarities"][name]["ate"]["mean"], name
 
 
+def test_no_similarity_beats_the_default_on_the_imagined_views_of_the_validation_world():
+    """One pool of 32 per example scored by every similarity on imagined and on true views: on the imagined
+    ones (what planning meets) none is below latent MSE by 2 standard errors of the paired difference, while
+    on the true views the shift-tolerant one is (what the record says: the energy would read a better view)."""
+    from nwm.planning.energy import DEFAULT_SIMILARITY
+    compared = record("validation_similarities_oracle.json")
+    assert compared["dataset"] == VALIDATION_WORLD and compared["n"] >= 80 and DEFAULT_SIMILARITY == "latent"
+    for name, row in compared["similarities"].items():
+        assert row["ate_vs_latent"]["mean"] >= -2 * row["ate_vs_latent"]["se"], name
+    shift = compared["oracle_similarities"]["latent_shift"]["ate_vs_latent"]
+    assert shift["mean"] < -2 * shift["se"]
+
+
 def paired_cem_ate(other: dict, baseline: dict) -> np.ndarray:
     """Per example, ``other``'s CEM ATE minus ``baseline``'s (the same validation examples)."""
     base = {(e["traj_name"], e["curr_time"]): e["errors"]["nwm_cem"]["ate"] for e in baseline["examples"]}

@@ -17,7 +17,7 @@
 - Looking around (``look_around``, yaw offsets in rad): S of a candidate is its best over views imagined from its
   final position turned by each offset (the last step's yaw changed, so the position stays). A view's similarity
   to the goal image mixes where the robot stands with where it faces; the navigation metrics score where it
-  stands, and the best turned view separates the two (docs/planning.md, Looking around). ``score_candidates``
+  stands, and the best turned view separates the two (docs/planning-validation.md, Looking around). ``score_candidates``
   rolls each candidate out once per offset, with the same noise.
 - Instead of -S, a ``goal_term(rollout, steps, world_poses) -> (B,)`` may be given: any analytic
   objective, e.g. :meth:`Energy.pose_target` (distance of the final pose to a target pose), which
@@ -65,7 +65,7 @@ def _latent_shift_similarity(max_shift: int = 4) -> Similarity:
     """Minus the latent MSE at the best horizontal shift of the prediction against the goal, by up to
     ``max_shift`` latent columns (the overlap compared): a turn moves the view sideways, so a candidate that
     stands at the goal facing a little away still matches it. The cheap form of looking around (no extra
-    rollouts), measured on true and imagined views in docs/planning.md (Which similarity)."""
+    rollouts), measured on true and imagined views in docs/planning-validation.md (Which similarity)."""
     if max_shift < 0:
         raise ValueError(f"max_shift must be non-negative, got {max_shift}")
 
