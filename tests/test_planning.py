@@ -259,6 +259,20 @@ def test_cem_hard_plans_satisfy_their_constraints_on_many_seeds():
             assert model.batches[:2] == [24, 24]  # N x R in one batch per iteration
 
 
+def test_a_projected_speed_limit_orders_candidates_by_energy_alone():
+    """A scaled step lands a rounding over its limit (1e-8 m); that is no violation, so it must not order the
+    candidates: CEM's elites under a speed limit are its lowest energies (they were not, before)."""
+    rule = MaxSpeed(0.2)
+    steps = rule.project(torch.randn(32, 8, 3, generator=torch.Generator().manual_seed(0)) * 0.3)
+    report = evaluate(steps, poses_of(steps)[1], (rule,))
+    assert (report.hard_counts == 0).all() and (report.hard_excess == 0).all()
+    energy = Energy.pose_target((1.5, 0.8, 0.3), constraints=[rule])
+    result = plan_cem(PoseOnlyModel(), CTX, energy, CEMConfig(parameterisation="per_step", n_candidates=16, topk=4,
+                                                              iterations=1, repeats=1), seed=0)
+    first = result.iterations[0]
+    assert first.feasible.all() and first.elites.tolist() == torch.argsort(first.energies)[:4].tolist()
+
+
 def test_cem_avoids_a_hard_zone_or_says_it_cannot():
     zone = ForbiddenCircle(center=(1.0, 0.0), radius=0.3)
     energy = Energy.pose_target((2.0, 0.0, 0.0), constraints=[zone])

@@ -425,6 +425,7 @@ def evaluate(steps: torch.Tensor, world_poses: torch.Tensor, constraints: Sequen
     for i, c in enumerate(constraints):
         excess = c.excess(steps, world_poses).double()
         bad = excess > TOLERANCE
+        excess = torch.where(bad, excess, 0.0)  # a projection's rounding (1e-8 over) must not order candidates
         n = bad.sum(-1)
         per_step[f"{i}:{c.kind}"] = bad
         counts += n
