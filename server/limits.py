@@ -9,7 +9,7 @@ from functools import lru_cache
 
 from pydantic import BaseModel
 
-from server.schemas import (DatasetRef, PlanRequest, RankRequest, SamplerSettings, WorkspaceReplay, WorldRef)
+from server.schemas import DatasetRef, SamplerSettings, WorkspacePlan, WorkspaceReplay, WorldRef
 from server.settings import Settings
 
 
@@ -59,6 +59,6 @@ def request_limits(settings: Settings) -> dict[str, Limit]:
         "map_seed": schema_limit(WorldRef, "seed", "Map seed"),
         "frame_t": schema_limit(DatasetRef, "t", "Frame t"),
         "replay_steps": schema_limit(WorkspaceReplay, "steps", "Replay steps").capped(settings.max_rollout_steps),
-        "rank_n": schema_limit(RankRequest, "n", "Samples to rank"),
-        "plan_n": schema_limit(PlanRequest, "n", "CEM population"),
+        # the page's and the scene's one planning field: samples ranked, or the CEM population
+        "planning_n": schema_limit(WorkspacePlan, "n", "Samples (ranked, or the CEM population)"),
     }

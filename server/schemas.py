@@ -329,6 +329,17 @@ class CandidateRef(Strict):
     index: int = Field(..., ge=-1, le=255, description="the candidate's index (-1: the CEM plan itself)")
 
 
+class WorkspacePlan(Strict):
+    """Rank or plan toward a workspace's goal (what the page and the scene send)."""
+    n: int = Field(32, ge=2, le=64, description="samples ranked, or the CEM population (32: as Table 2 measured)")
+    horizon: int = Field(8, ge=1, le=32)
+    preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
+    world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
+    time_skip: Optional[int] = Field(None, ge=1, le=16, description=(
+        "frames composed into one prediction while planning; omit for 8 where it divides the horizon (the planning "
+        "time skip of docs/planning.md), else the workspace's"))
+
+
 class RankRequest(Strict):
     world: WorldRef
     start: Pose

@@ -8,6 +8,8 @@ compare with, and leaving it for a map start forgets that line.
 """
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -64,6 +66,21 @@ def rank_four(page, ws, ex) -> None:
     page.wait_for_function("document.querySelectorAll('#ranking-table tbody tr').length === 4 && "
                            "!document.getElementById('ranking-table').hidden")
     page.wait_for_function("document.getElementById('zone-info').textContent.includes('candidates violate')")
+
+
+def test_a_ranking_locks_its_buttons_until_it_ends_and_says_how_long_it_took(opened):
+    page, ws, ex = opened
+    ex.set_goal(ws, ws.start + np.array([1.2, 0.3, 0.0]))   # a request of its own: no cached result answers it
+    page.evaluate("""() => { window.locks = []; const b = document.getElementById('rank');
+        new MutationObserver(() => window.locks.push(b.disabled)).observe(b, {attributes: true, attributeFilter: ['disabled']}); }""")
+    page.locator("#rank-n").fill("3")
+    page.locator("#rank").click()
+    page.wait_for_function("document.querySelectorAll('#ranking-table tbody tr').length === 3")
+    page.wait_for_function("!document.getElementById('rank').disabled")
+    locks = page.evaluate("window.locks")
+    assert True in locks and locks[-1] is False           # locked while it ran (no second job), free after
+    assert page.locator("#plan-cancel").is_disabled() and page.locator("#plan").is_enabled()
+    assert re.search(r"ranked; best #\d+ .* · \d+\.\d s$", text(page, "#plan-info"))
 
 
 def test_the_film_strip_follows_the_timeline(opened):

@@ -67,7 +67,7 @@ def test_readiness_names_the_warm_up_and_the_failure():
 
 def test_options_publish_the_schemas_limits_capped_by_the_server(tmp_path):
     from server.app import create_app
-    from server.schemas import MAX_SAMPLES, SamplerSettings
+    from server.schemas import MAX_SAMPLES, SamplerSettings, WorkspacePlan
     from server.settings import Settings
     app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False, max_samples=12,
                               max_rollout_steps=40), start_worker=False)
@@ -81,6 +81,13 @@ def test_options_publish_the_schemas_limits_capped_by_the_server(tmp_path):
     assert limits["map_seed"]["maximum"] == 1_999_999        # the schema's exclusive bound, one in
     assert limits["seed"]["minimum"] == 0
     assert SamplerSettings.model_fields["steps"].default >= limits["steps"]["minimum"]
+    # the page's planning field checks what the workspace endpoints it posts to accept (not /rank's 128)
+    workspace_n = WorkspacePlan.model_json_schema()["properties"]["n"]
+    assert (limits["planning_n"]["minimum"], limits["planning_n"]["maximum"]) == (workspace_n["minimum"],
+                                                                                   workspace_n["maximum"])
+    page = (Path(__file__).resolve().parents[1] / "web" / "index.html").read_text()
+    named = set(re.findall(r'data-limit="([a-z_]+)"', page))
+    assert "planning_n" in named and named <= set(limits)   # every field the page checks has its limit
 
 
 def test_wall_frames_marks_the_steps_through_a_wall():
@@ -114,8 +121,9 @@ def ranking_table_reads() -> tuple[set[str], set[str]]:
 def test_the_page_shows_a_ranking_in_the_ranking_table():
     assert 'id="ranking-table"' in (WEB / "index.html").read_text()
     app = (WEB / "app.js").read_text()
-    assert 'import { drawFan, forgetCandidates, pickCandidate, showRankingTable } from "./ranking.js";' in app
+    assert ('import { drawFan, forgetCandidates, pickCandidate, planBusy, planSummary, showRankingTable } from '
+            '"./ranking.js";') in app
     assert 'showRankingTable($("ranking-table"), r,' in app   # on each rank_done / plan_done result
     result, candidate = ranking_table_reads()
-    assert result == {"id", "start", "order", "candidates", "best", "energy_truth_spearman"}
+    assert result == {"id", "start", "order", "candidates", "best", "energy_truth_spearman", "message"}
     assert candidate == {"index", "energy", "feasible", "poses", "goal_error_m", "colour"}

@@ -3,7 +3,7 @@ import { api, followReadiness } from "./api.js";
 import * as charts from "./charts.js";
 import { setUpDrive } from "./drive.js";
 import { FormError, readField, readFields, setLimits, showServerErrors } from "./forms.js";
-import { drawFan, forgetCandidates, pickCandidate, showRankingTable } from "./ranking.js";
+import { drawFan, forgetCandidates, pickCandidate, planBusy, planSummary, showRankingTable } from "./ranking.js";
 
 const $ = (id) => document.getElementById(id);
 // Show a value set through the API even when the menu does not list it (else it would read back as "").
@@ -251,7 +251,7 @@ function followEvents() {
   es.addEventListener("rollout_failed", (e) => { const d = JSON.parse(e.data); $("cancel").disabled = true; toast(`rollout ${d.status}: ${d.error}`, true); });
   es.addEventListener("frame", (e) => selectFrame(JSON.parse(e.data).frame, false));
   es.addEventListener("session_saved", () => refreshSessions());
-  ["rank_done", "plan_done", "plan_progress", "plan_failed"].forEach((t) => es.addEventListener(t, (e) => onPlanEvent(t, JSON.parse(e.data))));
+  ["plan_started", "rank_done", "plan_done", "plan_progress", "plan_failed"].forEach((t) => es.addEventListener(t, (e) => onPlanEvent(t, JSON.parse(e.data))));
 }
 
 // ------------------------------------------------------------------------------------- rollouts
@@ -352,31 +352,30 @@ async function loadPresets() {
   } catch (e) { $("plan-info").textContent = e.message; $("rank").disabled = $("plan").disabled = true; }
 }
 $("goal-from-path").addEventListener("click", async () => {
-  const ws = state.wsState, p = state.path;
-  if (!p || !p.poses.length) { $("plan-info").textContent = "draw a path first: its end becomes the goal"; return; }
+  const p = state.path, say = (m) => { $("plan-info").textContent = m; };
+  if (!p || !p.poses.length) { say("draw a path first: its end becomes the goal"); return; }
   const g = p.poses[p.poses.length - 1];
-  await api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x: g[0], y: g[1], yaw: g[2] } }).catch((e) => { $("plan-info").textContent = e.message; });
+  await api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x: g[0], y: g[1], yaw: g[2] } })
+    .then(() => say(`goal set at the path's end (${g[0].toFixed(2)}, ${g[1].toFixed(2)}): rank or plan toward it`), (e) => say(e.message));
 });
 async function planRun(kind) {
   const say = (m) => { $("plan-info").textContent = m; };
-  try { const n = readField($("rank-n")), plan = state.limits.plan_n;
-    if (kind === "plan" && n < plan.minimum) { say(`Not sent: a CEM population needs at least ${plan.minimum} samples.`); return; }
+  try { const n = readField($("rank-n"));
     if (!(await pushSettings(say))) return;
     const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null, world_model: $("world-model").value }, say);
-    state.jobId = j.id; say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+    if (!["done", "error", "cancelled", "timeout"].includes(j.status)) { state.planJob = { id: j.id, t0: performance.now() }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
   } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }
 $("rank").addEventListener("click", () => planRun("rank"));
 $("plan").addEventListener("click", () => planRun("plan"));
-async function onPlanEvent(type, d) {
-  if (type === "plan_failed") { $("plan-info").textContent = `planning failed: ${d.error}`; return; }
+$("plan-cancel").addEventListener("click", () => { if (state.planJob) api("DELETE", `/api/jobs/${state.planJob.id}`).catch(() => {}); });
+async function onPlanEvent(type, d) {   // every client's jobs on this workspace (the scene's too) keep the buttons honest
+  if (type === "plan_started") { planBusy(true); return; }
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
+  const took = state.planJob ? (performance.now() - state.planJob.t0) / 1000 : null; state.planJob = null; planBusy(false);
+  if (type === "plan_failed") { $("plan-info").textContent = `planning ${d.status}: ${d.error || "no result"}`; return; }
   const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r; state.selected = null; state.planSeq = d.seq;
-  const viol = r.candidates.filter((k) => !k.feasible).length;
-  const near = Math.min(...r.candidates.map((k) => k.goal_error_m));
-  $("plan-info").textContent = (r.message || `${r.candidates.length} candidates; best #${r.best}`) +
-    (viol ? ` · ${viol} violate a constraint (grey)` : "") +
-    ` · best ends ${r.candidates[r.best].goal_error_m.toFixed(2)} m from the goal (nearest candidate ${near.toFixed(2)} m)`;
+  $("plan-info").textContent = planSummary(r, took);
   charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo(); forgetCandidates();
   showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
 }

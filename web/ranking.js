@@ -82,3 +82,21 @@ export function drawFan(g, result, selected, toPx) {
   g.strokeStyle = "#f59e0b"; g.lineWidth = 4; trace(sel.poses);
   const [ex, ey] = toPx(...sel.poses.at(-1)); g.beginPath(); g.arc(ex, ey, 5, 0, 7); g.stroke();
 }
+
+// The line under a result: what it is, what violates, how near its best ends to the goal (where the map tells),
+// and, for the page's own request, how long it took from the click.
+export function planSummary(result, tookSeconds) {
+  const viol = result.candidates.filter((candidate) => !candidate.feasible).length;
+  const errors = result.candidates.map((candidate) => candidate.goal_error_m).filter((e) => e !== null && e !== undefined);
+  const best = result.candidates[result.best].goal_error_m;
+  return (result.message || `${result.candidates.length} candidates; best #${result.best}`) +
+    (viol ? ` · ${viol} violate a constraint (grey)` : "") +
+    (best !== null && best !== undefined ? ` · best ends ${best.toFixed(2)} m from the goal (nearest candidate ${Math.min(...errors).toFixed(2)} m)` : "") +
+    (tookSeconds !== null ? ` · ${tookSeconds.toFixed(1)} s` : "");
+}
+
+// While a ranking or plan runs (this page's or another client's on the workspace): no second one, and Cancel.
+export function planBusy(on) {
+  document.getElementById("rank").disabled = document.getElementById("plan").disabled = on;
+  document.getElementById("plan-cancel").disabled = !on;
+}

@@ -9,7 +9,8 @@ from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
 from server.schemas import (MAX_ZONES, PLAN_ID_PATTERN, PLANNING_WORLD_MODEL_HELP, CandidateRef, Circle,
-                            PlanningWorldModel, PlanRequest, RankRequest, Rect)
+                            PlanningWorldModel, PlanRequest, RankRequest, Rect,
+                            WorkspacePlan)
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
 
@@ -50,17 +51,6 @@ def result(plan_id: IdPath, ex: ExplorerDep):
 
 
 # --- the same, on a workspace (what the page and the scene use) --------------------------------------------
-
-class WorkspacePlan(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    n: int = Field(32, ge=2, le=64, description="samples ranked, or the CEM population (32: as Table 2 measured)")
-    horizon: int = Field(8, ge=1, le=32)
-    preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$")
-    world_model: PlanningWorldModel = Field("model", description=PLANNING_WORLD_MODEL_HELP)
-    time_skip: Optional[int] = Field(None, ge=1, le=16, description=(
-        "frames composed into one prediction while planning; omit for 8 where it divides the horizon (the planning "
-        "time skip of docs/planning.md), else the workspace's"))
-
 
 class ZonesBody(BaseModel):
     model_config = ConfigDict(extra="forbid")

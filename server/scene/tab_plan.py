@@ -20,7 +20,7 @@ class PlanTab(ViewBase):
     def build_plan_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
         # 32: the population and the pool the test-map Table 2 measured (docs/planning.md)
-        sl_n = gui.add_slider("Policy samples", *request_limits(ex.settings)["rank_n"].bounds, 1, 32)
+        sl_n = gui.add_slider("Policy samples", *request_limits(ex.settings)["planning_n"].bounds, 1, 32)
         self.dd_preset = gui.add_dropdown("Constraint", [NO_PRESET], initial_value=NO_PRESET)
 
         @self.dd_preset.on_update
