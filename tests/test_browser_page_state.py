@@ -83,6 +83,24 @@ def test_a_ranking_locks_its_buttons_until_it_ends_and_says_how_long_it_took(ope
     assert re.search(r"ranked; best #\d+ .* · \d+\.\d s$", text(page, "#plan-info"))
 
 
+def test_the_oracles_ranking_keeps_the_models_beside_it_dashed(opened):
+    page, ws, ex = opened
+    ex.set_goal(ws, ws.start + np.array([1.0, -0.4, 0.0]))
+    page.locator("#rank-n").fill("3")
+    slate = """() => { const d = document.getElementById('minimap-overlay').getContext('2d').getImageData(0, 0, 256, 256).data;
+        let k = 0; for (let i = 0; i < d.length; i += 4) if (Math.abs(d[i] - 51) + Math.abs(d[i+1] - 65) + Math.abs(d[i+2] - 85) < 30) k++; return k; }"""
+    for world_model, told in (("model", "ranked; best"), ("oracle", "the model's best (dashed) ends")):
+        page.locator("#world-model").select_option(world_model)
+        page.locator("#rank").click()
+        page.wait_for_function(f"document.getElementById('plan-info').textContent.includes({told!r}) && "
+                               "!document.getElementById('rank').disabled")
+        if world_model == "model":
+            alone = page.evaluate(slate)
+    assert "(rolled out by the oracle" in text(page, "#plan-info")
+    assert page.evaluate(slate) > alone + 5                 # the model's best path, dashed, beside the oracle's fan
+    page.locator("#world-model").select_option("model")
+
+
 def test_the_film_strip_follows_the_timeline(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])

@@ -4,6 +4,7 @@ import * as charts from "./charts.js";
 import { setUpDrive } from "./drive.js";
 import { FormError, readField, readFields, setLimits, showServerErrors } from "./forms.js";
 import { drawFan, forgetCandidates, pickCandidate, planBusy, planSummary, showRankingTable } from "./ranking.js";
+import { comparisonLine, drawOther, otherWorldModel } from "./compare.js";
 
 const $ = (id) => document.getElementById(id);
 // Show a value set through the API even when the menu does not list it (else it would read back as "").
@@ -183,6 +184,7 @@ function drawMinimapOverlay() {
   g.strokeStyle = "#000"; g.beginPath(); g.moveTo(sx, sy); g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw)); g.stroke();
   if (ws.goal) { const [gx, gy] = mapPx(ws.goal[0], ws.goal[1]); g.fillStyle = "#c81ec8"; g.fillRect(gx - 4, gy - 4, 8, 8); }
   if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, mapPx);
+  if (state.other) drawOther(g, state.other, mapPx);   // on top: it may share a line with the fan
 }
 // minimap tools: click (waypoint / start / goal) or drag (forbidden rectangle / circle)
 function evMap(ev) { const r = $("minimap-overlay").getBoundingClientRect();
@@ -366,22 +368,21 @@ async function planRun(kind) {
     if (!["done", "error", "cancelled", "timeout"].includes(j.status)) { state.planJob = { id: j.id, t0: performance.now() }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
   } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }
-$("rank").addEventListener("click", () => planRun("rank"));
-$("plan").addEventListener("click", () => planRun("plan"));
+["rank", "plan"].forEach((kind) => $(kind).addEventListener("click", () => planRun(kind)));
 $("plan-cancel").addEventListener("click", () => { if (state.planJob) api("DELETE", `/api/jobs/${state.planJob.id}`).catch(() => {}); });
 async function onPlanEvent(type, d) {   // every client's jobs on this workspace (the scene's too) keep the buttons honest
   if (type === "plan_started") { planBusy(true); return; }
   if (type === "plan_progress") { $("plan-info").textContent = `CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`; return; }
   const took = state.planJob ? (performance.now() - state.planJob.t0) / 1000 : null; state.planJob = null; planBusy(false);
   if (type === "plan_failed") { $("plan-info").textContent = `planning ${d.status}: ${d.error || "no result"}`; return; }
-  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.plan = r; state.selected = null; state.planSeq = d.seq;
-  $("plan-info").textContent = planSummary(r, took);
+  const r = await api("GET", `/api/planning/results/${d.plan_id}`); state.other = otherWorldModel(r, state.plan, state.other);
+  state.plan = r; state.selected = null; state.planSeq = d.seq; $("plan-info").textContent = planSummary(r, took) + comparisonLine(state.other);
   charts.drawEnergyBars($("energy-bars"), state.plan); drawMinimapOverlay(); zoneInfo(); forgetCandidates();
   showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
 }
 function selectCandidate(i) { state.selected = i; drawMinimapOverlay(); pickCandidate(state.ws, state.plan, i, (m) => { $("plan-info").textContent = m; }); }
 function forgetPlan() {   // the workspace left it behind (a new map, a dataset start): so do its views here
-  state.plan = state.selected = null; $("plan-info").textContent = ""; forgetCandidates(); zoneInfo();
+  state.plan = state.selected = state.other = null; $("plan-info").textContent = ""; forgetCandidates(); zoneInfo();
   const bars = $("energy-bars"); bars.getContext("2d").clearRect(0, 0, bars.width, bars.height);
 }
 $("energy-bars").addEventListener("click", async (ev) => {   // click a bar: roll that candidate out
