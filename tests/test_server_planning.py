@@ -35,6 +35,21 @@ def start(client):
     return client.get("/api/worlds/yard/5/start").json()
 
 
+def test_the_queue_is_told_one_prediction_per_time_skip(client, start):
+    """A planning job's estimate (what its ETA starts from) counts the frames each candidate imagines: at time
+    skip 8 a horizon of 8 is one prediction, not eight (the page showed 7.4 s for a 2 s ranking)."""
+    from server.schemas import RankRequest
+    ex = client.app_state.explorer
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": start["yaw"]}
+    for skip, predictions in ((8, 1), (2, 4)):
+        body = RankRequest(world={"family": "yard", "seed": 5}, start=start, goal=goal, n=8, horizon=8,
+                           settings={**FAST, "time_skip": skip})
+        job = ex.planner.submit("rank", body)
+        assert job.estimate_s == pytest.approx(ex.engine.cost_s(predictions, FAST["steps"], 8))
+        wait_for(lambda: job.status not in ("queued", "running"), 60)
+        assert job.status == "done", job.error
+
+
 def test_presets(client):
     names = {p["name"] for p in client.get("/api/planning/presets").json()["presets"]}
     assert {"forward_first", "left_right_first", "straight_then_forward", "no_left_turns"} <= names
