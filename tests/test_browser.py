@@ -165,7 +165,7 @@ def test_explorer_in_chromium(live):
             wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/15") is not None, 30, "fan in the scene")
             res = ex.planner.get(ws.rank_id)
             assert len(res.json["candidates"]) == 16
-            assert view.client.scene.get_handle_by_name("/fan/lines") is not None
+            wait_for(lambda: view.client.scene.get_handle_by_name("/fan/lines") is not None, 10, "lines after the knobs")
             colours = {tuple(view.client.scene.get_handle_by_name(f"/fan_ends/{i}").color) for i in range(16)}
             assert (255, 215, 0) in colours and len(colours) > 3
             bars = page.evaluate("""() => { const c = document.getElementById('energy-bars');

@@ -180,7 +180,9 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         r = client.post("/api/planning/workspaces/plan-tab/rank", json={"n": 8, "horizon": 4})
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rank_id is not None, 60)
-        wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/7") is not None)
+        # the lines node comes after the last knob (draw_fan): wait for both, not the knob alone
+        wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/7") is not None
+                 and view.client.scene.get_handle_by_name("/fan/lines") is not None)
         res = ex.planner.get(ws.rank_id).json
         best = view.client.scene.get_handle_by_name("/fan/best")
         assert tuple(best.color) == (255, 215, 0)
