@@ -361,11 +361,11 @@ $("goal-from-path").addEventListener("click", async () => {
     .then(() => say(`goal set at the path's end (${g[0].toFixed(2)}, ${g[1].toFixed(2)}): rank or plan toward it`), (e) => say(e.message));
 });
 async function planRun(kind) {
-  const say = (m) => { $("plan-info").textContent = m; };
+  const say = (m) => { $("plan-info").textContent = m; }, t0 = performance.now();   // the click: what the person waits
   try { const n = readField($("rank-n"));
     if (!(await pushSettings(say))) return;
     const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null, world_model: $("world-model").value }, say);
-    if (!["done", "error", "cancelled", "timeout"].includes(j.status)) { state.planJob = { id: j.id, t0: performance.now() }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+    if (!["done", "error", "cancelled", "timeout"].includes(j.status)) { state.planJob = { id: j.id, t0 }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
   } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }
 ["rank", "plan"].forEach((kind) => $(kind).addEventListener("click", () => planRun(kind)));
