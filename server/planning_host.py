@@ -150,7 +150,7 @@ class PlanningHost:
             return record.json
         # The learned model's cost for the oracle too: an upper bound (it renders and encodes instead of
         # sampling), kept because the renderer's speed is not measured at start-up as the model's is.
-        predictions = -(-body.horizon // ran.time_skip)  # a candidate's imagined frames: one per time skip
+        predictions = body.horizon // ran.time_skip  # a candidate's imagined frames (the request checks it divides)
         estimate = ex.engine.cost_s(predictions, ran.steps, body.n) * len(body.look_around)  # a rollout per look
         if kind != "rank":
             estimate *= body.iterations * body.repeats

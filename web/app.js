@@ -365,7 +365,7 @@ async function planRun(kind) {
   try { const n = readField($("rank-n"));
     if (!(await pushSettings(say))) return;
     const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, { n, preset: $("preset").value || null, world_model: $("world-model").value }, say);
-    if (!["done", "error", "cancelled", "timeout"].includes(j.status)) { state.planJob = { id: j.id, t0 }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+    if (["queued", "running"].includes(j.status)) { state.planJob = { id: j.id, t0 }; planBusy(true); } say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
   } catch (e) { say(e instanceof FormError ? `Not sent: ${e.message}` : e.message); }
 }
 ["rank", "plan"].forEach((kind) => $(kind).addEventListener("click", () => planRun(kind)));

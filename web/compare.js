@@ -1,6 +1,7 @@
 // The learned model's result beside the oracle's: after ranking or planning with one world model, the latest
 // result of the other one on the same problem (start, goal, kind) stays on the minimap, dashed, so a person sees
 // where the model's plan and a perfect model's plan part.
+import { tracePath } from "./ranking.js";
 
 const samePlace = (a, b) => JSON.stringify([a.kind, a.start, a.goal]) === JSON.stringify([b.kind, b.start, b.goal]);
 
@@ -25,8 +26,6 @@ export function comparisonLine(other) {
 
 // toPx(x, y) -> [px, py] places a world point.
 export function drawOther(g, other, toPx) {
-  const points = [[other.start[0], other.start[1]], ...proposedPoses(other)];
   g.strokeStyle = other.world_model === "oracle" ? "#0ea5e9" : "#334155"; g.lineWidth = 3; g.setLineDash([6, 4]);
-  g.beginPath(); points.forEach(([x, y], j) => { const [px, py] = toPx(x, y); if (j) g.lineTo(px, py); else g.moveTo(px, py); });
-  g.stroke(); g.setLineDash([]);
+  tracePath(g, other.start, proposedPoses(other), toPx); g.setLineDash([]);
 }

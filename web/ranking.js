@@ -73,14 +73,19 @@ export function forgetCandidates() {
 // The fan on the minimap: each candidate in its energy's colour (the best thicker, a violating one dashed),
 // the selected one amber on top. toPx(x, y) -> [px, py] places a world point.
 export function drawFan(g, result, selected, toPx) {
-  const trace = (poses) => { g.beginPath(); [[result.start[0], result.start[1]], ...poses].forEach(([x, y], j) => {
-    const [px, py] = toPx(x, y); if (j) g.lineTo(px, py); else g.moveTo(px, py); }); g.stroke(); };
+  const trace = (poses) => tracePath(g, result.start, poses, toPx);
   result.candidates.forEach((candidate, i) => { g.strokeStyle = `rgb(${candidate.colour})`; g.lineWidth = i === result.best ? 3 : 1;
     g.setLineDash(candidate.feasible === false ? [3, 3] : []); trace(candidate.poses); });
   g.setLineDash([]);
   const sel = result.candidates[selected]; if (!sel) return;
   g.strokeStyle = "#f59e0b"; g.lineWidth = 4; trace(sel.poses);
   const [ex, ey] = toPx(...sel.poses.at(-1)); g.beginPath(); g.arc(ex, ey, 5, 0, 7); g.stroke();
+}
+
+// A path from ``start`` (x, y, ...) through ``poses``, stroked in the context's current style.
+export function tracePath(g, start, poses, toPx) {
+  g.beginPath(); [[start[0], start[1]], ...poses].forEach(([x, y], j) => {
+    const [px, py] = toPx(x, y); if (j) g.lineTo(px, py); else g.moveTo(px, py); }); g.stroke();
 }
 
 // The line under a result: what it is, what violates, how near its best ends to the goal (where the map tells),

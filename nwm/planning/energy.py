@@ -140,8 +140,9 @@ def _dreamsim_similarity(cache_dir=None) -> Similarity:
 DEFAULT_SIMILARITY = "latent"
 
 SIMILARITIES: dict[str, Callable[..., Similarity]] = {
-    "latent": _latent_similarity, "latent_shift": _latent_shift_similarity, "ssim": _ssim_similarity, "psnr": _psnr_similarity, "lpips": _lpips_similarity,
-    "dreamsim": _dreamsim_similarity, "goal_distance": _goal_distance_similarity,
+    "latent": _latent_similarity, "latent_shift": _latent_shift_similarity, "ssim": _ssim_similarity,
+    "psnr": _psnr_similarity, "lpips": _lpips_similarity, "dreamsim": _dreamsim_similarity,
+    "goal_distance": _goal_distance_similarity,
 }
 
 

@@ -61,8 +61,7 @@ from nwm.planning.cem import CEMConfig, plan_cem
 from nwm.planning.energy import DEFAULT_SIMILARITY, Energy, derive_seed, look_around_offsets
 from nwm.planning.navigation_rows import (ORACLE_BACKENDS, decomposition, example_backends, format_decomposition,
                                           mean_se, method_rows, paired_difference, plan_example, planner_labels,
-                                          spearman, to_units,
-                                          trajectory_errors)
+                                          spearman, to_units, trajectory_errors)
 from nwm.planning.navigation_set import PlanningEvalDataset
 from nwm.planning.oracle import DatasetOracle
 
@@ -327,12 +326,13 @@ def compare_similarities(wm, split: TrajectorySplit, policy_source,
         for key, values in (("ate", errors["ate"]), ("pos_diff", errors["pos_diff"])):
             pool[f"mean_{key}"].append(values.mean())
             pool[f"oracle_{key}"].append(values[errors["pos_diff"].argmin()])
+        energies = {name: Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent, similarity=similarity)
+                    for name, similarity in scorers.items()}   # one per similarity, scoring both views
         for backend in backends:
             model = wm if backend == "nwm" else oracle.at(item["traj_name"], item["context_poses"][-1].double().numpy())
             rollout = model.rollout(context.expand(n_samples, *context.shape[1:]), steps, sampler,
                                     seed=derive_seed(seed, i, 1), time_skip=time_skip)
-            for name, similarity in scorers.items():
-                energy = Energy(wm, goal_image=goal_image[0], goal_latent=goal_latent, similarity=similarity)
+            for name, energy in energies.items():
                 total = energy(rollout, steps, world).total.double().numpy()
                 best = int(np.argmin(total))
                 per[backend][name]["ate"].append(errors["ate"][best])

@@ -9,8 +9,7 @@ from server import responses as R
 from server.deps import ExplorerDep, IdPath, WorkspaceDep, job_response, wait_job
 from server.errors import ExplorerError
 from server.schemas import (MAX_ZONES, PLAN_ID_PATTERN, PLANNING_WORLD_MODEL_HELP, CandidateRef, Circle,
-                            PlanningWorldModel, PlanRequest, RankRequest, Rect,
-                            WorkspacePlan)
+                            PlanningWorldModel, PlanRequest, RankRequest, Rect, WorkspacePlan)
 
 router = APIRouter(prefix="/api/planning", tags=["planning"])
 
