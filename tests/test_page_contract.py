@@ -120,10 +120,9 @@ def ranking_table_reads() -> tuple[set[str], set[str]]:
 
 def test_the_page_shows_a_ranking_in_the_ranking_table():
     assert 'id="ranking-table"' in (WEB / "index.html").read_text()
-    app = (WEB / "app.js").read_text()
-    assert ('import { drawFan, forgetCandidates, pickCandidate, planBusy, planSummary, showRankingTable } from '
-            '"./ranking.js";') in app
-    assert 'showRankingTable($("ranking-table"), r,' in app   # on each rank_done / plan_done result
+    planning = (WEB / "planning.js").read_text()
+    assert re.search(r'import \{[^}]*\bshowRankingTable\b[^}]*\} from "\./ranking\.js";', planning)
+    assert 'showRankingTable($("ranking-table"), r,' in planning   # on each rank_done / plan_done result
     result, candidate = ranking_table_reads()
     assert result == {"id", "start", "order", "candidates", "best", "energy_truth_spearman", "message"}
     assert candidate == {"index", "energy", "feasible", "poses", "goal_error_m", "colour"}

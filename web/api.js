@@ -1,9 +1,13 @@
 // The API client: JSON in and out, errors in words, and a request that the server refuses with 503 +
 // Retry-After (the model still starting, the queue full) sent again by itself, for a bounded time, saying so.
-export const MAX_WAIT_S = 900;   // a compiled model can take minutes to start on a small CPU
+export const MAX_WAIT_S = 900; // a compiled model can take minutes to start on a small CPU
 
 export class ApiError extends Error {
-  constructor(status, message, data) { super(`${status}: ${message}`); this.status = status; this.data = data; }
+  constructor(status, message, data) {
+    super(`${status}: ${message}`);
+    this.status = status;
+    this.data = data;
+  }
 }
 
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
@@ -11,11 +15,20 @@ const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 async function send(method, url, body, raw) {
   const opts = { method, headers: {} };
   if (body !== undefined) {
-    if (raw) { opts.body = body; } else { opts.body = JSON.stringify(body); opts.headers["content-type"] = "application/json"; }
+    if (raw) {
+      opts.body = body;
+    } else {
+      opts.body = JSON.stringify(body);
+      opts.headers["content-type"] = "application/json";
+    }
   }
   const r = await fetch(url, opts);
   let data = null;
-  try { data = await r.json(); } catch (e) { data = null; }
+  try {
+    data = await r.json();
+  } catch (e) {
+    data = null;
+  }
   return { r, data };
 }
 
@@ -29,7 +42,10 @@ export async function api(method, url, body, { raw = false, onWait = null } = {}
     const retry = parseInt(r.headers.get("retry-after") || "", 10);
     const waited = (performance.now() - started) / 1000;
     if (r.status === 503 && retry > 0 && onWait && waited + retry <= MAX_WAIT_S) {
-      for (let left = retry; left > 0; left--) { onWait(left, detail); await sleep(1000); }
+      for (let left = retry; left > 0; left--) {
+        onWait(left, detail);
+        await sleep(1000);
+      }
       continue;
     }
     throw new ApiError(r.status, detail + (r.status === 503 && retry > 0 ? ` (retry after ${retry} s)` : ""), data);
@@ -42,7 +58,11 @@ export async function followReadiness(onChange) {
   let last = null;
   for (;;) {
     let state = null;
-    try { state = (await send("GET", "/api/ready")).data; } catch (e) { state = null; }
+    try {
+      state = (await send("GET", "/api/ready")).data;
+    } catch (e) {
+      state = null;
+    }
     if (state && state.phase) {
       if (!last || state.phase !== last.phase || state.message !== last.message) onChange(state);
       last = state;

@@ -1,63 +1,164 @@
 // The page's drawings, from the data they show: the hallucination meter, the energy bars of a ranking or a
 // plan, the A/B error curves and the model card.
 export function drawErrorCurve(c, r, frame) {
-  const g = c.getContext("2d"), W = c.width, H = c.height, pad = 28;
-  g.clearRect(0, 0, W, H); g.font = "10px sans-serif";
+  const g = c.getContext("2d"),
+    W = c.width,
+    H = c.height,
+    pad = 28;
+  g.clearRect(0, 0, W, H);
+  g.font = "10px sans-serif";
   if (!r) return;
-  const ps = r.metrics.psnr || [], ss = r.metrics.ssim || [], sp = r.metrics.spread || [];
-  if (!ps.length) { g.fillStyle = "#6b7280"; g.fillText("no truth for this rollout (unknown environment)", 10, 20); return; }
-  const n = ps.length, x = (i) => pad + (n === 1 ? 0 : i * (W - pad - 10) / (n - 1));
+  const ps = r.metrics.psnr || [],
+    ss = r.metrics.ssim || [],
+    sp = r.metrics.spread || [];
+  if (!ps.length) {
+    g.fillStyle = "#6b7280";
+    g.fillText("no truth for this rollout (unknown environment)", 10, 20);
+    return;
+  }
+  const n = ps.length,
+    x = (i) => pad + (n === 1 ? 0 : (i * (W - pad - 10)) / (n - 1));
   const yP = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
   const yS = (v) => H - pad - Math.min(Math.max(v, 0), 1) * (H - pad - 10);
-  g.strokeStyle = "#ddd"; g.strokeRect(pad, 10, W - pad - 10, H - pad - 10);
-  g.fillStyle = "#444"; g.fillText("40 dB", 0, 14); g.fillText("0", 16, H - pad); g.fillText("step →", W - 45, H - 8);
-  const line = (vals, y, col) => { g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2; g.beginPath();
-    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v)))); g.stroke();
-    vals.forEach((v, i) => { g.beginPath(); g.arc(x(i), y(v), 2.5, 0, 7); g.fill(); }); };
-  line(ps, yP, "#dc2626"); line(ss, yS, "#2563eb");
-  if (sp.length) line(sp.map((v) => v / 64), yS, "#9333ea");
-  g.strokeStyle = "#f59e0b"; g.lineWidth = 1; g.beginPath(); g.moveTo(x(frame), 10); g.lineTo(x(frame), H - pad); g.stroke();
-  g.fillStyle = "#dc2626"; g.fillText("PSNR (0–40 dB)", pad + 4, H - 12); g.fillStyle = "#2563eb"; g.fillText("SSIM (0–1)", pad + 100, H - 12);
-  if (sp.length) { g.fillStyle = "#9333ea"; g.fillText("sample spread", pad + 170, H - 12); }
+  g.strokeStyle = "#ddd";
+  g.strokeRect(pad, 10, W - pad - 10, H - pad - 10);
+  g.fillStyle = "#444";
+  g.fillText("40 dB", 0, 14);
+  g.fillText("0", 16, H - pad);
+  g.fillText("step →", W - 45, H - 8);
+  const line = (vals, y, col) => {
+    g.strokeStyle = col;
+    g.fillStyle = col;
+    g.lineWidth = 2;
+    g.beginPath();
+    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v))));
+    g.stroke();
+    vals.forEach((v, i) => {
+      g.beginPath();
+      g.arc(x(i), y(v), 2.5, 0, 7);
+      g.fill();
+    });
+  };
+  line(ps, yP, "#dc2626");
+  line(ss, yS, "#2563eb");
+  if (sp.length)
+    line(
+      sp.map((v) => v / 64),
+      yS,
+      "#9333ea",
+    );
+  g.strokeStyle = "#f59e0b";
+  g.lineWidth = 1;
+  g.beginPath();
+  g.moveTo(x(frame), 10);
+  g.lineTo(x(frame), H - pad);
+  g.stroke();
+  g.fillStyle = "#dc2626";
+  g.fillText("PSNR (0–40 dB)", pad + 4, H - 12);
+  g.fillStyle = "#2563eb";
+  g.fillText("SSIM (0–1)", pad + 100, H - 12);
+  if (sp.length) {
+    g.fillStyle = "#9333ea";
+    g.fillText("sample spread", pad + 170, H - 12);
+  }
 }
 
 export function drawEnergyBars(c, r) {
-  const g = c.getContext("2d"), W = c.width, H = c.height; g.clearRect(0, 0, W, H);
+  const g = c.getContext("2d"),
+    W = c.width,
+    H = c.height;
+  g.clearRect(0, 0, W, H);
   if (!r) return;
-  const es = r.candidates.map((k) => k.energy), fin = es.filter((e) => e !== null && isFinite(e));
-  const lo = Math.min(...fin), hi = Math.max(...fin), n = es.length, bw = (W - 20) / n;
+  const es = r.candidates.map((k) => k.energy),
+    fin = es.filter((e) => e !== null && isFinite(e));
+  const lo = Math.min(...fin),
+    hi = Math.max(...fin),
+    n = es.length,
+    bw = (W - 20) / n;
   const order = es.map((e, i) => i).sort((a, b) => (es[a] ?? 1e30) - (es[b] ?? 1e30));
-  order.forEach((i, rank) => { const e = es[i], h = (e === null || !isFinite(e)) ? H - 20 : 10 + (hi <= lo ? 0 : (e - lo) / (hi - lo)) * (H - 40);
-    g.fillStyle = `rgb(${r.candidates[i].colour})`; g.fillRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
-    if (i === r.best) { g.strokeStyle = "#000"; g.lineWidth = 2; g.strokeRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h); } });
-  g.fillStyle = "#333"; g.font = "10px sans-serif"; g.fillText(`energy (sorted; grey = violates a hard constraint)  lo ${lo.toFixed(3)} hi ${hi.toFixed(3)}`, 10, 10);
+  order.forEach((i, rank) => {
+    const e = es[i],
+      h = e === null || !isFinite(e) ? H - 20 : 10 + (hi <= lo ? 0 : (e - lo) / (hi - lo)) * (H - 40);
+    g.fillStyle = `rgb(${r.candidates[i].colour})`;
+    g.fillRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
+    if (i === r.best) {
+      g.strokeStyle = "#000";
+      g.lineWidth = 2;
+      g.strokeRect(10 + rank * bw, H - 10 - h, Math.max(bw - 2, 1), h);
+    }
+  });
+  g.fillStyle = "#333";
+  g.font = "10px sans-serif";
+  g.fillText(`energy (sorted; grey = violates a hard constraint)  lo ${lo.toFixed(3)} hi ${hi.toFixed(3)}`, 10, 10);
 }
 
 export function drawABCurve(c, r) {
-  const g = c.getContext("2d"), W = c.width, H = c.height, pad = 28; g.clearRect(0, 0, W, H);
-  if (!r) return; const cv = r.curves;
+  const g = c.getContext("2d"),
+    W = c.width,
+    H = c.height,
+    pad = 28;
+  g.clearRect(0, 0, W, H);
+  if (!r) return;
+  const cv = r.curves;
   const n = Math.max(cv.psnr_a.length, cv.psnr_b.length, cv.psnr_a_vs_b.length, 1);
-  const x = (i) => pad + (n === 1 ? 0 : i * (W - pad - 10) / (n - 1)), y = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
-  g.strokeStyle = "#ddd"; g.strokeRect(pad, 10, W - pad - 10, H - pad - 10); g.font = "10px sans-serif"; g.fillStyle = "#444";
-  g.fillText("40 dB", 0, 14); g.fillText("0", 16, H - pad); g.fillText("step →", W - 45, H - 8);
-  const line = (vals, col, dash) => { if (!vals.length) return; g.strokeStyle = col; g.fillStyle = col; g.lineWidth = 2; g.setLineDash(dash || []); g.beginPath();
-    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v)))); g.stroke(); g.setLineDash([]);
-    vals.forEach((v, i) => { g.beginPath(); g.arc(x(i), y(v), 2.5, 0, 7); g.fill(); }); };
-  line(cv.psnr_a, "#dc2626"); line(cv.psnr_b, "#2563eb"); line(cv.psnr_a_vs_b, "#6b7280", [4, 3]);
-  g.fillStyle = "#dc2626"; g.fillText("A vs truth (PSNR)", pad + 4, H - 12); g.fillStyle = "#2563eb"; g.fillText("B vs truth", pad + 110, H - 12);
-  g.fillStyle = "#6b7280"; g.fillText("A vs B (dashed)", pad + 180, H - 12);
+  const x = (i) => pad + (n === 1 ? 0 : (i * (W - pad - 10)) / (n - 1)),
+    y = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
+  g.strokeStyle = "#ddd";
+  g.strokeRect(pad, 10, W - pad - 10, H - pad - 10);
+  g.font = "10px sans-serif";
+  g.fillStyle = "#444";
+  g.fillText("40 dB", 0, 14);
+  g.fillText("0", 16, H - pad);
+  g.fillText("step →", W - 45, H - 8);
+  const line = (vals, col, dash) => {
+    if (!vals.length) return;
+    g.strokeStyle = col;
+    g.fillStyle = col;
+    g.lineWidth = 2;
+    g.setLineDash(dash || []);
+    g.beginPath();
+    vals.forEach((v, i) => (i ? g.lineTo(x(i), y(v)) : g.moveTo(x(i), y(v))));
+    g.stroke();
+    g.setLineDash([]);
+    vals.forEach((v, i) => {
+      g.beginPath();
+      g.arc(x(i), y(v), 2.5, 0, 7);
+      g.fill();
+    });
+  };
+  line(cv.psnr_a, "#dc2626");
+  line(cv.psnr_b, "#2563eb");
+  line(cv.psnr_a_vs_b, "#6b7280", [4, 3]);
+  g.fillStyle = "#dc2626";
+  g.fillText("A vs truth (PSNR)", pad + 4, H - 12);
+  g.fillStyle = "#2563eb";
+  g.fillText("B vs truth", pad + 110, H - 12);
+  g.fillStyle = "#6b7280";
+  g.fillText("A vs B (dashed)", pad + 180, H - 12);
 }
 
-export function esc(v) { return String(v).replace(/[<>&"]/g, (c) => ({ "<": "&lt;", ">": "&gt;", "&": "&amp;", '"': "&quot;" }[c])); }
+export function esc(v) {
+  return String(v).replace(/[<>&"]/g, (c) => ({ "<": "&lt;", ">": "&gt;", "&": "&amp;", '"': "&quot;" })[c]);
+}
 export function renderCard(el, card) {
-  const rows = [["name", card.name], ["source", card.source + (card.path ? ` (${card.path})` : "")], ["trained", card.trained]];
-  const flat = (o, p) => Object.entries(o || {}).forEach(([k, v]) => { if (v && typeof v === "object" && !Array.isArray(v)) flat(v, p + k + ".");
-    else rows.push([p + k, Array.isArray(v) ? JSON.stringify(v) : v]); });
-  flat(card.config, ""); if (card.forward_ms_batch1 !== undefined) rows.push(["forward ms (batch 1)", card.forward_ms_batch1]);
+  const rows = [
+    ["name", card.name],
+    ["source", card.source + (card.path ? ` (${card.path})` : "")],
+    ["trained", card.trained],
+  ];
+  const flat = (o, p) =>
+    Object.entries(o || {}).forEach(([k, v]) => {
+      if (v && typeof v === "object" && !Array.isArray(v)) flat(v, p + k + ".");
+      else rows.push([p + k, Array.isArray(v) ? JSON.stringify(v) : v]);
+    });
+  flat(card.config, "");
+  if (card.forward_ms_batch1 !== undefined) rows.push(["forward ms (batch 1)", card.forward_ms_batch1]);
   let html = `<table>${rows.map(([k, v]) => `<tr><td>${esc(k)}</td><td>${esc(v)}</td></tr>`).join("")}</table>`;
   const ms = card.metrics_summary || [];
-  html += ms.length ? `<b>metrics</b> (checkpoints/${esc(card.name)}/metrics.json)<table class="metrics">${ms.map((m) => `<tr><td>${esc(m.name)}</td><td>${esc(m.value)}</td></tr>`).join("")}</table>`
+  html += ms.length
+    ? `<b>metrics</b> (checkpoints/${esc(card.name)}/metrics.json)<table class="metrics">${ms.map((m) => `<tr><td>${esc(m.name)}</td><td>${esc(m.value)}</td></tr>`).join("")}</table>`
     : `<div class="muted">no metrics shipped for this model${card.trained ? "" : " (untrained)"}</div>`;
   if (card.warning) html = `<div class="warn">${esc(card.warning)}</div>` + html;
-  el.innerHTML = html; el.className = "";
+  el.innerHTML = html;
+  el.className = "";
 }

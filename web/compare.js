@@ -20,12 +20,17 @@ export function comparisonLine(other) {
   if (!other) return "";
   const [x, y] = proposedPoses(other).at(-1);
   const metres = Math.hypot(x - other.goal[0], y - other.goal[1]);
-  return ` · the ${other.world_model === "oracle" ? "oracle's" : "model's"} ${other.kind === "plan" ? "plan" : "best"} ` +
-    `(dashed) ends ${metres.toFixed(2)} m from the goal`;
+  return (
+    ` · the ${other.world_model === "oracle" ? "oracle's" : "model's"} ${other.kind === "plan" ? "plan" : "best"} ` +
+    `(dashed) ends ${metres.toFixed(2)} m from the goal`
+  );
 }
 
 // toPx(x, y) -> [px, py] places a world point.
 export function drawOther(g, other, toPx) {
-  g.strokeStyle = other.world_model === "oracle" ? "#0ea5e9" : "#334155"; g.lineWidth = 3; g.setLineDash([6, 4]);
-  tracePath(g, other.start, proposedPoses(other), toPx); g.setLineDash([]);
+  g.strokeStyle = other.world_model === "oracle" ? "#0ea5e9" : "#334155";
+  g.lineWidth = 3;
+  g.setLineDash([6, 4]);
+  tracePath(g, other.start, proposedPoses(other), toPx);
+  g.setLineDash([]);
 }

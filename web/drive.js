@@ -8,21 +8,43 @@ const $ = (id) => document.getElementById(id);
 // ws(): the workspace id; knobSettings(): the sampler settings (a FormError when a field is wrong);
 // ready(): the model host's readiness (GET /api/ready).
 export function setUpDrive(ws, knobSettings, ready) {
-  ["d-dx", "d-dy", "d-dyaw", "d-k"].forEach((id) => $(id).addEventListener("input", () => { $(id + "-v").textContent = $(id).value; }));
+  ["d-dx", "d-dy", "d-dyaw", "d-k"].forEach((id) =>
+    $(id).addEventListener("input", () => {
+      $(id + "-v").textContent = $(id).value;
+    }),
+  );
   // A press is one step. Once the key's auto-repeat shows it held, it drives continuously: IN_FLIGHT steps are
   // sent ahead of the last answer (the server runs them in order), so the model never idles through a round trip
   // or waits for the next repeat. A key counts as held until its keyup, or HOLD_MS after its last keydown.
-  const IN_FLIGHT = 2, HOLD_MS = 600;
-  let heldKey = null, heldUntil = 0, inFlight = 0, sent = 0, shown = 0;
-  function send(key) { inFlight++; step(key).finally(() => { inFlight--; pump(); }); }
+  const IN_FLIGHT = 2,
+    HOLD_MS = 600;
+  let heldKey = null,
+    heldUntil = 0,
+    inFlight = 0,
+    sent = 0,
+    shown = 0;
+  function send(key) {
+    inFlight++;
+    step(key).finally(() => {
+      inFlight--;
+      pump();
+    });
+  }
   function pump() {
-    if (heldKey && performance.now() >= heldUntil) heldKey = null;  // no keyup came: the hold has lapsed
+    if (heldKey && performance.now() >= heldUntil) heldKey = null; // no keyup came: the hold has lapsed
     while (heldKey && inFlight < IN_FLIGHT) send(heldKey);
   }
   function press(key, repeat) {
     if (!isReady()) return;
-    if (!repeat) { heldKey = null; if (inFlight < IN_FLIGHT) send(key); }  // a press: one step, not yet a hold
-    else { heldKey = key; heldUntil = performance.now() + HOLD_MS; pump(); }
+    if (!repeat) {
+      heldKey = null;
+      if (inFlight < IN_FLIGHT) send(key);
+    } // a press: one step, not yet a hold
+    else {
+      heldKey = key;
+      heldUntil = performance.now() + HOLD_MS;
+      pump();
+    }
   }
   function isReady() {
     const r0 = ready();
@@ -31,33 +53,67 @@ export function setUpDrive(ws, knobSettings, ready) {
   }
   async function step(key) {
     const seq = ++sent;
-    const dx = parseFloat($("d-dx").value), dy = parseFloat($("d-dy").value), dyaw = parseFloat($("d-dyaw").value);
-    const m = { i: [dx, 0, 0], k: [-Math.abs(dx), 0, 0], j: [0, 0, Math.abs(dyaw)], l: [0, 0, -Math.abs(dyaw)], u: [0, Math.abs(dy), 0], o: [0, -Math.abs(dy), 0] }[key];
+    const dx = parseFloat($("d-dx").value),
+      dy = parseFloat($("d-dy").value),
+      dyaw = parseFloat($("d-dyaw").value);
+    const m = {
+      i: [dx, 0, 0],
+      k: [-Math.abs(dx), 0, 0],
+      j: [0, 0, Math.abs(dyaw)],
+      l: [0, 0, -Math.abs(dyaw)],
+      u: [0, Math.abs(dy), 0],
+      o: [0, -Math.abs(dy), 0],
+    }[key];
     const t0 = performance.now();
     try {
-      const r = await api("POST", "/api/drive/step", { workspace: ws(), dx: m[0], dy: m[1], dyaw_deg: m[2], time_shift: parseInt($("d-k").value, 10) });
-      if (seq < shown) return;  // an answer overtaken by a later one
+      const r = await api("POST", "/api/drive/step", {
+        workspace: ws(),
+        dx: m[0],
+        dy: m[1],
+        dyaw_deg: m[2],
+        time_shift: parseInt($("d-k").value, 10),
+      });
+      if (seq < shown) return; // an answer overtaken by a later one
       shown = seq;
       $("drive-pred").src = "data:image/png;base64," + r.frame_png;
       if (r.truth_png) $("drive-truth").src = "data:image/png;base64," + r.truth_png;
       const rtt = performance.now() - t0;
-      $("drive-info").innerHTML = `t=${r.t} · action (dx ${r.metric[0].toFixed(2)} m, dy ${r.metric[1].toFixed(2)} m, dyaw ${(r.metric[2] * 180 / Math.PI).toFixed(0)}°) → model (${r.action.map((v) => v.toFixed(2)).join(", ")})<br>` +
-        `latency: server ${r.latency_ms.toFixed(0)} ms (model ${r.compute_ms.toFixed(0)} ms), round trip ${rtt.toFixed(0)} ms` + (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "");
-    } catch (e) { $("drive-info").textContent = e.message; heldKey = null; }
+      $("drive-info").innerHTML =
+        `t=${r.t} · action (dx ${r.metric[0].toFixed(2)} m, dy ${r.metric[1].toFixed(2)} m, dyaw ${((r.metric[2] * 180) / Math.PI).toFixed(0)}°) → model (${r.action.map((v) => v.toFixed(2)).join(", ")})<br>` +
+        `latency: server ${r.latency_ms.toFixed(0)} ms (model ${r.compute_ms.toFixed(0)} ms), round trip ${rtt.toFixed(0)} ms` +
+        (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "");
+    } catch (e) {
+      $("drive-info").textContent = e.message;
+      heldKey = null;
+    }
   }
-  const driveKey = (ev) => { const k = ev.key.toLowerCase(); return k.length === 1 && "ijklou".includes(k) ? k : null; };
+  const driveKey = (ev) => {
+    const k = ev.key.toLowerCase();
+    return k.length === 1 && "ijklou".includes(k) ? k : null;
+  };
   document.addEventListener("keydown", (ev) => {
     if (ev.target && ["INPUT", "SELECT", "TEXTAREA"].includes(ev.target.tagName)) return;
     const k = driveKey(ev);
-    if (k) { ev.preventDefault(); press(k, ev.repeat); }
+    if (k) {
+      ev.preventDefault();
+      press(k, ev.repeat);
+    }
   });
-  document.addEventListener("keyup", (ev) => { if (driveKey(ev) === heldKey) heldKey = null; });
+  document.addEventListener("keyup", (ev) => {
+    if (driveKey(ev) === heldKey) heldKey = null;
+  });
   // A button click is one step, sent when none is on its way.
-  document.querySelectorAll(".drive-keys button[data-key]").forEach((b) => b.addEventListener("click", () => {
-    if (inFlight === 0 && isReady()) send(b.dataset.key); }));
+  document.querySelectorAll(".drive-keys button[data-key]").forEach((b) =>
+    b.addEventListener("click", () => {
+      if (inFlight === 0 && isReady()) send(b.dataset.key);
+    }),
+  );
   $("drive-reset").addEventListener("click", async () => {
-    try { await api("POST", "/api/drive/start", { workspace: ws(), settings: knobSettings() });
-      $("drive-info").textContent = "reset at the start pose"; }
-    catch (e) { $("drive-info").textContent = e instanceof FormError ? `Not sent: ${e.message}` : e.message; }
+    try {
+      await api("POST", "/api/drive/start", { workspace: ws(), settings: knobSettings() });
+      $("drive-info").textContent = "reset at the start pose";
+    } catch (e) {
+      $("drive-info").textContent = e instanceof FormError ? `Not sent: ${e.message}` : e.message;
+    }
   });
 }

@@ -1,0 +1,206 @@
+// The minimap: the map from above with the start, the drawn path, the goal, the forbidden zones and a plan's fan
+// drawn over it, and its tools (click: waypoint, start, goal; drag: a forbidden rectangle or circle).
+import { api } from "./api.js";
+import { drawOther } from "./compare.js";
+import { $, state, toast } from "./page.js";
+import { drawFan } from "./ranking.js";
+
+// The 256-pixel minimap shows the map's bounds in a margin of 8 pixels: world <-> minimap pixels.
+const SIZE = 256,
+  MARGIN = 8;
+function mapScale() {
+  const [xmin, ymin, xmax, ymax] = state.map.bounds;
+  return { xmin, ymin, s: (SIZE - 2 * MARGIN) / Math.max(xmax - xmin, ymax - ymin) };
+}
+export function mapPx(x, y) {
+  const { xmin, ymin, s } = mapScale();
+  return [MARGIN + (x - xmin) * s, SIZE - MARGIN - (y - ymin) * s, s];
+}
+function pxMap(px, py) {
+  const { xmin, ymin, s } = mapScale();
+  return [xmin + (px - MARGIN) / s, ymin + (SIZE - MARGIN - py) / s];
+}
+
+const square = (g, colour, [px, py], half) => {
+  g.fillStyle = colour;
+  g.fillRect(px - half, py - half, 2 * half, 2 * half);
+};
+
+function drawDatasetPoses(g, ws) {
+  state.dsTraj.poses.forEach(([x, y], i) => {
+    const p = mapPx(x, y);
+    square(g, "rgba(110,110,140,.8)", p, 1);
+    if (i === ws.dataset.t) {
+      g.strokeStyle = "#7c3aed";
+      g.lineWidth = 2;
+      g.strokeRect(p[0] - 4, p[1] - 4, 8, 8);
+    }
+  });
+}
+
+function drawZones(g, ws) {
+  g.fillStyle = "rgba(230,30,30,.4)";
+  (ws.forbidden || []).forEach(([x0, y0, x1, y1]) => {
+    const [a, b] = mapPx(x0, y1),
+      [c, d] = mapPx(x1, y0);
+    g.fillRect(a, b, c - a, d - b);
+  });
+  (ws.circles || []).forEach(([cx, cy, r]) => {
+    const [px, py, s] = mapPx(cx, cy);
+    g.beginPath();
+    g.arc(px, py, r * s, 0, 7);
+    g.fill();
+  });
+}
+
+// The drawn path, and its resampled frames: red where one enters a forbidden zone, orange where it crosses a wall.
+function drawPath(g, ws) {
+  g.strokeStyle = "#f0c828";
+  g.lineWidth = 2;
+  g.beginPath();
+  [[ws.start.x, ws.start.y], ...ws.waypoints].forEach(([x, y], i) => {
+    const [px, py] = mapPx(x, y);
+    i ? g.lineTo(px, py) : g.moveTo(px, py);
+  });
+  g.stroke();
+  if (!state.path) return;
+  const bad = new Set(state.path.violations || []),
+    walls = new Set(state.path.walls || []);
+  state.path.poses.forEach(([x, y], i) => {
+    const p = mapPx(x, y);
+    if (bad.has(i)) square(g, "#ff0000", p, 3);
+    else if (walls.has(i)) square(g, "#ff8c00", p, 3);
+    else square(g, "#111", p, 1);
+  });
+}
+
+function drawStartAndGoal(g, ws) {
+  const [sx, sy] = mapPx(ws.start.x, ws.start.y);
+  g.fillStyle = g.strokeStyle = "#000";
+  g.beginPath();
+  g.arc(sx, sy, 4, 0, 7);
+  g.fill();
+  g.beginPath();
+  g.moveTo(sx, sy);
+  g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw));
+  g.stroke();
+  if (ws.goal) square(g, "#c81ec8", mapPx(ws.goal[0], ws.goal[1]), 4);
+}
+
+export function drawMinimapOverlay() {
+  const c = $("minimap-overlay"),
+    g = c.getContext("2d");
+  c.width = c.height = SIZE;
+  g.clearRect(0, 0, SIZE, SIZE);
+  const ws = state.wsState;
+  if (!ws || !state.map) return;
+  if (ws.dataset && state.dsTraj) drawDatasetPoses(g, ws);
+  drawZones(g, ws);
+  if (state.drag && state.drag.preview) state.drag.preview(g);
+  drawPath(g, ws);
+  drawStartAndGoal(g, ws);
+  if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, mapPx);
+  if (state.other) drawOther(g, state.other, mapPx); // on top: it may share a line with the fan
+}
+
+export function zoneInfo() {
+  const ws = state.wsState;
+  if (!ws) return;
+  const nz = (ws.forbidden || []).length + (ws.circles || []).length,
+    bad = (state.path && state.path.violations) || [];
+  let t = nz ? `${nz} forbidden zone${nz > 1 ? "s" : ""}` : "no forbidden zones";
+  if (nz && state.path && state.path.poses.length)
+    t += bad.length
+      ? ` · ⚠ the drawn path enters a zone at ${bad.length} frame(s) (red)`
+      : " · the drawn path avoids them";
+  if (state.plan && state.plan.candidates) {
+    const v = state.plan.candidates.filter((k) => !k.feasible).length;
+    t += ` · ${v}/${state.plan.candidates.length} candidates violate a constraint (grey, dashed)`;
+  }
+  $("zone-info").textContent = t;
+  $("zone-info").className = bad.length ? "warn" : "muted";
+}
+
+// ------------------------------------------------------------------------------------- tools
+function evMap(ev) {
+  const r = $("minimap-overlay").getBoundingClientRect();
+  const px = ((ev.clientX - r.left) * SIZE) / r.width,
+    py = ((ev.clientY - r.top) * SIZE) / r.height;
+  return { px, py, xy: pxMap(px, py) };
+}
+
+async function putZones(zones, circles) {
+  await api("PUT", `/api/planning/workspaces/${state.ws}/forbidden`, {
+    zones: zones.map(([xmin, ymin, xmax, ymax]) => ({ xmin, ymin, xmax, ymax })),
+    circles: circles.map(([x, y, radius]) => ({ x, y, radius })),
+  });
+}
+
+// A dashed outline of the zone being dragged, from the press (p0) to the pointer (p1).
+const PREVIEWS = {
+  rect: (g, a, b) =>
+    g.strokeRect(Math.min(a.px, b.px), Math.min(a.py, b.py), Math.abs(b.px - a.px), Math.abs(b.py - a.py)),
+  circle: (g, a, b) => {
+    g.beginPath();
+    g.arc(a.px, a.py, Math.hypot(b.px - a.px, b.py - a.py), 0, 7);
+    g.stroke();
+  },
+};
+
+$("minimap-overlay").addEventListener("mousedown", (ev) => {
+  if (!state.map) return;
+  ev.preventDefault();
+  const p0 = evMap(ev),
+    tool = $("map-tool").value;
+  state.drag = { tool, p0, p1: p0 };
+  const outline = PREVIEWS[tool];
+  if (outline)
+    state.drag.preview = (g) => {
+      g.strokeStyle = "#dc2626";
+      g.lineWidth = 2;
+      g.setLineDash([4, 3]);
+      outline(g, state.drag.p0, state.drag.p1);
+      g.setLineDash([]);
+    };
+});
+$("minimap-overlay").addEventListener("mousemove", (ev) => {
+  if (!state.drag) return;
+  state.drag.p1 = evMap(ev);
+  if (state.drag.preview) drawMinimapOverlay();
+});
+
+// What a release does with each tool; a string is a message for a drag too small to mean a zone.
+const TOOLS = {
+  waypoint: (ws, [x, y]) => api("POST", `/api/workspaces/${state.ws}/waypoints`, { x, y }),
+  start: (ws, [x, y]) => api("PATCH", `/api/workspaces/${state.ws}`, { start: { x, y, yaw: ws.start.yaw } }),
+  goal: (ws, [x, y]) => {
+    const last = ws.waypoints.length ? ws.waypoints[ws.waypoints.length - 1] : [ws.start.x, ws.start.y];
+    return api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x, y, yaw: Math.atan2(y - last[1], x - last[0]) } });
+  },
+  rect: (ws, [x0, y0], [x1, y1]) => {
+    const r = [Math.min(x0, x1), Math.min(y0, y1), Math.max(x0, x1), Math.max(y0, y1)];
+    if (r[2] - r[0] < 0.05 || r[3] - r[1] < 0.05) return "drag from one corner to the opposite one";
+    return putZones([...(ws.forbidden || []), r], ws.circles || []);
+  },
+  circle: (ws, [x0, y0], [x1, y1]) => {
+    const r = Math.hypot(x1 - x0, y1 - y0);
+    if (r < 0.05) return "press at the centre and drag out the radius";
+    return putZones(ws.forbidden || [], [...(ws.circles || []), [x0, y0, r]]);
+  },
+};
+
+window.addEventListener("mouseup", async (ev) => {
+  const d = state.drag;
+  if (!d) return;
+  state.drag = null;
+  const p1 = d.preview ? d.p1 : evMap(ev);
+  try {
+    const told = await TOOLS[d.tool](state.wsState, d.p0.xy, p1.xy);
+    if (typeof told === "string") $("zone-info").textContent = told;
+  } catch (e) {
+    toast(e.message, true);
+    $("zone-info").textContent = e.message;
+  }
+  drawMinimapOverlay();
+});
+$("zones-clear").addEventListener("click", () => putZones([], []).catch((e) => toast(e.message, true)));

@@ -1,0 +1,131 @@
+// Planning toward the goal: rank policy samples or plan with CEM (with the learned model or the oracle), under a
+// constraint preset; the result shows as the energy bars, the ranking table and the fan on the minimap.
+import { act } from "./readiness.js";
+import { api } from "./api.js";
+import * as charts from "./charts.js";
+import { comparisonLine, otherWorldModel } from "./compare.js";
+import { FormError, readField } from "./forms.js";
+import { drawMinimapOverlay, zoneInfo } from "./minimap.js";
+import { $, state } from "./page.js";
+import { forgetCandidates, pickCandidate, planBusy, planSummary, showRankingTable } from "./ranking.js";
+import { pushSettings } from "./rollout.js";
+
+const say = (m) => {
+  $("plan-info").textContent = m;
+};
+
+export async function loadPresets() {
+  try {
+    const p = await api("GET", "/api/planning/presets");
+    p.presets.forEach((x) => $("preset").add(new Option(x.label || x.name, x.name)));
+  } catch (e) {
+    say(e.message);
+    $("rank").disabled = $("plan").disabled = true;
+  }
+}
+
+$("goal-from-path").addEventListener("click", async () => {
+  const p = state.path;
+  if (!p || !p.poses.length) {
+    say("draw a path first: its end becomes the goal");
+    return;
+  }
+  const [x, y, yaw] = p.poses[p.poses.length - 1];
+  await api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x, y, yaw } }).then(
+    () => say(`goal set at the path's end (${x.toFixed(2)}, ${y.toFixed(2)}): rank or plan toward it`),
+    (e) => say(e.message),
+  );
+});
+
+async function planRun(kind) {
+  const t0 = performance.now(); // the click: what the person waits from
+  try {
+    const n = readField($("rank-n"));
+    if (!(await pushSettings(say))) return;
+    const body = { n, preset: $("preset").value || null, world_model: $("world-model").value };
+    const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, body, say);
+    if (["queued", "running"].includes(j.status)) {
+      state.planJob = { id: j.id, t0 };
+      planBusy(true);
+    }
+    say(`${kind}: position ${j.position}, ETA ${(j.eta_s || 0).toFixed(1)} s…`);
+  } catch (e) {
+    say(e instanceof FormError ? `Not sent: ${e.message}` : e.message);
+  }
+}
+["rank", "plan"].forEach((kind) => $(kind).addEventListener("click", () => planRun(kind)));
+$("plan-cancel").addEventListener("click", () => {
+  if (state.planJob) api("DELETE", `/api/jobs/${state.planJob.id}`).catch(() => {});
+});
+
+// Every client's jobs on this workspace (the scene's too) keep the buttons honest.
+export async function onPlanEvent(type, d) {
+  if (type === "plan_started") {
+    planBusy(true);
+    return;
+  }
+  if (type === "plan_progress") {
+    say(`CEM iteration ${d.iteration + 1}: best energy ${Number(d.best).toFixed(3)}`);
+    return;
+  }
+  const took = state.planJob ? (performance.now() - state.planJob.t0) / 1000 : null;
+  state.planJob = null;
+  planBusy(false);
+  if (type === "plan_failed") {
+    say(`planning ${d.status}: ${d.error || "no result"}`);
+    return;
+  }
+  const r = await api("GET", `/api/planning/results/${d.plan_id}`);
+  state.other = otherWorldModel(r, state.plan, state.other);
+  state.plan = r;
+  state.selected = null;
+  state.planSeq = d.seq;
+  say(planSummary(r, took) + comparisonLine(state.other));
+  charts.drawEnergyBars($("energy-bars"), state.plan);
+  drawMinimapOverlay();
+  zoneInfo();
+  forgetCandidates();
+  showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
+}
+
+function selectCandidate(i) {
+  state.selected = i;
+  drawMinimapOverlay();
+  pickCandidate(state.ws, state.plan, i, say);
+}
+
+// The workspace left the plan behind (a new map, a dataset start): so do its views here.
+export function forgetPlan() {
+  state.plan = state.selected = state.other = null;
+  say("");
+  forgetCandidates();
+  zoneInfo();
+  const bars = $("energy-bars");
+  bars.getContext("2d").clearRect(0, 0, bars.width, bars.height);
+}
+
+// Click a bar: roll that candidate out.
+$("energy-bars").addEventListener("click", async (ev) => {
+  const r = state.plan;
+  if (!r) return;
+  const c = ev.target,
+    rect = c.getBoundingClientRect(),
+    x = ((ev.clientX - rect.left) * c.width) / rect.width;
+  const es = r.candidates.map((k) => k.energy),
+    n = es.length,
+    bw = (c.width - 20) / n;
+  const order = es.map((e, i) => i).sort((a, b) => (es[a] ?? 1e30) - (es[b] ?? 1e30));
+  const rank = Math.floor((x - 10) / bw);
+  if (rank < 0 || rank >= n) return;
+  const i = order[rank];
+  try {
+    await api("POST", `/api/planning/workspaces/${state.ws}/candidates/${i}/rollout?plan_id=${r.id}`);
+    selectCandidate(i);
+    say(
+      `rolling out candidate #${i} (rank ${rank + 1}, energy ${es[i] === null ? "inf" : es[i].toFixed(3)}); ` +
+        "your drawn path stays as it is (the button below makes the candidate the path)",
+    );
+  } catch (e) {
+    say(e.message);
+  }
+});

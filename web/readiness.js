@@ -1,0 +1,50 @@
+// The model host's start-up and the job queue, as the header's badges and the buttons show them.
+import { api } from "./api.js";
+import { refreshModel } from "./models.js";
+import { $, state } from "./page.js";
+import { refreshPath } from "./workspace.js";
+
+// Live drive answers key presses at once, so it waits for the model; the queued actions may be clicked early:
+// their request waits for the model by itself (see act()).
+const LIVE_BUTTONS = () => [...document.querySelectorAll(".drive-keys button")];
+const QUEUED_BUTTONS = ["rollout", "ab-run", "rank", "plan", "ds-replay"];
+
+export function showReadiness(r) {
+  const was = state.ready;
+  state.ready = r;
+  const badge = $("ready-badge");
+  const failed = r.phase === "failed" || r.phase === "stopped";
+  badge.textContent = r.ready ? "ready" : r.message;
+  badge.className = "badge " + (r.ready ? "ok" : failed ? "err" : "busy");
+  badge.title = r.message;
+  LIVE_BUTTONS().forEach((b) => {
+    b.disabled = !r.ready;
+    b.title = r.ready ? "" : `Not yet: ${r.message}`;
+  });
+  QUEUED_BUTTONS.forEach((id) => {
+    $(id).classList.toggle("waits", !r.ready);
+    $(id).title = r.ready ? "" : `${r.message} A click now waits for the model and runs once it is ready.`;
+  });
+  if (r.phase !== (was && was.phase)) {
+    refreshModel();
+    if (state.wsState) refreshPath().catch(() => {});
+  }
+}
+
+// Run a queued action: a refusal with 503 + Retry-After (the model starting, the queue full) is sent again by
+// itself, saying so in the action's own line.
+export function act(method, url, body, say) {
+  const waiting = (detail) => (state.ready && !state.ready.ready ? state.ready.message : detail);
+  return api(method, url, body, {
+    onWait: (left, detail) => say(`waiting for the model (${waiting(detail)}) — retrying in ${left} s`),
+  });
+}
+
+export async function refreshQueue() {
+  try {
+    const q = await api("GET", "/api/jobs");
+    $("queue-badge").textContent = `queue ${q.depth}/${q.capacity}`;
+  } catch (e) {
+    /* the badge keeps its last figure */
+  }
+}
