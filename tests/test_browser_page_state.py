@@ -101,6 +101,32 @@ def test_the_oracles_ranking_keeps_the_models_beside_it_dashed(opened):
     page.locator("#world-model").select_option("model")
 
 
+def rank_with(page, world_model: str, preset: str = "") -> str:
+    """Rank from the page with ``world_model`` under ``preset``; the result line once the new ranking shows."""
+    page.locator("#preset").select_option(preset)
+    page.locator("#world-model").select_option(world_model)
+    page.evaluate("document.getElementById('plan-info').textContent = ''")
+    page.locator("#rank").click()
+    page.wait_for_function("document.getElementById('plan-info').textContent.includes('ranked; best') && "
+                           "!document.getElementById('rank').disabled")
+    return text(page, "#plan-info")
+
+
+def test_a_plan_under_other_constraints_is_not_shown_as_the_oracles(opened):
+    page, ws, ex = opened
+    ex.set_goal(ws, ws.start + np.array([1.1, 0.5, 0.0]))
+    ex.set_forbidden(ws, [], [])
+    page.locator("#rank-n").fill("3")
+    rank_with(page, "oracle")
+    x, y = float(ws.start[0]), float(ws.start[1])
+    ex.set_forbidden(ws, [], [[x + 0.5, y - 1.0, 0.3]])          # a zone, and "forward first": another problem
+    assert "dashed" not in rank_with(page, "model", "forward_first")   # not the oracle's unconstrained answer
+    assert "the model's best (dashed)" in rank_with(page, "oracle", "forward_first")   # the same problem: shown
+    page.locator("#preset").select_option("")
+    page.locator("#world-model").select_option("model")
+    ex.set_forbidden(ws, [], [])
+
+
 def test_the_film_strip_follows_the_timeline(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])

@@ -1,9 +1,12 @@
 // The learned model's result beside the oracle's: after ranking or planning with one world model, the latest
-// result of the other one on the same problem (start, goal, kind) stays on the minimap, dashed, so a person sees
-// where the model's plan and a perfect model's plan part.
+// result of the other one on the same problem stays on the minimap, dashed, so a person sees where the model's plan
+// and a perfect model's plan part. The same problem: the same kind, world, start, goal and horizon under the same
+// constraints (preset and forbidden zones); a plan made under other constraints answers another question.
 import { tracePath } from "./ranking.js";
 
-const samePlace = (a, b) => JSON.stringify([a.kind, a.start, a.goal]) === JSON.stringify([b.kind, b.start, b.goal]);
+const PROBLEM = ["kind", "world", "start", "goal", "horizon", "preset", "forbidden", "forbidden_circles"];
+const problem = (r) => JSON.stringify(PROBLEM.map((k) => r[k] ?? null));
+const samePlace = (a, b) => problem(a) === problem(b);
 
 // The result worth keeping beside ``latest``: the one it replaces or the one kept before, when either came from
 // the other world model on the same problem; else none.
