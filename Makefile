@@ -3,7 +3,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 NWM := $(VENV)/bin/nwm
 
-.PHONY: install serve demo test test-fast world checkpoints bullet bench clean
+.PHONY: install serve demo test test-fast screenshots world checkpoints bullet bench clean
 
 $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -27,6 +27,11 @@ test: install
 
 test-fast: install
 	$(PY) -m pytest -q -m "not slow"
+
+# The docs' screenshots (docs/screenshots/*.png): the browser test's tour in headless Chromium. Tests never
+# write them, so a checkout stays clean after its own test run.
+screenshots: install
+	$(PY) tools/screenshots.py --out docs/screenshots
 
 # The embedded-world dataset the shipped models are trained on.
 world: install

@@ -5,6 +5,7 @@ the viser scene behind the reverse proxy and the static page.
 """
 from __future__ import annotations
 
+import asyncio
 import logging
 import logging.handlers
 import math
@@ -12,6 +13,7 @@ import secrets
 from contextlib import asynccontextmanager
 from pathlib import Path
 
+import uvicorn
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse
@@ -105,6 +107,9 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
     @asynccontextmanager
     async def lifespan(app: FastAPI):
         import httpx
+        # set when the server begins to stop (Server.shutdown); made here as an asyncio.Event binds to the loop
+        # that first waits on it, and each TestClient runs the app on a loop of its own
+        app.state.closing = asyncio.Event()
         app.state.http = httpx.AsyncClient(timeout=30.0)
         if start_worker:
             explorer.start()
@@ -159,3 +164,17 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
     app.add_middleware(AccessMiddleware, token=settings.token,
                        max_body=max(settings.max_upload_bytes, 1 << 20))
     return app
+
+
+class Server(uvicorn.Server):
+    """uvicorn's server for the explorer app. On SIGTERM or Ctrl-C uvicorn waits for every open connection to
+    close before it runs the app's shutdown, and an event stream (a page left open) never closes by itself, so
+    the process would never exit: this sets ``app.state.closing`` as stopping begins, and the streams end."""
+
+    def __init__(self, app: FastAPI, **config):
+        super().__init__(uvicorn.Config(app, **config))
+        self.app = app
+
+    async def shutdown(self, sockets=None) -> None:
+        self.app.state.closing.set()
+        await super().shutdown(sockets)

@@ -81,10 +81,9 @@ def build_settings(args):
 def cmd_serve(args) -> int:
     import socket
 
-    import uvicorn
     from pydantic import ValidationError
 
-    from server.app import create_app
+    from server.app import Server, create_app
     from server.model_host import ModelUnavailable
     from server.settings import SettingsError
     try:
@@ -116,6 +115,8 @@ def cmd_serve(args) -> int:
           flush=True)
     if settings.token:
         print("An access token is required: enter it on the page.", flush=True)
-    config = uvicorn.Config(app, log_level="warning", ws="websockets-sansio")
-    uvicorn.Server(config).run(sockets=[sock])
+    try:
+        Server(app, log_level="warning", ws="websockets-sansio").run(sockets=[sock])
+    except KeyboardInterrupt:   # uvicorn raises Ctrl-C again after its clean stop: quiet, as the `uvicorn` command
+        pass
     return 0

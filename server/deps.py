@@ -32,6 +32,25 @@ def get_workspace(wid: IdPath, ex: ExplorerDep) -> Workspace:
 WorkspaceDep = Annotated[Workspace, Depends(get_workspace)]
 
 
+def get_closing(request: Request) -> asyncio.Event:
+    """Set once the server begins to stop: an event stream ends then (server.app.Server)."""
+    return request.app.state.closing
+
+
+ClosingDep = Annotated[asyncio.Event, Depends(get_closing)]
+
+
+async def wait_any(*events: asyncio.Event, timeout: float) -> bool:
+    """Wait until one of ``events`` is set, for at most ``timeout`` seconds; whether one was."""
+    waits = [asyncio.ensure_future(e.wait()) for e in events]
+    try:
+        done, _ = await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+    finally:
+        for w in waits:
+            w.cancel()
+    return bool(done)
+
+
 def job_json(ex: Explorer, job: Job) -> dict:
     out = job.summary()
     out["position"] = ex.queue.position(job)

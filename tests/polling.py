@@ -1,5 +1,7 @@
 """Helpers for tests that drive a live app: bounded polling (wait until a condition holds, or fail saying
 what) and a real uvicorn on loopback (for what a TestClient cannot do: hang up mid-request, a browser)."""
+from __future__ import annotations
+
 import contextlib
 import socket
 import threading
@@ -25,16 +27,19 @@ def wait_ready(client, timeout: float = 60.0, headers=None) -> dict:
     return wait_for(ready, timeout, "server ready")
 
 
-@contextlib.contextmanager
-def serve_on_loopback(app, ready_timeout: float = 60.0, wait_for_model: bool = True):
-    """Run ``app`` in a uvicorn thread on a free 127.0.0.1 port until it answers (and, with
-    ``wait_for_model``, until its model is ready); yield the port, then stop the server."""
-    import uvicorn
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning",
-                                           ws="websockets-sansio"))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def serve_on_loopback(app, ready_timeout: float = 60.0, wait_for_model: bool = True, port: int | None = None):
+    """Run ``app`` in a uvicorn thread on 127.0.0.1 (on ``port``, else a free one) until it answers (and, with
+    ``wait_for_model``, until its model is ready); yield the port, then stop the server."""
+    from server.app import Server   # the explorer's: it ends open event streams when it stops
+    port = port or free_port()
+    server = Server(app, host="127.0.0.1", port=port, log_level="warning", ws="websockets-sansio")
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
     try:

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Query
 from fastapi.responses import StreamingResponse
 
 from server import responses as R
-from server.deps import ExplorerDep, IdPath, job_json, sse
+from server.deps import ClosingDep, ExplorerDep, IdPath, job_json, sse
 from server.errors import ExplorerError
 
 router = APIRouter(prefix="/api/jobs", tags=["jobs"])
@@ -38,7 +38,7 @@ def cancel_job(job_id: IdPath, ex: ExplorerDep):
 
 @router.get("/{job_id}/events", response_class=StreamingResponse, responses={200: {"content": {"text/event-stream": {}}}}, summary="Server-sent events: queued/started/progress/done; closing the stream "
             "cancels the job unless cancel_on_disconnect=false")
-async def job_events(job_id: IdPath, ex: ExplorerDep, cancel_on_disconnect: bool = Query(True)):
+async def job_events(job_id: IdPath, ex: ExplorerDep, closing: ClosingDep, cancel_on_disconnect: bool = Query(True)):
     job = _job(ex, job_id)
 
     async def stream():
@@ -46,7 +46,7 @@ async def job_events(job_id: IdPath, ex: ExplorerDep, cancel_on_disconnect: bool
         try:
             yield sse({"id": job.id, "status": job.status, "position": ex.queue.position(job),
                        "eta_s": ex.queue.eta_s(job)}, "state")
-            while True:
+            while not closing.is_set():
                 events = job.events
                 while i < len(events):
                     ev = events[i]

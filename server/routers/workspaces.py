@@ -6,7 +6,7 @@ from fastapi import APIRouter, Path, Query
 from fastapi.responses import StreamingResponse
 
 from server import responses as R
-from server.deps import ExplorerDep, WorkspaceDep, job_response, sse
+from server.deps import ClosingDep, ExplorerDep, WorkspaceDep, job_response, sse, wait_any
 from server.schemas import PointBody, RolloutShown, SelectFrame, WaypointsBody, WorkspaceUpdate
 from server.schemas import PathPreview
 
@@ -118,7 +118,7 @@ def rollout_shown(ws: WorkspaceDep, body: RolloutShown):
 
 
 @router.get("/{wid}/events", response_class=StreamingResponse, responses={200: {"content": {"text/event-stream": {}}}}, summary="Server-sent events of a workspace (waypoints, rollouts, frames, drive, plans)")
-async def events(ws: WorkspaceDep, since: int = Query(-1, ge=-1)):
+async def events(ws: WorkspaceDep, closing: ClosingDep, since: int = Query(-1, ge=-1)):
 
     async def stream():
         loop, woken = asyncio.get_running_loop(), asyncio.Event()
@@ -131,15 +131,12 @@ async def events(ws: WorkspaceDep, since: int = Query(-1, ge=-1)):
         with ws.followed(wake):   # while it runs, the scene lets the page show a rollout's frames first
             yield sse(ws.to_json(), "state")
             last = since
-            while True:
+            while not closing.is_set():
                 woken.clear()     # before reading: an event emitted from here on wakes the wait below
                 fresh = [e for e in list(ws.events) if e["seq"] > last]
                 for ev in fresh:
                     last = ev["seq"]
                     yield sse(ev, ev["type"])
-                if not fresh:
-                    try:
-                        await asyncio.wait_for(woken.wait(), SSE_PING_S)
-                    except asyncio.TimeoutError:
-                        yield ": ping\n\n"
+                if not fresh and not await wait_any(woken, closing, timeout=SSE_PING_S):
+                    yield ": ping\n\n"
     return StreamingResponse(stream(), media_type="text/event-stream", headers={"cache-control": "no-store"})
