@@ -26,6 +26,8 @@ class Open(BaseModel):
 class Health(Out):
     status: Literal["ok"]
     uptime_s: Finite = Field(..., ge=0)
+    instance: str = Field(..., max_length=32, description="this server process's id: another one after a restart "
+                                                           "(a page then knows the server no longer holds its state)")
 
 
 class Ready(Out):

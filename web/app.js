@@ -1,6 +1,7 @@
 // NWM Explorer page: 2D panels around the viser scene. No build step, nothing from the internet.
 // Start-up only: each panel's module (imported below) wires its own controls.
 import { api, followReadiness } from "./api.js";
+import { offerRestore, watchServer } from "./connection.js";
 import { loadDatasets } from "./datasets.js";
 import { setUpDrive } from "./drive.js";
 import { followEvents } from "./events.js";
@@ -8,8 +9,8 @@ import { setLimits } from "./forms.js";
 import { loadModels, refreshModel } from "./models.js";
 import { $, state, toast } from "./page.js";
 import { loadPresets } from "./planning.js";
-import { refreshQueue, showReadiness } from "./readiness.js";
-import { knobSettings } from "./rollout.js";
+import { showReadiness } from "./readiness.js";
+import { knobSettings, pushSettings } from "./rollout.js";
 import { openSessionFromUrl, refreshSessions } from "./sessions.js";
 import { refreshWorkspace } from "./workspace.js";
 import "./ab.js";
@@ -38,6 +39,35 @@ async function workspaceId() {
   return wid;
 }
 
+// The scene's client connects once; after a restart it needs the new server's scene.
+function reloadScene() {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  $("scene").src = `/viser/?websocket=${proto}//${location.host}/viser/ws/${state.ws}`;
+}
+
+// A restarted server knows nothing of this page: its menus, model, datasets and this tab's workspace come anew,
+// and what the tab had drawn is offered back.
+async function afterRestart() {
+  const before = state.wsState;
+  state.pushed = null;
+  followReadiness(showReadiness).then(showReadiness);
+  await loadOptions();
+  await refreshModel();
+  loadModels();
+  loadPresets();
+  loadDatasets();
+  refreshSessions();
+  await refreshWorkspace();
+  reloadScene();
+  offerRestore(before, pushSettings);
+}
+
+// Back after an outage of the same server: what changed meanwhile.
+async function afterOutage() {
+  followReadiness(showReadiness).then(showReadiness);
+  await refreshWorkspace();
+}
+
 async function boot() {
   const auth = await api("GET", "/api/auth");
   if (auth.token_required && !auth.authorised) {
@@ -49,16 +79,14 @@ async function boot() {
   state.ws = await workspaceId();
   await loadOptions();
   $("ws-badge").textContent = "workspace " + state.ws;
-  const proto = location.protocol === "https:" ? "wss:" : "ws:";
-  $("scene").src = `/viser/?websocket=${proto}//${location.host}/viser/ws/${state.ws}`;
+  reloadScene();
   await refreshModel();
   loadModels();
   await refreshWorkspace();
   await loadPresets();
   loadDatasets();
-  followEvents();
+  followEvents(watchServer({ onRestart: afterRestart, onBack: afterOutage }));
   refreshSessions();
-  setInterval(refreshQueue, 2000);
   await openSessionFromUrl();
 }
 

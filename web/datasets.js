@@ -27,11 +27,11 @@ export async function loadDatasets() {
       state.datasets[x.name] = x;
       sel.add(new Option(x.name + (x.error ? " (unusable)" : x.has_maps ? " (with maps)" : " (no maps)"), x.name));
     });
+    ["ds-start", "ds-replay", "ds-clear"].forEach((id) => {
+      $(id).disabled = !d.datasets.length;
+    });
     if (!d.datasets.length) {
       say("No datasets configured: start the server with --dataset NAME=DIR (or datasets: in its config)");
-      ["ds-start", "ds-replay", "ds-clear"].forEach((id) => {
-        $(id).disabled = true;
-      });
       return;
     }
     await loadTrajs();

@@ -23,9 +23,11 @@ async function onRolloutDone(d) {
   requestAnimationFrame(() => setTimeout(() => tell("shown", { rollout_id: d.rollout_id }))); // painted: the scene draws it now
 }
 
-export function followEvents() {
+// lostConnection(): told when the stream drops (the browser reconnects it by itself).
+export function followEvents(lostConnection) {
   const es = new EventSource(`/api/workspaces/${state.ws}/events`);
   state.es = es;
+  es.addEventListener("error", () => lostConnection());
   const on = (type, handle) => es.addEventListener(type, (e) => handle(JSON.parse(e.data)));
   let refreshTimer = null;
   const soon = () => {

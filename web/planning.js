@@ -17,6 +17,7 @@ const say = (m) => {
 export async function loadPresets() {
   try {
     const p = await api("GET", "/api/planning/presets");
+    $("preset").length = 1; // "none" stays; the server's presets follow it
     p.presets.forEach((x) => $("preset").add(new Option(x.label || x.name, x.name)));
   } catch (e) {
     say(e.message);

@@ -13,7 +13,7 @@ export function showReadiness(r) {
   const was = state.ready;
   state.ready = r;
   const badge = $("ready-badge");
-  const failed = r.phase === "failed" || r.phase === "stopped";
+  const failed = ["failed", "stopped", "unreachable"].includes(r.phase);
   badge.textContent = r.ready ? "ready" : r.message;
   badge.className = "badge " + (r.ready ? "ok" : failed ? "err" : "busy");
   badge.title = r.message;

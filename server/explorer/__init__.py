@@ -3,6 +3,7 @@ reachable from both), one module per concern: rollout specs (``specs``), workspa
 live drive (``drive``), A/B (``ab``) and sessions (``sessions``)."""
 from __future__ import annotations
 
+import secrets
 import time
 
 from server.cache import BoundedCache
@@ -36,6 +37,7 @@ class Explorer(Specs, WorkspaceEdits, Drive, AB, Sessions):
         self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
         self.ab_results: BoundedCache[str, dict] = BoundedCache(MAX_AB_RESULTS)
         self.started = time.time()
+        self.instance = secrets.token_hex(6)   # a page that sees another one knows this process restarted
 
     def start(self) -> None:
         self.queue.start(init=self.engine.load)

@@ -13,7 +13,7 @@ router = APIRouter(prefix="/api", tags=["health"])
 
 @router.get("/health", response_model=R.Health, summary="Liveness: the process answers")
 def health(ex: ExplorerDep):
-    return {"status": "ok", "uptime_s": round(time.time() - ex.started, 1)}
+    return {"status": "ok", "uptime_s": round(time.time() - ex.started, 1), "instance": ex.instance}
 
 
 @router.get("/ready", response_model=R.Ready, summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
