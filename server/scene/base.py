@@ -18,6 +18,7 @@ class ViewBase:
         self.explorer = scene.explorer
         self.lock = threading.RLock()
         self.syncing = False  # True while the view sets its own controls: their callbacks then do nothing
+        self.planning_drawn = False  # a fan or a population is drawn: the rollout steps back (draw.set_rollout_aside)
 
     @contextlib.contextmanager
     def synced(self):

@@ -209,6 +209,8 @@ def draw_rollout(sc, result) -> dict:
     """The rollout's imagined frames on blue frustums along its poses, the truth above them (green);
     returns the imagined frustums by step."""
     frustums = {}
+    if result.truth is not None:
+        sc.add_frame("/rollout/truth", show_axes=False)   # the truth row's one node (set_rollout_aside hides it)
     for i, pose in enumerate(result.poses):
         wxyz = yaw_wxyz(float(pose[2]))
         frustums[i] = sc.add_camera_frustum(
@@ -224,6 +226,19 @@ def draw_rollout(sc, result) -> dict:
     return frustums
 
 
+ROLLOUT_ASIDE = ("/rollout/truth", "/rollout/label_pred", "/rollout/label_truth")
+
+
+def set_rollout_aside(sc, aside: bool) -> None:
+    """Hide (``aside``) or show again the rollout's truth row and labels, so that planning's fan is seen: the
+    labels stand at the start, where every candidate begins, and the truth row is the top layer seen from above.
+    The imagined row stays (it is where a rolled-out candidate went); the timeline's panel still shows the truth."""
+    for name in ROLLOUT_ASIDE:
+        handle = sc.get_handle_by_name(name)
+        if handle is not None:
+            handle.visible = not aside
+
+
 def highlight_frustum(frustums: dict, i: int) -> None:
     for j, f in frustums.items():
         f.color = (250, 200, 0) if j == i else (40, 90, 220)
@@ -236,6 +251,8 @@ def draw_drive_camera(sc, pose, image) -> None:
 
 
 BEST_GOLD = (255, 215, 0)
+# metres: a fan's lines thicker than the drawn path (0.04) and the frustums' (viser's 0.02), so they read beside them
+FAN_THICKNESS, BEST_THICKNESS = 0.06, 0.1
 
 
 def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
@@ -249,8 +266,8 @@ def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
         is_best = c["index"] == best
         colour = BEST_GOLD if is_best else tuple(c["colour"])
         if is_best:
-            sc.add_spline_catmull_rom(f"{root}/best", ground_points(pts, 0.1), thickness=0.08, color=colour,
-                                      curve_type="catmullrom", tension=0.0)
+            sc.add_spline_catmull_rom(f"{root}/best", ground_points(pts, 0.1), thickness=BEST_THICKNESS,
+                                      color=colour, curve_type="catmullrom", tension=0.0)
         else:
             segs += [[[*a, 0.07], [*b, 0.07]] for a, b in zip(pts[:-1], pts[1:])]
             cols += [[colour, colour]] * (len(pts) - 1)
@@ -259,5 +276,5 @@ def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
                                                 color=colour, position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.1))
     if segs:
         sc.add_line_segments(f"{root}/lines", np.asarray(segs, np.float32), np.asarray(cols, np.uint8),
-                             thickness=0.04)
+                             thickness=FAN_THICKNESS)
     return ends

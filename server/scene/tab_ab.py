@@ -5,12 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 from nwm.diffusion import SAMPLERS
+from server.explorer.edits import validated
 from server.scene import draw
 from server.limits import request_limits
-from server.schemas import ABArm, SamplerSettings
+from server.schemas import ABArm
 from server.scene.base import ViewBase
 
 HOSTED = "(hosted)"
+
+
+def other_sampler(kind: str) -> str:
+    """The sampler arm B compares ``kind`` with by default."""
+    return next(s for s in SAMPLERS if s != kind)
 
 
 class ABTab(ViewBase):
@@ -19,20 +25,24 @@ class ABTab(ViewBase):
         self.ab_id = None
         steps = request_limits(ex.settings)["steps"].bounds   # the API's own bounds (GET /api/options)
         models = [HOSTED] + sorted(ex.known_models())
+        # Both arms start at the server's default steps (GET /api/options' defaults), so the default comparison
+        # costs what a rollout does: A with the Model tab's sampler, B with the other one at the same steps.
+        default_steps = ex.settings.default_sampler_steps
         dd_model_a = gui.add_dropdown("A: model", models, initial_value=HOSTED)
-        self.sl_ab_steps_a = gui.add_slider("A: denoising steps", *steps, 1, ex.settings.default_sampler_steps)
+        self.sl_ab_steps_a = gui.add_slider("A: denoising steps", *steps, 1, default_steps)
         dd_model_b = gui.add_dropdown("B: model", models, initial_value=HOSTED)
-        self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", SAMPLERS, initial_value="ddpm")
-        self.sl_ab_steps_b = gui.add_slider("B: denoising steps", *steps, 1, 250)
+        self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", SAMPLERS,
+                                                initial_value=other_sampler(ex.settings.default_sampler))
+        self.sl_ab_steps_b = gui.add_slider("B: denoising steps", *steps, 1, default_steps)
 
         @gui.add_button("Compare A/B on the drawn path").on_click
         @self.guarded
         def _(event) -> None:
             s = self.ws.settings
-            arm = lambda model, sampler, steps: ABArm(model=None if model == HOSTED else model,
-                                                      settings=SamplerSettings(sampler=sampler, steps=int(steps),
-                                                                               timestep_spacing=s.timestep_spacing,
-                                                                               time_skip=s.time_skip, block=s.block))
+            arm = lambda model, sampler, steps: validated(
+                ABArm, model=None if model == HOSTED else model,
+                settings={"sampler": sampler, "steps": int(steps), "timestep_spacing": s.timestep_spacing,
+                          "time_skip": s.time_skip, "block": s.block})
             ex.workspace_ab(self.ws, arm(dd_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
                             arm(dd_model_b.value, self.dd_ab_sampler_b.value, self.sl_ab_steps_b.value))
             self.md_ab.content = "A/B queued…"

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from server.errors import ExplorerError
+from server.explorer.edits import validated
 from server.limits import request_limits
 from server.scene import draw
 from server.scene.base import ViewBase, log
 from server.schemas import DatasetRef
 
 NO_DATASET = "(none configured)"
+NO_TRAJECTORY = "-"
 
 
 class DatasetTab(ViewBase):
@@ -17,7 +20,7 @@ class DatasetTab(ViewBase):
         gui, ex = self.client.gui, self.explorer
         names = ex.engine.datasets.names()
         self.dd_dataset = gui.add_dropdown("Dataset", names or [NO_DATASET], initial_value=(names or [NO_DATASET])[0])
-        self.dd_traj = gui.add_dropdown("Trajectory", ["-"], initial_value="-")
+        self.dd_traj = gui.add_dropdown("Trajectory", [NO_TRAJECTORY], initial_value=NO_TRAJECTORY)
         self.dd_dataset.on_update(self.guarded(self.list_trajectories))
         try:
             self.list_trajectories()
@@ -31,8 +34,7 @@ class DatasetTab(ViewBase):
         @self.btn_dstart.on_click
         @self.guarded
         def _(event) -> None:
-            ex.set_dataset_start(self.ws, DatasetRef(name=self.dd_dataset.value, traj=self.dd_traj.value,
-                                                     t=int(self.num_t.value)))
+            ex.set_dataset_start(self.ws, self.chosen_frame())
 
         sl_replay = gui.add_slider("Replay steps", *limits["replay_steps"].bounds, 1, 8)
 
@@ -49,6 +51,16 @@ class DatasetTab(ViewBase):
         self.md_dataset = gui.add_markdown("Datasets are configured in the server settings (`datasets:`)."
                                            if not names else "Pick a trajectory and a frame.")
 
+    def chosen_frame(self) -> DatasetRef:
+        """The frame the tab names; without a dataset or a trajectory, a sentence saying what to do (the
+        placeholders are no names: pydantic's text about them told a person nothing)."""
+        if self.dd_dataset.value == NO_DATASET:
+            raise ExplorerError(422, "Choose a dataset and a trajectory first: none is configured; start the "
+                                     "server with --dataset NAME=DIR (or list one under datasets: in its config).")
+        if self.dd_traj.value == NO_TRAJECTORY:
+            raise ExplorerError(422, f"Choose a trajectory first: dataset {self.dd_dataset.value!r} lists none.")
+        return validated(DatasetRef, name=self.dd_dataset.value, traj=self.dd_traj.value, t=int(self.num_t.value))
+
     def list_trajectories(self, event=None) -> None:
         """Offer the chosen dataset's trajectories."""
         ex = self.explorer
@@ -56,7 +68,7 @@ class DatasetTab(ViewBase):
         if name not in ex.engine.datasets.names():
             return
         rows = ex.engine.datasets.trajectories(name, None, 0, 200, ex.engine.image_size)
-        opts = [r["name"] for r in rows["trajectories"]] or ["-"]
+        opts = [r["name"] for r in rows["trajectories"]] or [NO_TRAJECTORY]
         with self.synced():
             self.dd_traj.options = opts
             self.dd_traj.value = opts[0]

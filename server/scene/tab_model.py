@@ -152,6 +152,7 @@ class ModelTab(ViewBase):
         self.clear_rollout()
         with self.client.atomic():
             self.frustums = draw.draw_rollout(self.client.scene, result)
+            draw.set_rollout_aside(self.client.scene, self.planning_drawn)
             for i, frustum in self.frustums.items():
                 self.clickable(frustum, lambda i=i: ex.set_frame(ws, i))
         with self.synced():

@@ -9,6 +9,7 @@ import numpy as np
 
 from server.limits import request_limits
 from server.schemas import PlanningWorldModel
+from server.scene import draw
 from server.scene.base import ViewBase
 
 NO_PRESET = "none"
@@ -21,12 +22,14 @@ class PlanTab(ViewBase):
         gui, ex = self.client.gui, self.explorer
         # 32: the population and the pool the test-map Table 2 measured (docs/planning.md)
         sl_n = gui.add_slider("Policy samples", *request_limits(ex.settings)["planning_n"].bounds, 1, 32)
+        # Shows the constraint the workspace's latest ranking or plan used (the page sends its own with each
+        # request; the workspace does not hold it), else the workspace's; the buttons below plan with the one shown.
         self.dd_preset = gui.add_dropdown("Constraint", [NO_PRESET], initial_value=NO_PRESET)
 
         @self.dd_preset.on_update
         @self.guarded
         def _(event) -> None:
-            ex.set_preset(self.ws, None if self.dd_preset.value == NO_PRESET else self.dd_preset.value)
+            ex.set_preset(self.ws, self.chosen_preset())
 
         # Read by the buttons below, as the samples are: the oracle's plan shows where the model's plan parts
         # from a perfect model's.
@@ -38,7 +41,8 @@ class PlanTab(ViewBase):
             def _(event) -> None:
                 if ex.planner is None:
                     raise RuntimeError("Planning is not available in this build yet (nwm.planning is missing).")
-                ex.planner.workspace_run(self.ws, kind, n=int(sl_n.value), world_model=dd_world_model.value)
+                ex.planner.workspace_run(self.ws, kind, n=int(sl_n.value), preset=self.chosen_preset(),
+                                         world_model=dd_world_model.value)
         plan_button("Rank samples toward goal", "rank")
         plan_button("Plan (CEM)", "plan")
 
@@ -67,14 +71,23 @@ class PlanTab(ViewBase):
         self.img_energy = gui.add_image(BLANK_ENERGIES, label="energies")
         self.md_plan = gui.add_markdown(PLAN_HINT)
 
+    def chosen_preset(self) -> str | None:
+        return None if self.dd_preset.value == NO_PRESET else self.dd_preset.value
+
     def sync_plan(self) -> None:
-        """Offer the planner's presets by name (it may start after this view) and show the workspace's."""
+        """Offer the planner's presets by name (it may start after this view). The one shown is left as it is:
+        a settings or map change says nothing of the constraint (``show_preset`` shows one)."""
         if self.explorer.planner is None:
             return
         options = (NO_PRESET, *(p["name"] for p in self.explorer.planner.presets()))
         if tuple(self.dd_preset.options) != options:
             self.dd_preset.options = options
-        self.dd_preset.value = self.ws.preset or NO_PRESET
+
+    def show_preset(self, preset: str | None) -> None:
+        """Show ``preset`` (None: none) as the constraint, without making it the workspace's."""
+        with self.synced():
+            self.sync_plan()
+            self.dd_preset.value = preset or NO_PRESET
 
     def clear_planning(self) -> None:
         """Forget the drawn fans and populations and their text: they belonged to the map before."""
@@ -82,6 +95,8 @@ class PlanTab(ViewBase):
             self.client.scene.remove_by_name(name)
         self.img_energy.image = BLANK_ENERGIES
         self.md_plan.content = PLAN_HINT
+        self.planning_drawn = False
+        draw.set_rollout_aside(self.client.scene, False)
 
     def draw_planning(self, kind: str, data: dict) -> None:
         planner = self.explorer.planner
@@ -92,3 +107,8 @@ class PlanTab(ViewBase):
         else:
             self.client.scene.remove_by_name("/fan_selected")   # a new result: nothing of it is selected yet
             planner.draw(self, kind, data)
+        self.planning_drawn = True
+        draw.set_rollout_aside(self.client.scene, True)
+        record = planner.get(data.get("plan_id"))   # none for a CEM iteration
+        if record is not None:
+            self.show_preset(record.json["preset"])

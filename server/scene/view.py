@@ -56,6 +56,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             ws.viser_clients.add(self.client.client_id)
             ws.listeners.append(self._on_event)
             self.redraw_all()
+            self.show_preset(ws.preset)   # the workspace's; a ranking's or plan's from its event (tab_plan)
 
     def detach(self) -> None:
         with self.lock:
