@@ -16,8 +16,10 @@ import torch
 from nwm.world_model import WorldModel
 
 UNTRAINED_NAME = "untrained-tiny"
+UNTRAINED_ARCH = "CDiT-Ti/2"   # what untrained_world_model builds
 
 Phase = Literal["loading", "warming_up", "measuring", "ready", "failed", "stopped"]
+
 
 
 @dataclass
@@ -120,7 +122,7 @@ def untrained_world_model(seed: int = 0) -> WorldModel:
     gen_state = torch.random.get_rng_state()
     torch.manual_seed(seed)
     try:
-        cdit = CDiT_models["CDiT-Ti/2"](context_size=4, input_size=16)
+        cdit = CDiT_models[UNTRAINED_ARCH](context_size=4, input_size=16)
         autoencoder = TinyAutoencoder(64)
     finally:
         torch.random.set_rng_state(gen_state)
@@ -131,12 +133,17 @@ def image_size_of(wm: WorldModel) -> int:
     return int(getattr(wm.autoencoder, "image_size", 64))
 
 
-def model_card(wm: WorldModel, source: str, trained: bool, extra: dict | None = None) -> dict:
+def model_card(wm: WorldModel, source: str, trained: bool, extra: dict | None = None,
+               architecture: str | None = None) -> dict:
+    """The card of a loaded model: its config and what the caller knows of it (``extra``: the manifest and the
+    metrics of a shipped one), and the human card read from those (``server.card.describe``)."""
+    from server.card import describe
     params = sum(p.numel() for p in wm.cdit.parameters())
     card = {
         "name": wm.name, "source": source, "trained": trained,
         "warning": None if trained else "UNTRAINED: random weights; the imagined frames are meaningless.",
         "config": {
+            "model": architecture, "autoencoder": type(wm.autoencoder).__name__,
             "cdit_params": params, "context_size": wm.context_size, "image_size": image_size_of(wm),
             "latent_size": int(wm.cdit.input_size), "latent_channels": int(wm.cdit.in_channels),
             "hidden_size": int(wm.cdit.hidden_size), "depth": len(wm.cdit.blocks),
@@ -145,6 +152,7 @@ def model_card(wm: WorldModel, source: str, trained: bool, extra: dict | None = 
         },
     }
     card.update(extra or {})
+    card.update(describe(card))
     return card
 
 
@@ -165,13 +173,15 @@ def load_named(name: str, device="cpu") -> tuple[WorldModel, dict]:
     from nwm.checkpoints import CheckpointError, validate_name
     if name == UNTRAINED_NAME:
         wm = untrained_world_model()
-        return wm, model_card(wm, "untrained", False)
+        return wm, model_card(wm, "untrained", False, architecture=UNTRAINED_ARCH)
     validate_name(name)
     try:
         wm = WorldModel.from_shipped(name, device=device)
     except (CheckpointError, FileNotFoundError, KeyError) as e:
         raise ModelUnavailable(str(e)) from None
-    return wm, model_card(wm, "shipped", True, shipped_extra(name))
+    extra = shipped_extra(name)
+    arch = (((extra.get("manifest") or {}).get("components") or {}).get("world_model") or {}).get("config") or {}
+    return wm, model_card(wm, "shipped", True, extra, architecture=arch.get("model"))
 
 
 MAX_METRICS_BYTES = 512 << 10
@@ -222,17 +232,21 @@ def card_of(name: str, current: dict | None = None, loaded: dict | None = None) 
         return current
     if loaded and name in loaded:
         return loaded[name]
+    from server.card import describe
     if name == UNTRAINED_NAME:
-        return {"name": name, "source": "untrained", "trained": False, "loaded": False,
+        card = {"name": name, "source": "untrained", "trained": False, "loaded": False,
                 "warning": "UNTRAINED: random weights; the imagined frames are meaningless.",
-                "config": {"model": "CDiT-Ti/2", "context_size": 4, "image_size": 64, "latent_size": 16}}
+                "config": {"model": UNTRAINED_ARCH, "autoencoder": "TinyAutoencoder", "context_size": 4,
+                           "image_size": 64, "latent_size": 16}}
+        return {**card, **describe(card)}
     from nwm.checkpoints import shipped_names
     if name not in shipped_names():
         raise ModelUnavailable(f"No model named {name!r}.")
     extra = shipped_extra(name)
     entry = extra["manifest"]
     config = {k: comp.get("config") for k, comp in (entry.get("components") or {}).items() if isinstance(comp, dict)}
-    return {"name": name, "source": "shipped", "trained": True, "loaded": False, "config": config, **extra}
+    card = {"name": name, "source": "shipped", "trained": True, "loaded": False, "config": config, **extra}
+    return {**card, **describe(card)}
 
 
 def _default_make_sd_vae(path):
@@ -284,7 +298,8 @@ def load_official(settings, device=None) -> tuple[WorldModel, dict]:
     except (CheckpointError, KeyError, ValueError) as e:
         raise ModelUnavailable(f"Cannot load --official {path}: {e}") from None
     return wm, model_card(wm, "official", True, {"path": str(path), "sd_vae": str(vae_dir),
-                                                 "official_model": settings.official_model})
+                                                 "official_model": settings.official_model},
+                          architecture=settings.official_model)
 
 
 def load_world_model(settings) -> tuple[WorldModel, dict]:
@@ -303,7 +318,8 @@ def load_world_model(settings) -> tuple[WorldModel, dict]:
         except (TypeError, AttributeError) as e:   # a config of the wrong types (a hand-edited or foreign file)
             raise ModelUnavailable(f"Cannot load --checkpoint {settings.checkpoint}: its config does not describe a "
                                    f"model this code can build ({type(e).__name__}: {e}).") from None
-        return wm, model_card(wm, "checkpoint", True, {"path": settings.checkpoint})
+        # from_checkpoint names a model without a name of its own after its architecture (the config's model)
+        return wm, model_card(wm, "checkpoint", True, {"path": settings.checkpoint}, architecture=wm.name)
     if settings.shipped:
         return load_named(settings.shipped, device or "cpu")
     if settings.untrained:

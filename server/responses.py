@@ -251,9 +251,78 @@ class Deleted(Out):
 
 
 # --- models, worlds, datasets, planning, A/B --------------------------------------------------------------
+class CardStep(Out):
+    """One stage of a model's training, and where the card read it (the manifest, or card.yaml's words)."""
+    stage: str = Field(..., max_length=40)
+    steps: str = Field(..., max_length=40, description="e.g. '39,000 → 47,000'")
+    what: str = Field(..., max_length=400)
+    note: Optional[str] = Field(None, max_length=400)
+    source: str = Field(..., max_length=200)
+
+
+class CardBaseline(Out):
+    name: str = Field(..., max_length=160)
+    value: Finite
+    se: Optional[Finite] = Field(None, ge=0)
+
+
+class CardDifference(Out):
+    """The figure less its baseline: mean, standard error and 95 % interval (paired where the record pairs them)."""
+    mean: Finite
+    se: Optional[Finite] = Field(None, ge=0)
+    lo: Optional[Finite] = None
+    hi: Optional[Finite] = None
+    n: Optional[int] = Field(None, ge=1)
+    paired: bool
+
+
+class CardInterval(Out):
+    lo: Finite
+    hi: Finite
+    level: Finite = Field(..., gt=0, lt=1)
+    kind: str = Field(..., max_length=40)
+
+
+class CardFigure(Out):
+    """A headline figure of a model card (``server.card``): its value, its baseline, the interval, in words."""
+    name: str = Field(..., max_length=160)
+    value: Finite
+    unit: str = Field(..., max_length=40)
+    se: Optional[Finite] = Field(None, ge=0, description="the value's standard error, where the record has one")
+    interval: Optional[CardInterval] = Field(None, description="the value's own 95 % interval (proportions)")
+    n: Optional[int] = Field(None, ge=1, description="examples behind it")
+    baseline: Optional[CardBaseline] = None
+    difference: Optional[CardDifference] = None
+    verdict: Literal["better", "worse", "within error", "no interval"]
+    said: str = Field(..., max_length=400, description="the figure in one line")
+    source: str = Field(..., max_length=300, description="the record and key it was read from")
+
+
+class CardLimit(Out):
+    text: str = Field(..., max_length=400)
+    source: str = Field(..., max_length=200)
+
+
+class CardRecord(Out):
+    path: str = Field(..., max_length=200)
+    what: str = Field(..., max_length=300)
+    used: bool
+    why: Optional[str] = Field(None, max_length=200, description="why a named record was not used")
+
+
 class ModelCard(Open):
-    """A model card (``server.model_host``): name, source, config, metrics, warnings."""
+    """A model card (``server.model_host``, ``server.card``): what the model is (summary), its lineage, its
+    headline figures, what it cannot do (limits) and the records they came from, beside the raw record
+    (``metrics``, as the checkpoint ships it), the config and warnings. A section with nothing to show says why
+    (``lineage_note``, ``headline_note``)."""
     name: Optional[str] = Field(None, max_length=128)
+    summary: str = Field(..., min_length=1, max_length=600)
+    lineage: list[CardStep] = Field(..., max_length=12)
+    lineage_note: Optional[str] = Field(None, max_length=400)
+    headline: list[CardFigure] = Field(..., max_length=10)
+    headline_note: Optional[str] = Field(None, max_length=400)
+    limits: list[CardLimit] = Field(..., min_length=1, max_length=12)
+    records: list[CardRecord] = Field(default_factory=list, max_length=8)
 
 
 class ModelRow(Out):

@@ -1,5 +1,5 @@
 // The page's drawings, from the data they show: the hallucination meter, the energy bars of a ranking or a
-// plan, the A/B error curves and the model card.
+// plan, the A/B error curves; the model card is web/card.js (re-exported here).
 export function drawErrorCurve(c, r, frame) {
   const g = c.getContext("2d"),
     W = c.width,
@@ -140,25 +140,5 @@ export function drawABCurve(c, r) {
 export function esc(v) {
   return String(v).replace(/[<>&"]/g, (c) => ({ "<": "&lt;", ">": "&gt;", "&": "&amp;", '"': "&quot;" })[c]);
 }
-export function renderCard(el, card) {
-  const rows = [
-    ["name", card.name],
-    ["source", card.source + (card.path ? ` (${card.path})` : "")],
-    ["trained", card.trained],
-  ];
-  const flat = (o, p) =>
-    Object.entries(o || {}).forEach(([k, v]) => {
-      if (v && typeof v === "object" && !Array.isArray(v)) flat(v, p + k + ".");
-      else rows.push([p + k, Array.isArray(v) ? JSON.stringify(v) : v]);
-    });
-  flat(card.config, "");
-  if (card.forward_ms_batch1 !== undefined) rows.push(["forward ms (batch 1)", card.forward_ms_batch1]);
-  let html = `<table>${rows.map(([k, v]) => `<tr><td>${esc(k)}</td><td>${esc(v)}</td></tr>`).join("")}</table>`;
-  const ms = card.metrics_summary || [];
-  html += ms.length
-    ? `<b>metrics</b> (checkpoints/${esc(card.name)}/metrics.json)<table class="metrics">${ms.map((m) => `<tr><td>${esc(m.name)}</td><td>${esc(m.value)}</td></tr>`).join("")}</table>`
-    : `<div class="muted">no metrics shipped for this model${card.trained ? "" : " (untrained)"}</div>`;
-  if (card.warning) html = `<div class="warn">${esc(card.warning)}</div>` + html;
-  el.innerHTML = html;
-  el.className = "";
-}
+// The model card: what the model is, its lineage, headline figures, limits, then the raw record (web/card.js).
+export { renderCard } from "./card.js";

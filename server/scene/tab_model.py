@@ -1,5 +1,6 @@
-"""The Model tab: the sampler knobs (the workspace's settings), the cost of a rollout, "Roll out", and the
-rollout itself: its progress, its frustums, the timeline and the frame and metrics at the scrubbed step."""
+"""The Model tab: the sampler knobs (the workspace's settings), the cost of a rollout, "Roll out", the
+rollout itself: its progress, its frustums, the timeline and the frame and metrics at the scrubbed step; and the
+model card's summary and headline figures (``server.card``; the page's Model card panel has the rest)."""
 from __future__ import annotations
 
 import math
@@ -22,6 +23,22 @@ SPACING_CHOICES = [MODEL_DEFAULT, *TIMESTEP_SPACINGS]  # the sampler's timestep 
 def spacing_setting(choice: str) -> str | None:
     """The workspace's timestep spacing for a menu choice: None leaves it to the model."""
     return None if choice == MODEL_DEFAULT else choice
+
+
+def card_markdown(card: dict) -> str:
+    """The hosted model's card for the scene: its summary and headline figures, each in one line, or the
+    sentence that says why it has none."""
+    if not card:
+        return "**Model card**: shown once the model's weights are loaded."
+    parts = [f"**{card.get('name', 'model')}**: {card.get('summary', '')}"]
+    figures = card.get("headline") or []
+    if figures:
+        parts.append("**Headline figures**\n" + "\n".join(f"- {f['name']}: {f['said']} (*{f['verdict']}*)"
+                                                        for f in figures))
+    else:
+        parts.append(card.get("headline_note") or "No headline figures.")
+    parts.append("*Lineage, limits and the raw record: the page's Model card panel.*")
+    return "\n\n".join(parts)
 
 
 def select_value(dropdown, value) -> None:
@@ -78,6 +95,17 @@ class ModelTab(ViewBase):
         self.img_view = gui.add_image(np.zeros((64, 192, 3), np.uint8), label="imagined | truth | difference")
         self.img_curve = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="hallucination meter")
         self.md_metrics = gui.add_markdown("")
+        with gui.add_folder("Model card"):
+            self.md_card = gui.add_markdown(card_markdown({}))
+        self.card_shown: tuple | None = None
+
+    def show_card(self) -> None:
+        """The hosted model's summary and headline figures, rewritten when the hosted model changes."""
+        card = self.explorer.engine.card
+        key = (card.get("name"), len(card.get("headline") or []), bool(card))
+        if key != self.card_shown:
+            self.card_shown = key
+            self.md_card.content = card_markdown(card)
 
     def sync_model(self) -> None:
         s = self.ws.settings
@@ -88,9 +116,11 @@ class ModelTab(ViewBase):
         select_value(self.dd_block, s.block)
         self.sl_samples.value = int(min(s.samples, self.sl_samples.max))
         self.num_seed.value = -1 if s.seed is None else s.seed
+        self.show_card()
 
     def update_cost(self) -> None:
         ws, ex = self.ws, self.explorer
+        self.show_card()   # the card appears once the weights are loaded, as the cost does once they are measured
         if not ex.ready:   # the unit cost (one forward pass) is measured at the end of the start-up
             self.md_cost.content = "Cost: estimated once the model is ready (it measures its speed at start-up)."
             return

@@ -43,6 +43,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "goal": lambda data: self.draw_goal(),
             **{kind: lambda data, kind=kind: self.draw_planning(kind, data)
                for kind in ("rank_done", "plan_progress", "plan_done", "candidate_selected")},
+            "model": lambda data: self.show_card(),   # another model hosted: its card (tab_model)
             "ab_done": self.on_ab_done,
             "ab_failed": self.on_ab_failed,
         }
