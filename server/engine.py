@@ -210,6 +210,7 @@ class Engine:
         self.uploads: BoundedCache[str, np.ndarray] = BoundedCache(MAX_UPLOADS)
         self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
         self.warm_up = WarmUpProgress()  # the start-up's warm-up as it runs (readiness reads it)
+        self.switching: Optional[tuple[str, float]] = None   # (the model being switched to, since when: monotonic)
         from server.datasets import DatasetHost
         self.datasets = DatasetHost(getattr(settings, "datasets", None))
         # other loaded models (A/B, switch back): name -> (wm, card)

@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Literal, Optional
+from typing import Optional
 
 import torch
 
 from nwm.world_model import WorldModel
+from server.responses import Phase
 
 UNTRAINED_NAME = "untrained-tiny"
 UNTRAINED_ARCH = "CDiT-Ti/2"   # what untrained_world_model builds
-
-Phase = Literal["loading", "warming_up", "measuring", "ready", "failed", "stopped"]
 
 
 
@@ -83,6 +82,8 @@ def readiness(engine, queue, settings) -> Readiness:
     if queue.ready.is_set() and not queue.alive:
         return Readiness("stopped", "The model worker has stopped; restart the server.")
     batches = warm_up_batches(settings)
+    if engine.switching is not None:
+        return switching(engine, batches, settings.compile)
     if queue.ready.is_set() and engine.wm is not None:
         return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches, len(batches))
     if engine.wm is None:
@@ -91,6 +92,18 @@ def readiness(engine, queue, settings) -> Readiness:
         return warming_up(engine.warm_up, batches, settings.compile)
     return Readiness("measuring", "Measuring the model's speed (the unit cost of the estimates)…", batches,
                      len(batches))
+
+
+def switching(engine, batches: tuple[int, ...], compiled: bool) -> Readiness:
+    """A switch of the hosted model in words: loading the other model's weights, then its warm-up."""
+    name, since = engine.switching
+    progress = engine.warm_up
+    if progress.started is None or progress.started < since:
+        return Readiness("switching", f"Switching to {name}: loading its weights ({time.monotonic() - since:.0f} s)…",
+                         batches)
+    warm = warming_up(progress, batches, compiled)
+    return Readiness("switching", f"Switching to {name}: {warm.message[0].lower()}{warm.message[1:]}", batches,
+                     warm.graphs_done, warm.elapsed_s, warm.eta_s)
 
 
 def warming_up(progress: WarmUpProgress, batches: tuple[int, ...], compiled: bool) -> Readiness:

@@ -30,11 +30,15 @@ class Health(Out):
                                                            "(a page then knows the server no longer holds its state)")
 
 
+# The model host's phases, in the order it goes through them (server.model_host.readiness).
+Phase = Literal["loading", "warming_up", "measuring", "ready", "switching", "failed", "stopped"]
+
+
 class Ready(Out):
     ready: bool
-    phase: Literal["loading", "warming_up", "measuring", "ready", "failed", "stopped"] = Field(
+    phase: Phase = Field(
         ..., description="the model host's start-up: loading the weights, warming up (compiling), measuring its "
-                         "speed, then ready (server.model_host.readiness)")
+                         "speed, then ready; switching while another model is loaded (server.model_host.readiness)")
     message: str = Field(..., max_length=4096, description="the phase in words, for the page and the scene")
     warm_up_batches: list[int] = Field(default_factory=list, max_length=8,
                                        description="the batch sizes the warm-up runs (compiles, with compile on)")

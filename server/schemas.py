@@ -234,6 +234,8 @@ class WorkspaceUpdate(Strict):
     use_upload: Optional[bool] = None
     goal: Optional[Pose] = None
     frame: Optional[int] = Field(None, ge=0, le=MAX_ACTIONS)
+    preset: Optional[str] = Field(None, pattern=r"^[a-z_]{1,40}$", description=(
+        "the constraint preset planning uses (GET /api/planning/presets); an explicit null: none"))
 
 
 class SelectFrame(Strict):

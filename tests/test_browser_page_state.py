@@ -62,6 +62,8 @@ def rank_four(page, ws, ex) -> None:
     ex.set_goal(ws, ws.start + np.array([1.5, 0.0, 0.0]))
     ex.set_forbidden(ws, [[x + 0.4, y - 3.0, x + 0.6, y + 3.0]], [])
     page.locator("#rank-n").fill("4")
+    page.evaluate("document.querySelector('#ranking-table tbody') && document.querySelector('#ranking-table tbody')"
+                  ".replaceChildren()")   # a table left by an earlier ranking is not this one
     page.locator("#rank").click()
     page.wait_for_function("document.querySelectorAll('#ranking-table tbody tr').length === 4 && "
                            "!document.getElementById('ranking-table').hidden")
@@ -101,9 +103,10 @@ def test_the_oracles_ranking_keeps_the_models_beside_it_dashed(opened):
     page.locator("#world-model").select_option("model")
 
 
-def rank_with(page, world_model: str, preset: str = "") -> str:
+def rank_with(page, ws, world_model: str, preset: str = "") -> str:
     """Rank from the page with ``world_model`` under ``preset``; the result line once the new ranking shows."""
     page.locator("#preset").select_option(preset)
+    wait_for(lambda: ws.preset == (preset or None), 10, "the constraint on the workspace")
     page.locator("#world-model").select_option(world_model)
     page.evaluate("document.getElementById('plan-info').textContent = ''")
     page.locator("#rank").click()
@@ -117,14 +120,24 @@ def test_a_plan_under_other_constraints_is_not_shown_as_the_oracles(opened):
     ex.set_goal(ws, ws.start + np.array([1.1, 0.5, 0.0]))
     ex.set_forbidden(ws, [], [])
     page.locator("#rank-n").fill("3")
-    rank_with(page, "oracle")
+    rank_with(page, ws, "oracle")
     x, y = float(ws.start[0]), float(ws.start[1])
     ex.set_forbidden(ws, [], [[x + 0.5, y - 1.0, 0.3]])          # a zone, and "forward first": another problem
-    assert "dashed" not in rank_with(page, "model", "forward_first")   # not the oracle's unconstrained answer
-    assert "the model's best (dashed)" in rank_with(page, "oracle", "forward_first")   # the same problem: shown
+    assert "dashed" not in rank_with(page, ws, "model", "forward_first")   # not the oracle's unconstrained answer
+    assert "the model's best (dashed)" in rank_with(page, ws, "oracle", "forward_first")   # the same problem: shown
     page.locator("#preset").select_option("")
     page.locator("#world-model").select_option("model")
     ex.set_forbidden(ws, [], [])
+
+
+def test_the_page_and_the_scene_share_the_workspaces_constraint(opened):
+    page, ws, ex = opened
+    page.locator("#preset").select_option("forward_first")
+    wait_for(lambda: ws.preset == "forward_first", 10, "the page's constraint on the workspace")
+    ex.set_preset(ws, "straight_then_forward")                # as the scene's Plan tab sets it
+    page.wait_for_function("document.getElementById('preset').value === 'straight_then_forward'")
+    page.locator("#preset").select_option("")
+    wait_for(lambda: ws.preset is None, 10, "none, on the workspace")
 
 
 def test_the_film_strip_follows_the_timeline(opened):
@@ -214,3 +227,29 @@ def test_a_press_drives_one_step_and_a_held_key_drives_on_with_two_steps_in_flig
     assert page.evaluate("window.__drive.most") == 2  # never more than two steps on their way
     wait_for(lambda: ws.drive is not None and ws.drive.last is not None, 10)
     assert text(page, "#drive-info").startswith(f"t={ws.drive.last.t} ")  # the last answer is the one shown
+
+
+def test_a_model_switch_shows_while_it_loads_and_clears_the_old_models_frames(opened, monkeypatch):
+    import threading
+
+    import server.model_host as model_host
+    page, ws, ex = opened
+    x, y = float(ws.start[0]), float(ws.start[1])
+    ex.set_waypoints(ws, [[x + 1.0, y]])
+    page.locator("#rollout").click()
+    page.wait_for_function("document.getElementById('strip-info').textContent.startsWith('untrained-tiny · ')")
+    gate, load = threading.Event(), model_host.load_named
+    monkeypatch.setattr(model_host, "load_named", lambda name: (gate.wait(60), load(name))[1])
+    page.locator("#model-select").select_option("embedded-ti")
+    page.wait_for_function("document.getElementById('ready-badge').textContent.startsWith('Switching to embedded-ti')")
+    assert "busy" in page.locator("#ready-badge").get_attribute("class")          # not green while it loads
+    assert text(page, "#model-badge") == "model: switching to embedded-ti…"
+    assert page.locator("#model-select").is_disabled()
+    gate.set()
+    page.wait_for_function("document.getElementById('ready-badge').textContent === 'ready' && "
+                           "document.getElementById('model-badge').textContent === 'model: embedded-ti'")
+    assert page.locator("#strip-pred img").count() == 0 and text(page, "#strip-info") == ""   # not the new model's
+    page.locator("#rollout").click()
+    page.wait_for_function("document.getElementById('strip-info').textContent.startsWith('embedded-ti · ')")
+    page.locator("#model-select").select_option("untrained-tiny")
+    page.wait_for_function("document.getElementById('model-badge').textContent.startsWith('model: untrained-tiny')")

@@ -34,8 +34,9 @@ def test_a_rollout_clicked_before_the_model_is_ready_completes_by_itself(tmp_pat
         browser = launch(p)
         page = browser.new_page(viewport={"width": 1366, "height": 768})
         page.set_default_timeout(60_000)
-        errors = []
+        errors, failed_loads = [], []
         page.on("pageerror", lambda e: errors.append(str(e)))
+        page.on("console", lambda m: m.type == "error" and failed_loads.append(m.location.get("url", "")))
         page.goto(base + "/")
         page.wait_for_function("document.getElementById('ready-badge').textContent.includes('Loading')")
         assert not ex.ready
@@ -74,4 +75,5 @@ def test_a_rollout_clicked_before_the_model_is_ready_completes_by_itself(tmp_pat
         assert ws.rollout_id is not None and not page.locator(".drive-keys button").first.is_disabled()
         assert page.locator("#cost").text_content().startswith("cost ≈")
         assert not errors, errors
+        assert not [u for u in failed_loads if "/api/ready" in u], failed_loads   # its polls are no errors
         browser.close()

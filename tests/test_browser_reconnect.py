@@ -45,6 +45,7 @@ def test_the_page_sees_a_restart_and_offers_its_path_back(tmp_path):
             ex.set_waypoints(ws, [[x + 1.0, y], [x + 1.5, y + 0.5]])
             ex.set_goal(ws, ws.start + np.array([1.5, 0.5, 0.0]))
             ex.set_forbidden(ws, [], [[x + 0.5, y + 1.0, 0.3]])
+            ex.set_preset(ws, "forward_first")
             page.wait_for_function("document.getElementById('path-info').textContent.startsWith('2 waypoints') && "
                                    "document.getElementById('queue-badge').textContent.startsWith('queue 0/')")
         page.wait_for_function("document.getElementById('ready-badge').textContent.includes('does not answer')")
@@ -60,7 +61,8 @@ def test_the_page_sees_a_restart_and_offers_its_path_back(tmp_path):
             assert badge(page, "#queue-badge").startswith("queue 0/")
             page.locator("#server-restore").click()
             ws2 = second.state.explorer.workspaces.get(wid)
-            wait_for(lambda: len(ws2.waypoints) == 2 and ws2.goal is not None and len(ws2.circles) == 1, 20,
+            wait_for(lambda: len(ws2.waypoints) == 2 and ws2.goal is not None and len(ws2.circles) == 1
+                     and ws2.preset == "forward_first", 20,
                      "the path, goal and zone back on the new server")
             page.wait_for_function("document.getElementById('path-info').textContent.startsWith('2 waypoints')")
             assert page.locator("#server-banner").is_hidden()

@@ -33,6 +33,8 @@ def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
         body = r.json()
         assert body["phase"] == "loading" and not body["ready"] and "Loading" in body["message"]
         assert body["retry_after_s"] == 3
+        polled = c.get("/api/ready?probe=false")     # a page's poll: the same state, no error in its console
+        assert polled.status_code == 200 and polled.json()["phase"] == "loading" and not polled.json()["ready"]
         rollout = c.post(f"/api/workspaces/w1/rollout")
         assert rollout.status_code in (422, 503)   # refused while loading (422: no path drawn yet)
         gate.set()
@@ -41,13 +43,38 @@ def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
         assert ready["graphs_done"] == 1 and ready["eta_s"] is None
 
 
+def test_a_model_switch_answers_at_once_and_readiness_says_switching(tmp_path, monkeypatch):
+    import server.model_host as model_host
+    from server.app import create_app
+    from server.settings import Settings
+    gate = threading.Event()
+    load = model_host.load_named
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path), viser=False, retry_after_s=2))
+    with TestClient(app) as c:
+        wait_ready(c)
+        monkeypatch.setattr(model_host, "load_named", lambda name: (gate.wait(60), load(name))[1])
+        ws = app.state.explorer.workspaces.get("w1")
+        r = c.post("/api/models/select?wait=false", json={"name": "embedded-ti"})
+        assert r.status_code == 202 and r.json()["kind"] == "load_model"
+        ready = c.get("/api/ready")
+        assert ready.status_code == 503 and ready.json()["phase"] == "switching"
+        assert ready.json()["message"].startswith("Switching to embedded-ti: loading its weights")
+        assert c.post("/api/models/select", json={"name": "untrained-tiny"}).status_code == 409   # one at a time
+        assert c.post("/api/workspaces/w1/random-start").status_code == 200   # edits go on meanwhile
+        gate.set()
+        wait_ready(c)
+        assert c.get("/api/models/current").json()["name"] == "embedded-ti"
+        kinds = [e["type"] for e in ws.events]
+        assert kinds.index("model_switching") < kinds.index("model")
+
+
 def test_readiness_names_the_warm_up_and_the_failure():
     from types import SimpleNamespace
 
     from server.model_host import WarmUpProgress, readiness
     from server.settings import Settings
     queue = SimpleNamespace(init_error=None, alive=True, ready=threading.Event())
-    engine = SimpleNamespace(wm=object(), card={"name": "m"}, warm_up=WarmUpProgress())
+    engine = SimpleNamespace(wm=object(), card={"name": "m"}, warm_up=WarmUpProgress(), switching=None)
     settings = Settings(compile=True, warm_up_batches=[1, 16, 32])
     engine.warm_up.start(settings.warm_up_batches)
     state = readiness(engine, queue, settings)

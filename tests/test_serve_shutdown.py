@@ -60,7 +60,10 @@ def test_serve_exits_promptly_on_a_signal_while_a_page_follows_a_workspace(tmp_p
             except subprocess.TimeoutExpired:
                 pytest.fail(f"nwm serve still runs {EXIT_WITHIN_S} s after {sig.name} with an event stream open")
             list(lines)                                      # the stream ended cleanly, not cut off
-        stderr = proc.stderr.read()
+        stderr, stdout = proc.stderr.read(), proc.stdout.read()
     # uvicorn stops cleanly, then raises SIGTERM again with its default action (so the exit says SIGTERM)
     assert code in (0, -sig), stderr[-2000:]
     assert "Traceback" not in stderr, stderr[-2000:]
+    page = client.base_url
+    printed = re.findall(r"\w+://[\w.:]+", stdout)
+    assert all(u.rstrip("/") == str(page).rstrip("/") for u in printed), printed   # no address but the page's

@@ -5,6 +5,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import re
 import threading
 import time
 
@@ -61,6 +62,8 @@ def test_index_and_static(client):
     r = client.get("/")
     assert r.status_code == 200 and "NWM Explorer" in r.text
     assert client.get("/static/app.js").status_code == 200
+    icon = re.search(r'<link rel="icon" href="([^"]+)"', r.text)   # a tab that shows whose page it is
+    assert icon and client.get(icon.group(1)).headers["content-type"].startswith("image/svg")
 
 
 # ---------------------------------------------------------------------------------------------- worlds
@@ -426,6 +429,7 @@ def test_session_save_replay_exact_and_export(client, start):
     assert opened.status_code == 200
     ws = client.get("/api/workspaces/url-tab").json()
     assert ws["rollout_id"] == opened.json()["result"]["id"] and ws["frame"] == 2
+    assert opened.json()["result"]["seed"] == 77 and ws["settings"]["seed"] is None   # the next rollout: fresh
     imported = client.post("/api/sessions/import", content=json.dumps(doc)).json()
     assert imported["id"] != sid
     # no temp files left behind

@@ -53,13 +53,14 @@ export async function api(method, url, body, { raw = false, onWait = null } = {}
 }
 
 // The model host's start-up (GET /api/ready: loading, warming_up, measuring, ready, failed, stopped): onChange
-// is told every state until the model is ready (it answers 503 with its state while not).
+// is told every state until the model is ready (asked with probe=false: a 200 with its state while not, which a
+// console does not show as an error).
 export async function followReadiness(onChange) {
   let last = null;
   for (;;) {
     let state = null;
     try {
-      state = (await send("GET", "/api/ready")).data;
+      state = (await send("GET", "/api/ready?probe=false")).data;
     } catch (e) {
       state = null;
     }

@@ -1,6 +1,6 @@
 // NWM Explorer page: 2D panels around the viser scene. No build step, nothing from the internet.
 // Start-up only: each panel's module (imported below) wires its own controls.
-import { api, followReadiness } from "./api.js";
+import { api } from "./api.js";
 import { offerRestore, watchServer } from "./connection.js";
 import { loadDatasets } from "./datasets.js";
 import { setUpDrive } from "./drive.js";
@@ -9,7 +9,7 @@ import { setLimits } from "./forms.js";
 import { loadModels, refreshModel } from "./models.js";
 import { $, state, toast } from "./page.js";
 import { loadPresets } from "./planning.js";
-import { showReadiness } from "./readiness.js";
+import { watchReadiness } from "./readiness.js";
 import { knobSettings, pushSettings } from "./rollout.js";
 import { openSessionFromUrl, refreshSessions } from "./sessions.js";
 import { refreshWorkspace } from "./workspace.js";
@@ -50,21 +50,27 @@ function reloadScene() {
 async function afterRestart() {
   const before = state.wsState;
   state.pushed = null;
-  followReadiness(showReadiness).then(showReadiness);
-  await loadOptions();
-  await refreshModel();
-  loadModels();
-  loadPresets();
-  loadDatasets();
-  refreshSessions();
-  await refreshWorkspace();
+  watchReadiness();
+  await loadFromServer();
   reloadScene();
   offerRestore(before, pushSettings);
 }
 
+// What the page shows of the server: its menus and limits, the model, the presets, this tab's workspace, the
+// datasets and the saved sessions.
+async function loadFromServer() {
+  await loadOptions();
+  await refreshModel();
+  loadModels();
+  await loadPresets();
+  await refreshWorkspace();
+  loadDatasets();
+  refreshSessions();
+}
+
 // Back after an outage of the same server: what changed meanwhile.
 async function afterOutage() {
-  followReadiness(showReadiness).then(showReadiness);
+  watchReadiness();
   await refreshWorkspace();
 }
 
@@ -75,18 +81,12 @@ async function boot() {
     return;
   }
   $("app").hidden = false;
-  followReadiness(showReadiness).then(showReadiness);
+  watchReadiness();
   state.ws = await workspaceId();
-  await loadOptions();
-  $("ws-badge").textContent = "workspace " + state.ws;
   reloadScene();
-  await refreshModel();
-  loadModels();
-  await refreshWorkspace();
-  await loadPresets();
-  loadDatasets();
+  await loadFromServer();
+  $("ws-badge").textContent = "workspace " + state.ws;
   followEvents(watchServer({ onRestart: afterRestart, onBack: afterOutage }));
-  refreshSessions();
   await openSessionFromUrl();
 }
 

@@ -50,10 +50,13 @@ export function watchServer({ onRestart, onBack }) {
   return check; // call it to check now (the event stream lost its connection)
 }
 
-// What this tab had drawn before the restart, sent back on request: world, start, path, speed, goal and zones.
+// What this tab had drawn before the restart, sent back on request: world, start, path, speed, goal, constraint
+// and zones.
 export function offerRestore(before, sendSettings) {
   const banner = $("server-banner");
-  const held = before && (before.waypoints.length || before.goal || before.forbidden.length || before.circles.length);
+  const held =
+    before &&
+    (before.waypoints.length || before.goal || before.forbidden.length || before.circles.length || before.preset);
   const when = new Date().toLocaleTimeString();
   $("server-banner-text").textContent = held
     ? `The server restarted (${when}): it no longer holds this tab's path, goal or zones.`
@@ -81,6 +84,7 @@ async function restore(ws) {
     start: ws.start,
     waypoints: ws.waypoints,
     speed: ws.speed,
+    preset: ws.preset,
     ...(ws.goal ? { goal: { x, y, yaw } } : {}),
   });
   if (ws.forbidden.length || ws.circles.length)

@@ -1,20 +1,21 @@
 // The workspace's event stream (SSE): whatever changes it, this page, another tab or the 3D scene, shows here.
 import { loadAB } from "./ab.js";
 import { api } from "./api.js";
-import { loadModels, refreshModel } from "./models.js";
+import { modelSwitched, showSwitching } from "./models.js";
 import { $, state, toast } from "./page.js";
 import { onPlanEvent } from "./planning.js";
 import { loadRollout, selectFrame } from "./rollout.js";
 import { refreshSessions } from "./sessions.js";
 import { refreshWorkspace } from "./workspace.js";
 
-const WORKSPACE_EVENTS = ["world", "start", "waypoints", "settings", "goal", "forbidden", "source"];
+const WORKSPACE_EVENTS = ["world", "start", "waypoints", "settings", "goal", "forbidden", "source", "preset"];
 const PLAN_EVENTS = ["plan_started", "rank_done", "plan_done", "plan_progress", "plan_failed"];
 
 const tell = (what, body) => api("POST", `/api/workspaces/${state.ws}/${what}`, body).catch(() => {});
 
 async function onRolloutDone(d) {
   $("progress").value = 1;
+  $("job-info").textContent = ""; // its queue position and ETA are over
   $("cancel").disabled = true;
   const f = state.pendingFrame || 0;
   state.pendingFrame = 0;
@@ -38,10 +39,8 @@ export function followEvents(lostConnection) {
   es.addEventListener("settings", () => {
     state.pushed = null; // changed elsewhere: send the page's again
   });
-  es.addEventListener("model", () => {
-    refreshModel();
-    loadModels();
-  });
+  on("model_switching", (d) => showSwitching(d.name));
+  es.addEventListener("model", () => modelSwitched());
   on("ab_done", (d) => loadAB(d.ab_id));
   on("ab_failed", (d) => {
     $("ab-info").textContent = `A/B ${d.status}: ${d.error}`;
@@ -58,6 +57,7 @@ export function followEvents(lostConnection) {
   on("rollout_done", onRolloutDone);
   on("rollout_failed", (d) => {
     $("cancel").disabled = true;
+    $("job-info").textContent = "";
     toast(`rollout ${d.status}: ${d.error}`, true);
   });
   on("frame", (d) => selectFrame(d.frame, false));

@@ -2,6 +2,8 @@
 import { api } from "./api.js";
 import * as charts from "./charts.js";
 import { $, state, toast } from "./page.js";
+import { watchReadiness } from "./readiness.js";
+import { clearRollout } from "./rollout.js";
 
 // The knobs' "model default" names the hosted model's own spacing, which a request without one gets (the A/B
 // arms may name other models, so theirs stays unnamed).
@@ -32,15 +34,30 @@ export async function loadModels() {
   }
 }
 
+// The switch runs in the server's worker; the request answers at once, and the workspace's events tell every
+// client of it ("model_switching", then "model"), so another tab's or the scene's switch shows here too.
 $("model-select").addEventListener("change", async () => {
-  $("model-badge").textContent = "model: loading…";
   try {
-    await api("POST", "/api/models/select", { name: $("model-select").value });
+    await api("POST", "/api/models/select?wait=false", { name: $("model-select").value });
   } catch (e) {
     toast(e.message, true);
+    loadModels(); // the menu shows the hosted model again
   }
-  await refreshModel();
 });
+
+export function showSwitching(name) {
+  $("model-badge").textContent = `model: switching to ${name}…`;
+  $("model-select").disabled = true;
+  watchReadiness();
+}
+
+// Another model is hosted: its card, and no frames of the one before on show as if they were its.
+export async function modelSwitched() {
+  $("model-select").disabled = false;
+  await refreshModel();
+  loadModels();
+  if (state.rollout && state.card && state.rollout.model !== state.card.name) clearRollout();
+}
 
 // The card appears once the weights are loaded (the readiness says when).
 export async function refreshModel() {

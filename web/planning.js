@@ -43,7 +43,7 @@ async function planRun(kind) {
   try {
     const n = readField($("rank-n"));
     if (!(await pushSettings(say))) return;
-    const body = { n, preset: $("preset").value || null, world_model: $("world-model").value };
+    const body = { n, world_model: $("world-model").value }; // under the workspace's constraint (below)
     const j = await act("POST", `/api/planning/workspaces/${state.ws}/${kind}`, body, say);
     if (["queued", "running"].includes(j.status)) {
       state.planJob = { id: j.id, t0 };
@@ -54,6 +54,10 @@ async function planRun(kind) {
     say(e instanceof FormError ? `Not sent: ${e.message}` : e.message);
   }
 }
+// The constraint is the workspace's, so the page and the scene show and plan with the same one.
+$("preset").addEventListener("change", () =>
+  api("PATCH", `/api/workspaces/${state.ws}`, { preset: $("preset").value || null }).catch((e) => say(e.message)),
+);
 ["rank", "plan"].forEach((kind) => $(kind).addEventListener("click", () => planRun(kind)));
 $("plan-cancel").addEventListener("click", () => {
   if (state.planJob) api("DELETE", `/api/jobs/${state.planJob.id}`).catch(() => {});
@@ -77,6 +81,8 @@ export async function onPlanEvent(type, d) {
     return;
   }
   const r = await api("GET", `/api/planning/results/${d.plan_id}`);
+  const here = state.wsState.world;
+  if (r.world.family !== here.family || r.world.seed !== here.seed) return; // the map changed while it was fetched
   state.other = otherWorldModel(r, state.plan, state.other);
   state.plan = r;
   state.selected = null;

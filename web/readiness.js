@@ -1,5 +1,5 @@
 // The model host's start-up and the job queue, as the header's badges and the buttons show them.
-import { api } from "./api.js";
+import { api, followReadiness } from "./api.js";
 import { refreshModel } from "./models.js";
 import { $, state } from "./page.js";
 import { refreshPath } from "./workspace.js";
@@ -29,6 +29,17 @@ export function showReadiness(r) {
     refreshModel();
     if (state.wsState) refreshPath().catch(() => {});
   }
+}
+
+// Follow the model host's readiness until it is ready again (at start-up, after a restart or an outage, during a
+// switch of model); one follower at a time.
+let following = null;
+export function watchReadiness() {
+  if (following) return;
+  following = followReadiness(showReadiness).then((r) => {
+    following = null;
+    showReadiness(r);
+  });
 }
 
 // Run a queued action: a refusal with 503 + Retry-After (the model starting, the queue full) is sent again by

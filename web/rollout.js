@@ -32,6 +32,7 @@ export async function pushSettings(say = toast) {
     say(`Not sent: ${e.message}`, true);
     return false;
   }
+  forgetNotSent(); // every knob reads right now
   const sent = JSON.stringify(settings);
   if (sent === state.pushed) return true;
   try {
@@ -45,6 +46,13 @@ export async function pushSettings(say = toast) {
     return false;
   }
 }
+// A "Not sent: <field> ..." line stops being true once the knobs are sent.
+function forgetNotSent() {
+  ["rollout-info", "plan-info", "ds-info", "ab-info"].forEach((id) => {
+    if ($(id).textContent.startsWith("Not sent: ")) $(id).textContent = "";
+  });
+}
+
 ["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) =>
   $(id).addEventListener("change", () => pushSettings()),
 );
@@ -120,7 +128,7 @@ export async function loadRollout(id, frame) {
   $("spread-row").hidden = !r.images.spread;
   const s = r.settings;
   $("strip-info").textContent =
-    `${r.id} · seed ${r.seed} · ${s.sampler}${s.steps} ${s.timestep_spacing} · skip ${r.time_skip}` +
+    `${r.model} · ${r.id} · seed ${r.seed} · ${s.sampler}${s.steps} ${s.timestep_spacing} · skip ${r.time_skip}` +
     (s.block > 1 ? ` · ${s.block} per hop` : "");
   showTruthDistances(r);
   $("timeline").max = Math.max(r.n_predictions - 1, 0);
@@ -136,6 +144,19 @@ export async function loadRollout(id, frame) {
   }
   fillActionTable(r);
   selectFrame(frame || 0, false);
+}
+
+// No rollout on show: the strips, the big view, the action table and the error curve empty.
+export function clearRollout() {
+  state.rollout = null;
+  ["strip-pred", "strip-truth", "strip-diff", "strip-spread", "strip-context"].forEach((id) => fillStrip(id, []));
+  ["big-pred", "big-truth", "big-diff"].forEach((id) => $(id).removeAttribute("src"));
+  $("actions").querySelector("tbody").innerHTML = "";
+  $("strip-info").textContent = "";
+  $("frame-label").textContent = "–";
+  $("timeline").disabled = true;
+  const curve = $("error-curve");
+  curve.getContext("2d").clearRect(0, 0, curve.width, curve.height);
 }
 
 export function selectFrame(i, push) {

@@ -31,6 +31,7 @@ function showFields(ws) {
   selectValue("block", ws.settings.block ?? 1);
   setField("samples", ws.settings.samples);
   setField("seed", ws.settings.seed === null ? "" : ws.settings.seed);
+  if ($("preset").length > 1) $("preset").value = ws.preset ?? ""; // once the presets are listed
   $("speed").value = ws.speed;
   $("speed-v").textContent = Number(ws.speed).toFixed(1);
 }

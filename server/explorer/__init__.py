@@ -13,7 +13,8 @@ from server.explorer.drive import Drive
 from server.explorer.edits import WorkspaceEdits
 from server.explorer.sessions import Sessions
 from server.explorer.specs import PathSpec, Specs, fresh_seed, path_unit
-from server.jobs import JobQueue
+from server.errors import ExplorerError
+from server.jobs import Job, JobQueue
 from server.schemas import SamplerSettings
 from server.sessions import SessionStore
 from server.settings import Settings
@@ -47,7 +48,35 @@ class Explorer(Specs, WorkspaceEdits, Drive, AB, Sessions):
 
     @property
     def ready(self) -> bool:
-        return self.queue.ready.is_set() and self.engine.wm is not None and self.queue.alive
+        """The model is loaded, the worker runs, and no switch of the hosted model is under way."""
+        return (self.queue.ready.is_set() and self.engine.wm is not None and self.queue.alive
+                and self.engine.switching is None)
+
+    def switch_model(self, name: str) -> Job:
+        """Host the model ``name``, loaded in the worker after the jobs queued before it. Until it is ready,
+        readiness says so (phase "switching") and new jobs wait for it, as they do at start-up; every workspace
+        hears "model_switching" now and "model" once it is over."""
+        self.check_model(name)
+        if self.engine.switching is not None:
+            raise ExplorerError(409, f"Already switching to {self.engine.switching[0]}; wait until it is ready.")
+
+        def load(ctx) -> None:
+            try:
+                self.engine.load(name)
+            finally:
+                self.engine.switching = None
+                for ws in self.workspaces.all():
+                    ws.emit("model", name=self.engine.card.get("name"))
+
+        self.engine.switching = (name, time.monotonic())
+        try:
+            job = self.queue.submit("load_model", load, estimate_s=5.0)
+        except Exception:
+            self.engine.switching = None
+            raise
+        for ws in self.workspaces.all():
+            ws.emit("model_switching", name=name)
+        return job
 
     def _new_workspace(self, wid: str) -> Workspace:
         ws = Workspace(wid, settings=SamplerSettings(sampler=self.settings.default_sampler,

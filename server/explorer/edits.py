@@ -109,8 +109,13 @@ class WorkspaceEdits:
         ws.emit("source", use_upload=ws.use_upload)
 
     def set_preset(self, ws: Workspace, preset: Optional[str]) -> None:
+        """The constraint preset the workspace plans under (None: none), which the page and the scene show."""
+        names = [] if self.planner is None else [p["name"] for p in self.planner.presets()]
+        if preset is not None and preset not in names:
+            raise ExplorerError(422, f"Unknown constraint preset {preset!r}; choose one of {names} (or none).")
         with ws.lock:
             ws.preset = preset
+        ws.emit("preset", preset=preset)
 
     # ------------------------------------------------------------------ the drawn path
     def add_waypoint(self, ws: Workspace, xy) -> None:

@@ -62,6 +62,7 @@ class Sessions:
             ws.waypoints = [list(w) for w in doc.waypoints] if doc.waypoints else \
                 [list(p[:2]) for p in paths.steps_to_poses(spec.start, spec.steps)]
             ws.speed = doc.speed
-            ws.settings = SamplerSettings(**doc.settings.model_dump())
+            # the session's knobs, but not its seed: the replay carries that; the rollouts after it get fresh ones
+            ws.settings = SamplerSettings(**{**doc.settings.model_dump(), "seed": None})
         ws.emit("world", family=ws.family, seed=ws.seed)
         return self.run_for_workspace(ws, spec, seeded=True, frame=doc.frame)

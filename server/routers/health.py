@@ -1,7 +1,7 @@
 """Liveness and readiness."""
 import time
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse
 
 from server import responses as R
@@ -17,7 +17,9 @@ def health(ex: ExplorerDep):
 
 
 @router.get("/ready", response_model=R.Ready, summary="Readiness: the model is loaded and the worker runs (503 + Retry-After while not)")
-def ready(ex: ExplorerDep):
+def ready(ex: ExplorerDep, probe: bool = Query(True, description=(
+        "false: the same state answered 200 while not ready, for a page that polls it (each 503 is an error in "
+        "its console); a probe (a load balancer, a service manager) keeps the 503"))):
     state = readiness(ex.engine, ex.queue, ex.settings)
     body = {"ready": ex.ready, "phase": state.phase, "message": state.message,
             "warm_up_batches": list(state.batch_sizes), "graphs_done": state.graphs_done,
@@ -25,6 +27,6 @@ def ready(ex: ExplorerDep):
             "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
             "queue_depth": ex.queue.depth(), "queue_capacity": ex.queue.capacity, "stats": ex.queue.stats,
             "viser": ex.scene is not None, "planning": ex.planner is not None, "error": ex.queue.init_error}
-    if ex.ready:
+    if ex.ready or not probe:
         return body
     return JSONResponse(body, status_code=503, headers={"Retry-After": str(ex.settings.retry_after_s)})

@@ -1,9 +1,11 @@
 """Which model is hosted, its card, and the checkpoint switcher (names are ids, never paths)."""
-from fastapi import APIRouter, Path
+from typing import Union
+
+from fastapi import APIRouter, Path, Query
 
 from nwm.checkpoints import NAME_PATTERN
 from server import responses as R
-from server.deps import ExplorerDep
+from server.deps import ExplorerDep, job_response
 from server.errors import ExplorerError
 from server.schemas import SelectModel
 
@@ -41,14 +43,13 @@ def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
         raise ExplorerError(404, f"{e} Available: {sorted(ex.known_models())}.") from None
 
 
-@router.post("/select", response_model=R.ModelCard, summary="Switch the hosted model (runs in the worker; queued like any job)")
-def select(body: SelectModel, ex: ExplorerDep):
-    names = ex.known_models()
-    if body.name not in names:
-        raise ExplorerError(404, f"No model named {body.name!r}; available: {sorted(names)}.")
-    job = ex.queue.submit("load_model", lambda ctx: ex.engine.load(body.name), estimate_s=5.0)
+@router.post("/select", response_model=Union[R.ModelCard, R.JobState],
+             summary="Switch the hosted model (in the worker, after the jobs before it): its card once loaded, or "
+                     "with wait=false the job at once (202), readiness saying 'switching' until it is ready")
+def select(body: SelectModel, ex: ExplorerDep, wait: bool = Query(True)):
+    job = ex.switch_model(body.name)
+    if not wait:
+        return job_response(ex, job, waited=False)
     if not job.wait(300) or job.status != "done":
         raise ExplorerError(422, f"Could not load {body.name!r}: {job.error}")
-    for ws in ex.workspaces.all():
-        ws.emit("model", name=ex.engine.card.get("name"))
     return ex.engine.card

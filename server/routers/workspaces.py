@@ -24,7 +24,7 @@ def get_workspace(ws: WorkspaceDep):
     return ws.to_json()
 
 
-@router.patch("/{wid}", response_model=R.WorkspaceState, summary="Change the map, start, waypoints, knobs, goal or frame")
+@router.patch("/{wid}", response_model=R.WorkspaceState, summary="Change the map, start, waypoints, knobs, goal, frame or constraint preset")
 def update_workspace(ws: WorkspaceDep, body: WorkspaceUpdate, ex: ExplorerDep):
     if body.world is not None and (body.world.family != ws.family or body.world.seed != ws.seed):
         ex.set_world(ws, body.world.family, body.world.seed)
@@ -44,6 +44,8 @@ def update_workspace(ws: WorkspaceDep, body: WorkspaceUpdate, ex: ExplorerDep):
         ex.set_goal(ws, body.goal.as_list())
     if body.frame is not None:
         ex.set_frame(ws, body.frame)
+    if "preset" in body.model_fields_set:
+        ex.set_preset(ws, body.preset)
     return ws.to_json()
 
 

@@ -2,6 +2,9 @@
 to workspaces (made by the reverse proxy), ground clicks, and the map meshes the views share."""
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import threading
 import time
 
@@ -10,6 +13,7 @@ from server.scene.picking import ground_hit
 from server.scene.view import ClientView
 
 MESH_CACHE = 16  # map meshes kept (family, seed, wall height)
+log = logging.getLogger("nwm.server.scene")
 NODE_CLICK_WAIT_S = 0.08  # a click on a clickable node (frustum, candidate) is handled there, not on the ground
 
 
@@ -24,7 +28,11 @@ class ExplorerScene:
     def __init__(self, explorer):
         import viser
         self.explorer = explorer
-        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        # viser prints its own address whatever ``verbose`` says; a newcomer opened it instead of the page, so it
+        # goes to the log, and the terminal names the page alone (server.cli)
+        with contextlib.redirect_stdout(io.StringIO()):
+            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        log.info("viser listens on 127.0.0.1:%d (proxied under /viser/)", self.server.get_port())
         self.server.gui.configure_theme(show_share_button=False, control_width="medium", dark_mode=False)
         # No environment map and no shadows: in software WebGL (a machine without a GPU) image-based lighting and
         # shadow maps cost most of each render; without them an idle page used 0.07 cores instead of 0.16 and a

@@ -22,8 +22,8 @@ class PlanTab(ViewBase):
         gui, ex = self.client.gui, self.explorer
         # 32: the population and the pool the test-map Table 2 measured (docs/planning.md)
         sl_n = gui.add_slider("Policy samples", *request_limits(ex.settings)["planning_n"].bounds, 1, 32)
-        # Shows the constraint the workspace's latest ranking or plan used (the page sends its own with each
-        # request; the workspace does not hold it), else the workspace's; the buttons below plan with the one shown.
+        # The workspace's constraint, which the page shows and sets too (a "preset" event), or the one its latest
+        # ranking or plan used; the buttons below plan with the one shown.
         self.dd_preset = gui.add_dropdown("Constraint", [NO_PRESET], initial_value=NO_PRESET)
 
         @self.dd_preset.on_update

@@ -41,6 +41,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "drive": lambda data: self.draw_drive(),
             "forbidden": lambda data: (self.draw_forbidden(), self.draw_path()),
             "goal": lambda data: self.draw_goal(),
+            "preset": lambda data: self.show_preset(data["preset"]),   # set by the page or another scene client
             **{kind: lambda data, kind=kind: self.draw_planning(kind, data)
                for kind in ("rank_done", "plan_progress", "plan_done", "candidate_selected")},
             "model": lambda data: self.show_card(),   # another model hosted: its card (tab_model)
