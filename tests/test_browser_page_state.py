@@ -70,6 +70,19 @@ def rank_four(page, ws, ex) -> None:
     page.wait_for_function("document.getElementById('zone-info').textContent.includes('candidates violate')")
 
 
+def test_a_ranking_shows_its_fan_zoomed_beside_its_table(opened):
+    page, ws, ex = opened
+    rank_four(page, ws, ex)
+    page.wait_for_function("!document.getElementById('plan-view').hidden")
+    across = float(re.search(r"([\d.]+) m across", page.locator("#plan-view").get_attribute("title")).group(1))
+    from nwm.worlds import make_map
+    xmin, ymin, xmax, ymax = make_map(ws.family, ws.seed).bounds
+    assert across < max(xmax - xmin, ymax - ymin) / 3             # the fan, not the map, fills the view
+    view = page.locator("#plan-view").bounding_box()
+    last_row = page.locator("#ranking-table tbody tr").last.bounding_box()
+    assert last_row["y"] + last_row["height"] - view["y"] < 768 - 60   # on one 1366x768 screen together
+
+
 def test_a_ranking_locks_its_buttons_until_it_ends_and_says_how_long_it_took(opened):
     page, ws, ex = opened
     ex.set_goal(ws, ws.start + np.array([1.2, 0.3, 0.0]))   # a request of its own: no cached result answers it

@@ -5,20 +5,31 @@ import { drawOther } from "./compare.js";
 import { $, state, toast } from "./page.js";
 import { drawFan } from "./ranking.js";
 
-// The 256-pixel minimap shows the map's bounds in a margin of 8 pixels: world <-> minimap pixels.
+// A view of the map: a square canvas of SIZE pixels showing ``bounds`` (x0, y0, x1, y1) in a margin of MARGIN
+// pixels, world <-> canvas pixels. The minimap shows the map's bounds (as its image, /minimap.png, draws them);
+// the plan view beside the ranking table shows the plan's own extent, at a scale where its fan can be told apart.
 const SIZE = 256,
-  MARGIN = 8;
-function mapScale() {
-  const [xmin, ymin, xmax, ymax] = state.map.bounds;
-  return { xmin, ymin, s: (SIZE - 2 * MARGIN) / Math.max(xmax - xmin, ymax - ymin) };
+  MARGIN = 8,
+  HIRES = 1024; // the minimap image the plan view crops: fine enough for a 4x zoom
+function projection([xmin, ymin, xmax, ymax], size = SIZE) {
+  const s = (size - 2 * MARGIN) / Math.max(xmax - xmin, ymax - ymin);
+  return {
+    s,
+    toPx: (x, y) => [MARGIN + (x - xmin) * s, size - MARGIN - (y - ymin) * s, s],
+    toMap: (px, py) => [xmin + (px - MARGIN) / s, ymin + (size - MARGIN - py) / s],
+  };
 }
-export function mapPx(x, y) {
-  const { xmin, ymin, s } = mapScale();
-  return [MARGIN + (x - xmin) * s, SIZE - MARGIN - (y - ymin) * s, s];
-}
-function pxMap(px, py) {
-  const { xmin, ymin, s } = mapScale();
-  return [xmin + (px - MARGIN) / s, ymin + (SIZE - MARGIN - py) / s];
+const mapProjection = () => projection(state.map.bounds);
+
+// The plan's extent: its start, goal and every candidate's poses, with a metre around them, as a square.
+function planBounds(plan) {
+  const pts = [plan.start, plan.goal, ...plan.candidates.flatMap((c) => c.poses)];
+  const xs = pts.map((p) => p[0]),
+    ys = pts.map((p) => p[1]);
+  const cx = (Math.min(...xs) + Math.max(...xs)) / 2,
+    cy = (Math.min(...ys) + Math.max(...ys)) / 2;
+  const half = Math.max(Math.max(...xs) - Math.min(...xs), Math.max(...ys) - Math.min(...ys)) / 2 + 1.0;
+  return [cx - half, cy - half, cx + half, cy + half];
 }
 
 const square = (g, colour, [px, py], half) => {
@@ -26,9 +37,9 @@ const square = (g, colour, [px, py], half) => {
   g.fillRect(px - half, py - half, 2 * half, 2 * half);
 };
 
-function drawDatasetPoses(g, ws) {
+function drawDatasetPoses(g, ws, toPx) {
   state.dsTraj.poses.forEach(([x, y], i) => {
-    const p = mapPx(x, y);
+    const p = toPx(x, y);
     square(g, "rgba(110,110,140,.8)", p, 1);
     if (i === ws.dataset.t) {
       g.strokeStyle = "#7c3aed";
@@ -38,15 +49,15 @@ function drawDatasetPoses(g, ws) {
   });
 }
 
-function drawZones(g, ws) {
+function drawZones(g, ws, toPx) {
   g.fillStyle = "rgba(230,30,30,.4)";
   (ws.forbidden || []).forEach(([x0, y0, x1, y1]) => {
-    const [a, b] = mapPx(x0, y1),
-      [c, d] = mapPx(x1, y0);
+    const [a, b] = toPx(x0, y1),
+      [c, d] = toPx(x1, y0);
     g.fillRect(a, b, c - a, d - b);
   });
   (ws.circles || []).forEach(([cx, cy, r]) => {
-    const [px, py, s] = mapPx(cx, cy);
+    const [px, py, s] = toPx(cx, cy);
     g.beginPath();
     g.arc(px, py, r * s, 0, 7);
     g.fill();
@@ -54,12 +65,12 @@ function drawZones(g, ws) {
 }
 
 // The drawn path, and its resampled frames: red where one enters a forbidden zone, orange where it crosses a wall.
-function drawPath(g, ws) {
+function drawPath(g, ws, toPx) {
   g.strokeStyle = "#f0c828";
   g.lineWidth = 2;
   g.beginPath();
   [[ws.start.x, ws.start.y], ...ws.waypoints].forEach(([x, y], i) => {
-    const [px, py] = mapPx(x, y);
+    const [px, py] = toPx(x, y);
     i ? g.lineTo(px, py) : g.moveTo(px, py);
   });
   g.stroke();
@@ -67,15 +78,15 @@ function drawPath(g, ws) {
   const bad = new Set(state.path.violations || []),
     walls = new Set(state.path.walls || []);
   state.path.poses.forEach(([x, y], i) => {
-    const p = mapPx(x, y);
+    const p = toPx(x, y);
     if (bad.has(i)) square(g, "#ff0000", p, 3);
     else if (walls.has(i)) square(g, "#ff8c00", p, 3);
     else square(g, "#111", p, 1);
   });
 }
 
-function drawStartAndGoal(g, ws) {
-  const [sx, sy] = mapPx(ws.start.x, ws.start.y);
+function drawStartAndGoal(g, ws, toPx) {
+  const [sx, sy] = toPx(ws.start.x, ws.start.y);
   g.fillStyle = g.strokeStyle = "#000";
   g.beginPath();
   g.arc(sx, sy, 4, 0, 7);
@@ -84,23 +95,68 @@ function drawStartAndGoal(g, ws) {
   g.moveTo(sx, sy);
   g.lineTo(sx + 12 * Math.cos(ws.start.yaw), sy - 12 * Math.sin(ws.start.yaw));
   g.stroke();
-  if (ws.goal) square(g, "#c81ec8", mapPx(ws.goal[0], ws.goal[1]), 4);
+  if (ws.goal) square(g, "#c81ec8", toPx(ws.goal[0], ws.goal[1]), 4);
+}
+
+// What a view draws over its background: the zones, the drawn path, the start and goal, and a plan's fan.
+function drawOverlay(g, ws, toPx) {
+  if (ws.dataset && state.dsTraj) drawDatasetPoses(g, ws, toPx);
+  drawZones(g, ws, toPx);
+  drawPath(g, ws, toPx);
+  drawStartAndGoal(g, ws, toPx);
+  if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, toPx);
+  if (state.other) drawOther(g, state.other, toPx); // on top: it may share a line with the fan
+}
+
+function clearCanvas(id) {
+  const c = $(id);
+  c.width = c.height = SIZE;
+  return c.getContext("2d");
 }
 
 export function drawMinimapOverlay() {
-  const c = $("minimap-overlay"),
-    g = c.getContext("2d");
-  c.width = c.height = SIZE;
-  g.clearRect(0, 0, SIZE, SIZE);
-  const ws = state.wsState;
+  const g = clearCanvas("minimap-overlay"),
+    ws = state.wsState;
   if (!ws || !state.map) return;
-  if (ws.dataset && state.dsTraj) drawDatasetPoses(g, ws);
-  drawZones(g, ws);
-  if (state.drag && state.drag.preview) state.drag.preview(g);
-  drawPath(g, ws);
-  drawStartAndGoal(g, ws);
-  if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, mapPx);
-  if (state.other) drawOther(g, state.other, mapPx); // on top: it may share a line with the fan
+  drawOverlay(g, ws, mapProjection().toPx);
+  if (state.drag && state.drag.preview) state.drag.preview(g); // a zone being dragged, in the minimap's pixels
+  drawPlanView();
+}
+
+// The plan view: the map's image cropped to the plan's extent, the same drawing over it.
+function drawPlanView() {
+  const ws = state.wsState,
+    plan = state.plan && state.plan.candidates ? state.plan : null;
+  $("plan-view").hidden = !plan || !state.map || state.map.mapless;
+  if ($("plan-view").hidden) return;
+  const g = clearCanvas("plan-view"),
+    view = projection(planBounds(plan));
+  const image = hiresMinimap();
+  if (image.complete && image.naturalWidth) {
+    // the canvas's corners in the world, then in the image's pixels (drawn by the same rule at HIRES)
+    const [x0, y1] = view.toMap(0, 0),
+      [x1, y0] = view.toMap(SIZE, SIZE);
+    const hires = projection(state.map.bounds, HIRES);
+    const [ix0, iy0] = hires.toPx(x0, y1),
+      [ix1, iy1] = hires.toPx(x1, y0);
+    g.fillStyle = "rgb(40,40,40)";
+    g.fillRect(0, 0, SIZE, SIZE);
+    g.drawImage(image, ix0, iy0, ix1 - ix0, iy1 - iy0, 0, 0, SIZE, SIZE);
+  }
+  drawOverlay(g, ws, view.toPx);
+  $("plan-view").title = `the plan's extent, ${(SIZE / view.s).toFixed(1)} m across (the minimap shows the whole map)`;
+}
+
+// The map's image at HIRES pixels, loaded once per map; the plan view is drawn again once it has arrived.
+function hiresMinimap() {
+  const url = `/api/worlds/${state.map.family}/${state.map.seed}/minimap.png?size=${HIRES}`;
+  if (!state.hires || state.hires.dataset.url !== url) {
+    state.hires = new Image();
+    state.hires.dataset.url = url;
+    state.hires.onload = () => drawPlanView();
+    state.hires.src = url;
+  }
+  return state.hires;
 }
 
 export function zoneInfo() {
@@ -126,7 +182,7 @@ function evMap(ev) {
   const r = $("minimap-overlay").getBoundingClientRect();
   const px = ((ev.clientX - r.left) * SIZE) / r.width,
     py = ((ev.clientY - r.top) * SIZE) / r.height;
-  return { px, py, xy: pxMap(px, py) };
+  return { px, py, xy: mapProjection().toMap(px, py) };
 }
 
 async function putZones(zones, circles) {
