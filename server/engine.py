@@ -1,5 +1,6 @@
 """What the model worker computes: rollouts (with truth and the hallucination meter) and live-drive
-steps. Everything here runs inside the worker thread that owns the model (``server.jobs``)."""
+steps. Everything here runs inside the worker thread that owns the model (``server.jobs``). In a world, the truth
+and the drive stand where the robot really gets to (``paths.walk``: stopped or slid by walls)."""
 from __future__ import annotations
 
 import base64
@@ -17,6 +18,7 @@ import torch
 from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
+from nwm.worlds import FPS
 from server import paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
@@ -91,14 +93,15 @@ class DriveState:
     frames: SourceFrames
     context: np.ndarray          # (ctx, H, W, 3): what the drive started from
     t: int = 0
+    collisions: int = 0          # steps that bumped a wall since the drive started
     seed: Optional[int] = None   # the fresh seed of a drive whose settings name none
     last: Optional["DriveFrame"] = None
 
 
 @dataclass
 class DriveFrame:
-    """One live-drive step: the imagined frame (and the truth there), the pose it reached; the explorer adds
-    the round trip and the seed."""
+    """One live-drive step: the imagined frame (and the truth there), the pose it reached, the motion it made
+    (``metric``, what the model was given), whether it bumped a wall; the explorer adds the round trip and the seed."""
     frame: np.ndarray
     truth: Optional[np.ndarray]
     frame_png: bytes
@@ -108,6 +111,11 @@ class DriveFrame:
     metrics: dict
     action: list
     metric: list
+    collided: bool
+    collisions: int
+    seconds: float               # the world time the step took: k frames at FPS
+    max_move_m: float            # the longest move k frames allow at the world's speed
+    capped: bool                 # the asked move was longer and was cut to max_move_m
     compute_ms: float
     latency_ms: Optional[float] = None
     seed: Optional[int] = None
@@ -345,6 +353,10 @@ class Engine:
                          block=spec.block, feedback=spec.feedback, on_step=on_step)
         pred = np.stack(frames, 1)                                 # (N, P, H, W, 3)
         step_poses = paths.steps_to_poses(start, steps)
+        # The model imagines the path as given (through walls, if it goes so); the truth is where the robot gets to.
+        walked, bumped = paths.walk(frames_src.world_map, start, step_poses)
+        truth_poses = walked[spec.time_skip - 1::spec.time_skip]
+        walls = np.flatnonzero(bumped.reshape(n_pred, spec.time_skip).any(1)).tolist()   # predictions that bumped
         rel = out.poses[0].double().cpu().numpy()                  # (P, 3) relative to the start
         poses = A.compose(np.broadcast_to(start, rel.shape), rel)
         prev = np.concatenate([start[None], poses[:-1]], 0)
@@ -355,7 +367,10 @@ class Engine:
             warnings.append(f"Time shifts beyond training: this rollout predicts up to {spec.block * spec.time_skip} "
                             f"frames ahead of a window (block {spec.block} x time skip {spec.time_skip}); the model "
                             f"was trained on at most {wm.max_time_shift}, so expect those frames to degrade.")
-        truth, truth_info = frames_src.truth(poses, size, spec.time_skip)
+        truth, truth_info = frames_src.truth(truth_poses, size, spec.time_skip)
+        if frames_src.world_map is not None:
+            truth_info = {**truth_info, "poses": np.round(truth_poses, 5).tolist(), "walls": walls}
+        warnings.append(paths.wall_warning(len(walls), n_pred))
         if frames_src.warning:
             warnings.insert(0, frames_src.warning)  # the first thing to know about an uploaded image
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
@@ -386,15 +401,21 @@ class Engine:
 
     def drive_step(self, state: DriveState, delta: np.ndarray, k: int, settings: SamplerSettings,
                    seed: int) -> DriveFrame:
+        """One step of ``delta`` (dx, dy, dyaw) over ``k`` frames, at the world's speed and stopped or slid by walls.
+        The model is given the motion the robot really made, so that its frame stands where the drive's pose does."""
         t0 = time.perf_counter()
         wm = self.wm
+        step, max_move, capped = paths.at_world_speed(delta, k, self.spacing)
+        reached, bumped = paths.walk(state.frames.world_map, state.pose, A.compose(state.pose, step)[None])
+        moved = A.relative_pose(state.pose, reached[0])
         sampler = wm.sampler(settings.sampler, settings.steps, timestep_spacing=settings.timestep_spacing)
-        z = wm.predict(state.latents, torch.as_tensor(delta, dtype=torch.float32)[None], k, sampler,
+        z = wm.predict(state.latents, torch.as_tensor(moved, dtype=torch.float32)[None], k, sampler,
                        seed=seed + state.t)
         frame = T.tensor_to_images(wm.decode(z))[0]
         state.latents = torch.cat([state.latents[:, 1:], z[:, None]], 1)
-        state.pose = A.compose(state.pose, np.asarray(delta, np.float64))
+        state.pose = reached[0]
         state.t += 1
+        state.collisions += int(bumped[0])
         truth = None
         metrics = {}
         frames, info = state.frames.truth(state.pose[None], self.image_size)
@@ -406,5 +427,6 @@ class Engine:
             metrics.update({"psnr": ps[0], "ssim": ss[0]})
         return DriveFrame(frame=frame, truth=truth, frame_png=png_bytes(frame), truth_png=png_bytes(truth) if truth is not None else None,
                           pose=state.pose.tolist(), t=state.t, metrics=metrics,
-                          action=paths.model_actions(np.asarray(delta), self.spacing).tolist(),
-                          metric=np.asarray(delta).tolist(), compute_ms=round((time.perf_counter() - t0) * 1000, 2))
+                          action=paths.model_actions(moved, self.spacing).tolist(), metric=moved.tolist(),
+                          collided=bool(bumped[0]), collisions=state.collisions, seconds=k / FPS,
+                          max_move_m=max_move, capped=capped, compute_ms=round((time.perf_counter() - t0) * 1000, 2))

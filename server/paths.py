@@ -2,7 +2,8 @@
 
 The polyline (start position, then the waypoints) is resampled at one step length per frame
 (``metric_waypoint_spacing`` x ``speed``); each resampled pose heads along the polyline's tangent there.
-Every pose conversion goes through ``nwm.data.actions``.
+Every pose conversion goes through ``nwm.data.actions``; every move in a world through ``nwm.worlds.move``
+(``walk``): the truth of a path is where the robot really gets to, stopped or slid by walls.
 """
 from __future__ import annotations
 
@@ -71,42 +72,38 @@ def zone_violations(steps, poses, rects, circles) -> list[int]:
     return np.flatnonzero(violating_steps(as_batch(steps), as_batch(poses), rules)[0].numpy()).tolist()
 
 
-def _cross(ax, ay, bx, by):
-    return ax * by - ay * bx
+def walk(world_map, start, poses) -> tuple[np.ndarray, np.ndarray]:
+    """Where a robot told to go to each of the poses (T, 3) in turn from ``start`` really stands (T, 3), and which
+    moves bumped something (T,): ``nwm.worlds.move_along`` in a world (it stops at walls or slides along them);
+    without a map (a dataset, an image) the poses as they are."""
+    poses = np.asarray(poses, np.float64).reshape(-1, 3)
+    if world_map is None:
+        return poses, np.zeros(len(poses), bool)
+    from nwm.worlds import move_along
+    return move_along(world_map, start, poses)
 
 
 def wall_frames(start, poses, world_map) -> list[int]:
-    """Indices of the frames (poses (T, 3)) of a drawn path that stand inside a wall, a pillar or outside the
-    map, or whose step from the previous pose (``start`` for the first) crosses a wall face or a pillar: the
-    oracle renders the wall there, so their truth shows the inside of the wall."""
-    poses = np.asarray(poses, np.float64).reshape(-1, 3)
-    if not len(poses):
-        return []
-    ends = poses[:, :2]
-    begins = np.concatenate([np.asarray(start, np.float64).reshape(-1)[None, :2], ends[:-1]], 0)
-    bad = ~world_map.is_free(ends)
-    d = (ends - begins)[:, None, :]                                    # (T, 1, 2) the steps
-    if len(world_map.segments):
-        a, b = world_map.segments[None, :, :2], world_map.segments[None, :, 2:]   # (1, S, 2) the wall faces
-        e, r = b - a, a - begins[:, None, :]
-        den = _cross(d[..., 0], d[..., 1], e[..., 0], e[..., 1])
-        safe = np.where(np.abs(den) < 1e-12, 1.0, den)
-        t = _cross(r[..., 0], r[..., 1], e[..., 0], e[..., 1]) / safe  # along the step
-        u = _cross(r[..., 0], r[..., 1], d[..., 0], d[..., 1]) / safe  # along the wall face
-        bad |= ((np.abs(den) >= 1e-12) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1)).any(1)
-    if len(world_map.cylinders):
-        c, radius = world_map.cylinders[None, :, :2], world_map.cylinders[None, :, 2]
-        w = c - begins[:, None, :]
-        length2 = np.maximum((d ** 2).sum(-1), 1e-12)
-        s = np.clip((w * d).sum(-1) / length2, 0.0, 1.0)[..., None]    # the step's point nearest each pillar
-        bad |= (np.hypot(*(w - s * d).transpose(2, 0, 1)) < radius).any(1)
-    return np.flatnonzero(bad).tolist()
+    """Indices of the frames (poses (T, 3)) of a drawn path at which the robot, driven along it from ``start``,
+    bumps a wall, a pillar or the map's bounds: it stops or slides there, so its truth stands where it really is,
+    off the drawn pose (which the model imagines)."""
+    return np.flatnonzero(walk(world_map, start, poses)[1]).tolist()
+
+
+def at_world_speed(delta, k: int, spacing: float) -> tuple[np.ndarray, float, bool]:
+    """A live-drive step (dx, dy, dyaw) over ``k`` frames as the world executes it: its translation cut to k
+    frames' ``spacing`` (the recorded speed: 0.25 m a frame at 4 Hz is 1 m/s), its turn as asked. Returns the step,
+    that longest move [m] and whether the step was cut to it."""
+    delta = np.asarray(delta, np.float64).reshape(3)
+    longest, length = k * spacing, float(np.hypot(delta[0], delta[1]))
+    if length <= longest:
+        return delta, longest, False
+    return np.array([*(delta[:2] * (longest / length)), delta[2]]), longest, True
 
 
 def wall_warning(n_bad: int, n_frames: int) -> str:
-    """The path's wall crossings in words (the page and the scene say it alike)."""
+    """A path's bumps into walls in words (the page, the scene and a rollout's warning say it alike)."""
     if not n_bad:
         return ""
-    verb = "is" if n_bad == 1 else "are"
-    return (f"{n_bad} of {n_frames} frames {verb} inside or across a wall; their truth shows the wall. "
-            "Move the waypoints into free space.")
+    return (f"The robot was stopped by a wall at {n_bad} of {n_frames} frames: it stops or slides along walls, as "
+            "a bumper would, so the truth shows where it really stands while the model imagines the path as given.")

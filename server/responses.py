@@ -202,9 +202,18 @@ class DriveStarted(Out):
 class DriveStepped(Out):
     workspace: Id
     t: int = Field(..., ge=0)
-    pose: list[Finite] = Field(..., min_length=3, max_length=3)
+    pose: list[Finite] = Field(..., min_length=3, max_length=3, description="where the robot stands after the step")
     action: list[Finite] = Field(..., min_length=3, max_length=3)
-    metric: list[Finite] = Field(..., min_length=3, max_length=3)
+    metric: list[Finite] = Field(..., min_length=3, max_length=3,
+                                 description="the motion the robot made (dx, dy [m], dyaw [rad]), what the model was "
+                                             "given: the asked step at the world's speed, stopped or slid by walls")
+    collided: bool = Field(..., description="the step met a wall, a solid, a pillar or the map's bounds: the robot "
+                                            "stopped or slid along it, as a bumper would (nwm.worlds.move)")
+    collisions: int = Field(..., ge=0, description="the drive's steps that collided since it started")
+    seconds: Finite = Field(..., gt=0, description="the world time the step took: time_shift frames at 4 Hz")
+    max_move_m: Finite = Field(..., gt=0, description="the longest move the step's time shift allows at the "
+                                                      "world's speed: time_shift x the frame spacing (0.25 m)")
+    capped: bool = Field(..., description="the asked move was longer than max_move_m and was cut to it")
     metrics: dict[str, int | Finite]
     latency_ms: Finite = Field(..., ge=0)
     compute_ms: Finite = Field(..., ge=0)
@@ -387,3 +396,4 @@ class PlanningOut(Open):
 class ABOut(Open):
     """An A/B comparison (``server.explorer.ab``): both rollouts, error curves and a summary."""
     id: str = Field(..., max_length=64)
+

@@ -209,7 +209,9 @@ class DriveStart(Strict):
 
 class DriveStep(Strict):
     workspace: Id
-    dx: float = Field(0.25, ge=-2.0, le=2.0, allow_inf_nan=False, description="metres forward")
+    dx: float = Field(0.25, ge=-2.0, le=2.0, allow_inf_nan=False,
+                      description="metres forward; the world moves (dx, dy) at most time_shift x 0.25 m (its speed: "
+                                  "the answer's 'capped' says when it cut the step)")
     dy: float = Field(0.0, ge=-2.0, le=2.0, allow_inf_nan=False, description="metres left")
     dyaw_deg: float = Field(0.0, ge=-90.0, le=90.0, allow_inf_nan=False, description="degrees counter-clockwise")
     time_shift: int = Field(1, ge=1, le=16, description="frames ahead (k)")
@@ -469,12 +471,13 @@ class PathPreview(Strict):
     violations: list[int] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
                                   description="steps that enter a forbidden zone")
     walls: list[int] = Field(default_factory=list, max_length=MAX_ACTIONS * 16,
-                             description="frames inside or across a wall (server.paths.wall_frames): their truth "
-                                         "shows the wall")
+                             description="frames at which the robot, driven along the path, was stopped by a wall "
+                                         "(or slid along it; server.paths.wall_frames): their truth stands where it "
+                                         "really is, the model imagines the drawn pose")
     cost_s: Finite = Field(0.0, ge=0, description="estimated seconds")
     predictions: int = Field(0, ge=0)
 
-    @computed_field(description="the wall crossings in words, as the page and the scene say them")
+    @computed_field(description="the bumps into walls in words, as the page and the scene say them")
     @property
     def wall_warning(self) -> str:
         return wall_warning(len(self.walls), len(self.poses))

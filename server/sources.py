@@ -1,5 +1,6 @@
-"""What a rollout's source gives the model worker: its context frames and the truth to compare the
-predictions with. ``frames_of`` is the one place that tells the three kinds of source apart."""
+"""What a rollout's source gives the model worker: its context frames, the truth to compare the predictions with,
+and the map the robot moves in (``world_map``; None where there is none). ``frames_of`` is the one place that tells
+the three kinds of source apart."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -48,9 +49,13 @@ class WorldFrames:
     source: WorldSource
     warning: Optional[str] = None
 
+    @property
+    def world_map(self):
+        return get_map(self.source.family, self.source.seed)
+
     def context(self, start, context_size: int, size: int, spacing: float) -> np.ndarray:
         from nwm.worlds import approach_poses
-        back = approach_poses(get_map(self.source.family, self.source.seed), start, context_size, spacing)
+        back = approach_poses(self.world_map, start, context_size, spacing)
         return render_truth(self.source.family, self.source.seed, back, size)
 
     def truth(self, poses, size: int, time_skip: int = 1) -> tuple[Optional[np.ndarray], dict]:
@@ -62,6 +67,7 @@ class DatasetFrames:
     source: DatasetSource
     datasets: DatasetHost
     warning: Optional[str] = None
+    world_map = None   # no map to move in: its truth is a recorded frame
 
     def context(self, start, context_size: int, size: int, spacing: float) -> np.ndarray:
         return self.datasets.context(self.source, context_size, size)
@@ -76,6 +82,7 @@ class DatasetFrames:
 class UploadFrames:
     image: np.ndarray
     warning: Optional[str] = OOD_WARNING
+    world_map = None   # one image: nowhere to move
 
     def context(self, start, context_size: int, size: int, spacing: float) -> np.ndarray:
         return np.repeat(T.resize(self.image, size)[None], context_size, 0)

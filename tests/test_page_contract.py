@@ -1,6 +1,6 @@
 """What the page and the scene read from the server to tell a new user the truth: the model host's start-up
 (GET /api/ready), the limits of every numeric field (GET /api/options, from the request schemas' bounds),
-the frames of a drawn path that stand in or cross a wall (server.paths.wall_frames), and the fields of a
+the frames of a drawn path where the robot bumps a wall (server.paths.wall_frames), and the fields of a
 ranking or a plan that the page's ranking table (web/ranking.js) shows."""
 from __future__ import annotations
 
@@ -117,7 +117,7 @@ def test_options_publish_the_schemas_limits_capped_by_the_server(tmp_path):
     assert "planning_n" in named and named <= set(limits)   # every field the page checks has its limit
 
 
-def test_wall_frames_marks_the_steps_through_a_wall():
+def test_wall_frames_marks_where_the_robot_bumps_a_wall():
     from nwm.worlds import make_map
     from server import paths
     from server.schemas import PathPreview
@@ -129,12 +129,14 @@ def test_wall_frames_marks_the_steps_through_a_wall():
     assert 0 < len(bad) < len(poses)
     free = np.asarray([i not in bad for i in range(len(poses))])
     assert world.is_free(poses[free, :2]).all() and not world.is_free(poses[~free, :2]).all()
+    walked, _ = paths.walk(world, start, poses)   # where the truth stands: never in a wall
+    assert world.is_free(walked[:, :2]).all() and walked[-1, 0] < poses[-1, 0] - 1.0
     # a short step in free space crosses nothing
     x, y = world.sample_free_poses(1, np.random.default_rng(0), clearance=1.0)[0, :2]
     assert paths.wall_frames([x, y, 0.0], [[x + 0.25, y, 0.0]], world) == []
     preview = PathPreview(poses=poses.tolist(), walls=bad)
     assert preview.model_dump()["wall_warning"].startswith(
-        f"{len(bad)} of {len(poses)} frames are inside or across a wall; their truth shows the wall")
+        f"The robot was stopped by a wall at {len(bad)} of {len(poses)} frames")
     assert PathPreview().model_dump()["wall_warning"] == ""
 
 

@@ -456,6 +456,86 @@ def test_drive(client):
     assert bad.status_code == 422
 
 
+def facing_a_wall(world):
+    """A free pose of ``world`` looking head-on (no slide) at a wall 1-3 m straight ahead, and how far it can go."""
+    from nwm.worlds import move
+    for x, y, _ in world.sample_free_poses(64, np.random.default_rng(0), clearance=0.6):
+        for yaw in np.arange(4) * np.pi / 2:
+            heading = np.array([np.cos(yaw), np.sin(yaw)])
+            moved = move(world, [x, y, yaw], [x + 3 * heading[0], y + 3 * heading[1], yaw])
+            off_line = heading[0] * (moved.pose[1] - y) - heading[1] * (moved.pose[0] - x)
+            if moved.collided and moved.travelled > 1.0 and abs(off_line) < 1e-6:
+                return {"x": float(x), "y": float(y), "yaw": float(yaw)}, moved.travelled
+    raise AssertionError("no wall ahead of any sampled pose")
+
+
+def test_drive_stops_at_a_wall_and_counts_the_bumps(client):
+    from nwm.worlds import ROBOT_RADIUS, make_map
+    from server.viser_protocol import SUBPROTOCOL, ProtocolClient
+    from polling import wait_for
+    world = make_map("rooms", 3)
+    start, free_run = facing_a_wall(world)
+    wid = "drive-wall"
+    with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
+        ProtocolClient(sock).handshake()
+        view = wait_for(lambda: next((v for v in client.app_state.scene.views.values() if v.ws.id == wid), None))
+        r = client.post("/api/drive/start", json={"workspace": wid, "world": {"family": "rooms", "seed": 3},
+                                                  "start": start, "settings": {**FAST, "seed": 5}})
+        assert r.status_code == 200, r.text
+        steps = [client.post("/api/drive/step", json={"workspace": wid, "dx": 0.25}).json()
+                 for _ in range(int(free_run / 0.25) + 3)]
+        # the scene marks the bump: a red disc under the drive's camera and the words
+        wait_for(lambda: "bumped a wall" in view.md_drive.content)
+        assert view.client.scene.get_handle_by_name("/drive/bump") is not None
+    collided = [s["collided"] for s in steps]
+    first = collided.index(True)
+    assert first == int(free_run / 0.25) and all(collided[first:])       # it got there, then pushed on in vain
+    assert [s["collisions"] for s in steps] == np.cumsum(collided).tolist()
+    assert all(world.is_free(s["pose"][:2], ROBOT_RADIUS) for s in steps)  # the drive never enters the wall
+    last = np.asarray(steps[-1]["pose"])
+    assert np.hypot(last[0] - start["x"], last[1] - start["y"]) == pytest.approx(free_run, abs=1e-6)
+    assert steps[-1]["metric"][0] == pytest.approx(0.0, abs=1e-6)          # the model was told it stood still
+    assert all(s["seconds"] == 0.25 and s["max_move_m"] == 0.25 and not s["capped"] for s in steps)
+
+
+def test_drive_moves_at_the_worlds_speed(client):
+    from server.paths import at_world_speed
+    r = client.post("/api/drive/start", json={"workspace": "drive-speed", "world": {"family": "yard", "seed": 2},
+                                              "settings": {**FAST, "seed": 5}})
+    before = np.asarray(r.json()["pose"])
+    fast = client.post("/api/drive/step", json={"workspace": "drive-speed", "dx": 1.0, "dy": 0.5}).json()
+    assert fast["capped"] and fast["max_move_m"] == 0.25 and fast["seconds"] == 0.25
+    assert np.hypot(*fast["metric"][:2]) == pytest.approx(0.25) and fast["metric"][1] == pytest.approx(0.25 * 0.5 / np.hypot(1.0, 0.5))
+    assert np.hypot(*(np.asarray(fast["pose"][:2]) - before[:2])) == pytest.approx(0.25)
+    two = client.post("/api/drive/step", json={"workspace": "drive-speed", "dx": 0.4, "time_shift": 2}).json()
+    assert not two["capped"] and two["max_move_m"] == 0.5 and two["seconds"] == 0.5
+    assert two["metric"][0] == pytest.approx(0.4)
+    step, longest, capped = at_world_speed([0.0, 0.0, 0.3], 3, 0.25)      # a turn in place is never cut
+    assert not capped and longest == 0.75 and step.tolist() == [0.0, 0.0, 0.3]
+
+
+def test_the_truth_of_a_path_through_a_wall_stops_at_the_wall(client):
+    from nwm.worlds import ROBOT_RADIUS, make_map
+    world = make_map("rooms", 3)
+    start, free_run = facing_a_wall(world)
+    through = [[start["x"] + 3 * np.cos(start["yaw"]), start["y"] + 3 * np.sin(start["yaw"])]]
+    wid = client.post("/api/workspaces").json()["id"]
+    client.patch(f"/api/workspaces/{wid}", json={"world": {"family": "rooms", "seed": 3}, "start": start,
+                                                 "waypoints": through})
+    preview = client.get(f"/api/workspaces/{wid}/path").json()
+    n_free = int(free_run / 0.25)
+    assert preview["walls"] == list(range(n_free, len(preview["poses"])))
+    assert preview["wall_warning"].startswith(f"The robot was stopped by a wall at {len(preview['walls'])} of")
+    body = rollout_body(start, actions=None, waypoints=through, settings={**FAST, "seed": 6})
+    res = client.post("/api/rollouts", json=body).json()["result"]
+    truth, imagined = np.asarray(res["truth"]["poses"]), np.asarray(res["poses"])
+    assert res["truth"]["walls"] == preview["walls"] and "stopped by a wall" in res["warning"]
+    assert world.is_free(truth[:, :2], ROBOT_RADIUS).all()
+    assert np.allclose(truth[:n_free], imagined[:n_free], atol=1e-4)       # the same until the wall
+    assert np.hypot(truth[-1, 0] - start["x"], truth[-1, 1] - start["y"]) == pytest.approx(free_run, abs=1e-4)
+    assert not world.is_free(imagined[:, :2], ROBOT_RADIUS).all()        # the model imagines the path as drawn
+
+
 def test_workspace_flow_and_events(client):
     wid = client.post("/api/workspaces").json()["id"]
     ws = client.get(f"/api/workspaces/{wid}").json()
@@ -582,7 +662,7 @@ def test_a_path_through_a_wall_is_flagged_in_its_preview(client, start):
             start["y"]]]
     client.patch(f"/api/workspaces/{wid}", json={"waypoints": far})
     preview = client.get(f"/api/workspaces/{wid}/path").json()
-    assert preview["walls"] and "inside or across a wall" in preview["wall_warning"]
+    assert preview["walls"] and "stopped by a wall" in preview["wall_warning"]
 
 
 def test_the_spread_of_several_samples_is_a_heat_map_per_frame(client, start):

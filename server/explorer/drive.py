@@ -1,5 +1,6 @@
 """Live drive: one prediction per step from the workspace's current pose (keys I/J/K/L on the page, the
-scene's drive buttons)."""
+scene's drive buttons). A step moves at the world's speed (k frames of spacing in k / 4 s) and, in a world, stops at
+walls or slides along them (``Engine.drive_step``); the drive counts its collisions."""
 from __future__ import annotations
 
 import time
@@ -48,5 +49,5 @@ class Drive:
         frame.latency_ms, frame.seed = round((time.perf_counter() - t0) * 1000, 2), int(seed)
         state.last = frame
         ws.emit("drive", t=frame.t, pose=frame.pose, latency_ms=frame.latency_ms, metrics=frame.metrics,
-                action=frame.action, metric=frame.metric)
+                action=frame.action, metric=frame.metric, collided=frame.collided, collisions=frame.collisions)
         return frame

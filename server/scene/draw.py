@@ -9,6 +9,8 @@ import struct
 import cv2
 import numpy as np
 
+from nwm.worlds import ROBOT_RADIUS
+
 EYE = 0.5      # metres: the camera height the frames were rendered at
 WALL_H = 2.0
 FOV = math.radians(90)
@@ -174,7 +176,7 @@ def draw_forbidden(sc, rects, circles) -> None:
 
 def draw_path(sc, pts: list, poses: np.ndarray, violations: list, walls: list) -> None:
     """The drawn path through ``pts`` (start and waypoints), its frame poses, the ones in a zone (red) and the
-    ones inside or across a wall (orange)."""
+    ones where the robot bumps a wall (orange)."""
     if len(pts) >= 2:
         sc.add_spline_catmull_rom("/path/line", ground_points(pts, 0.04), tension=0.0, curve_type="catmullrom",
                                   thickness=0.04, color=(240, 200, 40))
@@ -245,9 +247,15 @@ def highlight_frustum(frustums: dict, i: int) -> None:
         f.scale = 0.45 if j == i else 0.3
 
 
-def draw_drive_camera(sc, pose, image) -> None:
+def draw_drive_camera(sc, pose, image, bumped: bool = False) -> None:
+    """The drive's camera at ``pose``; a red disc on the ground under it while its last step bumped a wall."""
     sc.add_camera_frustum("/drive/cam", fov=FOV, aspect=1.0, scale=0.4, color=(240, 120, 20), image=image,
                           **FRUSTUM_IMAGE, position=(pose[0], pose[1], EYE), wxyz=yaw_wxyz(float(pose[2])))
+    if bumped:
+        sc.add_cylinder("/drive/bump", radius=ROBOT_RADIUS, height=0.05, color=ZONE_RED, opacity=0.8,
+                        position=(float(pose[0]), float(pose[1]), 0.05))
+    else:
+        sc.remove_by_name("/drive/bump")
 
 
 BEST_GOLD = (255, 215, 0)

@@ -10,6 +10,18 @@ from server.scene import draw
 from server.scene.base import ViewBase
 
 
+def _world_notes(last, collisions: int) -> str:
+    """What the world did to the last step (cut to its speed, stopped by a wall), as markdown lines."""
+    notes = []
+    if last.capped:
+        notes.append(f"move cut to {last.max_move_m:.2f} m: the world's speed over {last.seconds:.2f} s")
+    if last.collided:
+        notes.append("**bumped a wall**")
+    if collisions:
+        notes.append(f"{collisions} collision{'s' if collisions > 1 else ''} so far")
+    return "".join("  \n" + n for n in notes)
+
+
 class DriveTab(ViewBase):
     def build_drive_tab(self) -> None:
         gui, ex = self.client.gui, self.explorer
@@ -42,7 +54,8 @@ class DriveTab(ViewBase):
         if st is None:
             return
         last = st.last
-        draw.draw_drive_camera(self.client.scene, st.pose, last.frame if last else st.context[-1])
+        draw.draw_drive_camera(self.client.scene, st.pose, last.frame if last else st.context[-1],
+                               bumped=bool(last and last.collided))
         if not last:
             return
         self.img_drive.image = draw.tiles_x3([last.frame] + ([last.truth] if last.truth is not None else []))
@@ -51,4 +64,4 @@ class DriveTab(ViewBase):
         self.md_drive.content = (f"t = {last.t}: action (dx {m[0]:+.2f} m, dy {m[1]:+.2f} m, dyaw "
                                  f"{math.degrees(m[2]):+.0f}°) → model ({a[0]:+.2f}, {a[1]:+.2f}, {a[2]:+.2f})  \n"
                                  f"latency **{last.latency_ms:.0f} ms**"
-                                 + (f", PSNR {met['psnr']:.1f} dB" if met else ""))
+                                 + (f", PSNR {met['psnr']:.1f} dB" if met else "") + _world_notes(last, st.collisions))
