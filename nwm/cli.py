@@ -13,13 +13,15 @@ from importlib.metadata import entry_points
 from nwm.data_cli import add_data_commands
 from nwm.doctor_cli import add_doctor_command
 from nwm.evaluate_cli import add_eval_command, add_rollout_command
+from nwm.navigate_cli import add_navigate_command
 from nwm.planning_cli import add_plan_command, add_rank_command
 from nwm.train_cli import add_ship_command, add_ship_goal_distance_command, add_ship_policy_command, add_train_command
 from nwm.worlds_cli import add_world_commands
 
 # In the order `nwm --help` lists them.
 COMMANDS = (add_doctor_command, add_data_commands, add_train_command, add_ship_command, add_ship_policy_command,
-            add_ship_goal_distance_command, add_rollout_command, add_eval_command, add_plan_command, add_rank_command, add_world_commands)
+            add_ship_goal_distance_command, add_rollout_command, add_eval_command, add_plan_command, add_rank_command, add_navigate_command,
+            add_world_commands)
 
 
 def main(argv=None) -> int:

@@ -2,12 +2,16 @@
 protocols (one-shot, rollout, and with --planning the navigation protocol)."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from nwm.data_cli import add_data_args, data_source_from_args
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
+from nwm.navigate_cli import add_navigation_args
 from nwm.planning.cem import PARAMETERISATIONS
 from nwm.planning.energy import DEFAULT_SIMILARITY, SIMILARITIES
+from nwm.planning.navigate import PLANNERS
+from nwm.planning.navigate_eval import WORLDS, NavigateSettings
 from nwm.planning.navigation_eval import PAPER_CONSTRAINTS
 from nwm.planning_cli import add_cem_args, cem_overrides
 from nwm.world_model import FEEDBACK_MODES
@@ -112,6 +116,16 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--compare-similarities", action="store_true",
                    help="with --planning: rank one rolled-out pool per example by every similarity instead "
                         "(which S ranks best); writes similarities_skip<N>.json")
+    p.add_argument("--navigate", action="store_true",
+                   help="run closed-loop navigation to far goals instead (no --data: it drives on a world's maps); "
+                        "writes navigate.json")
+    p.add_argument("--world", choices=sorted(WORLDS), default="validation",
+                   help="--navigate: the validation world (choose settings here) or the test maps (score once)")
+    p.add_argument("--navigate-n", type=int, default=100, help="--navigate: episodes")
+    p.add_argument("--planners", nargs="+", choices=sorted(PLANNERS), default=list(NavigateSettings.planners),
+                   help="--navigate: the planners, each on every episode")
+    p.add_argument("--workers", type=int, default=1, help="--navigate: processes, one torch thread each")
+    add_navigation_args(p)
     add_cem_args(p, prefix="cem-")
     p.set_defaults(func=run_eval)
 
@@ -120,6 +134,8 @@ def run_eval(args) -> int:
     from nwm.data.source import DataSource
     from nwm.evaluate import EvalSettings, evaluate
     from nwm.evaluation.report import format_table
+    if args.navigate:
+        return _eval_navigate(args)
     wm = load_world_model(args)
     data = data_source_from_args(args.data, args)
     if args.planning:
@@ -178,6 +194,27 @@ def _eval_planning(args, wm, data) -> int:
                                   provenance=scored)
     print(format_navigation_table(results))
     print(f"wrote {results['path']}")
+    return 0
+
+
+def _eval_navigate(args) -> int:
+    """`nwm eval --navigate`: closed-loop navigation on a world's held-out maps (nwm.planning.navigate_eval)."""
+    from nwm.evaluation.provenance import file_digests, git_state
+    from nwm.precision import machine_json
+    from nwm.navigate_cli import navigation_config, navigator_factory
+    from nwm.planning.navigate_eval import evaluate_navigate, format_navigate_table, save
+    from nwm.planning.policy import DEFAULT_NOMAD
+    config = navigation_config(args)
+    settings = NavigateSettings(world=args.world, n=args.navigate_n, planners=tuple(args.planners), config=config,
+                                seed=args.navigate_seed)
+    results = evaluate_navigate(navigator_factory(args, config), settings, workers=args.workers)
+    policy = Path(args.policy) if args.policy else DEFAULT_NOMAD
+    results["provenance"] = {"weights": {role: file_digests(path) for role, path in
+                                         {**weight_files(args), "policy": policy}.items()},
+                             "git": git_state(), "command": list(sys.argv), "machine": machine_json(),
+                             "sampler": {"kind": args.sampler, "steps": args.sampler_steps}}
+    print(format_navigate_table(results))
+    print(f"wrote {save(results, args.out)}")
     return 0
 
 

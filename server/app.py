@@ -117,8 +117,10 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
             from server.scene import ExplorerScene
             app.state.scene = explorer.scene = ExplorerScene(explorer)
         try:
+            from server.navigation_host import NavigationHost
             from server.planning_host import PlanningHost
             explorer.planner = PlanningHost(explorer)
+            explorer.navigation = NavigationHost(explorer)
         except ImportError as e:
             log.info("planning unavailable: %s", e)
         log.info("explorer started (model loading in the worker; viser %s)",
@@ -143,10 +145,10 @@ def create_app(settings: Settings | None = None, *, start_worker: bool = True) -
 
     # ------------------------------------------------------------------ routers
     from server import proxy
-    from server.routers import (ab, auth, datasets, drive, export, health, jobs, models, options, planning,
-                                rollouts, sessions, workspaces, worlds)
+    from server.routers import (ab, auth, datasets, drive, export, health, jobs, models, navigation, options,
+                                planning, rollouts, sessions, workspaces, worlds)
     for r in (health, auth, options, models, worlds, datasets, rollouts, ab, jobs, drive, workspaces, planning,
-              sessions, export):
+              navigation, sessions, export):
         app.include_router(r.router)
     app.include_router(proxy.router)
 

@@ -397,3 +397,41 @@ class ABOut(Open):
     """An A/B comparison (``server.explorer.ab``): both rollouts, error curves and a summary."""
     id: str = Field(..., max_length=64)
 
+
+class NavigationPlan(Out):
+    """One plan of a navigation: where the robot stood, the route nodes it localised to, the plan's world poses
+    and the executed ones, whether each executed step met a wall, and how long the plan took."""
+    at: list[Finite] = Field(..., min_length=3, max_length=3)
+    closest: int = Field(..., ge=0)
+    subgoal: int = Field(..., ge=0)
+    distance_frames: Finite
+    plan: list[list[Finite]] = Field(..., max_length=64)
+    executed: list[list[Finite]] = Field(..., max_length=8)
+    collided: list[bool] = Field(..., max_length=8)
+    seconds: Finite = Field(..., ge=0)
+
+
+class NavigationOut(Out):
+    """A closed-loop navigation (``server.navigation_host``): the route, every plan, the path driven, the outcome."""
+    id: str = Field(..., max_length=64)
+    world: dict[str, Any]
+    planner: str = Field(..., max_length=32)
+    start: list[Finite] = Field(..., min_length=3, max_length=3)
+    goal: list[Finite] = Field(..., min_length=3, max_length=3)
+    route: list[list[Finite]] = Field(..., max_length=4096, description="the route's nodes (x, y, yaw)")
+    shortest_m: Finite = Field(..., ge=0)
+    poses: list[list[Finite]] = Field(..., max_length=100_000, description="the start and every executed pose")
+    bumped: list[bool] = Field(..., max_length=100_000, description="per executed step: it met a wall")
+    plans: list[NavigationPlan] = Field(..., max_length=100_000)
+    arrived: bool = Field(..., description="the robot believed it had arrived (else its step budget ran out)")
+    budget: int = Field(..., ge=0)
+    success: bool = Field(..., description="it ended within success_radius of the goal")
+    spl: Finite = Field(..., ge=0, le=1)
+    final_error_m: Finite = Field(..., ge=0)
+    collisions: int = Field(..., ge=0)
+    steps: int = Field(..., ge=0)
+    n_plans: int = Field(..., ge=0)
+    path_m: Finite = Field(..., ge=0)
+    path_over_shortest: Finite = Field(..., ge=0)
+    seconds_per_plan: Finite = Field(..., ge=0)
+    config: dict[str, Finite]

@@ -379,6 +379,21 @@ class RankRequest(Strict):
         return self
 
 
+NavigationPlanner = Literal["nomad", "nwm_rank", "nwm_cem", "oracle_wm_rank", "pose_oracle_rank"]
+
+
+class NavigateRequest(Strict):
+    """Navigate closed loop from the workspace's start to its goal (nwm.planning.navigate)."""
+    planner: NavigationPlanner = Field("nwm_rank", description=(
+        "nomad: NoMaD alone (its first sample, as deployed); nwm_rank: NoMaD's samples ranked by the world model; "
+        "nwm_cem: CEM in NoMaD's latent space; oracle_wm_rank / pose_oracle_rank: ranked by the true views / the "
+        "true distance to the subgoal (ceilings)"))
+    n: int = Field(16, ge=2, le=64, description="NoMaD samples ranked (or CEM's population) per plan")
+    route_spacing: float = Field(1.0, ge=0.25, le=4.0, allow_inf_nan=False,
+                                 description="metres between the route's goal images")
+    execute: int = Field(2, ge=1, le=8, description="steps of each plan executed before planning again")
+
+
 class PlanRequest(RankRequest):
     n: int = Field(32, ge=2, le=240, description="CEM population")
     topk: int = Field(5, ge=1, le=64)

@@ -36,6 +36,7 @@ class Explorer(Specs, WorkspaceEdits, Drive, AB, Sessions):
         self.exports_dir = settings.data_path / "exports"
         self.scene = None            # server.scene.ExplorerScene when viser runs
         self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
+        self.navigation = None       # server.navigation_host.NavigationHost, likewise
         self.ab_results: BoundedCache[str, dict] = BoundedCache(MAX_AB_RESULTS)
         self.started = time.time()
         self.instance = secrets.token_hex(6)   # a page that sees another one knows this process restarted
