@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
-from nwm.planning.navigate import PLANNERS, NavigationConfig
+from nwm.planning.navigate import LOCALISERS, PLANNERS, NavigationConfig
 
 DEFAULTS = NavigationConfig()
 
@@ -19,16 +19,19 @@ def add_navigation_args(p) -> None:
     p.add_argument("--execute", type=int, default=DEFAULTS.execute, help="steps of each plan executed")
     p.add_argument("--budget-factor", type=float, default=DEFAULTS.budget_factor,
                    help="step budget: this x the shortest path in frames, plus 8")
+    p.add_argument("--localise", choices=LOCALISERS, default=DEFAULTS.localise,
+                   help="how the robot finds itself on the route: odometry (its measured motion against the route's "
+                        "node poses), latent (its last frame against the nodes' images) or distance_head (NoMaD's)")
     p.add_argument("--close-threshold", type=float, default=DEFAULTS.close_threshold,
-                   help="frames: a node nearer than this hands the subgoal to the next one")
+                   help="distance_head: frames; a node nearer than this hands the subgoal to the next one")
     p.add_argument("--navigate-samples", type=int, default=DEFAULTS.n_samples, help="NoMaD samples ranked per plan")
     p.add_argument("--navigate-seed", type=int, default=DEFAULTS.seed)
 
 
 def navigation_config(args) -> NavigationConfig:
     return NavigationConfig(route_spacing=args.route_spacing, execute=args.execute, budget_factor=args.budget_factor,
-                            close_threshold=args.close_threshold, n_samples=args.navigate_samples,
-                            seed=args.navigate_seed)
+                            localise=args.localise, close_threshold=args.close_threshold,
+                            n_samples=args.navigate_samples, seed=args.navigate_seed)
 
 
 def build_navigator(args, config: NavigationConfig):

@@ -216,12 +216,12 @@ def test_a_dataset_start_names_both_truths_and_a_map_start_forgets_it(opened):
     assert ws.dataset is None
 
 
-def test_a_press_drives_one_step_and_a_held_key_drives_on_with_two_steps_in_flight(opened):
+def test_a_press_drives_one_step_and_a_held_key_drives_on_at_the_worlds_speed(opened):
     page, ws, ex = opened
     page.wait_for_function("!document.querySelector('.drive-keys button').disabled")  # the model is ready
     page.evaluate("""() => { const w = window.__drive = { sent: 0, open: 0, most: 0 }, f = window.fetch;
         window.fetch = async (url, opts) => { if (!String(url).includes('/api/drive/step')) return f(url, opts);
-            w.sent++; w.open++; w.most = Math.max(w.most, w.open);
+            w.sent++; w.open++; w.most = Math.max(w.most, w.open); (w.at = w.at || []).push(performance.now());
             try { return await f(url, opts); } finally { w.open--; } };
         document.activeElement && document.activeElement.blur(); }""")
     page.keyboard.press("j")  # keydown and keyup, no auto-repeat: one step
@@ -237,7 +237,9 @@ def test_a_press_drives_one_step_and_a_held_key_drives_on_with_two_steps_in_flig
     sent = page.evaluate("window.__drive.sent")
     page.wait_for_timeout(400)
     assert page.evaluate("window.__drive.sent") == sent  # the keyup ended the drive
-    assert page.evaluate("window.__drive.most") == 2  # never more than two steps on their way
+    assert page.evaluate("window.__drive.most") <= 2  # never more than two steps on their way
+    gaps = np.diff(page.evaluate("window.__drive.at")[1:])   # held: one step per frame of world time (k = 1)
+    assert len(gaps) >= 6 and gaps.min() >= 240, gaps
     wait_for(lambda: ws.drive is not None and ws.drive.last is not None, 10)
     assert text(page, "#drive-info").startswith(f"t={ws.drive.last.t} ")  # the last answer is the one shown
 
@@ -266,3 +268,34 @@ def test_a_model_switch_shows_while_it_loads_and_clears_the_old_models_frames(op
     page.wait_for_function("document.getElementById('strip-info').textContent.startsWith('embedded-ti · ')")
     page.locator("#model-select").select_option("untrained-tiny")
     page.wait_for_function("document.getElementById('model-badge').textContent.startsWith('model: untrained-tiny')")
+
+
+def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
+    from nwm.planning.route import make_route
+    from nwm.worlds import make_map
+    page, ws, ex = opened
+    world_map = make_map(ws.family, ws.seed)
+    rng = np.random.default_rng(5)
+    while True:   # a goal 4-8 m of path away
+        start, goal = world_map.sample_free_poses(2, rng, clearance=0.6)
+        try:
+            if 4.0 < make_route(world_map, start, goal, 1.0).length < 8.0:
+                break
+        except ValueError:
+            continue
+    ex.set_start(ws, start.tolist())
+    ex.set_goal(ws, goal.tolist())
+    page.locator("#rank-n").fill("4")
+    page.locator("#rank").click()      # a goal no sample of one horizon reaches: the page says so, offers Navigate
+    page.wait_for_function("document.getElementById('plan-info').textContent.includes('Navigate drives there')")
+    assert "suggested" in page.locator("#navigate").get_attribute("class")
+    page.locator("#nav-planner").select_option("nomad")
+    page.locator("#navigate").click()
+    page.wait_for_function("/reached the goal|did not reach the goal/.test(document.getElementById('nav-info')"
+                           ".textContent)", timeout=120_000)
+    record = ex.navigation.results.values()[-1]
+    assert page.locator("#nav-route img").count() == len(record["route"])
+    assert page.locator("#nav-seen img").count() == record["n_plans"] == page.locator("#nav-imagined > *").count()
+    assert page.locator("#nav-seen img.bumped").count() == sum(any(p["collided"]) for p in record["plans"])
+    assert f"{record['steps']} steps in {record['n_plans']} plans" in text(page, "#nav-info")
+    assert page.locator("#navigate").is_enabled() and page.locator("#nav-cancel").is_disabled()

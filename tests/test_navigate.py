@@ -80,6 +80,23 @@ def test_an_episode_drives_in_the_world_and_keeps_its_books(world_map, navigator
     assert np.allclose(again.poses, ep.poses)                           # seeded: a replay drives the same
 
 
+@pytest.mark.parametrize("localise", ["odometry", "latent", "distance_head"])
+def test_each_localiser_finds_the_start_node_and_aims_ahead(world_map, navigator, localise):
+    start, goal = far_apart(world_map, seed=3)
+    route = make_route(world_map, start, goal, spacing=1.0)
+    nodes = navigator.views(world_map, route.nodes)
+    frames = navigator.views(world_map, [route.nodes[0]] * navigator.frames)
+    navigator.config.localise = localise
+    try:
+        closest, subgoal, _ = navigator.localise(frames, nodes, navigator.wm.encode(nodes), route, route.nodes[0], 0)
+    finally:
+        navigator.config.localise = "odometry"
+    assert 0 <= closest <= navigator.config.radius and closest <= subgoal <= closest + 1
+    if localise == "odometry":    # standing on node 0, it knows so
+        assert (closest, subgoal) == (0, 1) and not navigator.arrived(closest, 0.0, len(nodes) - 1)
+        assert navigator.arrived(len(nodes) - 1, 0.1, len(nodes) - 1)
+
+
 def test_every_planner_plans_a_step_sequence(world_map, navigator):
     start, goal = far_apart(world_map, seed=2)
     frames = navigator.views(world_map, [start] * navigator.frames)

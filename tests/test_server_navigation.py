@@ -89,3 +89,23 @@ def test_a_goal_nowhere_reachable_is_refused_in_words(client, where, why):
 def test_a_navigation_request_keeps_to_its_bounds(client):
     for body in ({"planner": "teleport"}, {"n": 1}, {"route_spacing": 0.0}, {"execute": 9}, {"extra": 1}):
         assert client.post("/api/navigation/workspaces/nav-ok", json=body).status_code == 422, body
+
+
+def test_the_scene_draws_the_route_and_the_path_driven(tmp_path):
+    """A viser client of the workspace draws a navigation's route and path as its events arrive."""
+    from types import SimpleNamespace
+
+    from server.scene.tab_plan import PlanTab
+    added = []
+    scene = SimpleNamespace(remove_by_name=lambda name: added.append(("remove", name)),
+                            add_point_cloud=lambda name, *a, **k: added.append(("points", name)),
+                            add_line_segments=lambda name, segs, *a, **k: added.append(("lines", name, len(segs))),
+                            add_icosphere=lambda name, *a, **k: added.append(("bump", name)))
+    tab = SimpleNamespace(client=SimpleNamespace(scene=scene), md_plan=SimpleNamespace(content=""), navigation=None)
+    route = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [2.0, 0.0, 0.0]]
+    PlanTab.on_navigate_started(tab, {"route": route, "planner": "nomad", "route_m": 2.0})
+    PlanTab.on_navigate_step(tab, {"at": [0.0, 0.0, 0.0], "executed": [[0.25, 0, 0], [0.5, 0, 0]],
+                                   "collided": [False, True], "index": 0, "subgoal": 1, "steps": 2, "budget": 24,
+                                   "collisions": 1})
+    assert ("lines", "/navigate/path", 2) in added and ("bump", "/navigate/bumps/0") in added
+    assert "plan 1, subgoal 1 of 2" in tab.md_plan.content

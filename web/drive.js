@@ -13,26 +13,34 @@ export function setUpDrive(ws, knobSettings, ready) {
       $(id + "-v").textContent = $(id).value;
     }),
   );
-  // A press is one step. Once the key's auto-repeat shows it held, it drives continuously: IN_FLIGHT steps are
-  // sent ahead of the last answer (the server runs them in order), so the model never idles through a round trip
-  // or waits for the next repeat. A key counts as held until its keyup, or HOLD_MS after its last keydown.
+  // A press is one step. Once the key's auto-repeat shows it held, it drives on at the world's speed: one step per
+  // time shift of world time (k frames at 4 Hz), whatever the key repeats at, with up to IN_FLIGHT steps on their
+  // way (the server runs them in order) so a round trip never holds the next one back. A key counts as held until
+  // its keyup, or HOLD_MS after its last keydown.
   const IN_FLIGHT = 2,
-    HOLD_MS = 600;
+    HOLD_MS = 600,
+    FRAME_MS = 250;
   let heldKey = null,
     heldUntil = 0,
     inFlight = 0,
     sent = 0,
-    shown = 0;
+    shown = 0,
+    nextAt = 0,
+    timer = null;
   function send(key) {
     inFlight++;
+    nextAt = performance.now() + FRAME_MS * parseInt($("d-k").value, 10);
     step(key).finally(() => {
       inFlight--;
       pump();
     });
   }
   function pump() {
-    if (heldKey && performance.now() >= heldUntil) heldKey = null; // no keyup came: the hold has lapsed
-    while (heldKey && inFlight < IN_FLIGHT) send(heldKey);
+    const now = performance.now();
+    if (heldKey && now >= heldUntil) heldKey = null; // no keyup came: the hold has lapsed
+    if (!heldKey || inFlight >= IN_FLIGHT) return;
+    if (now >= nextAt) send(heldKey);
+    else if (!timer) timer = setTimeout(() => ((timer = null), pump()), nextAt - now);
   }
   function press(key, repeat) {
     if (!isReady()) return;
@@ -81,6 +89,10 @@ export function setUpDrive(ws, knobSettings, ready) {
       $("drive-info").innerHTML =
         `t=${r.t} · action (dx ${r.metric[0].toFixed(2)} m, dy ${r.metric[1].toFixed(2)} m, dyaw ${((r.metric[2] * 180) / Math.PI).toFixed(0)}°) → model (${r.action.map((v) => v.toFixed(2)).join(", ")})<br>` +
         `latency: server ${r.latency_ms.toFixed(0)} ms (model ${r.compute_ms.toFixed(0)} ms), round trip ${rtt.toFixed(0)} ms` +
+        ` · ${r.seconds.toFixed(2)} s of world time` +
+        (r.capped ? ` · move cut to ${r.max_move_m.toFixed(2)} m (the world's speed)` : "") +
+        (r.collided ? " · <b>bumped a wall</b>" : "") +
+        ` · ${r.collisions} collision${r.collisions === 1 ? "" : "s"}` +
         (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "");
     } catch (e) {
       $("drive-info").textContent = e.message;

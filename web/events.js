@@ -3,6 +3,7 @@ import { loadAB } from "./ab.js";
 import { api } from "./api.js";
 import { modelSwitched, showSwitching } from "./models.js";
 import { $, state, toast } from "./page.js";
+import { onNavigateEvent } from "./navigation.js";
 import { onPlanEvent } from "./planning.js";
 import { loadRollout, selectFrame } from "./rollout.js";
 import { refreshSessions } from "./sessions.js";
@@ -10,6 +11,7 @@ import { refreshWorkspace } from "./workspace.js";
 
 const WORKSPACE_EVENTS = ["world", "start", "waypoints", "settings", "goal", "forbidden", "source", "preset"];
 const PLAN_EVENTS = ["plan_started", "rank_done", "plan_done", "plan_progress", "plan_failed"];
+const NAVIGATE_EVENTS = ["navigate_started", "navigate_step", "navigate_done", "navigate_failed"];
 
 const tell = (what, body) => api("POST", `/api/workspaces/${state.ws}/${what}`, body).catch(() => {});
 
@@ -63,4 +65,5 @@ export function followEvents(lostConnection) {
   on("frame", (d) => selectFrame(d.frame, false));
   es.addEventListener("session_saved", () => refreshSessions());
   PLAN_EVENTS.forEach((t) => on(t, (d) => onPlanEvent(t, d)));
+  NAVIGATE_EVENTS.forEach((t) => on(t, (d) => onNavigateEvent(t, d)));
 }

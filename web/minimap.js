@@ -2,6 +2,7 @@
 // drawn over it, and its tools (click: waypoint, start, goal; drag: a forbidden rectangle or circle).
 import { api } from "./api.js";
 import { drawOther } from "./compare.js";
+import { drawNavigation } from "./navigation.js";
 import { $, state, toast } from "./page.js";
 import { drawFan } from "./ranking.js";
 
@@ -106,6 +107,7 @@ function drawOverlay(g, ws, toPx) {
   drawStartAndGoal(g, ws, toPx);
   if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, toPx);
   if (state.other) drawOther(g, state.other, toPx); // on top: it may share a line with the fan
+  drawNavigation(g, toPx);
 }
 
 function clearCanvas(id) {

@@ -28,6 +28,8 @@ export const state = {
   dsTraj: null, // the trajectory of a dataset start
   dsMapless: false, // a dataset start with no map: the minimap shows its recorded poses
   ab: null, // the A/B result on show
+  nav: null, // the navigation on show: its route, the poses driven, the bumps, the subgoal
+  navJob: null, // the navigation job the Cancel button cancels
 };
 
 export function toast(msg, isErr) {

@@ -13,6 +13,7 @@ import { pushSettings } from "./rollout.js";
 const say = (m) => {
   $("plan-info").textContent = m;
 };
+const REACH_MARGIN_M = 0.5; // a goal this much beyond the farthest sample is out of one plan's reach
 
 export async function loadPresets() {
   try {
@@ -87,12 +88,26 @@ export async function onPlanEvent(type, d) {
   state.plan = r;
   state.selected = null;
   state.planSeq = d.seq;
-  say(planSummary(r, took) + comparisonLine(state.other));
+  say(planSummary(r, took) + comparisonLine(state.other) + beyondReach(r));
   charts.drawEnergyBars($("energy-bars"), state.plan);
   drawMinimapOverlay();
   zoneInfo();
   forgetCandidates();
   showRankingTable($("ranking-table"), r, (i) => selectCandidate(i));
+}
+
+// A goal farther than any of the policy's samples reach is a goal for closed-loop navigation: say so, offer it.
+function beyondReach(r) {
+  const far = Math.hypot(r.goal[0] - r.start[0], r.goal[1] - r.start[1]);
+  const reach = Math.max(
+    ...r.candidates.map((c) => Math.hypot(c.poses.at(-1)[0] - r.start[0], c.poses.at(-1)[1] - r.start[1])),
+  );
+  const beyond = far > reach + REACH_MARGIN_M;
+  $("navigate").classList.toggle("suggested", beyond);
+  return beyond
+    ? ` · the goal is ${far.toFixed(1)} m away and the policy's samples reach at most ${reach.toFixed(1)} m:` +
+        " no plan of one horizon gets there; Navigate drives there closed loop"
+    : "";
 }
 
 function selectCandidate(i) {

@@ -7,7 +7,7 @@ import { refreshPath } from "./workspace.js";
 // Live drive answers key presses at once, so it waits for the model; the queued actions may be clicked early:
 // their request waits for the model by itself (see act()).
 const LIVE_BUTTONS = () => [...document.querySelectorAll(".drive-keys button")];
-const QUEUED_BUTTONS = ["rollout", "ab-run", "rank", "plan", "ds-replay"];
+const QUEUED_BUTTONS = ["rollout", "ab-run", "rank", "plan", "ds-replay", "navigate"];
 
 export function showReadiness(r) {
   const was = state.ready;

@@ -54,6 +54,7 @@ async function refreshMap(ws) {
     state.map.seed !== ws.world.seed
   ) {
     state.map = await api("GET", `/api/worlds/${ws.world.family}/${ws.world.seed}`);
+    state.nav = null; // its route and path were on the map before
     $("minimap").src = `/api/worlds/${ws.world.family}/${ws.world.seed}/minimap.png?size=256`;
   }
 }

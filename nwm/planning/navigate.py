@@ -41,14 +41,18 @@ PLANNERS = {  # key: (what rolls the candidates out, how they are searched)
     "oracle_wm_rank": ("oracle_wm", "rank"),
     "pose_oracle_rank": ("pose_oracle", "rank"),
 }
+LOCALISERS = ("odometry", "latent", "distance_head")
+ARRIVAL_FRACTION = 0.75
 PLAN_TIME_SKIP = 8   # one prediction per candidate: the shipped planners' time skip (docs/planning.md)
 
 
 @dataclass
 class NavigationConfig:
     route_spacing: float = 1.0       # metres between route nodes (NoMaD's topological maps: one image a second)
-    radius: int = 4                  # the localisation window: nodes either side of the last closest one
-    close_threshold: float = 3.0     # frames: a node nearer than this hands the subgoal on to the next
+    radius: int = 4                  # the localisation window: nodes ahead of the last closest one ...
+    back: int = 4                    # ... and behind it (NoMaD's window is radius either side)
+    localise: str = "odometry"       # how the robot finds itself on the route (Navigator.localise)
+    close_threshold: float = 3.0     # distance_head: frames; a node nearer than this hands the subgoal on
     execute: int = 2                 # steps of each plan executed before planning again
     budget_factor: float = 2.0       # step budget: this x the shortest path in frames, plus 8
     success_radius: float = 1.0      # metres from the goal at the end
@@ -58,6 +62,8 @@ class NavigationConfig:
     seed: int = 0
 
     def __post_init__(self):
+        if self.localise not in LOCALISERS:
+            raise ValueError(f"unknown localiser {self.localise!r}; choose one of {LOCALISERS}")
         if self.route_spacing <= 0 or self.radius < 1 or self.execute < 1 or self.budget_factor <= 0:
             raise ValueError("route_spacing and budget_factor must be positive, radius and execute at least 1; got "
                              f"{self.route_spacing}, {self.budget_factor}, {self.radius}, {self.execute}")
@@ -144,16 +150,36 @@ class Navigator:
 
     # ----------------------------------------------------------------------------------- the robot's side
     @torch.no_grad()
-    def localise(self, frames: torch.Tensor, nodes: torch.Tensor, closest: int) -> tuple[int, int, float]:
-        """(closest node, subgoal node, the head's frames to the closest) in the window around ``closest``."""
+    def localise(self, frames: torch.Tensor, nodes: torch.Tensor, node_latents: torch.Tensor, route: Route,
+                 odometry: np.ndarray, closest: int) -> tuple[int, int, float]:
+        """(closest node, subgoal node, how near the closest is) in the window around ``closest``: by NoMaD's
+        temporal-distance head (frames to the node; the subgoal moves on under ``close_threshold``), by the
+        latent distance of the last frame to each node's, or by odometry (the robot's own measured motion from
+        the start, against the route's node poses: metres); for the last two the subgoal is the next node."""
         last = len(nodes) - 1
-        lo, hi = max(0, closest - self.config.radius), min(closest + self.config.radius, last)
+        lo, hi = max(0, closest - self.config.back), min(closest + self.config.radius, last)
+        if self.config.localise == "odometry":
+            d = np.linalg.norm(route.nodes[lo:hi + 1, :2] - odometry[:2], axis=1)
+            k = int(np.argmin(d))
+            return lo + k, min(lo + k + 1, last), float(d[k])
+        if self.config.localise == "latent":
+            here = self.wm.encode(frames[-1:])
+            d = ((node_latents[lo:hi + 1] - here) ** 2).flatten(1).mean(1)
+            k = int(torch.argmin(d))
+            return lo + k, min(lo + k + 1, last), float(d[k])
         window = nodes[lo:hi + 1]
         context = frames[-(self.policy.model.context_size + 1):][None].expand(len(window), -1, -1, -1, -1)
         d = self.policy.model.distance(context, window).float()
         k = int(torch.argmin(d))
         near = bool(d[k] < self.config.close_threshold)
         return lo + k, min(lo + k + int(near), last), float(d[k])
+
+    def arrived(self, closest: int, nearness: float, last: int) -> bool:
+        """Whether the robot believes it is at the goal: the goal's node is the closest (and, by the distance
+        head, nearer than the threshold)."""
+        if self.config.localise == "odometry":   # well inside the success radius: a stop there counts
+            return closest == last and nearness < ARRIVAL_FRACTION * self.config.success_radius
+        return closest == last and (self.config.localise == "latent" or nearness < self.config.close_threshold)
 
     def plan(self, planner: str, world_map: WorldMap, frames: torch.Tensor, pose: np.ndarray, subgoal_image,
              subgoal_pose, seed: int) -> tuple[torch.Tensor, Optional[torch.Tensor]]:
@@ -191,6 +217,7 @@ class Navigator:
         start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
         route = route or make_route(world_map, start, goal, cfg.route_spacing)
         nodes = self.views(world_map, route.nodes)
+        node_latents = self.wm.encode(nodes)
         history = list(approach_poses(world_map, start, self.frames, spacing))
         frames = self.views(world_map, history)
         ep = Episode(planner, start.tolist(), goal.tolist(), route.nodes.tolist(), route.length, [start.tolist()],
@@ -198,8 +225,8 @@ class Navigator:
         closest, pose = 0, start
         while len(ep.bumped) < ep.budget:
             t0 = time.perf_counter()
-            closest, subgoal, d = self.localise(frames, nodes, closest)
-            if closest == len(nodes) - 1 and d < cfg.close_threshold:
+            closest, subgoal, d = self.localise(frames, nodes, node_latents, route, pose, closest)
+            if self.arrived(closest, d, len(nodes) - 1):
                 ep.arrived = True
                 break
             steps, imagined = self.plan(planner, world_map, frames, pose, nodes[subgoal], route.nodes[subgoal],

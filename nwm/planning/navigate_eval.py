@@ -1,8 +1,9 @@
 """`nwm eval --navigate`: closed-loop navigation to far goals on held-out maps, measured by success
 (:mod:`nwm.planning.navigate`; docs/planning.md, "Navigate to any goal").
 
-Episodes: on each map of a world in turn, a start with clearance and a goal whose free-space path from it is
-``min_path``-``max_path`` metres long, facing along the path's last leg (the view a person arriving would see),
+Episodes: on each map of a world in turn, a start with clearance facing along the route (as NoMaD's robot starts
+where its route was recorded) and a goal whose free-space path from it is ``min_path``-``max_path`` metres long,
+facing along the path's last leg (the view a person arriving would see),
 drawn from one seed, so every planner drives the same episodes. Per planner: success rate (the final position
 within ``success_radius`` of the goal), SPL (success x shortest / max(driven, shortest)), collisions per episode,
 driven path over the shortest, plans and seconds per plan; each planner's paired difference from NoMaD alone.
@@ -84,8 +85,9 @@ def _episode(family: str, map_seed: int, rng, settings: NavigateSettings) -> Epi
             path = shortest_path(world_map, start, goal_xy)
         except Unreachable:
             continue
+        facing = math.atan2(*(path[1] - path[0])[::-1])   # the robot starts as the route was recorded: along it
         yaw = math.atan2(*(path[-1] - path[-2])[::-1])
-        return EpisodeSpec(family, int(map_seed), tuple(map(float, start)), (*map(float, goal_xy), yaw),
+        return EpisodeSpec(family, int(map_seed), (*map(float, start[:2]), facing), (*map(float, goal_xy), yaw),
                            float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()))
     raise RuntimeError(f"no start on {world_map.name} has a goal {settings.min_path}-{settings.max_path} m away")
 

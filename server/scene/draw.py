@@ -286,3 +286,21 @@ def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
         sc.add_line_segments(f"{root}/lines", np.asarray(segs, np.float32), np.asarray(cols, np.uint8),
                              thickness=FAN_THICKNESS)
     return ends
+
+
+NAV_ROUTE_RGB, NAV_PATH_RGB, NAV_BUMP_RGB = (240, 200, 40), (37, 99, 235), (220, 38, 38)
+
+
+def draw_navigation(sc, route, poses, bumps) -> None:
+    """A navigation (server.navigation_host): the route's nodes as small yellow balls, the path driven so far as
+    one blue line-segments node just above the ground, and a red disc where it bumped a wall."""
+    sc.add_point_cloud("/navigate/route", np.asarray([[x, y, 0.12] for x, y, *_ in route], np.float32),
+                       np.tile(np.asarray(NAV_ROUTE_RGB, np.uint8), (len(route), 1)), point_size=0.12,
+                       point_shape="circle")
+    xy = np.asarray(poses, np.float64).reshape(-1, 3)[:, :2]
+    if len(xy) > 1:
+        segs = np.stack([np.c_[xy[:-1], np.full(len(xy) - 1, 0.09)], np.c_[xy[1:], np.full(len(xy) - 1, 0.09)]], 1)
+        sc.add_line_segments("/navigate/path", segs.astype(np.float32),
+                             np.tile(np.asarray(NAV_PATH_RGB, np.uint8), (len(segs), 2, 1)), thickness=FAN_THICKNESS)
+    for i, (x, y, *_) in enumerate(bumps):
+        sc.add_icosphere(f"/navigate/bumps/{i}", radius=0.1, color=NAV_BUMP_RGB, position=(float(x), float(y), 0.1))

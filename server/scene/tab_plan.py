@@ -70,6 +70,7 @@ class PlanTab(ViewBase):
 
         self.img_energy = gui.add_image(BLANK_ENERGIES, label="energies")
         self.md_plan = gui.add_markdown(PLAN_HINT)
+        self.navigation: dict | None = None   # the navigation drawn: its route, the poses driven, the bumps
 
     def chosen_preset(self) -> str | None:
         return None if self.dd_preset.value == NO_PRESET else self.dd_preset.value
@@ -91,12 +92,31 @@ class PlanTab(ViewBase):
 
     def clear_planning(self) -> None:
         """Forget the drawn fans and populations and their text: they belonged to the map before."""
-        for name in ("/fan", "/fan_ends", "/fan_selected", "/plan"):
+        for name in ("/fan", "/fan_ends", "/fan_selected", "/plan", "/navigate"):
             self.client.scene.remove_by_name(name)
         self.img_energy.image = BLANK_ENERGIES
         self.md_plan.content = PLAN_HINT
         self.planning_drawn = False
         draw.set_rollout_aside(self.client.scene, False)
+
+    # ------------------------------------------------------------------ navigation (the page's Navigate)
+    def on_navigate_started(self, data: dict) -> None:
+        self.client.scene.remove_by_name("/navigate")
+        self.navigation = {"route": data["route"], "poses": [], "bumps": []}
+        draw.draw_navigation(self.client.scene, data["route"], [], [])
+        self.md_plan.content = (f"Navigating ({data['planner']}): a route of {len(data['route'])} goal images over "
+                                f"{data['route_m']} m.")
+
+    def on_navigate_step(self, data: dict) -> None:
+        nav = self.navigation
+        if nav is None:
+            return
+        nav["poses"] = (nav["poses"] or [data["at"]]) + data["executed"]
+        nav["bumps"] += [p for p, hit in zip(data["executed"], data["collided"]) if hit]
+        draw.draw_navigation(self.client.scene, nav["route"], nav["poses"], nav["bumps"])
+        self.md_plan.content = (f"Navigating: plan {data['index'] + 1}, subgoal {data['subgoal']} of "
+                                f"{len(nav['route']) - 1}, step {data['steps']}/{data['budget']}, "
+                                f"{data['collisions']} collision(s).")
 
     def draw_planning(self, kind: str, data: dict) -> None:
         planner = self.explorer.planner

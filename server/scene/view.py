@@ -42,6 +42,8 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "forbidden": lambda data: (self.draw_forbidden(), self.draw_path()),
             "goal": lambda data: self.draw_goal(),
             "preset": lambda data: self.show_preset(data["preset"]),   # set by the page or another scene client
+            "navigate_started": self.on_navigate_started,
+            "navigate_step": self.on_navigate_step,
             **{kind: lambda data, kind=kind: self.draw_planning(kind, data)
                for kind in ("rank_done", "plan_progress", "plan_done", "candidate_selected")},
             "model": lambda data: self.show_card(),   # another model hosted: its card (tab_model)
