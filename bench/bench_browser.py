@@ -12,6 +12,8 @@ times (median, min, max):
 - rank 16: a goal at the end of the path, click "Rank samples" (16) -> the page has the ranking's JSON and
   has painted twice since (it draws the energy bars and the minimap fan in the task that receives it);
 - CEM with the page's defaults: click "Plan (CEM)" -> the same, for the plan;
+- navigate: a goal 4-8 m of path away, click "Navigate to the goal" -> the page's clock at each plan's seen
+  frame; the figure is the time between two (a closed-loop step as the page shows it);
 - idle: the cores Chromium and the server take over ``--idle-s`` with nothing moving, after the scene loads
   and after the actions (frustums and fan in it); then drive and idle again with the scene's iframe emptied,
   which says what the 3D scene costs. The page's main-thread long tasks (which delay input) go with each.
@@ -48,6 +50,7 @@ TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep t
     "rank_16_s": ("<=", 3.0),
     "cem_defaults_s": ("<=", 8.0),
     "idle_chromium_cores": ("<=", 0.10),
+    "navigate_step_s": ("<=", 1.0),   # issue 39: a closed-loop step at the defaults, seen in the page
 }
 # Every fetch of the page, timed in the page; what each timed action needs of a response is kept with its call.
 FETCH_PROBE = r"""
@@ -301,6 +304,45 @@ def set_goal_at_path_end(page, server: Server, wid: str, timeout_s: float):
         page.locator("#rank-n").fill("16")
 
 
+def far_goal(ws: dict) -> dict:
+    """A free goal 4-8 m of path from the workspace's start (nwm.planning.route), facing along its last leg."""
+    import numpy as np
+
+    from nwm.planning.route import make_route
+    from nwm.worlds import make_map
+    world_map = make_map(ws["world"]["family"], ws["world"]["seed"])
+    start = np.array([ws["start"]["x"], ws["start"]["y"], ws["start"]["yaw"]])
+    rng = np.random.default_rng(0)
+    for goal in world_map.sample_free_poses(200, rng, clearance=0.6):
+        try:
+            if 4.0 <= make_route(world_map, start, goal, 1.0).length <= 8.0:
+                return {"x": float(goal[0]), "y": float(goal[1]), "yaw": float(goal[2])}
+        except ValueError:
+            continue
+    raise RuntimeError("no goal 4-8 m of path from the start")
+
+
+def navigate(page, server: Server, wid: str, timeout_s: float, plans: int) -> dict:
+    """Click Navigate (the page's default planner) toward a far goal; the page's clock at each plan's seen frame
+    (the step as the page shows it), for ``plans`` plans or to the end; then cancel what is left."""
+    server.api("PATCH", f"/api/workspaces/{wid}", {"goal": far_goal(server.api("GET", f"/api/workspaces/{wid}"))})
+    wait_quiet(page, timeout_s)
+    t_click = page.evaluate("""() => { window.__bench.seen = []; new MutationObserver(() =>
+        window.__bench.seen.push(performance.now())).observe(document.getElementById('nav-seen'), { childList: true });
+        return performance.now(); }""")
+    click(page, "#navigate", "Navigate to the goal")
+    wait_page(page, """(n) => window.__bench.seen.length >= n ||
+        /reached the goal|did not reach/.test(document.getElementById('nav-info').textContent)""", plans,
+              timeout_s * 4, "navigate: plans shown")
+    seen = page.evaluate("window.__bench.seen")
+    if page.locator("#nav-cancel").is_enabled():
+        page.locator("#nav-cancel").click()
+    steps = [(b - a) / 1000 for a, b in zip(seen, seen[1:])]
+    return {"planner": page.locator("#nav-planner").input_value(), "plans_shown": len(seen),
+            "click_to_first_s": round((seen[0] - t_click) / 1000, 3) if seen else None,
+            "step_s": stats(steps), "info": page.locator("#nav-info").text_content()}
+
+
 def run_page(server: Server, args, out: dict, loads: list):
     from playwright.sync_api import sync_playwright
     with sync_playwright() as p:
@@ -320,6 +362,8 @@ def run_page(server: Server, args, out: dict, loads: list):
                     page.evaluate("() => { const f = document.getElementById('rank-n'); f.value = f.defaultValue; }")
                 loads.append((name, os.getloadavg()[0]))
                 out[name] = repeated(page, server, name, args.repeats, args.step_timeout)
+            loads.append(("navigate", os.getloadavg()[0]))
+            out["navigate"] = navigate(page, server, wid, args.step_timeout, args.navigate_plans)
             time.sleep(3.0)
             out["idle"]["after_actions"] = idle_cpu(page, server, args.idle_s)
             # the same with the scene's iframe emptied: how much of each figure the 3D scene costs
@@ -337,6 +381,7 @@ def summary(out: dict) -> dict:
                                            if k != "without_scene"), default=None)}
     for name in ACTIONS:
         figures[name + "_s"] = (out.get(name) or {}).get("click_to_shown_s", {}).get("median")
+    figures["navigate_step_s"] = (out.get("navigate") or {}).get("step_s", {}).get("median")
     return {name: verdict(name, value) for name, value in figures.items()}
 
 
@@ -346,6 +391,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--hold-s", type=float, default=5.0, help="seconds a drive key is held")
     ap.add_argument("--idle-s", type=float, default=10.0, help="seconds of idle CPU sampling")
+    ap.add_argument("--navigate-plans", type=int, default=12, help="closed-loop plans timed in the page")
     ap.add_argument("--ready-timeout", type=float, default=360.0, help="cold start -> ready limit (compile)")
     ap.add_argument("--no-compile", action="store_true", help="the eager model (to try the bench quickly; "
                     "not what `make serve` runs)")

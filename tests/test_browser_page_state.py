@@ -299,3 +299,17 @@ def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
     assert page.locator("#nav-seen img.bumped").count() == sum(any(p["collided"]) for p in record["plans"])
     assert f"{record['steps']} steps in {record['n_plans']} plans" in text(page, "#nav-info")
     assert page.locator("#navigate").is_enabled() and page.locator("#nav-cancel").is_disabled()
+
+
+def test_letters_in_a_number_field_are_named_as_such(opened):
+    page, ws, ex = opened
+    field = page.locator("#seed")
+    field.fill("")
+    field.press_sequentially("e")            # what a number field lets a person type that is not a number
+    field.dispatch_event("change")
+    message = page.locator('.field-msg[data-for="seed"]')
+    message.wait_for()
+    assert "this is not a number" in message.text_content() and "empty" not in message.text_content()
+    field.fill("")
+    field.dispatch_event("change")
+    page.wait_for_function("!document.querySelector('.field-msg[data-for=\"seed\"]').textContent")

@@ -4,7 +4,7 @@ import { api } from "./api.js";
 import * as charts from "./charts.js";
 import { truthLabel } from "./datasets.js";
 import { FormError, readFields } from "./forms.js";
-import { $, state } from "./page.js";
+import { $, fillStrip, state } from "./page.js";
 
 const say = (m) => {
   $("ab-info").textContent = m;
@@ -33,17 +33,6 @@ $("ab-run").addEventListener("click", async () => {
     say(e instanceof FormError ? `Not sent: ${e.message}` : e.message);
   }
 });
-
-function fillStrip(id, urls) {
-  const el = $(id);
-  el.innerHTML = "";
-  (urls || []).forEach((u, i) => {
-    const img = new Image();
-    img.src = u;
-    img.title = `step ${i + 1}`;
-    el.appendChild(img);
-  });
-}
 
 export async function loadAB(id) {
   const r = await api("GET", `/api/ab/${id}`);

@@ -51,3 +51,15 @@ export function setField(id, value) {
   const el = $(id);
   if (el !== document.activeElement && !el.classList.contains("invalid")) el.value = value;
 }
+
+// A film strip: one image per URL, titled by its step; ``onClick(i)``, when given, is what a click on frame i does.
+export function fillStrip(id, urls, onClick = null) {
+  $(id).replaceChildren(
+    ...(urls || []).map((u, i) => {
+      const img = Object.assign(new Image(), { src: u, title: `step ${i + 1}` });
+      img.dataset.i = i;
+      if (onClick) img.addEventListener("click", () => onClick(i));
+      return img;
+    }),
+  );
+}

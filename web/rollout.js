@@ -5,7 +5,7 @@ import { api } from "./api.js";
 import * as charts from "./charts.js";
 import { truthLabel } from "./datasets.js";
 import { FormError, readFields, showServerErrors } from "./forms.js";
-import { $, state, toast } from "./page.js";
+import { $, fillStrip, state, toast } from "./page.js";
 import { refreshPath } from "./workspace.js";
 
 // The knobs as the API takes them; a FormError (named beside each wrong field) when one is out of its limits.
@@ -74,18 +74,7 @@ $("cancel").addEventListener("click", async () => {
 
 const showFrame = (i) => api("POST", `/api/workspaces/${state.ws}/frame`, { frame: i }).catch(() => {});
 
-function fillStrip(id, urls) {
-  const el = $(id);
-  el.innerHTML = "";
-  (urls || []).forEach((u, i) => {
-    const img = new Image();
-    img.src = u;
-    img.dataset.i = i;
-    img.title = `step ${i + 1}`;
-    img.addEventListener("click", () => showFrame(i));
-    el.appendChild(img);
-  });
-}
+const fillFrames = (id, urls) => fillStrip(id, urls, showFrame); // a click on a frame scrubs to it
 
 // Where the truth is the nearest recorded frame, how far from the imagined pose it was recorded.
 function showTruthDistances(r) {
@@ -120,11 +109,11 @@ export async function loadRollout(id, frame) {
   const r = await api("GET", `/api/rollouts/${id}?inline=true`); // every frame in this one response
   state.rollout = r;
   $("truth-label").textContent = truthLabel(r.truth);
-  fillStrip("strip-pred", r.images.pred);
-  fillStrip("strip-truth", r.images.truth);
-  fillStrip("strip-diff", r.images.diff);
-  fillStrip("strip-context", r.images.context);
-  fillStrip("strip-spread", r.images.spread);
+  fillFrames("strip-pred", r.images.pred);
+  fillFrames("strip-truth", r.images.truth);
+  fillFrames("strip-diff", r.images.diff);
+  fillFrames("strip-context", r.images.context);
+  fillFrames("strip-spread", r.images.spread);
   $("spread-row").hidden = !r.images.spread;
   const s = r.settings;
   $("strip-info").textContent =
@@ -149,7 +138,7 @@ export async function loadRollout(id, frame) {
 // No rollout on show: the strips, the big view, the action table and the error curve empty.
 export function clearRollout() {
   state.rollout = null;
-  ["strip-pred", "strip-truth", "strip-diff", "strip-spread", "strip-context"].forEach((id) => fillStrip(id, []));
+  ["strip-pred", "strip-truth", "strip-diff", "strip-spread", "strip-context"].forEach((id) => fillFrames(id, []));
   ["big-pred", "big-truth", "big-diff"].forEach((id) => $(id).removeAttribute("src"));
   $("actions").querySelector("tbody").innerHTML = "";
   $("strip-info").textContent = "";
