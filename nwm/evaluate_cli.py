@@ -207,11 +207,12 @@ def _eval_navigate(args) -> int:
     config = navigation_config(args)
     settings = NavigateSettings(world=args.world, n=args.navigate_n, planners=tuple(args.planners), config=config,
                                 seed=args.navigate_seed)
+    code = git_state()   # the code as the run starts: commits made while it runs do not run in it
     results = evaluate_navigate(navigator_factory(args, config), settings, workers=args.workers)
     policy = Path(args.policy) if args.policy else DEFAULT_NOMAD
     results["provenance"] = {"weights": {role: file_digests(path) for role, path in
                                          {**weight_files(args), "policy": policy}.items()},
-                             "git": git_state(), "command": list(sys.argv), "machine": machine_json(),
+                             "git": code, "command": list(sys.argv), "machine": machine_json(),
                              "sampler": {"kind": args.sampler, "steps": args.sampler_steps}}
     print(format_navigate_table(results))
     print(f"wrote {save(results, args.out)}")
