@@ -299,6 +299,10 @@ def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
     assert page.locator("#nav-seen img.bumped").count() == sum(any(p["collided"]) for p in record["plans"])
     assert f"{record['steps']} steps in {record['n_plans']} plans" in text(page, "#nav-info")
     assert page.locator("#navigate").is_enabled() and page.locator("#nav-cancel").is_disabled()
+    page.locator("#map-seed").fill(str(int(ws.seed) + 1))       # another map: its route and path go with it
+    page.locator("#load-map").click()
+    page.wait_for_function("document.getElementById('nav-panel').hidden && "
+                           "!document.querySelectorAll('#strip-pred img').length")
 
 
 def test_letters_in_a_number_field_are_named_as_such(opened):

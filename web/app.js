@@ -10,7 +10,8 @@ import { loadModels, refreshModel } from "./models.js";
 import { $, state, toast } from "./page.js";
 import { loadPresets } from "./planning.js";
 import { watchReadiness } from "./readiness.js";
-import { knobSettings, pushSettings } from "./rollout.js";
+import { forgetNavigation } from "./navigation.js";
+import { clearRollout, knobSettings, pushSettings } from "./rollout.js";
 import { openSessionFromUrl, refreshSessions } from "./sessions.js";
 import { refreshWorkspace } from "./workspace.js";
 import "./ab.js";
@@ -50,6 +51,8 @@ function reloadScene() {
 async function afterRestart() {
   const before = state.wsState;
   state.pushed = null;
+  clearRollout(); // its frames and ids were the server's before
+  forgetNavigation();
   watchReadiness();
   await loadFromServer();
   reloadScene();

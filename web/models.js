@@ -3,6 +3,7 @@ import { api } from "./api.js";
 import * as charts from "./charts.js";
 import { $, state, toast } from "./page.js";
 import { watchReadiness } from "./readiness.js";
+import { forgetNavigation } from "./navigation.js";
 import { clearRollout } from "./rollout.js";
 
 // The knobs' "model default" names the hosted model's own spacing, which a request without one gets (the A/B
@@ -53,10 +54,13 @@ export function showSwitching(name) {
 
 // Another model is hosted: its card, and no frames of the one before on show as if they were its.
 export async function modelSwitched() {
+  const before = state.card && state.card.name;
   $("model-select").disabled = false;
   await refreshModel();
   loadModels();
-  if (state.rollout && state.card && state.rollout.model !== state.card.name) clearRollout();
+  if (!state.card || state.card.name === before) return;
+  forgetNavigation(); // planned and imagined by the model before
+  if (state.rollout && state.rollout.model !== state.card.name) clearRollout();
 }
 
 // The card appears once the weights are loaded (the readiness says when).

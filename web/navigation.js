@@ -96,6 +96,13 @@ function stepped(d) {
   drawMinimapOverlay();
 }
 
+// The navigation on show no longer belongs to what the page shows (another map, model or server): it goes.
+export function forgetNavigation() {
+  state.nav = null;
+  $("nav-panel").hidden = true;
+  say("");
+}
+
 // What the minimap and the plan view draw of a navigation: the route's nodes, the path driven, the bumps.
 export function drawNavigation(g, toPx) {
   const nav = state.nav;

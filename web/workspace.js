@@ -6,7 +6,8 @@ import { FormError, readField } from "./forms.js";
 import { drawMinimapOverlay, zoneInfo } from "./minimap.js";
 import { $, selectValue, setField, state, toast } from "./page.js";
 import { forgetPlan } from "./planning.js";
-import { loadRollout } from "./rollout.js";
+import { forgetNavigation } from "./navigation.js";
+import { clearRollout, loadRollout } from "./rollout.js";
 
 export async function refreshWorkspace() {
   const ws = await api("GET", `/api/workspaces/${state.ws}`);
@@ -53,8 +54,12 @@ async function refreshMap(ws) {
     state.map.family !== ws.world.family ||
     state.map.seed !== ws.world.seed
   ) {
+    const another = state.map !== null;
     state.map = await api("GET", `/api/worlds/${ws.world.family}/${ws.world.seed}`);
-    state.nav = null; // its route and path were on the map before
+    if (another) {
+      forgetNavigation(); // the route, the path driven and the rollout's frames were of the map before
+      clearRollout();
+    }
     $("minimap").src = `/api/worlds/${ws.world.family}/${ws.world.seed}/minimap.png?size=256`;
   }
 }
