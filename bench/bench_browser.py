@@ -45,7 +45,8 @@ from chromium import CHROMIUM, LAUNCH_ARGS, launch  # noqa: E402  (the browser t
 
 TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep the scene from eating a core" (the
     # larger of the two idles with the scene open; the bound is this bench's reading of it)
-    "live_drive_updates_per_s": (">=", 10.0),
+    # a held key drives at the world's speed since issue 39: one step per frame of world time, 4 Hz at k = 1
+    "live_drive_updates_per_s": (">=", 3.8),
     "rollout_8_s": ("<=", 1.0),
     "rank_16_s": ("<=", 3.0),
     "cem_defaults_s": ("<=", 8.0),

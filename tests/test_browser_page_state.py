@@ -317,3 +317,9 @@ def test_letters_in_a_number_field_are_named_as_such(opened):
     field.fill("")
     field.dispatch_event("change")
     page.wait_for_function("!document.querySelector('.field-msg[data-for=\"seed\"]').textContent")
+
+
+def test_the_ab_arms_start_at_the_servers_default_steps(opened):
+    page, ws, ex = opened
+    steps = str(ex.settings.default_sampler_steps)     # 2 here; the page's fields said 10 whatever it was
+    assert page.locator("#ab-a-steps").input_value() == page.locator("#ab-b-steps").input_value() == steps

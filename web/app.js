@@ -28,6 +28,10 @@ async function loadOptions() {
     const fallback = sel.dataset.options === "samplers" ? opts.defaults.sampler : sel.options[0].value;
     sel.value = sel.dataset.initial ?? fallback;
   });
+  // The A/B arms start at the server's default steps, as a rollout does (not a copy kept in the page).
+  ["ab-a-steps", "ab-b-steps"].forEach((id) => {
+    $(id).value = opts.defaults.steps;
+  });
 }
 
 // This tab's workspace: kept for the tab's life (a reload keeps it), created on the first visit.
