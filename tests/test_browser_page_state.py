@@ -274,6 +274,8 @@ def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
     from nwm.planning.route import make_route
     from nwm.worlds import make_map
     page, ws, ex = opened
+    ex.set_world(ws, "yard", 1000001)                  # a held-out map (a test map of data/embedded)
+    page.wait_for_function("document.getElementById('map-seed').value === '1000001'")
     world_map = make_map(ws.family, ws.seed)
     rng = np.random.default_rng(5)
     while True:   # a goal 4-8 m of path away

@@ -129,3 +129,20 @@ def test_rows_pair_each_planner_with_nomad_by_episode():
     assert rows["nwm_rank"]["vs_nomad"]["success"]["se"] == pytest.approx(0.25)   # paired: one episode differs
     assert rows["nwm_rank"]["vs_nomad"]["collisions"]["mean"] == pytest.approx(-0.75)
     assert "vs_nomad" not in rows["nomad"]
+
+
+@pytest.mark.slow
+def test_nwm_navigate_drives_one_episode_and_draws_it(tmp_path, world_map):
+    """`nwm navigate` on a held-out map with the shipped models: the episode's record and its picture."""
+    import json
+
+    from nwm.cli import main
+    start, goal = far_apart(world_map, seed=4)
+    code = main(["navigate", "--map", *map(str, MAP), "--start", *map(str, start), "--goal", *map(str, goal),
+                 "--planner", "nomad", "--budget-factor", "0.5", "--out", str(tmp_path)])
+    record = json.loads((tmp_path / "episode.json").read_text())
+    assert code == 0 and (tmp_path / "episode.png").stat().st_size > 1000
+    assert record["planner"] == "nomad" and len(record["poses"]) == record["steps"] + 1 and record["n_plans"] >= 1
+    wall = world_map.solids[0]
+    assert main(["navigate", "--map", *map(str, MAP), "--start", *map(str, start), "--goal",
+                 str((wall[0] + wall[2]) / 2), str((wall[1] + wall[3]) / 2), "0", "--out", str(tmp_path)]) == 2
