@@ -256,11 +256,16 @@ def test_a_model_switch_shows_while_it_loads_and_clears_the_old_models_frames(op
     gate, load = threading.Event(), model_host.load_named
     monkeypatch.setattr(model_host, "load_named", lambda name: (gate.wait(60), load(name))[1])
     page.locator("#model-select").select_option("embedded-ti")
-    page.wait_for_function("document.getElementById('ready-badge').textContent.startsWith('Switching to embedded-ti')")
-    assert "busy" in page.locator("#ready-badge").get_attribute("class")          # not green while it loads
-    assert text(page, "#model-badge") == "model: switching to embedded-ti…"
-    assert page.locator("#model-select").is_disabled()
-    gate.set()
+    try:
+        page.wait_for_function("document.getElementById('ready-badge').textContent.startsWith('Switching to "
+                               "embedded-ti') && document.getElementById('model-badge').textContent === "
+                               "'model: switching to embedded-ti…'")
+        assert "busy" in page.locator("#ready-badge").get_attribute("class")          # not green while it loads
+        page.wait_for_timeout(1500)                 # readiness polls meanwhile: the badge keeps saying so
+        assert text(page, "#model-badge") == "model: switching to embedded-ti…"
+        assert page.locator("#model-select").is_disabled()
+    finally:
+        gate.set()                                  # never leave the worker waiting for a failed test
     page.wait_for_function("document.getElementById('ready-badge').textContent === 'ready' && "
                            "document.getElementById('model-badge').textContent === 'model: embedded-ti'")
     assert page.locator("#strip-pred img").count() == 0 and text(page, "#strip-info") == ""   # not the new model's

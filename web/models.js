@@ -47,6 +47,7 @@ $("model-select").addEventListener("change", async () => {
 });
 
 export function showSwitching(name) {
+  state.switchingTo = name; // the badge says so until the switch is over, whatever refreshes it meanwhile
   $("model-badge").textContent = `model: switching to ${name}…`;
   $("model-select").disabled = true;
   watchReadiness();
@@ -55,6 +56,7 @@ export function showSwitching(name) {
 // Another model is hosted: its card, and no frames of the one before on show as if they were its.
 export async function modelSwitched() {
   const before = state.card && state.card.name;
+  state.switchingTo = null;
   $("model-select").disabled = false;
   await refreshModel();
   loadModels();
@@ -67,7 +69,9 @@ export async function modelSwitched() {
 export async function refreshModel() {
   try {
     const card = await api("GET", "/api/models/current");
-    $("model-badge").textContent = `model: ${card.name}` + (card.trained ? "" : " (untrained)");
+    $("model-badge").textContent = state.switchingTo
+      ? `model: switching to ${state.switchingTo}…`
+      : `model: ${card.name}` + (card.trained ? "" : " (untrained)");
     $("warning").hidden = !card.warning;
     $("warning").textContent = card.warning || "";
     state.card = card;

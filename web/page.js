@@ -18,6 +18,7 @@ export const state = {
   ready: null, // the model host's readiness
   pushed: null, // the settings this page last sent (JSON), so that an unchanged knob is not sent again
   card: null, // the hosted model's card
+  switchingTo: null, // the model a switch under way is loading
   limits: null, // every numeric field's bounds (GET /api/options)
   pendingFrame: 0, // the frame a session opened from a URL shows once its rollout arrives
   expected: 0, // predictions in the running rollout, for its progress bar
