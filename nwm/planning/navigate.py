@@ -1,17 +1,17 @@
-"""Closed-loop navigation to a far goal: NoMaD's deployment loop (docs/planning.md, "Navigate to any goal") with
-its "take sample 0" step replaced by a planner.
+"""Closed-loop navigation to a far goal: NoMaD's deployment loop (docs/navigation.md) with its "take sample 0"
+step replaced by a planner.
 
 A route of goal images leads from the start to the goal (:mod:`nwm.planning.route`, as NoMaD's topological map).
-At each plan step the robot, which sees only its last frames:
-1. localises on the route with NoMaD's temporal-distance head: among the nodes within ``radius`` of the last
-   closest node, the closest is the one its head puts fewest frames away; the subgoal is that node, or the next
-   one when it is nearer than ``close_threshold`` frames;
+At each plan step the robot, which sees only its last frames and knows its own motion:
+1. localises on the route (``Navigator.localise``): the closest node in a window around the last one, by odometry
+   (the default; docs/navigation.md says why), by the latent distance of its last frame to the nodes' images, or
+   by NoMaD's temporal-distance head, as deployed; the subgoal is the next node;
 2. plans toward the subgoal's image: NoMaD alone (its first sample, as deployed), or NoMaD's samples ranked by
    the world model's energy (``rank``), or CEM in NoMaD's latent space (``cem``); with the world model, the
    oracle world model (the true views) or the pose oracle (the true distance to the subgoal's pose);
 3. executes the plan's first ``execute`` steps in the world (:func:`nwm.worlds.physics.move_along`: walls stop
    or slide it, a collision is counted), sees the true frames where it ended, and plans again.
-It stops when it believes it has arrived (the closest node is the goal's and nearer than the threshold) or
+It stops when it believes it has arrived (the closest node is the goal's, and near: ``Navigator.arrived``) or
 when the step budget is spent; it succeeded when it ended within ``success_radius`` of the goal.
 """
 from __future__ import annotations
