@@ -217,7 +217,7 @@ class Navigator:
         start, goal = np.asarray(start, np.float64), np.asarray(goal, np.float64)
         route = route or make_route(world_map, start, goal, cfg.route_spacing)
         nodes = self.views(world_map, route.nodes)
-        node_latents = self.wm.encode(nodes)
+        node_latents = self.wm.encode(nodes) if cfg.localise == "latent" else None   # only that localiser reads them
         history = list(approach_poses(world_map, start, self.frames, spacing))
         frames = self.views(world_map, history)
         ep = Episode(planner, start.tolist(), goal.tolist(), route.nodes.tolist(), route.length, [start.tolist()],
