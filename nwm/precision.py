@@ -153,3 +153,49 @@ def resolve_bf16(setting: bool | str, device: torch.device | str) -> tuple[bool,
         raise ValueError(f"bf16 must be true, false or \"auto\", got {setting!r}")
     result = probe(torch.device(device).type)
     return result.pays, f"{result.measured()}: training uses {'bf16' if result.pays else 'fp32'}"
+
+
+REMEMBERED_MAX = 16   # machines x models a choices file keeps (the newest)
+
+
+def choices_key(model: str) -> str:
+    """What a remembered "auto" choice holds for: this model on this CPU (its flags), torch and thread count."""
+    import hashlib
+    import json
+    ident = {"model": model, "cpu": cpu_info().as_json(), "torch": torch.__version__,
+             "threads": torch.get_num_threads()}
+    return hashlib.sha256(json.dumps(ident, sort_keys=True).encode()).hexdigest()[:24]
+
+
+def recall_choices(path, key: str) -> dict[int, bool]:
+    """The bf16 choices per batch bucket remembered under ``key`` in the JSON file ``path`` ({} when none, or
+    when the file is unreadable): "auto" decides batch 1 by a timing within noise of 1.0x on some CPUs, and a
+    choice that flips between starts makes every start compile its graphs anew."""
+    import json
+    try:
+        entry = json.loads(Path(path).read_text()).get(key) or {}
+        return {int(b): bool(v) for b, v in (entry.get("bf16_by_batch_bucket") or {}).items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}
+
+
+def remember_choices(path, key: str, bf16_by_bucket: dict) -> None:
+    """Keep ``bf16_by_bucket`` under ``key`` in ``path`` (best effort: a read-only folder only loses the memo)."""
+    import json
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text()) if path.is_file() else {}
+        data = data if isinstance(data, dict) else {}
+    except (OSError, ValueError):
+        data = {}
+    data.pop(key, None)
+    data[key] = {"bf16_by_batch_bucket": {str(b): bool(v) for b, v in sorted(bf16_by_bucket.items())},
+                 "cpu": cpu_info().describe(), "torch": torch.__version__, "saved": round(time.time())}
+    data = dict(list(data.items())[-REMEMBERED_MAX:])
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        tmp.replace(path)
+    except OSError:
+        pass

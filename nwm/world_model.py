@@ -12,6 +12,7 @@ candidate's frames do not depend on what else is in the batch.
 from __future__ import annotations
 
 import contextlib
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,6 +29,11 @@ PRECISIONS = ("fp32", "bf16", "auto")
 # bf16 is 1.3-2.6x faster than fp32 on a CPU with avx512_bf16 and 20-50x slower on one that emulates it
 # (nwm.precision; bench/results/precision.json), so nothing is assumed.
 AUTO_PRECISION_MAX_BUCKET = 16
+# The two compiled parts (WorldModel.set_speed with compile): the denoiser's forward and the decoder.
+GRAPH_PARTS = ("denoiser", "decoder")
+# The parts this thread is warming up right now (WorldModel.warm_up): their calls build graphs here while every
+# other thread's calls of the same batch size keep running eager until the graph is built.
+_WARMING = threading.local()
 
 
 @dataclass
@@ -128,19 +134,24 @@ class WorldModel:
     def default_timestep_spacing(self) -> str:
         return default_timestep_spacing(bool(dict(self.diffusion_kwargs).get("predict_v", False)))
 
-    def set_speed(self, *, precision: str = "fp32", compile: bool = False) -> "WorldModel":
+    def set_speed(self, *, precision: str = "fp32", compile: bool = False,
+                  bf16_by_bucket: dict | None = None) -> "WorldModel":
         """Choose the fast-path levers (bench/results/levers.json): ``precision`` fp32 | bf16 | auto, and
-        ``compile`` the denoiser and the decoder (one graph per batch size; see :meth:`warm_up`)."""
+        ``compile`` the denoiser and the decoder (one graph per batch size; see :meth:`warm_up`).
+        ``bf16_by_bucket``: choices of "auto" already made on this machine (:meth:`precision_choices`), taken
+        instead of timing those buckets again (a server start reuses its last start's, and so its graphs)."""
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.precision, self.compiled = precision, bool(compile)
-        self._bf16_by_bucket: dict[int, bool] = {}
-        self._graph_batches: set[int] | None = None   # None: a graph for every batch size met (see warm_up)
-        self._forward = self._compile(self.cdit.forward_with_context) if compile else self.cdit.forward_with_context
-        self._decode = self._compile(self.autoencoder.decode) if compile else self.autoencoder.decode
+        self._bf16_by_bucket: dict[int, bool] = {int(b): bool(v) for b, v in (bf16_by_bucket or {}).items()}
+        # part -> batch sizes with a graph; None: a graph for every batch size met (see warm_up)
+        self._graph_batches: dict[str, set[int]] | None = None
+        self._forward = (self._compile(self.cdit.forward_with_context, "denoiser") if compile
+                         else self.cdit.forward_with_context)
+        self._decode = self._compile(self.autoencoder.decode, "decoder") if compile else self.autoencoder.decode
         return self
 
-    def _compile(self, fn):
+    def _compile(self, fn, part: str):
         """torch.compile, one graph per batch size. On CPU with frozen weights (inductor folds them into
         constants, so bf16 weights are packed once, not per call); on CUDA with CUDA graphs."""
         import torch._dynamo
@@ -152,10 +163,20 @@ class WorldModel:
             compiled = torch.compile(fn, dynamic=False, options={"freezing": True})
 
         def run(x, *args):
-            if self._graph_batches is not None and x.shape[0] not in self._graph_batches:
+            graphs = self._graph_batches
+            if (graphs is not None and x.shape[0] not in graphs[part]
+                    and part not in getattr(_WARMING, "parts", ())):
                 return fn(x, *args)   # no graph for this batch size: eager, rather than compiling one now
             return compiled(x, *args)
         return run
+
+    def graph_batches(self) -> dict[str, list[int]] | None:
+        """The batch sizes each compiled part has a graph for (``{"denoiser": [1], "decoder": []}``): a warmed
+        model runs every other size eager. None when not compiled, or compiling every size it meets."""
+        graphs = self._graph_batches
+        if not self.compiled or graphs is None:
+            return None
+        return {part: sorted(graphs[part]) for part in GRAPH_PARTS}
 
     def uses_bf16(self, batch: int) -> bool:
         if self.precision != "auto":
@@ -191,25 +212,40 @@ class WorldModel:
         return torch.autocast(self.device.type, dtype=torch.bfloat16)
 
     @torch.no_grad()
-    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None, on_batch=None, only: bool = False) -> dict:
+    def warm_up(self, batch_sizes=(1,), sampler: Sampler | None = None, on_batch=None, only: bool = False,
+                parts=GRAPH_PARTS) -> dict:
         """Run one prediction per batch size so that compilation, weight packing and allocation happen
         now rather than on a user's first click. Returns seconds per batch size; ``on_batch(n, seconds)``
         is told as each one finishes (the server's start-up progress). ``only``: a compiled model keeps graphs
         for these batch sizes alone and runs any other eager (a graph costs 10-45 s to build on a 2-core CPU,
-        which a click must not wait for; eager is 1.2-1.3x slower there: docs/performance.md)."""
+        which a click must not wait for; eager is 1.2-1.3x slower there: docs/performance.md). ``parts``: with
+        ``only``, which of the denoiser and the decoder build their graphs now (``()``: an eager prediction
+        alone); a part not named keeps running these sizes eager. A size's graph is used by other threads only
+        once this call has built it, so a warm-up may run in a thread of its own while another thread predicts
+        with the model (eager until then)."""
         import time
+        parts = tuple(parts)
+        if not set(parts) <= set(GRAPH_PARTS):
+            raise ValueError(f"parts must be among {GRAPH_PARTS}, got {parts!r}")
         sampler = sampler or self.sampler("ddim", 2)
         c, h = self.cdit.in_channels, self.cdit.input_size
+        if only and self.compiled and self._graph_batches is None:
+            self._graph_batches = {part: set() for part in GRAPH_PARTS}
         seconds = {}
-        for n in batch_sizes:
-            t0 = time.perf_counter()
-            context = torch.zeros(n, self.context_size, c, h, h, device=self.device)
-            self.decode(self.predict(context, torch.zeros(n, 3), 1, sampler, seed=0))
-            seconds[int(n)] = round(time.perf_counter() - t0, 3)
-            if on_batch is not None:
-                on_batch(int(n), seconds[int(n)])
-        if only and self.compiled:
-            self._graph_batches = (self._graph_batches or set()) | set(seconds)
+        _WARMING.parts = parts if only and self.compiled else ()
+        try:
+            for n in batch_sizes:
+                t0 = time.perf_counter()
+                context = torch.zeros(n, self.context_size, c, h, h, device=self.device)
+                self.decode(self.predict(context, torch.zeros(n, 3), 1, sampler, seed=0))
+                seconds[int(n)] = round(time.perf_counter() - t0, 3)
+                if only and self.compiled:   # built: every thread's calls of this size take the graph now
+                    self._graph_batches = {part: graphs | ({int(n)} if part in parts else set())
+                                           for part, graphs in self._graph_batches.items()}
+                if on_batch is not None:
+                    on_batch(int(n), seconds[int(n)])
+        finally:
+            _WARMING.parts = ()
         return seconds
 
     # ------------------------------------------------------------------ latents

@@ -22,7 +22,8 @@ from nwm.worlds import FPS
 from server import paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
-from server.model_host import WarmUpProgress, warm_up_batches
+from server.model_host import WarmUpProgress
+from server.model_speed import ModelSpeed
 from server.schemas import SamplerSettings, Source
 from server.sources import SourceFrames, frames_of
 
@@ -219,6 +220,7 @@ class Engine:
         self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
         self.warm_up = WarmUpProgress()  # the start-up's warm-up as it runs (readiness reads it)
         self.switching: Optional[tuple[str, float]] = None   # (the model being switched to, since when: monotonic)
+        self.speed = ModelSpeed(settings, self.warm_up)   # the levers, and the graphs built after ready
         from server.datasets import DatasetHost
         self.datasets = DatasetHost(getattr(settings, "datasets", None))
         # other loaded models (A/B, switch back): name -> (wm, card)
@@ -235,27 +237,15 @@ class Engine:
         else:
             wm, card = load_named(name) if name else load_world_model(self.settings)
         self.wm, self.card = wm, card
-        self._speed_up(wm, card)
-        self.forward_ms = self._measure_forward()
-        self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+        self.speed.warm_up(wm, card)
+        self._measure_forward()
         self.card["default_timestep_spacing"] = wm.default_timestep_spacing   # what a request without one gets
+        self.speed.build_rest(wm, card, hosted=lambda: self.wm, built_batch=self._built)
 
-    def _speed_up(self, wm, card: dict) -> None:
-        """The settings' fast-path levers, then one prediction per warm-up batch size (compilation and
-        weight packing happen here, in the worker, before the server reports ready)."""
-        s = self.settings
-        self._apply_speed(wm)
-        batches = warm_up_batches(s)
-        self.warm_up.start(batches)
-        card["speed"] = {"precision": s.precision, "compile": s.compile,
-                         "warm_up_s": wm.warm_up(batches, on_batch=self.warm_up.finished, only=True)}
-
-    def _apply_speed(self, wm) -> None:
-        """The settings' precision and compilation on ``wm`` (a no-op when it has them: a kept model keeps
-        its compiled graphs)."""
-        s = self.settings
-        if (wm.precision, wm.compiled) != (s.precision, s.compile):
-            wm.set_speed(precision=s.precision, compile=s.compile)
+    def _built(self, batch: int) -> None:
+        """A graph built after ready (ModelSpeed.build_rest): at batch 1 the cost model is measured again."""
+        if batch == 1:
+            self._measure_forward()
 
     def _keep(self, name: str, wm, card: dict) -> None:
         self.extra.put(name, (wm, card))
@@ -271,18 +261,20 @@ class Engine:
         if kept is None:
             from server.model_host import load_named
             kept = load_named(name)
-            self._apply_speed(kept[0])  # A/B on equal terms
+            self.speed.apply(kept[0])  # A/B on equal terms
             self._keep(name, *kept)
         return kept[0]
 
-    def _measure_forward(self) -> float:
+    def _measure_forward(self) -> None:
+        """ms per denoiser forward at batch 1 (DDIM 4, one call): the unit cost of the estimates, on the card."""
         wm = self.wm
         c, h = wm.cdit.in_channels, wm.cdit.input_size
         ctx = torch.zeros(1, wm.context_size, c, h, h, device=wm.device)
-        with torch.no_grad():  # batch 1 was warmed up by _speed_up just before
+        with torch.no_grad():  # batch 1 was warmed up just before
             t0 = time.perf_counter()
             wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)
-        return (time.perf_counter() - t0) * 1000 / 4
+        self.forward_ms = (time.perf_counter() - t0) * 1000 / 4
+        self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
 
     @property
     def image_size(self) -> int:

@@ -18,13 +18,14 @@ from server.responses import Phase
 
 UNTRAINED_NAME = "untrained-tiny"
 UNTRAINED_ARCH = "CDiT-Ti/2"   # what untrained_world_model builds
+WARM_UP_BATCHES = (1,)   # the warm-up before ready: one eager prediction (graphs are built after: server.model_speed)
 
 
 
 @dataclass
 class WarmUpProgress:
-    """The warm-up as it runs (``server.engine.Engine``): its batch sizes, the seconds of those finished and
-    when it started, so that readiness can say which graph is compiling and how long the rest will take."""
+    """The warm-up before ready as it runs (``server.model_speed.ModelSpeed.warm_up``): its batch sizes, the
+    seconds of those finished and when it started, so that readiness can say how long it has taken so far."""
     batch_sizes: tuple[int, ...] = ()
     seconds: dict[int, float] = field(default_factory=dict)
     started: Optional[float] = None
@@ -39,39 +40,24 @@ class WarmUpProgress:
     def elapsed_s(self) -> float:
         return 0.0 if self.started is None else time.monotonic() - self.started
 
-    def eta_s(self) -> Optional[float]:
-        """Seconds left: the mean of the finished graphs' times for each one left, less the running one's time so
-        far; None until one has finished (the first graph's time is the estimate of the others)."""
-        if not self.seconds:
-            return None
-        left = len(self.batch_sizes) - len(self.seconds)
-        mean = sum(self.seconds.values()) / len(self.seconds)
-        running = self.elapsed_s - sum(self.seconds.values())
-        return max(mean * left - running, 0.0)
-
 
 @dataclass
 class Readiness:
     """Where the model host stands at start-up, in the order it goes through it (``server.engine.Engine.load``):
-    loading the weights, warming up (compiling one graph per warm-up batch size when ``compile`` is on),
-    measuring one forward pass (the unit cost of the estimates), then ready; or failed / stopped. While warming
-    up, ``graphs_done`` of ``batch_sizes`` have finished, ``elapsed_s`` into it, about ``eta_s`` left."""
+    loading the weights, warming up (one eager prediction), measuring one forward pass (the unit cost of the
+    estimates), then ready, with ``speeding_up`` graphs still being compiled in the background when ``compile``
+    is on; or failed / stopped. While warming up, ``warm_ups_done`` of ``batch_sizes`` have finished,
+    ``elapsed_s`` into it."""
     phase: Phase
     message: str
     batch_sizes: tuple[int, ...] = ()   # what the warm-up runs, one prediction each
-    graphs_done: int = 0
+    warm_ups_done: int = 0
     elapsed_s: float = 0.0
-    eta_s: Optional[float] = None
+    speeding_up: int = 0   # once ready: graphs still being built in the background (eager until then)
 
     @property
     def ready(self) -> bool:
         return self.phase == "ready"
-
-
-def warm_up_batches(settings) -> tuple[int, ...]:
-    """The batch sizes the start-up warms: the settings' when compiling (one graph each), else batch 1 alone
-    (the eager kernels are ready at once)."""
-    return tuple(settings.warm_up_batches) if settings.compile else (1,)
 
 
 def readiness(engine, queue, settings) -> Readiness:
@@ -81,46 +67,50 @@ def readiness(engine, queue, settings) -> Readiness:
         return Readiness("failed", f"The model failed to load: {queue.init_error}")
     if queue.ready.is_set() and not queue.alive:
         return Readiness("stopped", "The model worker has stopped; restart the server.")
-    batches = warm_up_batches(settings)
+    batches = WARM_UP_BATCHES
     if engine.switching is not None:
-        return switching(engine, batches, settings.compile)
+        return switching(engine, batches)
     if queue.ready.is_set() and engine.wm is not None:
-        return Readiness("ready", f"The model {engine.card.get('name', '')} is ready.", batches, len(batches))
+        return ready(engine.card, batches)
     if engine.wm is None:
         return Readiness("loading", "Loading the model's weights…", batches)
     if "speed" not in engine.card:
-        return warming_up(engine.warm_up, batches, settings.compile)
+        return warming_up(engine.warm_up, batches)
     return Readiness("measuring", "Measuring the model's speed (the unit cost of the estimates)…", batches,
                      len(batches))
 
 
-def switching(engine, batches: tuple[int, ...], compiled: bool) -> Readiness:
+def ready(card: dict, batches: tuple[int, ...]) -> Readiness:
+    """Ready, and while compiled graphs are still being built after ready (server.model_speed), which: the model
+    answers meanwhile, eager (1.2-1.3x slower)."""
+    speed = card.get("speed") or {}
+    pending = speed.get("pending") or []
+    message = f"The model {card.get('name', '')} is ready."
+    if pending:
+        sizes = ", ".join(str(task["batch"]) for task in pending)
+        message += (f" Speeding up: compiling its graphs for batch {sizes} in the background (it runs eager until "
+                    "then, 1.2-1.3x slower).")
+    return Readiness("ready", message, batches, len(batches), speeding_up=len(pending))
+
+
+def switching(engine, batches: tuple[int, ...]) -> Readiness:
     """A switch of the hosted model in words: loading the other model's weights, then its warm-up."""
     name, since = engine.switching
     progress = engine.warm_up
     if progress.started is None or progress.started < since:
         return Readiness("switching", f"Switching to {name}: loading its weights ({time.monotonic() - since:.0f} s)…",
                          batches)
-    warm = warming_up(progress, batches, compiled)
+    warm = warming_up(progress, batches)
     return Readiness("switching", f"Switching to {name}: {warm.message[0].lower()}{warm.message[1:]}", batches,
-                     warm.graphs_done, warm.elapsed_s, warm.eta_s)
+                     warm.warm_ups_done, warm.elapsed_s)
 
 
-def warming_up(progress: WarmUpProgress, batches: tuple[int, ...], compiled: bool) -> Readiness:
-    """The warm-up in words: which graph of how many, the time so far and, once one graph has finished, the
-    time left (the mean of those finished for each one left)."""
-    batches = progress.batch_sizes or batches
-    done, elapsed, eta = len(progress.seconds), progress.elapsed_s, progress.eta_s()
-    running = batches[min(done, len(batches) - 1)]
-    what = (f"compiling graph {min(done + 1, len(batches))} of {len(batches)} (batch {running})" if compiled
-            else "one prediction")
-    when = f"{elapsed:.0f} s so far"
-    if eta is not None:
-        when += f", about {eta:.0f} s left"
-    elif compiled:   # nothing has finished to estimate from
-        when += " (a first start on a machine builds every kernel; later starts reuse them, about 4x faster)"
-    return Readiness("warming_up", f"Warming the model up: {what}; {when}…", batches, done, round(elapsed, 1),
-                     None if eta is None else round(eta, 1))
+def warming_up(progress: WarmUpProgress, batches: tuple[int, ...]) -> Readiness:
+    """The warm-up in words: one eager prediction (no graph is compiled before ready: server.model_speed), the
+    time so far."""
+    elapsed = progress.elapsed_s
+    return Readiness("warming_up", f"Warming the model up: one prediction; {elapsed:.0f} s so far…", batches,
+                     len(progress.seconds), round(elapsed, 1))
 
 
 class ModelUnavailable(RuntimeError):

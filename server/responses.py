@@ -37,15 +37,15 @@ Phase = Literal["loading", "warming_up", "measuring", "ready", "switching", "fai
 class Ready(Out):
     ready: bool
     phase: Phase = Field(
-        ..., description="the model host's start-up: loading the weights, warming up (compiling), measuring its "
+        ..., description="the model host's start-up: loading the weights, warming up (one prediction), measuring its "
                          "speed, then ready; switching while another model is loaded (server.model_host.readiness)")
     message: str = Field(..., max_length=4096, description="the phase in words, for the page and the scene")
     warm_up_batches: list[int] = Field(default_factory=list, max_length=8,
-                                       description="the batch sizes the warm-up runs (compiles, with compile on)")
-    graphs_done: int = Field(0, ge=0, le=8, description="warm-up batch sizes finished (graphs compiled)")
+                                       description="the batch sizes the warm-up before ready runs (eager)")
+    warm_ups_done: int = Field(0, ge=0, le=8, description="warm-up predictions finished")
     elapsed_s: float = Field(0.0, ge=0.0, description="seconds into the warm-up")
-    eta_s: Optional[float] = Field(None, ge=0.0, description="about how long the warm-up has left (known once "
-                                                             "its first graph has finished)")
+    speeding_up: int = Field(0, ge=0, le=16, description="once ready, with compile on: graphs still being built "
+                             "in the background (the model runs eager until each is built; the card's speed.pending)")
     retry_after_s: int = Field(..., ge=1, le=600, description="when to ask again while not ready")
     model: Optional[str] = Field(None, max_length=128)
     worker_alive: bool

@@ -77,14 +77,15 @@ class Settings(BaseModel):
         return value
     device: Literal["cpu", "cuda", "auto"] = "cpu"
     compile: bool = Field(False, description="torch.compile the denoiser and decoder (about 2-3x faster here, "
-                          "bench/results/levers.json) after a warm-up of ~10-20 s per batch size at start; "
-                          "`make serve` turns it on")
+                          "bench/results/levers.json): one graph per compile_batches size, built after the server is "
+                          "ready, in the background (eager until then); `make serve` turns it on")
     precision: Literal[PRECISIONS] = Field("auto", description="auto: bf16 where it measured faster")
-    warm_up_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
+    compile_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
         default_factory=lambda: [1], max_length=8,
-        description="batch sizes compiled at start (batch 1: the drive and rollouts); every other runs eager, "
-                    "1.3x slower at 16-32 on a 2-core AVX2 CPU, where each more graph adds ~40 s to a first start "
-                    "(docs/performance.md)")
+        description="batch sizes compiled with compile on, in this order (batch 1: the drive and rollouts), "
+                    "after the server is ready, in the background; a size runs eager until its graph is built, "
+                    "and any size not listed always (1.3x slower at 16-32 on a 2-core AVX2 CPU; "
+                    "docs/performance.md)")
     torch_threads: int = Field(1, ge=1, le=64, description="torch intra-op threads in the model worker "
                                "(1 by default: 2 threads ran 11-50x slower on a busy 2-core CPU).")
     # Queue and jobs

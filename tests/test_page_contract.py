@@ -40,7 +40,7 @@ def test_ready_reports_each_phase_of_the_start_up(tmp_path, monkeypatch):
         gate.set()
         ready = wait_ready(c)
         assert ready["phase"] == "ready" and ready["ready"] and ready["warm_up_batches"] == [1]
-        assert ready["graphs_done"] == 1 and ready["eta_s"] is None
+        assert ready["warm_ups_done"] == 1 and ready["speeding_up"] == 0   # eager: nothing to build after
 
 
 def test_a_model_switch_answers_at_once_and_readiness_says_switching(tmp_path, monkeypatch):
@@ -68,26 +68,30 @@ def test_a_model_switch_answers_at_once_and_readiness_says_switching(tmp_path, m
         assert kinds.index("model_switching") < kinds.index("model")
 
 
-def test_readiness_names_the_warm_up_and_the_failure():
+def test_readiness_names_the_warm_up_the_graphs_left_and_the_failure():
     from types import SimpleNamespace
 
     from server.model_host import WarmUpProgress, readiness
     from server.settings import Settings
     queue = SimpleNamespace(init_error=None, alive=True, ready=threading.Event())
     engine = SimpleNamespace(wm=object(), card={"name": "m"}, warm_up=WarmUpProgress(), switching=None)
-    settings = Settings(compile=True, warm_up_batches=[1, 16, 32])
-    engine.warm_up.start(settings.warm_up_batches)
+    settings = Settings(compile=True, compile_batches=[1, 16, 32])
+    engine.warm_up.start((1,))
+    engine.warm_up.started -= 12.0
     state = readiness(engine, queue, settings)
-    assert state.phase == "warming_up" and "graph 1 of 3 (batch 1)" in state.message and state.eta_s is None
-    engine.warm_up.started -= 50.0   # the first graph took 40 s, the second has run for 10
-    engine.warm_up.finished(1, 40.0)
-    state = readiness(engine, queue, settings)
-    assert "graph 2 of 3 (batch 16)" in state.message and state.graphs_done == 1
-    assert state.eta_s == pytest.approx(70.0, abs=0.5) and "about 70 s left" in state.message
-    engine.card["speed"] = {}
-    assert readiness(engine, queue, Settings()).phase == "measuring"
+    assert state.phase == "warming_up" and "one prediction; 12 s so far" in state.message
+    assert state.warm_ups_done == 0 and state.batch_sizes == (1,)
+    engine.warm_up.finished(1, 2.0)
+    engine.card["speed"] = {"pending": []}
+    assert readiness(engine, queue, settings).phase == "measuring"
     queue.ready.set()
-    assert readiness(engine, queue, Settings()).ready
+    engine.card["speed"] = {"pending": [{"parts": ["denoiser", "decoder"], "batch": 16},
+                                        {"parts": ["denoiser", "decoder"], "batch": 32}]}
+    state = readiness(engine, queue, settings)
+    assert state.ready and state.speeding_up == 2 and "batch 16, 32 in the background" in state.message
+    engine.card["speed"] = {"pending": []}
+    state = readiness(engine, queue, settings)
+    assert state.ready and state.speeding_up == 0 and state.message == "The model m is ready."
     queue.init_error = "ModelUnavailable: no model"
     assert readiness(engine, queue, Settings()).phase == "failed"
 

@@ -53,8 +53,8 @@ export async function api(method, url, body, { raw = false, onWait = null } = {}
 }
 
 // The model host's start-up (GET /api/ready: loading, warming_up, measuring, ready, failed, stopped): onChange
-// is told every state until the model is ready (asked with probe=false: a 200 with its state while not, which a
-// console does not show as an error).
+// is told every state until the model is ready and its compiled graphs are built (speeding_up 0; asked with
+// probe=false: a 200 with its state while not, which a console does not show as an error).
 export async function followReadiness(onChange) {
   let last = null;
   for (;;) {
@@ -67,8 +67,8 @@ export async function followReadiness(onChange) {
     if (state && state.phase) {
       if (!last || state.phase !== last.phase || state.message !== last.message) onChange(state);
       last = state;
-      if (state.ready || state.phase === "failed" || state.phase === "stopped") return state;
+      if ((state.ready && !state.speeding_up) || state.phase === "failed" || state.phase === "stopped") return state;
     }
-    await sleep(1000);
+    await sleep(state && state.ready ? 3000 : 1000); // ready, its graphs still compiling: a slower pace
   }
 }

@@ -14,7 +14,7 @@ export function showReadiness(r) {
   state.ready = r;
   const badge = $("ready-badge");
   const failed = ["failed", "stopped", "unreachable"].includes(r.phase);
-  badge.textContent = r.ready ? "ready" : r.message;
+  badge.textContent = r.ready ? (r.speeding_up ? "ready · speeding up" : "ready") : r.message;
   badge.className = "badge " + (r.ready ? "ok" : failed ? "err" : "busy");
   badge.title = r.message;
   LIVE_BUTTONS().forEach((b) => {

@@ -22,8 +22,9 @@ def ready(ex: ExplorerDep, probe: bool = Query(True, description=(
         "its console); a probe (a load balancer, a service manager) keeps the 503"))):
     state = readiness(ex.engine, ex.queue, ex.settings)
     body = {"ready": ex.ready, "phase": state.phase, "message": state.message,
-            "warm_up_batches": list(state.batch_sizes), "graphs_done": state.graphs_done,
-            "elapsed_s": state.elapsed_s, "eta_s": state.eta_s, "retry_after_s": ex.settings.retry_after_s,
+            "warm_up_batches": list(state.batch_sizes), "warm_ups_done": state.warm_ups_done,
+            "elapsed_s": state.elapsed_s, "speeding_up": state.speeding_up,
+            "retry_after_s": ex.settings.retry_after_s,
             "model": ex.engine.card.get("name"), "worker_alive": ex.queue.alive,
             "queue_depth": ex.queue.depth(), "queue_capacity": ex.queue.capacity, "stats": ex.queue.stats,
             "viser": ex.scene is not None, "planning": ex.planner is not None, "error": ex.queue.init_error}
