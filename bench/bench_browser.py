@@ -52,6 +52,7 @@ TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep t
     "cem_defaults_s": ("<=", 8.0),
     "idle_chromium_cores": ("<=", 0.10),
     "navigate_step_s": ("<=", 1.0),   # issue 39: a closed-loop step at the defaults, seen in the page
+    "first_start_ready_s": ("<=", 30.0),   # issue 35: `nwm serve --compile` -> /api/ready 200 (with --fresh-kernels)
 }
 # Every fetch of the page, timed in the page; what each timed action needs of a response is kept with its call.
 FETCH_PROBE = r"""
@@ -383,6 +384,7 @@ def summary(out: dict) -> dict:
     for name in ACTIONS:
         figures[name + "_s"] = (out.get(name) or {}).get("click_to_shown_s", {}).get("median")
     figures["navigate_step_s"] = (out.get("navigate") or {}).get("step_s", {}).get("median")
+    figures["first_start_ready_s"] = (out.get("cold_start") or {}).get("process_to_ready_s")
     return {name: verdict(name, value) for name, value in figures.items()}
 
 
@@ -414,9 +416,10 @@ def main(argv=None) -> int:
                         kernel_cache=tempfile.mkdtemp(dir=data_dir) if args.fresh_kernels else None)
         try:
             server.wait_ready(args.ready_timeout)
+            server.wait_compiled(args.ready_timeout)
             out["settings"]["server_command"] = " ".join(server.cmd[1:]).replace(data_dir, "<tmp>")
             out["cold_start"] = {"process_to_url_s": server.url_s, "process_to_ready_s": server.ready_s,
-                                 "model": server.ready.get("model")}
+                                 "process_to_graphs_built_s": server.compiled_s, "model": server.ready.get("model")}
             run_page(server, args, out, loads)
         except (StepTimeout, RuntimeError) as e:
             error = str(e)

@@ -55,6 +55,13 @@ class Server:
         self.ready = wait_until(self._ready, timeout, "server ready (/api/ready)", every=0.5)
         self.ready_s = round(time.time() - self.t0, 2)
 
+    def wait_compiled(self, timeout: float):
+        """After ready, with --compile: the graphs the server builds in the background are built (/api/ready's
+        speeding_up is 0), so that the timed steps run what a user gets after the first minute or two."""
+        wait_until(lambda: (self._ready() or {}).get("speeding_up") == 0, timeout, "graphs built after ready",
+                   every=1.0)
+        self.compiled_s = round(time.time() - self.t0, 2)
+
     def _read(self):
         for line in self.proc.stdout:
             self.lines.append(line.rstrip())

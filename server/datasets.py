@@ -24,6 +24,9 @@ from server.errors import ExplorerError
 NAME_RE = re.compile(NAME_PATTERN)
 TRAJ_RE = re.compile(TRAJ_PATTERN)
 YAW_WEIGHT_M_PER_RAD = 0.5   # nearest recorded frame: distance = |dxy| + 0.5 m per radian of |dyaw|
+# A pose further than this many recorded steps (pose distance) from every recorded pose of its trajectory is off
+# the recording's support: no frame was seen near it, so its "truth" says little (issue 39, a dataset with no map).
+SUPPORT_RADIUS_STEPS = 2.0
 
 
 class _Dataset:
@@ -210,8 +213,11 @@ class DatasetHost:
             from nwm.worlds import render
             return render(m, q, size=image_size, **ds.render_settings), {"kind": "oracle", "map": m.name}
         idx, dist = self.nearest(ref, q, image_size)
+        radius = SUPPORT_RADIUS_STEPS * ds.spacing
         return sp.frames.frames(traj, idx), {"kind": "nearest_recorded", "indices": idx.tolist(),
-                                             "distance": [round(float(v), 4) for v in dist]}
+                                             "distance": [round(float(v), 4) for v in dist],
+                                             "support_radius_m": round(radius, 4),
+                                             "off_support": np.flatnonzero(dist > radius).tolist()}
 
     def world_of(self, ref: DatasetRef):
         ds = self.get(ref.name)

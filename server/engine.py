@@ -118,6 +118,7 @@ class DriveFrame:
     max_move_m: float            # the longest move k frames allow at the world's speed
     capped: bool                 # the asked move was longer and was cut to max_move_m
     compute_ms: float
+    off_support: bool = False    # a dataset with no map: no frame was recorded near the pose (server.datasets)
     latency_ms: Optional[float] = None
     seed: Optional[int] = None
 
@@ -363,6 +364,8 @@ class Engine:
         if frames_src.world_map is not None:
             truth_info = {**truth_info, "poses": np.round(truth_poses, 5).tolist(), "walls": walls}
         warnings.append(paths.wall_warning(len(walls), n_pred))
+        warnings.append(paths.support_warning(truth_info.get("off_support", []), n_pred,
+                                              truth_info.get("support_radius_m", 0.0)))
         if frames_src.warning:
             warnings.insert(0, frames_src.warning)  # the first thing to know about an uploaded image
         result = RolloutResult(id="r-" + secrets.token_hex(6), spec=spec, pred=pred, truth=truth, context=context,
@@ -421,4 +424,5 @@ class Engine:
                           pose=state.pose.tolist(), t=state.t, metrics=metrics,
                           action=paths.model_actions(moved, self.spacing).tolist(), metric=moved.tolist(),
                           collided=bool(bumped[0]), collisions=state.collisions, seconds=k / FPS,
+                          off_support=bool(info.get("off_support")),
                           max_move_m=max_move, capped=capped, compute_ms=round((time.perf_counter() - t0) * 1000, 2))

@@ -107,3 +107,12 @@ def wall_warning(n_bad: int, n_frames: int) -> str:
         return ""
     return (f"The robot was stopped by a wall at {n_bad} of {n_frames} frames: it stops or slides along walls, as "
             "a bumper would, so the truth shows where it really stands while the model imagines the path as given.")
+
+
+def support_warning(off: list[int], n_frames: int, radius_m: float) -> str:
+    """A path that leaves the recorded poses of a dataset with no map, in words (no truth exists out there)."""
+    if not off:
+        return ""
+    return (f"The path leaves the recorded poses at {len(off)} of {n_frames} frames (from frame {off[0] + 1}): no "
+            f"frame was recorded within {radius_m:.2f} m of them, so their truth is only the nearest recorded frame "
+            "and the model imagines beyond its data.")

@@ -214,6 +214,8 @@ class DriveStepped(Out):
     max_move_m: Finite = Field(..., gt=0, description="the longest move the step's time shift allows at the "
                                                       "world's speed: time_shift x the frame spacing (0.25 m)")
     capped: bool = Field(..., description="the asked move was longer than max_move_m and was cut to it")
+    off_support: bool = Field(False, description="a dataset with no map: no frame was recorded near the pose "
+                                                 "(server.datasets.SUPPORT_RADIUS_STEPS), so its truth says little")
     metrics: dict[str, int | Finite]
     latency_ms: Finite = Field(..., ge=0)
     compute_ms: Finite = Field(..., ge=0)

@@ -168,6 +168,31 @@ def test_the_film_strip_follows_the_timeline(opened):
     assert shown[0] > 0 and shown[1] and shown[2] == n - 1, shown
 
 
+def test_a_rollout_into_a_wall_marks_its_bumps_in_the_film_strip(opened):
+    from server import paths
+    from server.sources import get_map
+    page, ws, ex = opened
+    x, y = float(ws.start[0]), float(ws.start[1])
+    world_map = get_map(ws.family, ws.seed)
+    for angle in np.linspace(0, 2 * np.pi, 16, endpoint=False):   # a straight line from the start into a wall
+        waypoints = [[x + 6.0 * np.cos(angle), y + 6.0 * np.sin(angle)]]
+        steps, poses = paths.polyline_to_steps(ws.start, waypoints, ex.engine.spacing, max_steps=24)
+        walls = paths.wall_frames(ws.start, poses, world_map)
+        if walls:
+            break
+    assert walls, "no wall within 6 m of the start"
+    ex.set_waypoints(ws, waypoints)
+    page.evaluate("document.getElementById('strip-pred').replaceChildren()")   # a strip left by an earlier rollout
+    page.locator("#rollout").click()
+    page.wait_for_function(f"document.querySelectorAll('#strip-pred img').length === {len(poses)} && "
+                           "document.querySelectorAll('#strip-pred img.bumped').length > 0")
+    marked = page.evaluate("[...document.querySelectorAll('#strip-pred img')].flatMap((img, i) => "
+                           "img.classList.contains('bumped') ? [i] : [])")
+    assert marked == walls
+    assert "bumped a wall" in page.locator("#strip-pred img.bumped").first.get_attribute("title")
+    assert f"red: bumped a wall at {len(walls)} of" in text(page, "#strip-info")
+
+
 def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])

@@ -258,3 +258,38 @@ def test_dataset_session_saves_and_replays_exactly(client):
     again = client.post(f"/api/sessions/{saved.json()['id']}/replay", params={"wait": True}).json()
     assert again["result"]["frames_sha256"] == res["frames_sha256"]
     assert again["result"]["truth"]["kind"] == "recorded"
+
+
+def test_leaving_the_recorded_poses_of_a_mapless_dataset_is_flagged(client):
+    """A dataset with no map has no truth off its recording: a path that leaves the recorded poses is flagged per
+    frame and in words, one along them is not; the live drive says so per step."""
+    from server.datasets import SUPPORT_RADIUS_STEPS
+    row = first_traj(client, "plain")
+    poses = np.asarray(client.get(f"/api/datasets/plain/trajectories/{row['name']}").json()["poses"])
+    along = client.post(f"/api/datasets/plain/trajectories/{row['name']}/replay",
+                        json={"t": 3, "steps": 4, "settings": FAST, "wait": True}).json()["result"]
+    assert along["truth"]["kind"] == "recorded" and "off_support" not in along["truth"]
+    # sideways, away from the recording: 1.5 m to the left of its start, then on
+    body = {"dataset": {"name": "plain", "traj": row["name"], "t": 0},
+            "actions": [[0.0, 0.5, 0.0]] * 3 + [[0.25, 0.0, 0.0]], "settings": FAST, "wait": True}
+    res = client.post("/api/rollouts", json=body).json()["result"]
+    truth = res["truth"]
+    spacing = client.get("/api/datasets").json()["datasets"]
+    radius = SUPPORT_RADIUS_STEPS * next(d for d in spacing if d["name"] == "plain")["metric_waypoint_spacing"]
+    assert truth["support_radius_m"] == pytest.approx(radius, abs=1e-4)
+    far = [i for i, d in enumerate(truth["distance"]) if d > radius]
+    assert far and truth["off_support"] == far
+    assert f"leaves the recorded poses at {len(far)} of 4 frames" in res["warning"]
+    # a step on the recorded start pose is on the support
+    near = {"dataset": {"name": "plain", "traj": row["name"], "t": 3},
+            "actions": [(poses[4, :2] - poses[3, :2]).tolist() + [0.0]], "settings": FAST, "wait": True}
+    res = client.post("/api/rollouts", json=near).json()["result"]
+    assert res["truth"]["off_support"] == [] and "recorded poses" not in (res["warning"] or "")
+    # the live drive, step by step
+    wid = "tab-support"
+    client.put(f"/api/workspaces/{wid}/dataset-start", json={"name": "plain", "traj": row["name"], "t": 0})
+    client.post("/api/drive/start", json={"workspace": wid, "settings": FAST})
+    steps = [client.post("/api/drive/step", json={"workspace": wid, "dx": 0.0, "dy": 0.25, "dyaw_deg": 0.0,
+                                                     "time_shift": 1}).json() for _ in range(6)]
+    assert not steps[0]["off_support"] and steps[-1]["off_support"]
+    assert all(s["metrics"]["truth_distance"] > radius for s in steps if s["off_support"])

@@ -93,7 +93,10 @@ export function setUpDrive(ws, knobSettings, ready) {
         (r.capped ? ` · move cut to ${r.max_move_m.toFixed(2)} m (the world's speed)` : "") +
         (r.collided ? " · <b>bumped a wall</b>" : "") +
         ` · ${r.collisions} collision${r.collisions === 1 ? "" : "s"}` +
-        (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "");
+        (r.metrics.psnr !== undefined ? ` · PSNR ${r.metrics.psnr.toFixed(1)} dB` : "") +
+        (r.off_support
+          ? ` · <b>off the recorded poses</b>: the truth is the nearest recorded frame, ${r.metrics.truth_distance.toFixed(2)} m away`
+          : "");
     } catch (e) {
       $("drive-info").textContent = e.message;
       heldKey = null;

@@ -90,6 +90,27 @@ function showTruthDistances(r) {
     " the further, the less it says";
 }
 
+// Frames whose truth left the drawn path (a wall stopped the robot) or has no recorded frame near it (a dataset with
+// no map), marked in the strips: the page's own words for the rollout's warning.
+function markStripFlags(r) {
+  const mark = (strip, indices, cls, why) =>
+    (indices || []).forEach((i) => {
+      const img = $(strip).children[i];
+      if (!img) return;
+      img.classList.add(cls);
+      img.title += ` · ${why}`;
+    });
+  const walls = (r.truth && r.truth.walls) || [];
+  const off = (r.truth && r.truth.off_support) || [];
+  mark("strip-pred", walls, "bumped", "the robot bumped a wall here: its truth stands where the wall stopped it");
+  mark("strip-truth", walls, "bumped", "where the wall stopped the robot");
+  mark("strip-truth", off, "off-support", "no frame recorded near this pose: the nearest one, far off");
+  const said = [];
+  if (walls.length) said.push(`red: bumped a wall at ${walls.length}`);
+  if (off.length) said.push(`amber dashes: off the recorded poses at ${off.length}`);
+  if (said.length) $("strip-info").textContent += ` · ${said.join(", ")} of ${r.n_predictions} frames`;
+}
+
 function fillActionTable(r) {
   const tb = $("actions").querySelector("tbody");
   tb.innerHTML = "";
@@ -120,6 +141,7 @@ export async function loadRollout(id, frame) {
     `${r.model} · ${r.id} · seed ${r.seed} · ${s.sampler}${s.steps} ${s.timestep_spacing} · skip ${r.time_skip}` +
     (s.block > 1 ? ` · ${s.block} per hop` : "");
   showTruthDistances(r);
+  markStripFlags(r);
   $("timeline").max = Math.max(r.n_predictions - 1, 0);
   $("timeline").disabled = false;
   const ms = Math.round(r.timing.request_to_last_frame_ms || r.timing.compute_ms);

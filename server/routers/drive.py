@@ -31,6 +31,6 @@ def step(body: DriveStep, ex: ExplorerDep):
     return {"workspace": ws.id, "t": out.t, "pose": out.pose, "action": out.action, "metric": out.metric,
             "metrics": out.metrics, "latency_ms": out.latency_ms, "compute_ms": out.compute_ms,
             "collided": out.collided, "collisions": out.collisions, "seconds": out.seconds,
-            "max_move_m": out.max_move_m, "capped": out.capped,
+            "max_move_m": out.max_move_m, "capped": out.capped, "off_support": out.off_support,
             "seed": out.seed, "frame_png": base64.b64encode(out.frame_png).decode(),
             "truth_png": base64.b64encode(out.truth_png).decode() if out.truth_png else None}
