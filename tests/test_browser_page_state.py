@@ -193,6 +193,35 @@ def test_a_rollout_into_a_wall_marks_its_bumps_in_the_film_strip(opened):
     assert f"red: bumped a wall at {len(walls)} of" in text(page, "#strip-info")
 
 
+def minimap_px(page, bounds, xy) -> tuple[float, float]:
+    """The page's point of map point ``xy`` on the minimap (web/minimap.js: 256 px, margin 8, y up)."""
+    xmin, ymin, xmax, ymax = bounds
+    s = (256 - 16) / max(xmax - xmin, ymax - ymin)
+    box = page.locator("#minimap-overlay").bounding_box()
+    px, py = 8 + (xy[0] - xmin) * s, 256 - 8 - (xy[1] - ymin) * s
+    return box["x"] + px * box["width"] / 256, box["y"] + py * box["height"] / 256
+
+
+def test_the_minimap_sets_a_start_with_its_heading_and_refuses_one_against_a_wall(opened):
+    from server.sources import get_map
+    page, ws, ex = opened
+    bounds = get_map(ws.family, ws.seed).bounds
+    page.locator("#map-tool").select_option("start")
+    page.locator("#minimap-overlay").scroll_into_view_if_needed()
+    x, y = float(ws.start[0]), float(ws.start[1])
+    page.mouse.move(*minimap_px(page, bounds, (x, y)))
+    page.mouse.down()
+    page.mouse.move(*minimap_px(page, bounds, (x, y + 1.5)), steps=4)   # drag towards +y: the heading
+    page.mouse.up()
+    wait_for(lambda: abs(float(ws.start[2]) - np.pi / 2) < 0.2, 15, "the start's heading from the drag")
+    before = ws.start.copy()
+    page.mouse.click(*minimap_px(page, bounds, (bounds[0] + 0.1, bounds[1] + 0.1)))   # against the outer wall
+    page.wait_for_function("document.getElementById('rollout-info').textContent.includes('the robot needs') || "
+                           "document.getElementById('rollout-info').textContent.includes('inside a wall')")
+    assert np.allclose(ws.start, before)
+    page.locator("#map-tool").select_option("waypoint")
+
+
 def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])
@@ -231,10 +260,16 @@ def test_a_new_map_forgets_the_ranking_and_its_lines(opened):
 
 def test_a_dataset_start_names_both_truths_and_a_map_start_forgets_it(opened):
     page, ws, ex = opened
+    x, y = float(ws.start[0]), float(ws.start[1])
+    ex.set_goal(ws, ws.start + np.array([2.0, 0.0, 0.0]))
+    ex.set_forbidden(ws, [[x + 0.4, y - 1.0, x + 0.6, y + 1.0]], [])
     page.locator("#ds-traj").select_option(page.locator("#ds-traj option").first.get_attribute("value"))
     page.locator("#ds-start").click()
     page.wait_for_function("document.getElementById('ds-info').textContent.startsWith('start: world')")
     assert "the recorded frames for a replay" in text(page, "#ds-info")
+    # the goal and the zone of the last start are gone, and the page says so rather than drop them silently
+    page.wait_for_function("document.getElementById('rollout-info').textContent.startsWith('New start: cleared')")
+    assert "the goal, 1 forbidden zone" in text(page, "#rollout-info") and ws.goal is None and not ws.forbidden
     page.locator("#map-seed").fill("4")
     page.locator("#load-map").click()
     page.wait_for_function("document.getElementById('ds-info').textContent.startsWith('start: a pose on the map')")

@@ -682,3 +682,23 @@ def test_the_spread_of_several_samples_is_a_heat_map_per_frame(client, start):
     assert png.status_code == 200
     heat = cv2.imdecode(np.frombuffer(png.content, np.uint8), cv2.IMREAD_COLOR)
     assert heat.shape[:2] == (64, 64) and heat.max() > 0
+
+
+def test_a_start_in_or_against_a_wall_is_refused_and_changes_nothing(client):
+    from server.sources import get_map
+    wid = client.post("/api/workspaces").json()["id"]
+    client.patch(f"/api/workspaces/{wid}", json={"world": {"family": "rooms", "seed": 3}})
+    before = client.get(f"/api/workspaces/{wid}").json()["start"]
+    from nwm.worlds.physics import clearance
+    m = get_map("rooms", 3)
+    xmin, ymin, xmax, ymax = m.bounds
+    y = float(before["y"])
+    near = next(x for x in np.arange(xmin, xmax, 0.02)      # just off the outer wall, less room than the robot's
+                if not m.inside_solid(np.array([x, y])) and 0 < clearance(m, np.array([x, y])) < 0.2)
+    for x, said in ((near, "the robot needs 0.30 m"), (xmin - 2.0, "off the map"), (xmin + 0.05, "inside a wall")):
+        r = client.patch(f"/api/workspaces/{wid}", json={"start": {"x": x, "y": y, "yaw": 0.0}})
+        assert r.status_code == 422 and said in r.json()["detail"], r.text
+        assert client.get(f"/api/workspaces/{wid}").json()["start"] == before
+    moved = {"x": before["x"], "y": before["y"], "yaw": 1.0}
+    assert client.patch(f"/api/workspaces/{wid}", json={"start": moved}).status_code == 200
+    assert client.get(f"/api/workspaces/{wid}").json()["start"]["yaw"] == pytest.approx(1.0)

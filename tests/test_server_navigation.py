@@ -71,10 +71,12 @@ def test_a_goal_nowhere_reachable_is_refused_in_words(client, where, why):
     in_wall = ((x0 + x1) / 2, (y0 + y1) / 2, 0.0)
     goal = {"none": None, "wall": pose(in_wall), "start": pose(free_goal),
             "off": pose((world_map.bounds[2] + 5.0, world_map.bounds[3] + 5.0, 0.0))}[where]
-    if where == "start":
-        start = in_wall
     wid = f"nav-{where}"
     client.patch(f"/api/workspaces/{wid}", json={"world": WORLD, "start": pose(start)})
+    if where == "start":   # the workspace refuses such a start itself; one restored from elsewhere meets the loop's check
+        r = client.patch(f"/api/workspaces/{wid}", json={"start": pose(in_wall)})
+        assert r.status_code == 422 and "inside a wall" in r.json()["detail"]
+        client.ex.workspaces.get(wid).start = np.asarray(in_wall, np.float64)
     if goal is not None:
         client.patch(f"/api/workspaces/{wid}", json={"goal": goal})
     before = client.get(f"/api/workspaces/{wid}").json()

@@ -41,6 +41,11 @@ export function followEvents(lostConnection) {
   es.addEventListener("settings", () => {
     state.pushed = null; // changed elsewhere: send the page's again
   });
+  on("world", (d) => {
+    // a new map or start forgets what belonged to the last one: say what, rather than drop it silently
+    if (d.cleared && d.cleared.length)
+      toast(`New start: cleared ${d.cleared.join(", ")} (they belonged to the last one)`);
+  });
   on("model_switching", (d) => showSwitching(d.name));
   es.addEventListener("model", () => modelSwitched());
   on("ab_done", (d) => loadAB(d.ab_id));

@@ -194,8 +194,17 @@ async function putZones(zones, circles) {
   });
 }
 
-// A dashed outline of the zone being dragged, from the press (p0) to the pointer (p1).
+const HEADING_DRAG_M = 0.15; // a start's drag shorter than this is a click
+
+// A dashed outline of the zone being dragged, from the press (p0) to the pointer (p1); a start's heading arrow.
 const PREVIEWS = {
+  start: (g, a, b) => {
+    g.beginPath();
+    g.arc(a.px, a.py, 5, 0, 7);
+    g.moveTo(a.px, a.py);
+    g.lineTo(b.px, b.py);
+    g.stroke();
+  },
   rect: (g, a, b) =>
     g.strokeRect(Math.min(a.px, b.px), Math.min(a.py, b.py), Math.abs(b.px - a.px), Math.abs(b.py - a.py)),
   circle: (g, a, b) => {
@@ -230,7 +239,11 @@ $("minimap-overlay").addEventListener("mousemove", (ev) => {
 // What a release does with each tool; a string is a message for a drag too small to mean a zone.
 const TOOLS = {
   waypoint: (ws, [x, y]) => api("POST", `/api/workspaces/${state.ws}/waypoints`, { x, y }),
-  start: (ws, [x, y]) => api("PATCH", `/api/workspaces/${state.ws}`, { start: { x, y, yaw: ws.start.yaw } }),
+  start: (ws, [x, y], [x1, y1]) => {
+    const dragged = Math.hypot(x1 - x, y1 - y) > HEADING_DRAG_M; // a click keeps the heading, a drag sets it
+    const yaw = dragged ? Math.atan2(y1 - y, x1 - x) : ws.start.yaw;
+    return api("PATCH", `/api/workspaces/${state.ws}`, { start: { x, y, yaw } });
+  },
   goal: (ws, [x, y]) => {
     const last = ws.waypoints.length ? ws.waypoints[ws.waypoints.length - 1] : [ws.start.x, ws.start.y];
     return api("PATCH", `/api/workspaces/${state.ws}`, { goal: { x, y, yaw: Math.atan2(y - last[1], x - last[0]) } });

@@ -17,6 +17,20 @@ from server.workspace import Workspace
 MAP_FAMILIES = ("rooms", "yard", "maze")   # a dataset's map a workspace can switch to
 
 
+def check_room(world_map, pose, what: str) -> None:
+    """422 unless the robot fits at ``pose``: outside every wall and solid, ROBOT_RADIUS from walls and bounds."""
+    from nwm.worlds import ROBOT_RADIUS
+    from nwm.worlds.physics import clearance
+    xy = np.asarray(pose, np.float64)[:2]
+    room = float(clearance(world_map, xy))
+    if world_map.inside_solid(xy) or room <= 0:
+        raise ExplorerError(422, f"The {what} ({xy[0]:.2f}, {xy[1]:.2f}) is inside a wall or a solid, or off the "
+                                 "map: pick a point in the open.")
+    if room < ROBOT_RADIUS:
+        raise ExplorerError(422, f"The {what} ({xy[0]:.2f}, {xy[1]:.2f}) is {room:.2f} m from a wall: the robot needs "
+                                 f"{ROBOT_RADIUS:.2f} m of room; pick a point further from it.")
+
+
 def validated(schema, **fields):
     """``schema(**fields)``, its validation errors a 422 with their messages."""
     try:
@@ -34,18 +48,25 @@ class WorkspaceEdits:
         ws.start = m.sample_free_poses(1, np.random.default_rng([ws.seed, seed]), clearance=0.6)[0]
 
     @staticmethod
-    def _forget_paths(ws: Workspace) -> None:
+    def _forget_paths(ws: Workspace) -> list[str]:
+        """Forget what belonged to the last map or start; returns what of it a person had set, in words (the
+        ``world`` event says it, so that nothing is dropped silently)."""
+        zones = len(ws.forbidden) + len(ws.circles)
+        cleared = ([f"the drawn path ({len(ws.waypoints)} waypoints)"] if ws.waypoints else []) + \
+            (["the goal"] if ws.goal is not None else []) + \
+            ([f"{zones} forbidden zone{'s' if zones > 1 else ''}"] if zones else [])
         ws.waypoints, ws.rollout_id, ws.rank_id, ws.plan_id, ws.drive, ws.goal = [], None, None, None, None, None
         ws.forbidden, ws.circles, ws.use_upload = [], [], False
+        return cleared
 
     def set_world(self, ws: Workspace, family: str, seed: int) -> None:
         get_map(family, int(seed))
         with ws.lock:
             ws.family, ws.seed = family, int(seed)
-            self._forget_paths(ws)
+            cleared = self._forget_paths(ws)
             ws.dataset = None
             self.place_start(ws, seed=0)
-        ws.emit("world", family=family, seed=int(seed))
+        ws.emit("world", family=family, seed=int(seed), cleared=cleared)
 
     def set_dataset_start(self, ws: Workspace, ref: DatasetRef) -> DatasetRef:
         """Start from frame ``t`` of a dataset trajectory: its recorded frames are the context, its pose the
@@ -58,10 +79,10 @@ class WorkspaceEdits:
         with ws.lock:
             if world is not None and world.family in MAP_FAMILIES and 0 <= int(world.seed) < 2_000_000:
                 ws.family, ws.seed = world.family, int(world.seed)
-            self._forget_paths(ws)
+            cleared = self._forget_paths(ws)
             ws.dataset = ref
             ws.start = np.asarray(pose, np.float64)
-        ws.emit("world", family=ws.family, seed=int(ws.seed), dataset=ws.dataset_json())
+        ws.emit("world", family=ws.family, seed=int(ws.seed), dataset=ws.dataset_json(), cleared=cleared)
         return ref
 
     def clear_dataset(self, ws: Workspace) -> None:
@@ -79,8 +100,11 @@ class WorkspaceEdits:
         ws.emit("start", start=ws.start.tolist())
 
     def set_start(self, ws: Workspace, pose) -> None:
+        """A pose on the workspace's map; one inside a wall or a solid, off the map or with less room than the
+        robot's radius is refused (422), as the robot could not stand there."""
         pose = np.asarray(pose, np.float64)
         pose[2] = A.wrap_angle(pose[2])
+        check_room(get_map(ws.family, ws.seed), pose, "start")
         with ws.lock:
             ws.start = pose
             ws.dataset = None      # a map pose now, not a dataset frame
