@@ -95,7 +95,18 @@ def test_a_ranking_locks_its_buttons_until_it_ends_and_says_how_long_it_took(ope
     locks = page.evaluate("window.locks")
     assert True in locks and locks[-1] is False           # locked while it ran (no second job), free after
     assert page.locator("#plan-cancel").is_disabled() and page.locator("#plan").is_enabled()
-    assert re.search(r"ranked; best #\d+ .* · \d+\.\d s$", text(page, "#plan-info"))
+    assert re.search(r"ranked; best #\d+ .* · \d+\.\d s( · |$)", text(page, "#plan-info"))
+
+
+def test_a_goal_too_near_for_any_sample_to_improve_on_is_called_out(opened):
+    page, ws, ex = opened
+    ex.set_forbidden(ws, [], [])
+    ex.set_goal(ws, ws.start + np.array([0.05, 0.0, 0.0]))   # a step would drive past it
+    page.locator("#rank-n").fill("4")
+    page.locator("#rank").click()
+    page.wait_for_function("document.getElementById('plan-info').textContent.includes('no candidate ends closer')")
+    assert "none improves on standing still" in text(page, "#plan-info")
+    assert "Navigate drives there" not in text(page, "#plan-info")   # not a goal beyond reach
 
 
 def test_the_oracles_ranking_keeps_the_models_beside_it_dashed(opened):
@@ -302,6 +313,25 @@ def test_a_press_drives_one_step_and_a_held_key_drives_on_at_the_worlds_speed(op
     assert len(gaps) >= 6 and gaps.min() >= 240, gaps
     wait_for(lambda: ws.drive is not None and ws.drive.last is not None, 10)
     assert text(page, "#drive-info").startswith(f"t={ws.drive.last.t} ")  # the last answer is the one shown
+
+
+DRIVE_BLUE = """() => { const d = document.getElementById('minimap-overlay').getContext('2d').getImageData(0, 0, 256, 256)
+    .data; let n = 0; for (let i = 0; i < d.length; i += 4) if (d[i] === 37 && d[i + 1] === 99 && d[i + 2] === 235) n++;
+    return n; }"""
+
+
+def test_the_drive_stands_on_the_minimap_and_a_reset_clears_it(opened):
+    page, ws, ex = opened
+    page.wait_for_function("!document.querySelector('.drive-keys button').disabled")
+    page.locator("#drive-reset").click()
+    page.wait_for_function("document.getElementById('drive-info').textContent.startsWith('reset at the start pose')")
+    assert page.evaluate(DRIVE_BLUE) == 0 and not page.locator("#drive-pred").get_attribute("src")
+    page.locator(".drive-keys button[data-key='i']").click()   # one step forward
+    page.wait_for_function("document.getElementById('drive-info').textContent.startsWith('t=1 ')")
+    page.wait_for_function(f"({DRIVE_BLUE})() > 10")          # the drive's arrow and trail, in blue
+    page.locator("#drive-reset").click()
+    page.wait_for_function(f"({DRIVE_BLUE})() === 0")
+    assert "press a key to drive" in text(page, "#drive-info")
 
 
 def test_a_model_switch_shows_while_it_loads_and_clears_the_old_models_frames(opened, monkeypatch):

@@ -6,6 +6,7 @@ import { loadDatasets } from "./datasets.js";
 import { setUpDrive } from "./drive.js";
 import { followEvents } from "./events.js";
 import { setLimits } from "./forms.js";
+import { drawMinimapOverlay } from "./minimap.js";
 import { loadModels, refreshModel } from "./models.js";
 import { $, state, toast } from "./page.js";
 import { loadPresets } from "./planning.js";
@@ -111,5 +112,11 @@ setUpDrive(
   () => state.ws,
   knobSettings,
   () => state.ready,
+  (pose) => {
+    // the drive's pose on the minimap, its trail since the last reset (null: reset)
+    const from = state.drive ? state.drive.trail : [[state.wsState.start.x, state.wsState.start.y]];
+    state.drive = pose ? { pose, trail: [...from, pose] } : null;
+    drawMinimapOverlay();
+  },
 );
 boot().catch((e) => toast(e.message, true));

@@ -6,8 +6,8 @@ import { FormError } from "./forms.js";
 const $ = (id) => document.getElementById(id);
 
 // ws(): the workspace id; knobSettings(): the sampler settings (a FormError when a field is wrong);
-// ready(): the model host's readiness (GET /api/ready).
-export function setUpDrive(ws, knobSettings, ready) {
+// ready(): the model host's readiness (GET /api/ready); moved(pose): told where each step stands (null: reset).
+export function setUpDrive(ws, knobSettings, ready, moved) {
   ["d-dx", "d-dy", "d-dyaw", "d-k"].forEach((id) =>
     $(id).addEventListener("input", () => {
       $(id + "-v").textContent = $(id).value;
@@ -83,6 +83,7 @@ export function setUpDrive(ws, knobSettings, ready) {
       });
       if (seq < shown) return; // an answer overtaken by a later one
       shown = seq;
+      moved(r.pose);
       $("drive-pred").src = "data:image/png;base64," + r.frame_png;
       if (r.truth_png) $("drive-truth").src = "data:image/png;base64," + r.truth_png;
       const rtt = performance.now() - t0;
@@ -126,7 +127,10 @@ export function setUpDrive(ws, knobSettings, ready) {
   $("drive-reset").addEventListener("click", async () => {
     try {
       await api("POST", "/api/drive/start", { workspace: ws(), settings: knobSettings() });
-      $("drive-info").textContent = "reset at the start pose";
+      shown = sent; // an answer still on its way belongs to the drive before the reset
+      moved(null);
+      ["drive-pred", "drive-truth"].forEach((id) => $(id).removeAttribute("src"));
+      $("drive-info").textContent = "reset at the start pose: press a key to drive";
     } catch (e) {
       $("drive-info").textContent = e instanceof FormError ? `Not sent: ${e.message}` : e.message;
     }

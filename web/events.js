@@ -41,6 +41,11 @@ export function followEvents(lostConnection) {
   es.addEventListener("settings", () => {
     state.pushed = null; // changed elsewhere: send the page's again
   });
+  ["world", "start"].forEach((type) =>
+    es.addEventListener(type, () => {
+      state.drive = null; // the server drives from the new start
+    }),
+  );
   on("world", (d) => {
     // a new map or start forgets what belonged to the last one: say what, rather than drop it silently
     if (d.cleared && d.cleared.length)

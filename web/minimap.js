@@ -99,6 +99,25 @@ function drawStartAndGoal(g, ws, toPx) {
   if (ws.goal) square(g, "#c81ec8", toPx(ws.goal[0], ws.goal[1]), 4);
 }
 
+// Where the live drive stands (state.drive: its pose and the poses it drove through), in blue.
+function drawDrive(g, toPx) {
+  const d = state.drive;
+  if (!d) return;
+  g.strokeStyle = g.fillStyle = "#2563eb";
+  g.lineWidth = 2;
+  g.beginPath();
+  d.trail.forEach(([x, y], i) => (i ? g.lineTo(...toPx(x, y).slice(0, 2)) : g.moveTo(...toPx(x, y).slice(0, 2))));
+  g.stroke();
+  const [x, y, yaw] = d.pose,
+    [px, py] = toPx(x, y);
+  g.beginPath();
+  g.moveTo(px + 9 * Math.cos(yaw), py - 9 * Math.sin(yaw));
+  g.lineTo(px + 5 * Math.cos(yaw + 2.4), py - 5 * Math.sin(yaw + 2.4));
+  g.lineTo(px + 5 * Math.cos(yaw - 2.4), py - 5 * Math.sin(yaw - 2.4));
+  g.fill();
+  g.lineWidth = 1;
+}
+
 // What a view draws over its background: the zones, the drawn path, the start and goal, and a plan's fan.
 function drawOverlay(g, ws, toPx) {
   if (ws.dataset && state.dsTraj) drawDatasetPoses(g, ws, toPx);
@@ -108,6 +127,7 @@ function drawOverlay(g, ws, toPx) {
   if (state.plan && state.plan.candidates) drawFan(g, state.plan, state.selected, toPx);
   if (state.other) drawOther(g, state.other, toPx); // on top: it may share a line with the fan
   drawNavigation(g, toPx);
+  drawDrive(g, toPx);
 }
 
 function clearCanvas(id) {

@@ -10,6 +10,7 @@ export const state = {
   map: null, // the world map (or, for a mapless dataset start, its bounds only)
   hires: null, // the map's image at a higher resolution, which the plan view crops
   path: null, // the drawn path as the server resampled it
+  drive: null, // the live drive: its pose and trail since its start, on the minimap
   jobId: null, // the rollout, replay or A/B job the Cancel button cancels
   plan: null, // the ranking or CEM result on the minimap and in the table
   selected: null, // its selected candidate

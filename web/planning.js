@@ -14,6 +14,7 @@ const say = (m) => {
   $("plan-info").textContent = m;
 };
 const REACH_MARGIN_M = 0.5; // a goal this much beyond the farthest sample is out of one plan's reach
+const CLOSER_M = 0.05; // a plan that ends less than this nearer the goal than the start does not get closer
 
 export async function loadPresets() {
   try {
@@ -88,7 +89,7 @@ export async function onPlanEvent(type, d) {
   state.plan = r;
   state.selected = null;
   state.planSeq = d.seq;
-  say(planSummary(r, took) + comparisonLine(state.other) + beyondReach(r));
+  say(planSummary(r, took) + comparisonLine(state.other) + (beyondReach(r) || noneCloser(r)));
   charts.drawEnergyBars($("energy-bars"), state.plan);
   drawMinimapOverlay();
   zoneInfo();
@@ -107,6 +108,18 @@ function beyondReach(r) {
   return beyond
     ? ` · the goal is ${far.toFixed(1)} m away and the policy's samples reach at most ${reach.toFixed(1)} m:` +
         " no plan of one horizon gets there; Navigate drives there closed loop"
+    : "";
+}
+
+// Every sample ends farther from the goal than the start is (a goal too near, or off to a side the samples do not
+// go): no plan improves on standing still, and the ranking's best is only the least bad.
+function noneCloser(r) {
+  const toGoal = (p) => Math.hypot(r.goal[0] - p[0], r.goal[1] - p[1]);
+  const now = toGoal(r.start);
+  const best = Math.min(...r.candidates.map((c) => toGoal(c.poses.at(-1))));
+  return best >= now - CLOSER_M
+    ? ` · no candidate ends closer to the goal than the start (${now.toFixed(2)} m; the best ${best.toFixed(2)} m):` +
+        " none improves on standing still; more samples, a start facing the goal or Navigate may"
     : "";
 }
 

@@ -95,7 +95,7 @@ class WorkspaceEdits:
 
     def random_start(self, ws: Workspace) -> None:
         with ws.lock:
-            ws.dataset = None      # a map pose now, not a dataset frame
+            ws.dataset, ws.drive = None, None      # a map pose now, not a dataset frame; the drive starts here
             self.place_start(ws, seed=secrets.randbelow(1 << 30))
         ws.emit("start", start=ws.start.tolist())
 
@@ -108,6 +108,7 @@ class WorkspaceEdits:
         with ws.lock:
             ws.start = pose
             ws.dataset = None      # a map pose now, not a dataset frame
+            ws.drive = None        # the live drive starts again from here
         ws.emit("start", start=pose.tolist())
 
     def set_goal(self, ws: Workspace, pose) -> None:
