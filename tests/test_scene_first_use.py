@@ -61,14 +61,16 @@ def test_the_plan_tab_shows_the_constraint_the_page_planned_with(client):
                         json={"n": 4, "horizon": 4, "preset": "forward_first"})
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rank_id is not None, 60)
-        wait_for(lambda: view.dd_preset.value == "forward_first", 10, "the Plan tab shows the page's constraint")
+        label = {p["name"]: p["label"] for p in ex.planner.presets()}
+        assert label["forward_first"] != "forward_first"   # the page's words, not the key
+        wait_for(lambda: view.dd_preset.value == label["forward_first"], 10, "the Plan tab shows the page's constraint")
         ex.update_settings(ws, seed=2)                 # a settings event redraws the knobs: the constraint stays
-        assert view.dd_preset.value == "forward_first"
+        assert view.dd_preset.value == label["forward_first"]
         first = ws.rank_id
         click_button(pc, "Rank samples toward goal")  # the scene's rank plans with the constraint it shows
         wait_for(lambda: ws.rank_id not in (None, first), 60)
         assert ex.planner.get(ws.rank_id).json["preset"] == "forward_first"
-        view.dd_preset.value = "no_left_turns"         # a choice in the scene becomes the workspace's
+        view.dd_preset.value = label["no_left_turns"]  # a choice in the scene becomes the workspace's
         assert ws.preset == "no_left_turns"
 
 
@@ -85,6 +87,13 @@ def test_the_ab_arms_default_to_the_models_cost(tmp_path):
             assert view.dd_sampler.value == "ddpm"                       # arm A: the Model tab's sampler
             assert view.sl_ab_steps_a.value == view.sl_ab_steps_b.value == 6
             assert view.dd_ab_sampler_b.value == next(s for s in SAMPLERS if s != "ddpm")
+            # both arms name the hosted model, as the page's menus do; a switch renames them with it
+            hosted = app.state.explorer.engine.card["name"]
+            assert view.dd_model_a.value == view.dd_model_b.value == f"hosted: {hosted}"
+            assert view.dd_model_a.options[0] == f"hosted: {hosted}" and hosted not in view.dd_model_a.options[1:]
+            app.state.explorer.engine.card = {**app.state.explorer.engine.card, "name": "embedded-ti"}
+            view.sync_ab_models()
+            assert view.dd_model_a.value == "hosted: embedded-ti" and "untrained-tiny" in view.dd_model_b.options
 
 
 def test_start_from_a_frame_without_a_dataset_says_what_to_do(client):

@@ -254,7 +254,7 @@ def test_plan_tab_offers_the_planners_presets_by_name(client):
     "Each option must have value property" and blank the scene); choosing one sets the workspace's preset."""
     ex, scene, wid = client.app_state.explorer, client.app_state.scene, "tab-presets"
     presets = ex.planner.presets()
-    names = [p["name"] for p in presets]
+    names = [p["label"] for p in presets]   # the scene shows the labels the page's menu shows
     with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:
         pc = ProtocolClient(sock)
         pc.handshake()
@@ -273,11 +273,11 @@ def test_plan_tab_offers_the_planners_presets_by_name(client):
         assert all(isinstance(o, str) for options in sent for o in options)
         assert list(sent[-1]) == ["none", *names]
         chosen = presets[1]
-        view.dd_preset.value = chosen["name"]          # as a selection in the browser (runs the callback)
+        view.dd_preset.value = chosen["label"]         # as a selection in the browser (runs the callback)
         assert ws.preset == chosen["name"]
         assert [c.to_dict() for c in ex.planner.constraints(ws.preset, [])] == chosen["constraints"]
         view.dd_preset.value = "none"
         assert ws.preset is None
         ws.preset = chosen["name"]
         view.attach(ws)                                 # a view (re)attached shows the workspace's preset
-        assert view.dd_preset.value == chosen["name"]
+        assert view.dd_preset.value == chosen["label"]

@@ -11,7 +11,7 @@ from server.limits import request_limits
 from server.schemas import ABArm
 from server.scene.base import ViewBase
 
-HOSTED = "(hosted)"
+HOSTED = "hosted"   # the arm's model menu: "hosted: NAME" follows the hosted model through a switch
 
 
 def other_sampler(kind: str) -> str:
@@ -24,13 +24,13 @@ class ABTab(ViewBase):
         gui, ex = self.client.gui, self.explorer
         self.ab_id = None
         steps = request_limits(ex.settings)["steps"].bounds   # the API's own bounds (GET /api/options)
-        models = [HOSTED] + sorted(ex.known_models())
+        models = self.ab_model_options()
         # Both arms start at the server's default steps (GET /api/options' defaults), so the default comparison
         # costs what a rollout does: A with the Model tab's sampler, B with the other one at the same steps.
         default_steps = ex.settings.default_sampler_steps
-        dd_model_a = gui.add_dropdown("A: model", models, initial_value=HOSTED)
+        self.dd_model_a = dd_model_a = gui.add_dropdown("A: model", models, initial_value=models[0])
         self.sl_ab_steps_a = gui.add_slider("A: denoising steps", *steps, 1, default_steps)
-        dd_model_b = gui.add_dropdown("B: model", models, initial_value=HOSTED)
+        self.dd_model_b = dd_model_b = gui.add_dropdown("B: model", models, initial_value=models[0])
         self.dd_ab_sampler_b = gui.add_dropdown("B: sampler", SAMPLERS,
                                                 initial_value=other_sampler(ex.settings.default_sampler))
         self.sl_ab_steps_b = gui.add_slider("B: denoising steps", *steps, 1, default_steps)
@@ -40,7 +40,7 @@ class ABTab(ViewBase):
         def _(event) -> None:
             s = self.ws.settings
             arm = lambda model, sampler, steps: validated(
-                ABArm, model=None if model == HOSTED else model,
+                ABArm, model=None if model.startswith(HOSTED) else model,
                 settings={"sampler": sampler, "steps": int(steps), "timestep_spacing": s.timestep_spacing,
                           "time_skip": s.time_skip, "block": s.block})
             ex.workspace_ab(self.ws, arm(dd_model_a.value, self.dd_sampler.value, self.sl_ab_steps_a.value),
@@ -52,6 +52,22 @@ class ABTab(ViewBase):
         self.img_ab = gui.add_image(np.zeros((64, 192, 3), np.uint8), label="A | B | truth")
         self.img_ab_curve = gui.add_image(np.full((120, 300, 3), 255, np.uint8), label="PSNR to truth: A, B")
         self.md_ab = gui.add_markdown("Draw a path, pick two models or sampler settings (one seed), compare.")
+
+    def ab_model_options(self) -> list[str]:
+        """The arms' model menu: the hosted model by name first ("hosted: NAME"), then every other one known."""
+        hosted = self.explorer.engine.card.get("name")
+        others = sorted(self.explorer.known_models() - {hosted})
+        return [f"{HOSTED}: {hosted}" if hosted else HOSTED, *others]
+
+    def sync_ab_models(self) -> None:
+        """After a switch of the hosted model: the menu names the new one; an arm on the hosted model stays on it."""
+        options = self.ab_model_options()
+        for dd in (self.dd_model_a, self.dd_model_b):
+            if tuple(dd.options) != tuple(options):
+                chosen = options[0] if dd.value.startswith(HOSTED) or dd.value not in options else dd.value
+                with self.synced():
+                    dd.options = options
+                    dd.value = chosen
 
     def on_ab_done(self, data: dict) -> None:
         self.ab_id = data["ab_id"]

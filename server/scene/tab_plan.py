@@ -72,23 +72,28 @@ class PlanTab(ViewBase):
         self.md_plan = gui.add_markdown(PLAN_HINT)
         self.navigation: dict | None = None   # the navigation drawn: its route, the poses driven, the bumps
 
+    def preset_labels(self) -> dict[str, str]:
+        """The planner's presets, name -> label (what the page's menu shows too)."""
+        if self.explorer.planner is None:
+            return {}
+        return {p["name"]: p["label"] or p["name"] for p in self.explorer.planner.presets()}
+
     def chosen_preset(self) -> str | None:
-        return None if self.dd_preset.value == NO_PRESET else self.dd_preset.value
+        by_label = {label: name for name, label in self.preset_labels().items()}
+        return by_label.get(self.dd_preset.value)   # NO_PRESET: None
 
     def sync_plan(self) -> None:
-        """Offer the planner's presets by name (it may start after this view). The one shown is left as it is:
+        """Offer the planner's presets by label (it may start after this view). The one shown is left as it is:
         a settings or map change says nothing of the constraint (``show_preset`` shows one)."""
-        if self.explorer.planner is None:
-            return
-        options = (NO_PRESET, *(p["name"] for p in self.explorer.planner.presets()))
-        if tuple(self.dd_preset.options) != options:
+        options = (NO_PRESET, *self.preset_labels().values())
+        if len(options) > 1 and tuple(self.dd_preset.options) != options:
             self.dd_preset.options = options
 
     def show_preset(self, preset: str | None) -> None:
-        """Show ``preset`` (None: none) as the constraint, without making it the workspace's."""
+        """Show ``preset`` (a name; None: none) as the constraint, without making it the workspace's."""
         with self.synced():
             self.sync_plan()
-            self.dd_preset.value = preset or NO_PRESET
+            self.dd_preset.value = self.preset_labels().get(preset, NO_PRESET) if preset else NO_PRESET
 
     def clear_planning(self) -> None:
         """Forget the drawn fans and populations and their text: they belonged to the map before."""

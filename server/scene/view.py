@@ -46,7 +46,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             "navigate_step": self.on_navigate_step,
             **{kind: lambda data, kind=kind: self.draw_planning(kind, data)
                for kind in ("rank_done", "plan_progress", "plan_done", "candidate_selected")},
-            "model": lambda data: self.show_card(),   # another model hosted: its card (tab_model)
+            "model": lambda data: (self.show_card(), self.sync_ab_models()),   # another model hosted: its card
             "ab_done": self.on_ab_done,
             "ab_failed": self.on_ab_failed,
         }
@@ -61,6 +61,7 @@ class ClientView(DrawTab, ModelTab, WorldTab, DatasetTab, DriveTab, PlanTab, ABT
             ws.listeners.append(self._on_event)
             self.redraw_all()
             self.show_preset(ws.preset)   # the workspace's; a ranking's or plan's from its event (tab_plan)
+            self.sync_ab_models()         # the hosted model by name (it may have loaded after this view was built)
 
     def detach(self) -> None:
         with self.lock:
