@@ -233,6 +233,22 @@ def test_the_minimap_sets_a_start_with_its_heading_and_refuses_one_against_a_wal
     page.locator("#map-tool").select_option("waypoint")
 
 
+def test_the_error_chart_is_drawn_at_the_width_it_is_shown(opened):
+    page, ws, ex = opened
+    page.set_viewport_size({"width": 800, "height": 900})
+    try:
+        x, y = float(ws.start[0]), float(ws.start[1])
+        ex.set_waypoints(ws, [[x + 0.5, y]])
+        page.evaluate("document.getElementById('strip-pred').replaceChildren()")
+        page.locator("#rollout").click()
+        page.wait_for_function("document.querySelectorAll('#strip-pred img').length === 2")
+        size = page.evaluate("""() => { const c = document.getElementById('error-curve');
+            return [c.width, c.height, c.clientWidth, c.clientHeight]; }""")
+        assert size[0] == size[2] > 600 and size[1] == size[3] >= 140, size   # pixels 1:1, not stretched
+    finally:
+        page.set_viewport_size({"width": 1400, "height": 950})
+
+
 def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(opened):
     page, ws, ex = opened
     x, y = float(ws.start[0]), float(ws.start[1])
@@ -388,6 +404,9 @@ def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
     assert "suggested" in page.locator("#navigate").get_attribute("class")
     page.locator("#nav-planner").select_option("nomad")
     page.locator("#navigate").click()
+    page.wait_for_function("/at most ~\\d+ s left/.test(document.getElementById('nav-info').textContent) || "
+                           "/reached the goal/.test(document.getElementById('nav-info').textContent)", timeout=120_000)
+    eta = text(page, "#nav-info")   # each step says the most the rest can take, from the budget left
     page.wait_for_function("/reached the goal|did not reach the goal/.test(document.getElementById('nav-info')"
                            ".textContent)", timeout=120_000)
     record = ex.navigation.results.values()[-1]
@@ -395,6 +414,7 @@ def test_navigate_drives_to_a_far_goal_and_shows_each_step(opened):
     assert page.locator("#nav-seen img").count() == record["n_plans"] == page.locator("#nav-imagined > *").count()
     assert page.locator("#nav-seen img.bumped").count() == sum(any(p["collided"]) for p in record["plans"])
     assert f"{record['steps']} steps in {record['n_plans']} plans" in text(page, "#nav-info")
+    assert record["n_plans"] == 1 or re.search(r"at most ~\d+ s left \(\d+\.\d s a plan", eta), eta
     assert page.locator("#navigate").is_enabled() and page.locator("#nav-cancel").is_disabled()
     page.locator("#map-seed").fill(str(int(ws.seed) + 1))       # another map: its route and path go with it
     page.locator("#load-map").click()

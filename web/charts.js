@@ -1,7 +1,16 @@
 // The page's drawings, from the data they show: the hallucination meter, the energy bars of a ranking or a
 // plan, the A/B error curves; the model card is web/card.js (re-exported here).
+// A chart drawn at the size it is shown (its CSS size), so that a wide window widens its plot rather than stretching
+// its pixels and its text; while hidden it keeps the size it had.
+function fitted(c) {
+  const w = Math.round(c.clientWidth),
+    h = Math.round(c.clientHeight);
+  if (w > 0 && h > 0 && (c.width !== w || c.height !== h)) Object.assign(c, { width: w, height: h });
+  return c.getContext("2d");
+}
+
 export function drawErrorCurve(c, r, frame) {
-  const g = c.getContext("2d"),
+  const g = fitted(c),
     W = c.width,
     H = c.height,
     pad = 28;
@@ -64,7 +73,7 @@ export function drawErrorCurve(c, r, frame) {
 }
 
 export function drawEnergyBars(c, r) {
-  const g = c.getContext("2d"),
+  const g = fitted(c),
     W = c.width,
     H = c.height;
   g.clearRect(0, 0, W, H);
@@ -93,7 +102,7 @@ export function drawEnergyBars(c, r) {
 }
 
 export function drawABCurve(c, r) {
-  const g = c.getContext("2d"),
+  const g = fitted(c),
     W = c.width,
     H = c.height,
     pad = 28;

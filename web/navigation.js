@@ -56,7 +56,7 @@ export function onNavigateEvent(type, d) {
 }
 
 function started(d) {
-  state.nav = { id: d.id, route: d.route, poses: [], bumps: [], subgoal: 0 };
+  state.nav = { id: d.id, route: d.route, poses: [], bumps: [], subgoal: 0, t0: performance.now() };
   busy(true);
   $("nav-panel").hidden = false;
   $("nav-summary").textContent = `· ${d.planner}, route ${d.route_m} m, ${d.route.length} goal images`;
@@ -91,9 +91,18 @@ function stepped(d) {
   });
   say(
     `plan ${plan}: at node ${d.closest} → subgoal ${d.subgoal} of ${nav.route.length - 1} · step ${d.steps}/${d.budget}` +
-      ` · ${d.collisions} collision${d.collisions === 1 ? "" : "s"}${bumped ? " (bumped a wall now)" : ""} · ${d.seconds.toFixed(2)} s`,
+      ` · ${d.collisions} collision${d.collisions === 1 ? "" : "s"}${bumped ? " (bumped a wall now)" : ""} · ${d.seconds.toFixed(2)} s` +
+      timeLeft(nav, d, plan),
   );
   drawMinimapOverlay();
+}
+
+// The most the rest can take: the plans the step budget still allows at the pace of those so far (it stops sooner
+// once it arrives).
+function timeLeft(nav, d, plans) {
+  const perPlan = (performance.now() - nav.t0) / 1000 / plans;
+  const left = Math.ceil(Math.max(d.budget - d.steps, 0) / Math.max(d.executed.length, 1)) * perPlan;
+  return left > 0 ? ` · at most ~${left.toFixed(0)} s left (${perPlan.toFixed(1)} s a plan; less if it arrives)` : "";
 }
 
 // The navigation on show no longer belongs to what the page shows (another map, model or server): it goes.
