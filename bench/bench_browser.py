@@ -48,6 +48,7 @@ TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep t
     # a held key drives at the world's speed since issue 39: one step per frame of world time, 4 Hz at k = 1
     "live_drive_updates_per_s": (">=", 3.8),
     "rollout_8_s": ("<=", 1.0),
+    "rollout_8_meter_s": ("<=", 1.5),   # issue 40: with the meter's samples (S = 4 by default)
     "rank_16_s": ("<=", 3.0),
     "cem_defaults_s": ("<=", 8.0),
     "idle_chromium_cores": ("<=", 0.10),
@@ -266,6 +267,8 @@ PLAN_SHOWN = "([prev, kind]) => { const r = window.__bench.latest('%s'); return 
 
 ACTIONS = {  # button (id, its name), shown when, its argument from the last result's id, job POST, result GET
     "rollout_8": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
+    # issue 40: the same with the hallucination meter on (its S samples, read from the page's own box)
+    "rollout_8_meter": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
     "rank_16": (("#rank", "Rank samples"), PLAN_SHOWN, lambda prev: [prev, "rank"], r"/workspaces/[^/]+/rank$", RESULTS),
     "cem_defaults": (("#plan", "Plan (CEM)"), PLAN_SHOWN, lambda prev: [prev, "plan"], r"/workspaces/[^/]+/plan$", RESULTS),
 }
@@ -358,7 +361,10 @@ def run_page(server: Server, args, out: dict, loads: list):
             path = path_of_8(page, server, wid, args.step_timeout)
             out["settings"]["path"] = {"predictions": path["predictions"], "cost_s_estimate": path.get("cost_s")}
             for name in ACTIONS:
+                if name == "rollout_8_meter":
+                    page.locator("#meter").check()
                 if name == "rank_16":
+                    page.locator("#meter").uncheck()
                     set_goal_at_path_end(page, server, wid, args.step_timeout)
                 if name == "cem_defaults":  # the page's own population, not the 16 ranked above
                     page.evaluate("() => { const f = document.getElementById('rank-n'); f.value = f.defaultValue; }")

@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from nwm.data_cli import add_data_args, data_source_from_args
+from nwm.meter_cli import add_meter_args
 from nwm.model_cli import add_model_args, load_world_model, sampler_from_args
 from nwm.navigate_cli import add_navigation_args
 from nwm.planning.cem import PARAMETERISATIONS
@@ -127,6 +128,7 @@ def add_eval_command(subparsers) -> None:
     p.add_argument("--workers", type=int, default=1, help="--navigate: processes, one torch thread each")
     add_navigation_args(p)
     add_cem_args(p, prefix="cem-")
+    add_meter_args(p)
     p.set_defaults(func=run_eval)
 
 
@@ -140,6 +142,9 @@ def run_eval(args) -> int:
     data = data_source_from_args(args.data, args)
     if args.planning:
         return _eval_planning(args, wm, data)
+    if args.meter:
+        from nwm.meter_cli import run_meter
+        return run_meter(args, wm, data)
     settings = EvalSettings(n_one_shot=args.n, n_rollouts=args.n_rollouts, sampler=args.sampler,
                             steps=args.sampler_steps, timestep_spacing=args.timestep_spacing,
                             horizons=tuple(args.horizons),

@@ -19,10 +19,11 @@ from nwm.data import actions as A
 from nwm.data import transforms as T
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.worlds import FPS
-from server import paths
+from server import meter, paths
 from server.cache import BoundedCache
 from server.errors import ExplorerError
 from server.model_host import WarmUpProgress
+from server.meter import MeterReading
 from server.model_speed import ModelSpeed
 from server.schemas import SamplerSettings, Source
 from server.sources import SourceFrames, frames_of
@@ -140,6 +141,7 @@ class RolloutResult:
     timing: dict = field(default_factory=dict)
     warning: Optional[str] = None
     truth_info: dict = field(default_factory=dict)   # {"kind": "oracle" | "nearest_recorded" | "recorded", ...}
+    meter: Optional[MeterReading] = None             # with samples > 1: the hallucination meter (server.meter)
     png: dict = field(default_factory=dict)   # (kind, sample, i) -> bytes, cached encodings
     created: float = field(default_factory=time.time)
 
@@ -154,6 +156,8 @@ class RolloutResult:
             return self.context[i]
         if kind == "spread" and self.pred.shape[0] > 1:
             return spread_image(self.pred[:, i])
+        if kind == "overlay" and self.pred.shape[0] > 1:   # the spread's heat map over the frame shown
+            return (0.5 * self.pred[sample, i] + 0.5 * spread_image(self.pred[:, i])).astype(np.uint8)
         if self.truth is None:
             raise KeyError(kind)
         if kind == "truth":
@@ -185,6 +189,7 @@ class RolloutResult:
         if n > 1:
             images["samples"] = [[url("pred", i, s) for i in range(p)] for s in range(n)]
             images["spread"] = [frame("spread", i) for i in range(p)]
+            images["overlay"] = [frame("overlay", i) for i in range(p)]
         if self.truth is not None:
             images["truth"] = [frame("truth", i) for i in range(p)]
             images["diff"] = [frame("diff", i) for i in range(p)]
@@ -205,6 +210,7 @@ class RolloutResult:
             "metrics": {"psnr": self.psnr, "ssim": self.ssim, "spread": self.spread},
             "images": images, "timing": self.timing, "warning": self.warning,
             "truth": self.truth_info or ({"kind": "oracle"} if self.truth is not None else {"kind": "none"}),
+            "meter": self.meter.to_json() if self.meter else None,
             "frames_sha256": self.frames_digest(),
         }
 
@@ -241,6 +247,7 @@ class Engine:
         self.speed.warm_up(wm, card)
         self._measure_forward()
         self.card["default_timestep_spacing"] = wm.default_timestep_spacing   # what a request without one gets
+        self.card["meter"] = meter.card_entry(card.get("name", ""))   # the hallucination meter's calibration
         self.speed.build_rest(wm, card, hosted=lambda: self.wm, built_batch=self._built)
 
     def _built(self, batch: int) -> None:
@@ -377,6 +384,8 @@ class Engine:
             result.psnr, result.ssim = image_metrics(pred[0], truth)
         if n > 1:
             result.spread = [round(float(v), 3) for v in pred.astype(np.float32).std(0).mean((1, 2, 3))]
+            result.meter = meter.read(pred, out.latents, meter.calibration_for(wm.name),
+                                      sampler=f"{spec.sampler}{spec.sampler_steps}")
         for i in range(n_pred):                                   # encode everything the page will ask for
             result.image_png("pred", i)
             if truth is not None:

@@ -173,6 +173,22 @@ class Cancelled(Out):
 
 
 # --- rollouts, uploads, drive, export -------------------------------------------------------------------
+class Meter(Out):
+    """The hallucination meter on a rollout (server.meter.MeterReading): each frame's spread over the samples and,
+    where the hosted model is calibrated for this many samples, its expected PSNR and the flagged frames."""
+    samples: int = Field(..., ge=2, le=MAX_SAMPLES)
+    spread_kind: Literal["pixel_std", "latent_std", "coarse_std"]
+    spread: list[Finite] = Field(..., max_length=1024)
+    expected_psnr: Optional[list[Finite]] = Field(None, max_length=1024,
+                                                  description="dB: the calibration curve at each frame's spread")
+    flagged: list[int] = Field(default_factory=list, max_length=1024,
+                               description="frames whose spread reaches the calibration's threshold: likely "
+                                           "hallucinations (the worst quarter of the validation world's frames)")
+    threshold: Optional[Finite] = None
+    calibrated_on: Optional[str] = Field(None, max_length=512)
+    note: Optional[str] = Field(None, max_length=512, description="why there is no expected error, when there is none")
+
+
 class Rollout(Open):
     """A rollout's result (``server.engine.RolloutResult.to_json``): poses, actions, metrics, image URLs (or data URIs)."""
     id: str = Field(..., max_length=64)
@@ -183,6 +199,7 @@ class Rollout(Open):
     samples: int = Field(..., ge=1, le=MAX_SAMPLES)
     settings: dict[str, Any]
     images: dict[str, Any]
+    meter: Optional[Meter] = None
     frames_sha256: str = Field(..., max_length=64)
 
 

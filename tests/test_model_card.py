@@ -49,6 +49,8 @@ def check_figures_come_from_their_records(card: dict) -> None:
             assert fig["value"] == pytest.approx(dig(record(where), key) * (100 if "hit" in key else 1)), fig
         if key.startswith("table2."):
             assert fig["value"] == pytest.approx(dig(record(where), key)["mean"]), fig
+        if key.startswith("scored."):
+            assert fig["value"] == pytest.approx(dig(record(where), key)["auroc_worst_quarter"]["value"]), fig
 
 
 def test_the_shipped_card_says_what_the_model_is_its_lineage_figures_and_limits(client):
@@ -65,7 +67,7 @@ def test_the_shipped_card_says_what_the_model_is_its_lineage_figures_and_limits(
     assert lineage[-1]["stage"] == "decoder" and lineage[-1]["source"].startswith("manifest")
     # the headline figures: each with its baseline and an interval where the record has one
     figs = {f["name"]: f for f in card["headline"]}
-    assert 4 <= len(figs) <= 8 and card["headline_note"] is None
+    assert 4 <= len(figs) <= 11 and card["headline_note"] is None
     psnr = figs["Frame PSNR 4 frames ahead (1 s)"]
     assert psnr["baseline"]["name"] == "copy-last frame" and psnr["difference"]["paired"]
     assert 0 < psnr["difference"]["lo"] < psnr["difference"]["mean"] < psnr["difference"]["hi"]
@@ -76,6 +78,9 @@ def test_the_shipped_card_says_what_the_model_is_its_lineage_figures_and_limits(
     plan = next(f for n, f in figs.items() if n.startswith("Planning ATE"))
     assert "NoMaD" in plan["baseline"]["name"] and plan["se"] > 0
     assert plan["source"].startswith("checkpoints/nomad-tiny/metrics.json")
+    meter = next(f for n, f in figs.items() if n.startswith("Hallucination meter on the validation world"))
+    assert meter["baseline"] == {"name": "chance", "value": 0.5, "se": None} and meter["verdict"] == "better"
+    assert meter["interval"]["lo"] < meter["value"] < meter["interval"]["hi"] and meter["unit"] == "AUROC"
     far = figs["Frame PSNR 8 frames ahead (2 s)"]
     assert far["verdict"] == "worse"                      # the record shows the blur null winning there: it says so
     check_figures_come_from_their_records(card)
@@ -85,8 +90,9 @@ def test_the_shipped_card_says_what_the_model_is_its_lineage_figures_and_limits(
     assert {x["source"] for x in card["limits"]} >= {"config", "checkpoints/embedded-ti/card.yaml"}
     # the raw record, as shipped
     assert card["metrics"] == record("checkpoints/embedded-ti/metrics.json")
-    assert [r["path"] for r in card["records"] if r["used"]] == [
+    assert [r["path"] for r in card["records"] if r["used"]][:3] == [
         "docs/results/test_eval.json", "checkpoints/embedded-ti/metrics.json", "checkpoints/nomad-tiny/metrics.json"]
+    assert "docs/results/meter_validation.json" in [r["path"] for r in card["records"] if r["used"]]
     # the card of the model not hosted says the same
     other = client.get("/api/models/embedded-ti/card").json()
     assert {k: other[k] for k in HUMAN} == {k: card[k] for k in HUMAN}

@@ -576,9 +576,21 @@ def test_workspace_flow_and_events(client):
 
 
 # ---------------------------------------------------------------------------------------------- client, config, cli
-def test_python_client_over_asgi(client, start):
+@pytest.fixture
+def transport(client):
+    """An httpx transport into the app for server.client: each request answered by the TestClient (which uses
+    httpx2 when it is installed, huggingface_hub's dependency: its own transport is not httpx's then)."""
+    import httpx
+
+    def answer(request: httpx.Request) -> httpx.Response:
+        r = client.request(request.method, str(request.url), content=request.content,
+                           headers={k: v for k, v in request.headers.items() if k.lower() != "content-length"})
+        return httpx.Response(r.status_code, headers=r.headers, content=r.content)
+    return httpx.MockTransport(answer)
+
+
+def test_python_client_over_asgi(client, start, transport):
     from server.client import ExplorerClient, ExplorerError
-    transport = client._transport
     with ExplorerClient("http://testserver", transport=transport) as c:
         assert c.wait_ready()["ready"]
         r = c.rollout(world=("rooms", 3), start=start, actions=[[0.25, 0, 0]] * 2, steps=2, seed=21)
@@ -591,11 +603,11 @@ def test_python_client_over_asgi(client, start):
         assert e.value.status == 422
 
 
-def test_python_client_covers_the_api(client, start):
+def test_python_client_covers_the_api(client, start, transport):
     """Every client method against the app: worlds and truth, uploads, async jobs and their events, sessions
     and their replay, export, live driving and both planners."""
     from server.client import ExplorerClient
-    with ExplorerClient("http://testserver", transport=client._transport) as c:
+    with ExplorerClient("http://testserver", transport=transport) as c:
         assert c.health()["status"] == "ok" and c.model()["name"]
         assert c.start_pose("rooms", 3) == start and c.world("rooms", 3)["family"] == "rooms"
         truth = c.truth("rooms", 3, [[start["x"], start["y"], start["yaw"]]], size=64)

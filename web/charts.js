@@ -19,13 +19,14 @@ export function drawErrorCurve(c, r, frame) {
   if (!r) return;
   const ps = r.metrics.psnr || [],
     ss = r.metrics.ssim || [],
-    sp = r.metrics.spread || [];
-  if (!ps.length) {
+    sp = r.metrics.spread || [],
+    expected = (r.meter && r.meter.expected_psnr) || []; // the meter's word where there may be no truth
+  if (!ps.length && !expected.length) {
     g.fillStyle = "#6b7280";
-    g.fillText("no truth for this rollout (unknown environment)", 10, 20);
+    g.fillText("no truth for this rollout (unknown environment): the hallucination meter needs samples ≥ 2", 10, 20);
     return;
   }
-  const n = ps.length,
+  const n = Math.max(ps.length, expected.length),
     x = (i) => pad + (n === 1 ? 0 : (i * (W - pad - 10)) / (n - 1));
   const yP = (v) => H - pad - (Math.min(Math.max(v, 0), 40) / 40) * (H - pad - 10);
   const yS = (v) => H - pad - Math.min(Math.max(v, 0), 1) * (H - pad - 10);
@@ -50,6 +51,13 @@ export function drawErrorCurve(c, r, frame) {
   };
   line(ps, yP, "#dc2626");
   line(ss, yS, "#2563eb");
+  if (expected.length) {
+    g.setLineDash([5, 4]);
+    line(expected, yP, "#b45309");
+    g.setLineDash([]);
+    g.fillStyle = "#9333ea";
+    (r.meter.flagged || []).forEach((i) => g.fillRect(x(i) - 4, 11, 8, 8)); // likely hallucinations, on top
+  }
   if (sp.length)
     line(
       sp.map((v) => v / 64),
@@ -69,6 +77,10 @@ export function drawErrorCurve(c, r, frame) {
   if (sp.length) {
     g.fillStyle = "#9333ea";
     g.fillText("sample spread", pad + 170, H - 12);
+  }
+  if (expected.length) {
+    g.fillStyle = "#b45309";
+    g.fillText("- - expected PSNR (meter); ■ flagged", pad + 250, H - 12);
   }
 }
 

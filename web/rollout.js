@@ -5,6 +5,7 @@ import { api } from "./api.js";
 import * as charts from "./charts.js";
 import { truthLabel } from "./datasets.js";
 import { FormError, readFields, showServerErrors } from "./forms.js";
+import { setUpMeter, showMeter, showMeterBox } from "./meter.js";
 import { $, fillStrip, state, toast } from "./page.js";
 import { refreshPath } from "./workspace.js";
 
@@ -56,6 +57,8 @@ function forgetNotSent() {
 ["sampler", "steps", "spacing", "time-skip", "block", "samples", "seed"].forEach((id) =>
   $(id).addEventListener("change", () => pushSettings()),
 );
+$("samples").addEventListener("change", showMeterBox);
+setUpMeter(() => pushSettings());
 
 $("rollout").addEventListener("click", async () => {
   try {
@@ -142,6 +145,7 @@ export async function loadRollout(id, frame) {
     (s.block > 1 ? ` · ${s.block} per hop` : "");
   showTruthDistances(r);
   markStripFlags(r);
+  $("strip-info").textContent += showMeter(r);
   $("timeline").max = Math.max(r.n_predictions - 1, 0);
   $("timeline").disabled = false;
   const ms = Math.round(r.timing.request_to_last_frame_ms || r.timing.compute_ms);
@@ -160,7 +164,10 @@ export async function loadRollout(id, frame) {
 // No rollout on show: the strips, the big view, the action table and the error curve empty.
 export function clearRollout() {
   state.rollout = null;
-  ["strip-pred", "strip-truth", "strip-diff", "strip-spread", "strip-context"].forEach((id) => fillFrames(id, []));
+  ["strip-pred", "strip-truth", "strip-diff", "strip-spread", "strip-context", "strip-meter"].forEach((id) =>
+    fillFrames(id, []),
+  );
+  $("meter-row").hidden = true;
   ["big-pred", "big-truth", "big-diff"].forEach((id) => $(id).removeAttribute("src"));
   $("actions").querySelector("tbody").innerHTML = "";
   $("strip-info").textContent = "";

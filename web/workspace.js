@@ -7,6 +7,7 @@ import { drawMinimapOverlay, zoneInfo } from "./minimap.js";
 import { $, selectValue, setField, state, toast } from "./page.js";
 import { forgetPlan } from "./planning.js";
 import { forgetNavigation } from "./navigation.js";
+import { showMeterBox } from "./meter.js";
 import { clearRollout, loadRollout } from "./rollout.js";
 
 export async function refreshWorkspace() {
@@ -31,6 +32,7 @@ function showFields(ws) {
   selectValue("time-skip", ws.settings.time_skip);
   selectValue("block", ws.settings.block ?? 1);
   setField("samples", ws.settings.samples);
+  showMeterBox();
   setField("seed", ws.settings.seed === null ? "" : ws.settings.seed);
   if ($("preset").length > 1) $("preset").value = ws.preset ?? ""; // once the presets are listed
   $("speed").value = ws.speed;

@@ -6,9 +6,9 @@ from pathlib import Path
 from typing import Optional
 
 from server.card.architecture import architecture_of, arch_words, latent_words, shape_limits
-from server.card.figures import headline, horizon_words, planning_figures, unpaired
-from server.card.records import (Plan, Records, clip, dig, find_plan, finite, mapping, read_records, read_yaml,
-                                 record_note)
+from server.card.figures import headline, horizon_words, meter_figures, planning_figures, unpaired
+from server.card.records import (Plan, Records, clip, dig, find_meters, find_plan, finite, mapping, read_records,
+                                 read_yaml, record_note)
 
 FEEDBACK_WORDS = {"latent": "latent feedback", "decode": "decode → re-encode"}
 METRIC_NAMES = {"lpips": "LPIPS", "dreamsim": "DreamSim", "fid": "FID"}
@@ -37,6 +37,8 @@ class Shipped:
         plan = find_plan(self.manifest_path, self.name, self.wm.get("train_steps"))
         if plan:
             figures += planning_figures(plan)
+        meters = find_meters(self.manifest_path.parent.parent, self.name)
+        figures += meter_figures(meters)
         note = None
         if not figures:
             note = ("The record holds none of the figures this card shows" if self.records.evals
@@ -45,6 +47,7 @@ class Shipped:
         if plan:
             records = records + [record_note(plan.where, "the planning record of the policy evaluated with this "
                                              "world model")]
+        records = records + [record_note(where, "a hallucination meter record (nwm eval --meter)") for where, _ in meters]
         return {"summary": self.summary(), "lineage": lineage,
                 "lineage_note": None if lineage else "The manifest records no training steps for this model.",
                 "headline": figures, "headline_note": note, "limits": self.limits(plan),

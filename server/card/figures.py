@@ -3,6 +3,7 @@ and the interval maths that says whether each beats its baseline."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from typing import NamedTuple, Optional
 
 from server.card.records import Plan, Records, clip, dig, finite, whole
@@ -132,6 +133,25 @@ def planning_figures(plan: Plan) -> list[dict]:
     return out
 
 
+def meter_figures(meters: list[tuple[str, dict]]) -> list[dict]:
+    """The hallucination meter as a detector of the worst quarter of frames (AUROC, chance 0.5) on each world it
+    was scored on (records of `nwm eval --meter`, the validation world's choices applied)."""
+    out = []
+    for where, rec in meters:
+        scored = dig(rec, "scored", "rollouts", "calibration") or {}
+        auc, chosen = scored.get("auroc_worst_quarter") or {}, rec.get("chosen") or {}
+        if not all(finite(auc.get(k)) for k in ("value", "lo", "hi")):
+            continue
+        world = dig(rec, "world", "world") or Path(str(dig(rec, "world", "path") or "a dataset")).name
+        words = {"validation": "the validation world", "test": "the test maps"}.get(world, world)
+        out.append(figure(f"Hallucination meter on {words}: finds the worst quarter of frames "
+                          f"({chosen.get('samples')} samples, rollouts of {dig(rec, 'settings', 'rollout_steps')})",
+                          auc["value"], "AUROC", 2, n=scored.get("n"), source=f"{where}: scored.rollouts.calibration",
+                          baseline=Baseline("chance", 0.5), interval={"lo": auc["lo"], "hi": auc["hi"],
+                                                                      "level": 0.95, "kind": "bootstrap"}))
+    return out
+
+
 def most_samples(methods: dict, prefix: str) -> Optional[str]:
     """Of the methods ``<prefix><samples>`` (nwm_policy_x16, nwm_policy_x32), the one with the most samples."""
     keys = [m for m in methods if m.startswith(prefix) and m[len(prefix):].isdigit()]
@@ -146,11 +166,11 @@ def horizon_words(k, fps) -> str:
 
 # --- a figure and its interval ----------------------------------------------------------------------------
 def figure(name, value, unit, digits, *, n=None, source="", baseline: Optional[Baseline] = None, difference=None,
-           se=None, proportion=False, higher_better=True, aside=None) -> dict:
+           se=None, proportion=False, higher_better=True, aside=None, interval: Optional[dict] = None) -> dict:
     """A headline figure: its value (and standard error), its baseline, the difference and its 95 % interval
     (paired where the record pairs them; for a proportion (in %) of n, the binomial standard error and the Wilson
-    interval of the value), a verdict and the sentence that says it, ending with ``aside``."""
-    interval = None
+    interval of the value; else the record's own ``interval`` of the value, e.g. a bootstrap's), a verdict and the
+    sentence that says it, ending with ``aside``."""
     if proportion and n:
         se, interval = binomial(value, n)
     said = said_of(value, unit, digits, se, interval, baseline, difference) + (f"; {aside}" if aside else "")

@@ -106,6 +106,16 @@ def find_plan(manifest_path: Path, name: str, train_steps) -> Optional[Plan]:
     return None
 
 
+def find_meters(root: Path, name: str) -> list[tuple[str, dict]]:
+    """The hallucination meter's records of this model (docs/results/meter_*.json), its validation world first."""
+    found = []
+    for path in sorted((root / "docs" / "results").glob("meter_*.json")):
+        rec = read_json(root, str(path.relative_to(root)))
+        if rec and rec.get("model") == name:
+            found.append((str(path.relative_to(root)), rec))
+    return sorted(found, key=lambda r: dig(r[1], "world", "world") != "validation")
+
+
 def names_model(said: str, name: str, train_steps) -> bool:
     """Whether a record's ``world_model`` ("embedded-ti (47,000 steps: ...)") is this model at these steps."""
     if not (said == name or said.startswith(name + " ")):

@@ -83,7 +83,17 @@ class WorkspaceEdits:
             ws.dataset = ref
             ws.start = np.asarray(pose, np.float64)
         ws.emit("world", family=ws.family, seed=int(ws.seed), dataset=ws.dataset_json(), cleared=cleared)
+        if world is None:
+            self.meter_on(ws)   # its truth is only the nearest recorded frame: the meter is the word on a frame
         return ref
+
+    def meter_on(self, ws: Workspace) -> None:
+        """Where there is no truth (a dataset without a map, an uploaded image), roll out with the hallucination
+        meter's samples (the hosted model's calibrated S) unless the workspace already samples more than one."""
+        from server.meter import DEFAULT_SAMPLES, calibration_for
+        if ws.settings.samples < 2:
+            calibration = calibration_for(self.engine.card.get("name", ""))
+            self.update_settings(ws, samples=calibration.samples if calibration else DEFAULT_SAMPLES)
 
     def clear_dataset(self, ws: Workspace) -> None:
         with ws.lock:
@@ -132,6 +142,8 @@ class WorkspaceEdits:
         with ws.lock:
             ws.use_upload = bool(use and ws.upload_id)
         ws.emit("source", use_upload=ws.use_upload)
+        if ws.use_upload:
+            self.meter_on(ws)   # one image, no truth anywhere
 
     def set_preset(self, ws: Workspace, preset: Optional[str]) -> None:
         """The constraint preset the workspace plans under (None: none), which the page and the scene show."""

@@ -14,7 +14,7 @@ from server.schemas import RolloutRequest
 from server.sources import OOD_WARNING
 
 router = APIRouter(prefix="/api", tags=["rollouts"])
-KINDS = ("pred", "truth", "diff", "spread", "context")
+KINDS = ("pred", "truth", "diff", "spread", "overlay", "context")
 
 
 @router.post("/rollouts", response_model=R.JobState, summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
@@ -55,7 +55,7 @@ def rollout_image(rollout_id: IdPath, kind: str, index: int, ex: ExplorerDep,
         data = result.image_png(kind, index, sample)
     except KeyError:
         raise ExplorerError(404, f"rollout {rollout_id} has no {kind} frames (truth and difference need a "
-                                 "known world; the sample spread needs samples > 1)") from None
+                                 "known world; the sample spread and its overlay need samples > 1)") from None
     return Response(data, media_type="image/png", headers={"cache-control": "max-age=3600"})
 
 
