@@ -267,7 +267,7 @@ PLAN_SHOWN = "([prev, kind]) => { const r = window.__bench.latest('%s'); return 
 
 ACTIONS = {  # button (id, its name), shown when, its argument from the last result's id, job POST, result GET
     "rollout_8": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
-    # issue 40: the same with the hallucination meter on (its S samples, read from the page's own box)
+    # issue 40: the same with the hallucination meter on, 4 samples
     "rollout_8_meter": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
     "rank_16": (("#rank", "Rank samples"), PLAN_SHOWN, lambda prev: [prev, "rank"], r"/workspaces/[^/]+/rank$", RESULTS),
     "cem_defaults": (("#plan", "Plan (CEM)"), PLAN_SHOWN, lambda prev: [prev, "plan"], r"/workspaces/[^/]+/plan$", RESULTS),
@@ -361,8 +361,10 @@ def run_page(server: Server, args, out: dict, loads: list):
             path = path_of_8(page, server, wid, args.step_timeout)
             out["settings"]["path"] = {"predictions": path["predictions"], "cost_s_estimate": path.get("cost_s")}
             for name in ACTIONS:
-                if name == "rollout_8_meter":
+                if name == "rollout_8_meter":   # the issue's figure: S = 4 (the calibrated S, 2, costs less)
                     page.locator("#meter").check()
+                    page.locator("#samples").fill("4")
+                    page.locator("#samples").dispatch_event("change")
                 if name == "rank_16":
                     page.locator("#meter").uncheck()
                     set_goal_at_path_end(page, server, wid, args.step_timeout)
