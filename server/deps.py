@@ -5,9 +5,9 @@ import asyncio
 import json
 from typing import Annotated
 
-from fastapi import Depends, Path, Request
-from fastapi.responses import JSONResponse
+from fastapi import Depends, Path, Request, Response
 
+from server import responses as R
 from server.engine import RolloutResult
 from server.explorer import Explorer
 from server.jobs import Job
@@ -81,16 +81,21 @@ async def wait_job(job: Job, timeout: float, request: Request | None = None, ex:
             return False
 
 
-def job_response(ex: Explorer, job: Job, *, waited: bool):
-    body = job_json(ex, job)
+def job_response(ex: Explorer, job: Job, response: Response) -> R.JobState:
+    """A job as its typed state, its status code set on the route's ``response``: 200 with the result once done,
+    the error's status (4xx) when it failed, timed out (408) or was cancelled (409), else 202 with its Location."""
+    state = R.JobState(**job_json(ex, job))
     if job.status == "done":
-        if body.get("result") is not None and isinstance(body["result"], dict):
-            body["result"]["cached"] = job.cached
-        return JSONResponse(body, status_code=200)
-    if job.done:   # error, cancelled, timeout: the request's fault or the client's choice
-        code = job.error_status if job.status == "error" else (408 if job.status == "timeout" else 409)
-        return JSONResponse({**body, "detail": f"job {job.status}: {job.error}"}, status_code=code)
-    return JSONResponse(body, status_code=202, headers={"location": f"/api/jobs/{job.id}"})
+        if isinstance(state.result, dict):
+            state.result["cached"] = job.cached
+        response.status_code = 200
+    elif job.done:   # error, cancelled, timeout: the request's fault or the client's choice
+        response.status_code = job.error_status if job.status == "error" else (408 if job.status == "timeout" else 409)
+        state.detail = f"job {job.status}: {job.error}"
+    else:
+        response.status_code = 202
+        response.headers["location"] = f"/api/jobs/{job.id}"
+    return state
 
 
 def sse(data: dict, event: str | None = None) -> str:

@@ -4,7 +4,7 @@ recorded trajectory through the model next to its real frames. The truth of a da
 oracle's render when the dataset carries its map, else the nearest recorded frame (by pose)."""
 import asyncio
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Path, Query, Response
 from fastapi.responses import Response
 
 from nwm.checkpoints import NAME_PATTERN
@@ -57,7 +57,7 @@ def frame(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath, t: int = 
 
 
 @router.post("/datasets/{name}/trajectories/{traj}/replay", response_model=R.JobState, summary="Replay the recorded motion from frame t through the model, beside the real frames")
-async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
+async def replay(response: Response, body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
     ex.check_model(body.model)
     ref = DatasetSource(name=name, traj=_traj(traj), t=body.t)
     spec = ex.dataset_replay_spec(ref, body.steps, body.settings, model=body.model)
@@ -65,7 +65,7 @@ async def replay(body: DatasetReplay, ex: ExplorerDep, name: str = NamePath, tra
     if body.wait:
         await wait_job(job, body.wait_s)
         ex.result_of(job) if job.status == "done" else None
-    return job_response(ex, job, waited=body.wait)
+    return job_response(ex, job, response)
 
 
 # --- on a workspace (what the page and the scene use) ------------------------------------------------
@@ -82,9 +82,10 @@ def ws_dataset_clear(ws: WorkspaceDep, ex: ExplorerDep):
 
 
 @router.post("/workspaces/{wid}/replay", response_model=R.JobState, summary="Replay the workspace's dataset trajectory from its start frame")
-async def ws_replay(ws: WorkspaceDep, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
+async def ws_replay(response: Response,
+                    ws: WorkspaceDep, body: WorkspaceReplay, ex: ExplorerDep, wait: bool = Query(False),
                     wait_s: float = Query(60, ge=0, le=600)):
     job = await asyncio.to_thread(ex.workspace_replay, ws, body.steps)
     if wait:
         await asyncio.to_thread(job.wait, wait_s)
-    return job_response(ex, job, waited=wait)
+    return job_response(ex, job, response)

@@ -1,7 +1,7 @@
 """Which model is hosted, its card, and the checkpoint switcher (names are ids, never paths)."""
 from typing import Union
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Path, Query, Response
 
 from nwm.checkpoints import NAME_PATTERN
 from server import responses as R
@@ -46,10 +46,10 @@ def card(ex: ExplorerDep, name: str = Path(..., pattern=NAME_PATTERN)):
 @router.post("/select", response_model=Union[R.ModelCard, R.JobState],
              summary="Switch the hosted model (in the worker, after the jobs before it): its card once loaded, or "
                      "with wait=false the job at once (202), readiness saying 'switching' until it is ready")
-def select(body: SelectModel, ex: ExplorerDep, wait: bool = Query(True)):
+def select(response: Response, body: SelectModel, ex: ExplorerDep, wait: bool = Query(True)):
     job = ex.switch_model(body.name)
     if not wait:
-        return job_response(ex, job, waited=False)
+        return job_response(ex, job, response)
     if not job.wait(300) or job.status != "done":
         raise ExplorerError(422, f"Could not load {body.name!r}: {job.error}")
     return ex.engine.card

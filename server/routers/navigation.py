@@ -1,5 +1,5 @@
 """Closed-loop navigation from a workspace's start to its goal, and its results (server.navigation_host)."""
-from fastapi import APIRouter, Path
+from fastapi import APIRouter, Path, Response
 
 from server import responses as R
 from server.deps import ExplorerDep, WorkspaceDep, job_response
@@ -19,8 +19,8 @@ def _host(ex):
 @router.post("/workspaces/{wid}", response_model=R.JobState, status_code=202,
              summary="Navigate closed loop from the workspace's start to its goal (202 + job; each plan step is a "
                      "navigate_step event of the workspace)")
-def navigate(ws: WorkspaceDep, body: NavigateRequest, ex: ExplorerDep):
-    return job_response(ex, _host(ex).submit(ws, body), waited=False)
+def navigate(response: Response, ws: WorkspaceDep, body: NavigateRequest, ex: ExplorerDep):
+    return job_response(ex, _host(ex).submit(ws, body), response)
 
 
 @router.get("/results/{nav_id}", response_model=R.NavigationOut, summary="A navigation: route, plans, path, outcome")

@@ -2,7 +2,7 @@
 ``server.planning_host`` when ``nwm.planning`` is present; otherwise these answer 409 with the reason."""
 from typing import Optional
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from server import responses as R
@@ -26,19 +26,19 @@ def presets(ex: ExplorerDep):
 
 
 @router.post("/rank", response_model=R.JobState, summary="Sample N policy trajectories toward a goal and rank them by energy")
-async def rank(body: RankRequest, ex: ExplorerDep, request: Request):
+async def rank(response: Response, body: RankRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("rank", body)
     if body.wait:
         await wait_job(job, body.wait_s, request, ex)
-    return job_response(ex, job, waited=body.wait)
+    return job_response(ex, job, response)
 
 
 @router.post("/cem", response_model=R.JobState, summary="Plan with CEM (populations and elites per iteration)")
-async def cem(body: PlanRequest, ex: ExplorerDep, request: Request):
+async def cem(response: Response, body: PlanRequest, ex: ExplorerDep, request: Request):
     job = _planner(ex).submit("plan", body)
     if body.wait:
         await wait_job(job, body.wait_s, request, ex)
-    return job_response(ex, job, waited=body.wait)
+    return job_response(ex, job, response)
 
 
 @router.get("/results/{plan_id}", response_model=R.PlanningOut, summary="A ranking or plan result")
@@ -58,25 +58,25 @@ class ZonesBody(BaseModel):
 
 
 @router.post("/workspaces/{wid}/rank", response_model=R.JobState, summary="Rank policy samples toward the workspace's goal")
-def ws_rank(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
+def ws_rank(response: Response, ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
     job = _planner(ex).workspace_run(ws, "rank", body.n, body.preset, body.horizon, body.world_model, body.time_skip)
-    return job_response(ex, job, waited=False)
+    return job_response(ex, job, response)
 
 
 @router.post("/workspaces/{wid}/plan", response_model=R.JobState, summary="Plan with CEM toward the workspace's goal")
-def ws_plan(ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
+def ws_plan(response: Response, ws: WorkspaceDep, body: WorkspacePlan, ex: ExplorerDep):
     job = _planner(ex).workspace_run(ws, "plan", body.n, body.preset, body.horizon, body.world_model, body.time_skip)
-    return job_response(ex, job, waited=False)
+    return job_response(ex, job, response)
 
 
 @router.post("/workspaces/{wid}/candidates/{index}/rollout", response_model=R.JobState, summary="Roll out one candidate (-1: the CEM plan)")
-def ws_candidate(ws: WorkspaceDep, index: int, ex: ExplorerDep,
+def ws_candidate(response: Response, ws: WorkspaceDep, index: int, ex: ExplorerDep,
                  plan_id: Optional[str] = Query(None, pattern=PLAN_ID_PATTERN,
                                                 description="whose candidate (default: the ranking, else the plan)")):
     if not -1 <= index <= 255:
         raise ExplorerError(422, "candidate index out of range")
     job = _planner(ex).rollout_candidate(ws, index, plan_id)
-    return job_response(ex, job, waited=False)
+    return job_response(ex, job, response)
 
 
 @router.post("/workspaces/{wid}/candidate-path", response_model=R.WorkspaceState,

@@ -3,7 +3,7 @@
 import io
 
 import numpy as np
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import Response
 
 from server import responses as R
@@ -20,7 +20,7 @@ KINDS = ("pred", "truth", "diff", "spread", "overlay", "context")
 @router.post("/rollouts", response_model=R.JobState, summary="Queue a rollout (202 + job), or wait for it (`wait: true`, 200 + result)",
              responses={202: {"description": "queued: follow /api/jobs/{id}/events"},
                         503: {"description": "queue full (Retry-After)"}})
-async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request):
+async def create_rollout(response: Response, body: RolloutRequest, ex: ExplorerDep, request: Request):
     path = PathSpec(source=body.source, start=body.start.as_list(), waypoints=body.waypoints, actions=body.actions,
                     speed=body.speed)
     spec = ex.spec_from(path, body.settings)
@@ -28,7 +28,7 @@ async def create_rollout(body: RolloutRequest, ex: ExplorerDep, request: Request
     if body.wait:
         await wait_job(job, body.wait_s, request, ex)
         ex.result_of(job) if job.status == "done" else None
-    return job_response(ex, job, waited=body.wait)
+    return job_response(ex, job, response)
 
 
 @router.get("/rollouts/{rollout_id}", response_model=R.Rollout, summary="A rollout's result (poses, actions, metrics, image URLs)")

@@ -1,7 +1,7 @@
 """Saved sessions: JSON (start, actions, seed, settings) that replays exactly; ids, never paths."""
 import asyncio
 
-from fastapi import APIRouter, Query, Request
+from fastapi import APIRouter, Query, Request, Response
 
 from server import responses as R
 from server.deps import ExplorerDep, IdPath, job_response
@@ -59,7 +59,8 @@ def delete_session(sid: IdPath, ex: ExplorerDep):
 
 
 @router.post("/{sid}/replay", response_model=R.JobState, summary="Replay a session (same frames); into a workspace if given")
-async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN),
+async def replay(response: Response,
+                 sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(None, pattern=ID_PATTERN),
                  wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
     doc: SessionDoc = ex.sessions.load(sid)
     if workspace:
@@ -72,5 +73,4 @@ async def replay(sid: IdPath, ex: ExplorerDep, workspace: str | None = Query(Non
         await asyncio.to_thread(job.wait, wait_s)
         if job.status == "done":
             ex.result_of(job)
-    resp = job_response(ex, job, waited=wait)
-    return resp
+    return job_response(ex, job, response)

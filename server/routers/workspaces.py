@@ -2,7 +2,7 @@
 event stream the page follows; the viser client in the tab's iframe draws the same workspace."""
 import asyncio
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Path, Query, Response
 from fastapi.responses import StreamingResponse
 
 from server import responses as R
@@ -100,11 +100,12 @@ def path_preview(ws: WorkspaceDep, ex: ExplorerDep):
 
 
 @router.post("/{wid}/rollout", response_model=R.JobState, summary="Roll the drawn path out (202 + job; the scene and page update)")
-async def rollout(ws: WorkspaceDep, ex: ExplorerDep, wait: bool = Query(False), wait_s: float = Query(60, ge=0, le=600)):
+async def rollout(response: Response, ws: WorkspaceDep, ex: ExplorerDep, wait: bool = Query(False),
+                  wait_s: float = Query(60, ge=0, le=600)):
     job = await asyncio.to_thread(ex.workspace_rollout, ws)
     if wait:
         await asyncio.to_thread(job.wait, wait_s)
-    return job_response(ex, job, waited=wait)
+    return job_response(ex, job, response)
 
 
 @router.post("/{wid}/frame", response_model=R.FrameAt, summary="Scrub the timeline to a frame")
