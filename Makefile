@@ -9,7 +9,8 @@ $(VENV)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
 	# torch first, pinned: this version is a CPU build on local disk; an open range may pull CUDA.
 	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e '.[test,browser]'
+	# official: diffusers, so that the suite runs the official model's real path (SD-VAE included)
+	$(PY) -m pip install -q -e '.[test,browser,official]'
 	touch $@
 
 install: $(VENV)/.installed

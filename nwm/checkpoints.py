@@ -13,6 +13,8 @@ import io
 import json
 import pickle
 import re
+import warnings
+import zipfile
 from pathlib import Path
 
 import torch
@@ -32,14 +34,19 @@ class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used, with a sentence that says why and what to do."""
 
 
-def load_checkpoint(path, map_location="cpu") -> dict:
-    """Load a checkpoint file safely (weights only, allow-listed globals)."""
+def load_checkpoint(path, map_location="cpu", mmap: bool = False) -> dict:
+    """Load a checkpoint file safely (weights only, allow-listed globals). ``mmap``: map the tensors from the
+    file rather than read them, so that looking at a multi-gigabyte file's keys and shapes costs little."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"No checkpoint file at {path}.")
     try:
-        with torch.serialization.safe_globals(SAFE_GLOBALS):
-            ckpt = torch.load(path, map_location=map_location, weights_only=True)
+        with torch.serialization.safe_globals(SAFE_GLOBALS), warnings.catch_warnings():
+            # a bare pickle's protocol draws a warning on its way to the error below, which says it better
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            # torch maps only its zip format: an older file, or a bare pickle, is read whole
+            ckpt = torch.load(path, map_location=map_location, weights_only=True,
+                              mmap=mmap and zipfile.is_zipfile(path))
     except pickle.UnpicklingError as e:
         # torch's message: a boilerplate paragraph, then the reason ("... unsupported GLOBAL posix.system ...")
         lines = [line.strip() for line in str(e).splitlines() if line.strip()]

@@ -10,6 +10,7 @@ import argparse
 import sys
 from importlib.metadata import entry_points
 
+from nwm.checkpoints import CheckpointError
 from nwm.data_cli import add_data_commands
 from nwm.doctor_cli import add_doctor_command
 from nwm.evaluate_cli import add_eval_command, add_rollout_command
@@ -34,7 +35,11 @@ def main(argv=None) -> int:
     for command in entry_points(group="nwm.commands"):
         command.load()(subparsers)
     args = parser.parse_args(argv)
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except CheckpointError as e:   # a file the user named cannot be used: its sentence, not a traceback
+        print(f"nwm {args.command}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

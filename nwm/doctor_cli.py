@@ -28,7 +28,7 @@ def doctor_report() -> list[tuple[str, bool, str]]:
     rows.append(("bf16 faster than fp32 here (precision auto)", bf16.worth_timing, bf16.summary()))
     has_diffusers = importlib.util.find_spec("diffusers") is not None
     rows.append(("diffusers", has_diffusers, "SD-VAE adapter" if has_diffusers else
-                 "no SD-VAE: official checkpoints cannot decode; pip install 'nwm-explorer[sdvae]'"))
+                 "no SD-VAE: official checkpoints cannot decode; pip install -e '.[official]'"))
     sd_vae = REPO_ROOT / "checkpoints" / "sd-vae-ft-ema" / "config.json"
     rows.append(("SD-VAE files (checkpoints/sd-vae-ft-ema)", sd_vae.is_file(),
                  "official latent space" if sd_vae.is_file() else "place stabilityai/sd-vae-ft-ema there for official models"))

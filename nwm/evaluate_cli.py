@@ -160,8 +160,11 @@ def run_eval(args) -> int:
 
 
 def weight_files(args) -> dict:
-    """{role: file} of the weights `nwm eval` scores (for provenance): the shipped model's components, or
-    --checkpoint and the tiny autoencoder file its config names (beside it when relative)."""
+    """{role: file} of the weights `nwm eval` scores (for provenance): --official's and its SD-VAE's, the shipped
+    model's components, or --checkpoint and the tiny autoencoder file its config names (beside it when relative)."""
+    if getattr(args, "official", None):
+        from nwm.official import weight_files as official_weight_files
+        return official_weight_files(args.official, args.sd_vae)
     if not getattr(args, "checkpoint", None):
         from nwm.checkpoints import default_shipped, resolve_shipped
         entry = resolve_shipped(args.model or default_shipped())

@@ -81,25 +81,27 @@ class WorldModel:
 
     @classmethod
     def from_checkpoint(cls, path, *, autoencoder=None, device=None, **kwargs) -> "WorldModel":
-        """Load one of our checkpoints (config inside) or an official one (pass ``autoencoder`` and,
-        through kwargs, ``model_name``/``context_size``/``input_size`` when the file has no config)."""
+        """Load one of our checkpoints (config inside); an official one loads with ``nwm.official``."""
         from nwm.checkpoints import CheckpointError, load_autoencoder, load_checkpoint, load_into, model_state_dict
         from nwm.models.autoencoder import build_autoencoder
         from nwm.models.cdit import CDiT_models
         ckpt = load_checkpoint(path)
+        if "config" not in ckpt and ("ema" in ckpt or "model" in ckpt):
+            raise CheckpointError(f"{path} has no config of this project's: an official facebook/nwm checkpoint "
+                                  "loads with --official PATH --sd-vae DIR [--official-model SIZE].")
         config = dict(ckpt.get("config") or {})
-        model_name = kwargs.pop("model_name", config.get("model", "CDiT-XL/2"))
+        model_name = config.get("model", "CDiT-XL/2")
         if model_name not in CDiT_models:
             raise CheckpointError(f"unknown model {model_name!r}; known: {sorted(CDiT_models)}")
-        cdit = CDiT_models[model_name](context_size=kwargs.pop("context_size", config.get("context_size", 4)),
-                                       input_size=kwargs.pop("input_size", config.get("latent_size", 28)),
+        cdit = CDiT_models[model_name](context_size=config.get("context_size", 4),
+                                       input_size=config.get("latent_size", 28),
                                        in_channels=config.get("latent_channels", 4),
                                        context_noise_embedding=config.get("context_noise_embedding", False))
         load_into(cdit, model_state_dict(ckpt, use_ema=True), "CDiT")
         if autoencoder is None:
             ae_conf = config.get("autoencoder")
             if ae_conf is None:
-                raise CheckpointError(f"{path} names no autoencoder; pass one (e.g. the SD-VAE for official files).")
+                raise CheckpointError(f"{path} names no autoencoder; pass one.")
             if ae_conf.get("kind", "tiny") != "tiny":
                 autoencoder = build_autoencoder(ae_conf)
             else:
@@ -308,7 +310,7 @@ class WorldModel:
     @torch.no_grad()
     def rollout(self, context: torch.Tensor, steps: torch.Tensor, sampler: Sampler | None = None, *,
                 seed: int = 0, time_skip: int = 1, block: int = 1, feedback: str = "latent",
-                context_noise: float | None = None, on_step=None) -> Rollout:
+                context_noise: float | None = None, on_step=None, on_denoise=None) -> Rollout:
         """Autoregressive rollout. ``context`` latents (N, ctx, C, h, w); ``steps`` metric per-frame relative
         poses (N, T, 3), each w.r.t. the previous pose. With ``time_skip`` s, every s steps are composed
         (Eq. 2) into one prediction at k = s. With ``block`` b, each hop predicts its next b predictions in
@@ -317,7 +319,8 @@ class WorldModel:
         the time shifts the model was trained on). With ``context_noise`` s > 0 (default: the model's
         ``rollout_context_noise``; only for a model trained with context-noise levels) every fed-back
         frame gets Gaussian noise of std s and is marked so: the model trusts its own frames less, as it
-        learnt to trust noised ones. ``on_step(i, latents)`` is called after each prediction."""
+        learnt to trust noised ones. ``on_step(i, latents)`` is called after each prediction, ``on_denoise(i,
+        done, total)`` after each of its denoising steps (what a slow model has to show within one prediction)."""
         if feedback not in FEEDBACK_MODES:
             raise ValueError(f"feedback must be one of {FEEDBACK_MODES}, got {feedback!r}")
         sampler = sampler or self.sampler()
@@ -341,8 +344,11 @@ class WorldModel:
         for hop in range(0, t_steps, block):
             deltas = A.integrate(origin, steps[:, hop:hop + block])  # (N, b, 3) w.r.t. the window's last pose
             hop_std = None if window_std is None else window_std.repeat_interleave(block, 0)
+            denoised = None if on_denoise is None else \
+                (lambda i, out, hop=hop: on_denoise(hop, sampler.steps - i, sampler.steps))   # i counts down
             z = self.predict(window.repeat_interleave(block, 0), deltas.flatten(0, 1), k, sampler,
-                             generators=block_gens, context_noise=hop_std).unflatten(0, (n, block))  # (N, b, C, h, w)
+                             generators=block_gens, callback=denoised,
+                             context_noise=hop_std).unflatten(0, (n, block))  # (N, b, C, h, w)
             for j in range(block):
                 latents.append(z[:, j])
                 if on_step is not None:

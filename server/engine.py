@@ -8,7 +8,7 @@ import hashlib
 import json
 import secrets
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Optional
 
 import cv2
@@ -30,6 +30,29 @@ from server.sources import SourceFrames, frames_of
 
 MAX_UPLOADS = 32
 MAX_KEPT_MODELS = 2  # besides the hosted one: an A/B partner and the model switched away from
+# A prediction slower than this reports its denoising steps as it goes (an official-size model on a CPU: seconds a
+# frame); faster ones report each frame only, as before.
+DENOISE_PROGRESS_S = 0.25
+# A drive step slower than this is not driving but waiting for frames: on a 2-core CPU a step of the official CDiT-B/2
+# takes 3-6 s and of XL/2 9-21 s, the SD-VAE's decode alone 1.6-3.9 s (bench/results/official.json).
+LIVE_STEP_S = 2.0
+
+
+@dataclass(frozen=True)
+class DriveEstimate:
+    """What live drive can deliver with a model at a sampler's steps: seconds a step, whether that is live, and
+    the sentence the page shows."""
+    step_estimate_s: float
+    live: bool
+    note: str
+
+    @classmethod
+    def of(cls, seconds: float, model: str, sampler: str, steps: int) -> "DriveEstimate":
+        what = f"about {seconds:.1f} s a step with {model} at {sampler} {steps}"
+        if seconds <= LIVE_STEP_S:
+            return cls(seconds, True, f"Live: {what}.")
+        return cls(seconds, False, f"Not live: {what} on this machine (over {LIVE_STEP_S:g} s), so each key press "
+                                   "waits for its frame; fewer denoising steps, a smaller model or a GPU make it faster.")
 
 
 def png_bytes(image: np.ndarray) -> bytes:
@@ -224,7 +247,9 @@ class Engine:
         self.card: dict = {}
         self.results: BoundedCache[str, RolloutResult] = BoundedCache(settings.result_cache)
         self.uploads: BoundedCache[str, np.ndarray] = BoundedCache(MAX_UPLOADS)
-        self.forward_ms: float = 0.0   # one denoiser forward at batch 1 (measured at load): the cost model
+        # the cost model, measured at load: one denoiser forward and one frame's decode, at batch 1
+        self.forward_ms: float = 0.0
+        self.decode_ms: float = 0.0
         self.warm_up = WarmUpProgress()  # the start-up's warm-up as it runs (readiness reads it)
         self.switching: Optional[tuple[str, float]] = None   # (the model being switched to, since when: monotonic)
         self.speed = ModelSpeed(settings, self.warm_up)   # the levers, and the graphs built after ready
@@ -274,15 +299,27 @@ class Engine:
         return kept[0]
 
     def _measure_forward(self) -> None:
-        """ms per denoiser forward at batch 1 (DDIM 4, one call): the unit cost of the estimates, on the card."""
+        """ms per denoiser forward at batch 1 (DDIM 4, one call) and per decoded frame: the unit costs of the
+        estimates, on the card (a 6 M CDiT's forward is tens of ms; an official one's, with the SD-VAE's decode,
+        seconds)."""
         wm = self.wm
         c, h = wm.cdit.in_channels, wm.cdit.input_size
         ctx = torch.zeros(1, wm.context_size, c, h, h, device=wm.device)
         with torch.no_grad():  # batch 1 was warmed up just before
             t0 = time.perf_counter()
-            wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)
-        self.forward_ms = (time.perf_counter() - t0) * 1000 / 4
+            z = wm.predict(ctx, torch.zeros(1, 3), 1, wm.sampler("ddim", 4), seed=0)
+            t1 = time.perf_counter()
+            wm.decode(z)
+        self.forward_ms = (t1 - t0) * 1000 / 4
+        self.decode_ms = (time.perf_counter() - t1) * 1000
         self.card["forward_ms_batch1"] = round(self.forward_ms, 3)
+        self.card["decode_ms_batch1"] = round(self.decode_ms, 3)
+        default = self.drive_estimate(self.settings.default_sampler, self.settings.default_sampler_steps)
+        self.card["drive"] = asdict(default)   # at the server's default steps; a drive's start says it at its own
+
+    def drive_estimate(self, sampler: str, steps: int) -> DriveEstimate:
+        """What live drive delivers with the hosted model at ``sampler`` ``steps``, from its measured costs."""
+        return DriveEstimate.of(self.cost_s(1, steps, 1), self.card.get("name", "the model"), sampler, steps)
 
     @property
     def image_size(self) -> int:
@@ -297,13 +334,17 @@ class Engine:
     def context_size(self) -> int:
         return self.wm.context_size if self.wm is not None else 4
 
-    def cost_s(self, predictions: int, sampler_steps: int, samples: int, block: int = 1) -> float:
-        """Estimated seconds: forward passes x measured ms per forward (batching helps a little). A block
-        of b predictions is one batched hop of b x samples."""
+    def cost_s(self, predictions: int, sampler_steps: int, samples: int, block: int = 1,
+               decoded: Optional[int] = None) -> float:
+        """Estimated seconds: forward passes x measured ms per forward (batching helps a little), and the
+        ``decoded`` frames (default: every sample of every prediction, as a rollout shows them) x measured ms per
+        decode. A block of b predictions is one batched hop of b x samples."""
         per = max(self.forward_ms, 0.5) / 1000
         hops = -(-predictions // block)
         batch_factor = (samples * block) ** 0.85
-        return round(hops * sampler_steps * per * batch_factor + 0.01 * predictions, 3)
+        decoded = predictions * samples if decoded is None else decoded
+        return round(hops * sampler_steps * per * batch_factor + decoded * self.decode_ms / 1000
+                     + 0.01 * predictions, 3)
 
     # ------------------------------------------------------------------ uploads
     def add_upload(self, image: np.ndarray) -> str:
@@ -348,9 +389,14 @@ class Engine:
             last[0] = now
             ctx.progress(i + 1, n_pred, f"step {i + 1}/{n_pred}", step=i)
 
+        def on_denoise(i, done, total):
+            if time.perf_counter() - last[0] >= DENOISE_PROGRESS_S and done < total:
+                ctx.progress(i + spec.block * done / total, n_pred, f"step {i + 1}/{n_pred}: denoising {done}/{total}",
+                             denoised=done, of=total)
+
         ctx.check()
         out = wm.rollout(lat, steps_t, sampler, seed=spec.seed, time_skip=spec.time_skip,
-                         block=spec.block, feedback=spec.feedback, on_step=on_step)
+                         block=spec.block, feedback=spec.feedback, on_step=on_step, on_denoise=on_denoise)
         pred = np.stack(frames, 1)                                 # (N, P, H, W, 3)
         step_poses = paths.steps_to_poses(start, steps)
         # The model imagines the path as given (through walls, if it goes so); the truth is where the robot gets to.

@@ -262,22 +262,15 @@ make_sd_vae = _default_make_sd_vae   # tests replace this with a stand-in of the
 
 
 def check_official(settings, need_diffusers: bool = True) -> None:
-    """Fast checks for ``--official PATH --sd-vae DIR`` (files present, diffusers installed), each failing with
-    a sentence that says what to do."""
-    import importlib.util
-    from pathlib import Path
-    if not settings.sd_vae:
-        raise ModelUnavailable("--official needs --sd-vae DIR: a local copy of stabilityai/sd-vae-ft-ema "
-                               "(the folder with config.json and diffusion_pytorch_model.safetensors).")
-    if not Path(settings.official).is_file():
-        raise ModelUnavailable(f"No official checkpoint at {settings.official}: download facebook/nwm's .pth.tar "
-                               "and pass its path (see checkpoints/README.md).")
-    if not (Path(settings.sd_vae) / "config.json").is_file():
-        raise ModelUnavailable(f"No SD-VAE at {settings.sd_vae}: expected a local copy of stabilityai/sd-vae-ft-ema "
-                               "(config.json and diffusion_pytorch_model.safetensors or .bin).")
-    if need_diffusers and make_sd_vae is _default_make_sd_vae and importlib.util.find_spec("diffusers") is None:
-        raise ModelUnavailable("The official checkpoints decode through the SD-VAE, which needs diffusers: "
-                               "pip install 'nwm-explorer[sdvae]' (or pip install diffusers safetensors).")
+    """The checks of ``--official PATH --sd-vae DIR`` (files present, the checkpoint of --official-model's size,
+    diffusers installed: ``nwm.official.check_official``), each failing with one line that says what to do."""
+    from nwm.checkpoints import CheckpointError
+    from nwm.official import check_official as check_files
+    try:
+        check_files(settings.official, settings.sd_vae, settings.official_model,
+                    need_diffusers=need_diffusers and make_sd_vae is _default_make_sd_vae)
+    except CheckpointError as e:
+        raise ModelUnavailable(str(e)) from None
 
 
 def load_official(settings, device=None) -> tuple[WorldModel, dict]:
@@ -285,20 +278,18 @@ def load_official(settings, device=None) -> tuple[WorldModel, dict]:
     from pathlib import Path
 
     from nwm.checkpoints import CheckpointError
+    from nwm.official import load_official as load
     check_official(settings, need_diffusers=False)
-    path = Path(settings.official)
-    vae_dir = Path(settings.sd_vae)
+    path, vae_dir = Path(settings.official), Path(settings.sd_vae)
     try:
         vae = make_sd_vae(vae_dir)
     except (RuntimeError, ImportError) as e:
         raise ModelUnavailable(f"Cannot load the SD-VAE: {e}") from None
     except (OSError, ValueError) as e:
         raise ModelUnavailable(f"Cannot load the SD-VAE from {vae_dir}: {e}") from None
-    name = "official-" + settings.official_model.replace("/", "_")
     try:
-        wm = WorldModel.from_checkpoint(path, autoencoder=vae, model_name=settings.official_model,
-                                        input_size=settings.official_input_size, device=device, name=name)
-    except (CheckpointError, KeyError, ValueError) as e:
+        wm = load(path, vae_dir, settings.official_model, autoencoder=vae, device=device)
+    except CheckpointError as e:
         raise ModelUnavailable(f"Cannot load --official {path}: {e}") from None
     return wm, model_card(wm, "official", True, {"path": str(path), "sd_vae": str(vae_dir),
                                                  "official_model": settings.official_model},

@@ -96,7 +96,7 @@ class NavigationHost:
         images = tensor_to_images(navigator.views(world_map, route.nodes))
         ws.emit("navigate_started", id=nav_id, planner=body.planner, route=route.nodes.tolist(),
                 route_m=round(route.length, 2), budget=budget, route_images=[data_url(im) for im in images])
-        per_plan = ex.engine.cost_s(1, s.steps, body.n) if body.planner != "nomad" else 0.1
+        per_plan = ex.engine.cost_s(1, s.steps, body.n, decoded=1) if body.planner != "nomad" else 0.1
         estimate = per_plan * budget / config.execute
         return ex.queue.submit("navigate", fn, owner=ws.id, estimate_s=estimate, timeout_s=NAVIGATION_TIMEOUT_S,
                                on_done=on_done)

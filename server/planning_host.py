@@ -151,7 +151,8 @@ class PlanningHost:
         # The learned model's cost for the oracle too: an upper bound (it renders and encodes instead of
         # sampling), kept because the renderer's speed is not measured at start-up as the model's is.
         predictions = body.horizon // ran.time_skip  # a candidate's imagined frames (the request checks it divides)
-        estimate = ex.engine.cost_s(predictions, ran.steps, body.n) * len(body.look_around)  # a rollout per look
+        # a rollout per look, the best plan decoded
+        estimate = ex.engine.cost_s(predictions, ran.steps, body.n, decoded=predictions) * len(body.look_around)
         if kind != "rank":
             estimate *= body.iterations * body.repeats
         return ex.queue.submit(kind, fn, owner=ws.id if ws else None, estimate_s=estimate, on_done=on_done)

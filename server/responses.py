@@ -214,6 +214,11 @@ class DriveStarted(Out):
     workspace: Id
     pose: list[Finite] = Field(..., min_length=3, max_length=3)
     t: int = Field(..., ge=0)
+    step_estimate_s: Finite = Field(..., ge=0, description="seconds a step should take with the hosted model at "
+                                    "these settings, from its measured forward and decode")
+    live: bool = Field(..., description="steps come fast enough to drive live (server.engine.LIVE_STEP_S); false: "
+                                        "each key press waits for its frame")
+    note: str = Field(..., max_length=1024, description="what the drive can deliver, in words")
 
 
 class DriveStepped(Out):

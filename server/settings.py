@@ -62,7 +62,6 @@ class Settings(BaseModel):
                                   "(a folder with config.json) for --official.")
     official_model: str = Field("CDiT-XL/2", pattern=r"^CDiT-[A-Za-z]{1,4}/[0-9]{1,2}$",
                                 description="The CDiT size of the official checkpoint.")
-    official_input_size: int = Field(28, ge=4, le=128, description="Latent size of the official model (224/8).")
     # Datasets usable as start frames and replays: name (an id) -> its data folder, or where its parts lie.
     datasets: dict[Annotated[str, StringConstraints(pattern=NAME_PATTERN)], DatasetSpec] = Field(
         default_factory=dict, max_length=32,

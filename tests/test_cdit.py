@@ -4,7 +4,7 @@ import re
 import pytest
 import torch
 
-from nwm.models.cdit import CDiT, CDiT_models
+from nwm.models.cdit import CDIT_SIZES, CDiT, CDiT_models, size_of
 
 
 def _rel(a, b):
@@ -42,6 +42,11 @@ def test_official_configs_have_the_official_keys_and_shapes(vectors_dir, name, f
     assert ours == _reference_keys(path)
     header = path.read_text().splitlines()[0]  # "# CDiT-S/2, ...; 49227680 parameters"
     assert sum(v.numel() for v in model.parameters()) == int(re.search(r"(\d+) parameters", header).group(1))
+    # the official key list alone tells its size (how `--official` checks a file against --official-model)
+    official = {k: torch.empty(shape, device="meta") for k, shape in _reference_keys(path).items()}
+    layout = {k: v for k, v in CDIT_SIZES[name].items() if k != "num_heads"}   # heads leave no shape of their own
+    assert size_of(official) == {"name": name, **layout, "in_channels": 4, "context_size": 4, "input_size": 28}
+    assert size_of({"blocks.0.x": torch.zeros(1)}) is None                        # not a CDiT's weights
 
 
 def test_context_is_embedded_once_and_forward_matches_split_path():

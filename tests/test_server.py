@@ -449,11 +449,24 @@ def test_drive(client):
     r = client.post("/api/drive/start", json={"workspace": "drive-test", "world": {"family": "yard", "seed": 2},
                                               "settings": {**FAST, "seed": 5}})
     assert r.status_code == 200, r.text
+    assert r.json()["live"] and r.json()["note"].startswith("Live: about")   # the tiny model answers in ms
     s = client.post("/api/drive/step", json={"workspace": "drive-test", "dx": 0.25, "dyaw_deg": 10}).json()
     assert s["t"] == 1 and s["latency_ms"] > 0 and s["frame_png"] and s["truth_png"] and "psnr" in s["metrics"]
     assert np.isclose(s["metric"][2], np.radians(10))
     bad = client.post("/api/drive/step", json={"workspace": "drive-test", "dx": float("1e3")})
     assert bad.status_code == 422
+
+
+def test_drive_says_when_a_model_is_too_slow_to_drive_live(client):
+    """A step's estimate is the cost model's (a forward per denoising step, a decode), from the hosted model's
+    measured speed; over LIVE_STEP_S the drive says it is not live and why."""
+    from server.engine import LIVE_STEP_S, DriveEstimate
+    slow = DriveEstimate.of(21.2, "official-CDiT-XL_2", "ddim", 4)
+    assert not slow.live and slow.note.startswith("Not live: about 21.2 s a step with official-CDiT-XL_2 at ddim 4")
+    assert DriveEstimate.of(0.3, "m", "ddim", 2) == DriveEstimate(0.3, True, "Live: about 0.3 s a step with m at ddim 2.")
+    engine = client.app_state.explorer.engine
+    assert engine.drive_estimate("ddim", 8).step_estimate_s == engine.cost_s(1, 8, 1) < LIVE_STEP_S
+    assert engine.card["drive"]["live"] and engine.card["drive"]["step_estimate_s"] > 0
 
 
 def facing_a_wall(world):
@@ -573,6 +586,41 @@ def test_workspace_flow_and_events(client):
     empty = client.post("/api/workspaces").json()["id"]
     assert client.post(f"/api/workspaces/{empty}/rollout").status_code == 422
     assert client.delete(f"/api/workspaces/{empty}/waypoints/last").status_code == 404
+
+
+def test_a_slow_prediction_reports_its_denoising_steps(client, monkeypatch):
+    """A model slow enough that one frame takes seconds (an official size on a CPU) says how far into the frame
+    its denoising is: ``rollout_progress`` between the ``rollout_frame`` events, with the job's progress; a fast
+    one reports frames only. The estimate counts the measured decode of every frame shown."""
+    import server.engine
+    ex = client.app_state.explorer
+    wid = client.post("/api/workspaces").json()["id"]
+    start = client.get(f"/api/workspaces/{wid}").json()["start"]
+    x, y = start["x"], start["y"]
+    for dx in (0.5, 1.0):
+        client.post(f"/api/workspaces/{wid}/waypoints", json={"x": x + dx, "y": y})
+
+    def events_of_a_rollout(seed: int) -> list[dict]:
+        client.patch(f"/api/workspaces/{wid}", json={"settings": {**FAST, "steps": 4, "seed": seed}})
+        r = client.post(f"/api/workspaces/{wid}/rollout", params={"wait": True})
+        assert r.status_code == 200, r.text
+        events = list(ex.workspaces.get(wid).events)
+        started = max(i for i, e in enumerate(events) if e["type"] == "rollout_started")
+        return [e for e in events[started:] if e["type"] in ("rollout_frame", "rollout_progress")]
+
+    fast = events_of_a_rollout(9)
+    assert fast and {e["type"] for e in fast} == {"rollout_frame"}     # tens of ms a frame: frames only
+    monkeypatch.setattr(server.engine, "DENOISE_PROGRESS_S", 0.0)      # as if every denoising step took seconds
+    slow = events_of_a_rollout(10)
+    n = sum(e["type"] == "rollout_frame" for e in slow)
+    assert n == len(fast) and [e["type"] for e in slow] == (["rollout_progress"] * 3 + ["rollout_frame"]) * n
+    progress = [e for e in slow if e["type"] == "rollout_progress"]
+    assert [e["message"] for e in progress[:3]] == [f"step 1/{n}: denoising {i}/4" for i in (1, 2, 3)]
+    assert [e["progress"] for e in progress[:3]] == [round(i / 4 / n, 4) for i in (1, 2, 3)]
+    engine = ex.engine
+    assert engine.decode_ms > 0 and engine.card["decode_ms_batch1"] == round(engine.decode_ms, 3)
+    assert engine.cost_s(8, 2, 4) - engine.cost_s(8, 2, 4, decoded=0) == pytest.approx(32 * engine.decode_ms / 1000,
+                                                                                    abs=2e-3)
 
 
 # ---------------------------------------------------------------------------------------------- client, config, cli
@@ -714,3 +762,9 @@ def test_a_start_in_or_against_a_wall_is_refused_and_changes_nothing(client):
     moved = {"x": before["x"], "y": before["y"], "yaw": 1.0}
     assert client.patch(f"/api/workspaces/{wid}", json={"start": moved}).status_code == 200
     assert client.get(f"/api/workspaces/{wid}").json()["start"]["yaw"] == pytest.approx(1.0)
+
+
+def test_serve_refuses_a_dataset_given_without_its_folder(tmp_path, capsys):
+    from nwm.cli import main
+    assert main(["serve", "--untrained", "--dataset", "bad", "--data-dir", str(tmp_path)]) == 2
+    assert "give NAME=DIR" in capsys.readouterr().err

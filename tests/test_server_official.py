@@ -1,7 +1,8 @@
-"""Official checkpoints in the explorer: `nwm serve --official PATH --sd-vae DIR` on a tiny synthetic file in the
-official layout (argparse.Namespace args, `ema` and `model`, `_orig_mod.` prefixes) with a stand-in for the
-SD-VAE (diffusers is not installed here), clear messages when files or diffusers are missing, the model card,
-the checkpoint switcher and an A/B of two checkpoints."""
+"""Official checkpoints in the explorer's plumbing: `nwm serve --official PATH --sd-vae DIR` on a tiny synthetic file
+in the official layout (argparse.Namespace args, `ema` and `model`, `_orig_mod.` prefixes) with a stand-in for the
+SD-VAE at 64x64, so that it runs in seconds and without diffusers: the model card, the checkpoint switcher and an A/B
+of two checkpoints. The real path (diffusers' AutoencoderKL at 224x224) is tests/test_official_real.py; the refusals
+of bad input are tests/test_official_checks.py."""
 from __future__ import annotations
 
 import argparse
@@ -57,6 +58,7 @@ def files(tmp_path_factory):
     vae = root / "sd-vae-ft-ema"
     vae.mkdir()
     (vae / "config.json").write_text(json.dumps({"_class_name": "AutoencoderKL"}))
+    (vae / "diffusion_pytorch_model.safetensors").write_bytes(b"")   # never read: the stand-in replaces the VAE
     return ckpt, vae, ema, root
 
 
@@ -67,8 +69,7 @@ def client(files):
     orig = mh.make_sd_vae
     mh.make_sd_vae = lambda path: FakeSDVAE()      # only while the model loads (in the worker)
     app = create_app(Settings(official=str(ckpt), sd_vae=str(vae), official_model="CDiT-Ti/2",
-                              official_input_size=16, data_dir=str(root / "ex"), default_sampler_steps=2,
-                              viser=False))
+                              data_dir=str(root / "ex"), default_sampler_steps=2, viser=False))
     with TestClient(app) as c:
         try:
             end = time.time() + 60
@@ -114,21 +115,3 @@ def test_switcher_card_and_ab_of_two_checkpoints(client):
     names = {m["name"] for m in client.get("/api/models").json()["models"]}
     assert "official-CDiT-Ti_2" in names                    # kept: it can be switched back to
     assert client.post("/api/models/select", json={"name": "official-CDiT-Ti_2"}).json()["source"] == "official"
-
-
-def test_serve_official_clear_messages(files, tmp_path, capsys):
-    from nwm.cli import main
-    ckpt, vae, _, _ = files
-    assert main(["serve", "--official", str(tmp_path / "missing.pth.tar"), "--sd-vae", str(vae),
-                 "--data-dir", str(tmp_path)]) == 2
-    assert "No official checkpoint" in capsys.readouterr().err
-    assert main(["serve", "--official", str(ckpt), "--data-dir", str(tmp_path)]) == 2
-    assert "--sd-vae" in capsys.readouterr().err
-    assert main(["serve", "--official", str(ckpt), "--sd-vae", str(tmp_path), "--data-dir", str(tmp_path)]) == 2
-    assert "No SD-VAE" in capsys.readouterr().err
-    import importlib.util
-    if importlib.util.find_spec("diffusers") is None:
-        assert main(["serve", "--official", str(ckpt), "--sd-vae", str(vae), "--data-dir", str(tmp_path)]) == 2
-        assert "diffusers" in capsys.readouterr().err
-    assert main(["serve", "--untrained", "--dataset", "bad", "--data-dir", str(tmp_path)]) == 2
-    assert "NAME=DIR" in capsys.readouterr().err

@@ -45,7 +45,7 @@ def test_the_queue_is_told_one_prediction_per_time_skip(client, start):
         body = RankRequest(world={"family": "yard", "seed": 5}, start=start, goal=goal, n=8, horizon=8,
                            settings={**FAST, "time_skip": skip})
         job = ex.planner.submit("rank", body)
-        assert job.estimate_s == pytest.approx(ex.engine.cost_s(predictions, FAST["steps"], 8))
+        assert job.estimate_s == pytest.approx(ex.engine.cost_s(predictions, FAST["steps"], 8, decoded=predictions))
         wait_for(lambda: job.status not in ("queued", "running"), 60)
         assert job.status == "done", job.error
 

@@ -216,8 +216,8 @@ def test_sd_vae_adapter_samples_reproducibly_and_rebuilds_from_its_config(tmp_pa
 
     class FakeKL(torch.nn.Module):
         @classmethod
-        def from_pretrained(cls, path, local_files_only):
-            assert local_files_only
+        def from_pretrained(cls, path, local_files_only, **options):
+            assert local_files_only and options == {"low_cpu_mem_usage": False}   # nothing fetched, no accelerate
             return cls()
 
         def encode(self, images):

@@ -2,8 +2,15 @@
 // button click one step; it answers at once, so it waits for the model to be ready rather than queueing.
 import { api } from "./api.js";
 import { FormError } from "./forms.js";
+import { state } from "./page.js";
 
 const $ = (id) => document.getElementById(id);
+// What the server says a step costs (the card's at its default steps, a drive start's at its own): a model too slow
+// to drive live (an official size on a CPU) says so, and a held key then sends one step at a time.
+let estimate = null;
+const cardName = () => state.card && state.card.name;
+const current = () => (estimate && estimate.model === cardName() ? estimate : state.card && state.card.drive);
+const live = () => !current() || current().live;
 
 // ws(): the workspace id; knobSettings(): the sampler settings (a FormError when a field is wrong);
 // ready(): the model host's readiness (GET /api/ready); moved(pose): told where each step stands (null: reset).
@@ -44,6 +51,12 @@ export function setUpDrive(ws, knobSettings, ready, moved) {
   }
   function press(key, repeat) {
     if (!isReady()) return;
+    if (!live()) {
+      // each press waits for its frame
+      if (inFlight === 0) send(key);
+      else $("drive-info").textContent = `${current().note} (a step is on its way)`;
+      return;
+    }
     if (!repeat) {
       heldKey = null;
       if (inFlight < IN_FLIGHT) send(key);
@@ -126,11 +139,14 @@ export function setUpDrive(ws, knobSettings, ready, moved) {
   );
   $("drive-reset").addEventListener("click", async () => {
     try {
-      await api("POST", "/api/drive/start", { workspace: ws(), settings: knobSettings() });
+      const started = await api("POST", "/api/drive/start", { workspace: ws(), settings: knobSettings() });
+      estimate = { ...started, model: cardName() };
       shown = sent; // an answer still on its way belongs to the drive before the reset
       moved(null);
       ["drive-pred", "drive-truth"].forEach((id) => $(id).removeAttribute("src"));
-      $("drive-info").textContent = "reset at the start pose: press a key to drive";
+      $("drive-info").textContent = estimate.live
+        ? "reset at the start pose: press a key to drive"
+        : `reset at the start pose. ${estimate.note}`;
     } catch (e) {
       $("drive-info").textContent = e instanceof FormError ? `Not sent: ${e.message}` : e.message;
     }

@@ -66,6 +66,11 @@ export function followEvents(lostConnection) {
   on("rollout_frame", (d) => {
     $("progress").value = (d.step + 1) / (state.expected || 1);
   });
+  on("rollout_progress", (d) => {
+    // a slow model (seconds a frame) says how far into the frame its denoising is
+    $("progress").value = d.progress;
+    $("job-info").textContent = d.message;
+  });
   on("rollout_done", onRolloutDone);
   on("rollout_failed", (d) => {
     $("cancel").disabled = true;

@@ -75,6 +75,7 @@ export async function refreshModel() {
     $("warning").hidden = !card.warning;
     $("warning").textContent = card.warning || "";
     state.card = card;
+    if (card.drive && !card.drive.live) $("drive-info").textContent = card.drive.note; // before a key says so
     charts.renderCard($("model-card"), card);
     labelModelDefault(card);
   } catch (e) {

@@ -97,14 +97,15 @@ class SDVAE(nn.Module):
         try:
             from diffusers.models import AutoencoderKL
         except ImportError as e:
-            raise RuntimeError("The SD-VAE needs diffusers: pip install 'nwm-explorer[sdvae]' "
-                               "(or pip install diffusers safetensors).") from e
+            raise RuntimeError(f"The SD-VAE at {path} loads through diffusers, which is not installed: "
+                               "pip install -e '.[official]'.") from e
         path = Path(path)
         if not (path / "config.json").is_file():
             raise FileNotFoundError(
                 f"No SD-VAE at {path}: expected a local copy of stabilityai/sd-vae-ft-ema "
                 "(config.json and diffusion_pytorch_model.safetensors or .bin).")
-        self.vae = AutoencoderKL.from_pretrained(str(path), local_files_only=True)
+        # low_cpu_mem_usage needs accelerate, which is no dependency: saying so spares diffusers' warning
+        self.vae = AutoencoderKL.from_pretrained(str(path), local_files_only=True, low_cpu_mem_usage=False)
         self.path, self.sample_posterior = str(path), sample_posterior
         self.image_size = 224
 

@@ -19,6 +19,7 @@ rel_t (N,), output (N, 8, 28, 28).
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import torch
@@ -311,32 +312,31 @@ class CDiT(nn.Module):
 #                                  CDiT configs                                 #
 #################################################################################
 
-def CDiT_XL_2(**kwargs):
-    return CDiT(depth=28, hidden_size=1152, patch_size=2, num_heads=16, **kwargs)
-
-
-def CDiT_L_2(**kwargs):
-    return CDiT(depth=24, hidden_size=1024, patch_size=2, num_heads=16, **kwargs)
-
-
-def CDiT_B_2(**kwargs):
-    return CDiT(depth=12, hidden_size=768, patch_size=2, num_heads=12, **kwargs)
-
-
-def CDiT_S_2(**kwargs):
-    return CDiT(depth=12, hidden_size=384, patch_size=2, num_heads=6, **kwargs)
-
-
-# Small configs for a 2-core CPU (64 tokens per frame from 4x16x16 latents at patch 2).
-def CDiT_Ti_2(**kwargs):
-    return CDiT(depth=6, hidden_size=192, patch_size=2, num_heads=3, **kwargs)
-
-
-def CDiT_XS_2(**kwargs):
-    return CDiT(depth=8, hidden_size=256, patch_size=2, num_heads=4, **kwargs)
-
-
-CDiT_models = {
-    "CDiT-XL/2": CDiT_XL_2, "CDiT-L/2": CDiT_L_2, "CDiT-B/2": CDiT_B_2, "CDiT-S/2": CDiT_S_2,
-    "CDiT-XS/2": CDiT_XS_2, "CDiT-Ti/2": CDiT_Ti_2,
+# name -> the layout each size is built with: the official four, then two small ones for a 2-core CPU (64
+# tokens per frame from 4x16x16 latents at patch 2). The hidden size and depth tell every size apart.
+CDIT_SIZES = {
+    "CDiT-XL/2": dict(depth=28, hidden_size=1152, patch_size=2, num_heads=16),
+    "CDiT-L/2": dict(depth=24, hidden_size=1024, patch_size=2, num_heads=16),
+    "CDiT-B/2": dict(depth=12, hidden_size=768, patch_size=2, num_heads=12),
+    "CDiT-S/2": dict(depth=12, hidden_size=384, patch_size=2, num_heads=6),
+    "CDiT-XS/2": dict(depth=8, hidden_size=256, patch_size=2, num_heads=4),
+    "CDiT-Ti/2": dict(depth=6, hidden_size=192, patch_size=2, num_heads=3),
 }
+CDiT_models = {name: functools.partial(CDiT, **size) for name, size in CDIT_SIZES.items()}
+
+
+def size_of(state_dict: dict) -> dict | None:
+    """The layout a CDiT state dict (prefixes stripped) was built with, read from its shapes: ``name`` (its
+    CDIT_SIZES entry, None for a layout none has), depth, hidden_size, patch_size, in_channels, context_size and
+    input_size (the latent's side). None when the weights are not a CDiT's at all."""
+    patch, pos = state_dict.get("x_embedder.proj.weight"), state_dict.get("pos_embed")
+    if patch is None or pos is None or patch.dim() != 4 or pos.dim() != 3:
+        return None
+    depth = len({key.split(".")[1] for key in state_dict if key.startswith("blocks.")})
+    hidden, in_channels, patch_size = int(patch.shape[0]), int(patch.shape[1]), int(patch.shape[2])
+    found = {"depth": depth, "hidden_size": hidden, "patch_size": patch_size, "in_channels": in_channels,
+             "context_size": int(pos.shape[0]) - 1, "input_size": math.isqrt(int(pos.shape[1])) * patch_size}
+    found["name"] = next((name for name, size in CDIT_SIZES.items()
+                          if (size["depth"], size["hidden_size"], size["patch_size"]) == (depth, hidden, patch_size)),
+                         None)
+    return found

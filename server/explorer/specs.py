@@ -137,18 +137,20 @@ class Specs:
             raise ExplorerError(503, "The model is still loading; try again in a few seconds.")
 
     def submit_rollout(self, spec: RolloutSpec, *, seeded: bool, owner: Optional[str] = None,
-                       on_frame: Optional[Callable[[int], None]] = None,
+                       on_progress: Optional[Callable[[float, str, Optional[int]], None]] = None,
                        on_done: Optional[Callable[[Job], None]] = None) -> Job:
-        """Queue a rollout. Only seeded requests are cached (an unseeded one got a fresh seed)."""
+        """Queue a rollout. Only seeded requests are cached (an unseeded one got a fresh seed). ``on_progress(
+        fraction, message, frame)`` follows the job's progress: ``frame`` the prediction just made, None within one
+        (a slow model's denoising steps)."""
         self.check_ready()
 
         def fn(ctx):
-            if on_frame is not None:
+            if on_progress is not None:
                 orig = ctx.progress
 
                 def progress(done, total, message="", **data):
                     orig(done, total, message, **data)
-                    on_frame(int(data.get("step", done - 1)))
+                    on_progress(done / total, message, data.get("step"))
                 ctx.progress = progress
             return self.engine.rollout(ctx, spec)
         return self.queue.submit("rollout", fn, owner=owner, cache_key=("rollout:" + spec.key()) if seeded else None,
@@ -196,9 +198,12 @@ class Specs:
                     ws.job_id = None
                 ws.emit("rollout_failed", job_id=job.id, status=job.status, error=job.error)
 
-        def on_frame(i: int):
-            ws.emit("rollout_frame", step=i, n=n_pred)
-        job = self.submit_rollout(spec, seeded=seeded, owner=ws.id, on_frame=on_frame, on_done=on_done)
+        def on_progress(fraction: float, message: str, frame: Optional[int]):
+            if frame is None:
+                ws.emit("rollout_progress", progress=round(fraction, 4), message=message)
+            else:
+                ws.emit("rollout_frame", step=frame, n=n_pred)
+        job = self.submit_rollout(spec, seeded=seeded, owner=ws.id, on_progress=on_progress, on_done=on_done)
         with ws.lock:
             if not job.done:
                 ws.job_id = job.id

@@ -21,7 +21,9 @@ def start(body: DriveStart, ex: ExplorerDep):
     if body.start is not None:
         ex.set_start(ws, body.start.as_list())
     ex.update_settings(ws, **body.settings.model_dump(include={"sampler", "steps", "timestep_spacing", "seed"}))
-    return {"workspace": ws.id, "pose": ex.drive_reset(ws), "t": 0}
+    estimate = ex.engine.drive_estimate(ws.settings.sampler, ws.settings.steps)
+    return R.DriveStarted(workspace=ws.id, pose=ex.drive_reset(ws), t=0, step_estimate_s=estimate.step_estimate_s,
+                          live=estimate.live, note=estimate.note)
 
 
 @router.post("/step", response_model=R.DriveStepped, summary="One step: (dx, dy [m], dyaw [deg], time shift k) -> the imagined frame")
