@@ -48,7 +48,8 @@ TARGETS = {  # issue 22, in the page on this 2-core CPU (medians); idle: "keep t
     # a held key drives at the world's speed since issue 39: one step per frame of world time, 4 Hz at k = 1
     "live_drive_updates_per_s": (">=", 3.8),
     "rollout_8_s": ("<=", 1.0),
-    "rollout_8_meter_s": ("<=", 1.5),   # issue 40: with the meter's samples (S = 4 by default)
+    "rollout_8_meter_s": ("<=", 1.5),   # issue 40: with the meter on (its box: the calibrated S, 2 for embedded-ti)
+    "rollout_8_meter_s4_s": ("<=", 1.5),   # issue 40's S = 4, which the validation world found no better than 2
     "rank_16_s": ("<=", 3.0),
     "cem_defaults_s": ("<=", 8.0),
     "idle_chromium_cores": ("<=", 0.10),
@@ -267,8 +268,9 @@ PLAN_SHOWN = "([prev, kind]) => { const r = window.__bench.latest('%s'); return 
 
 ACTIONS = {  # button (id, its name), shown when, its argument from the last result's id, job POST, result GET
     "rollout_8": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
-    # issue 40: the same with the hallucination meter on, 4 samples
+    # issue 40: the same with the hallucination meter on (the calibrated S), then at 4 samples
     "rollout_8_meter": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
+    "rollout_8_meter_s4": (("#rollout", "Roll out"), ROLLOUT_SHOWN, lambda prev: prev, r"/rollout$", ROLLOUTS),
     "rank_16": (("#rank", "Rank samples"), PLAN_SHOWN, lambda prev: [prev, "rank"], r"/workspaces/[^/]+/rank$", RESULTS),
     "cem_defaults": (("#plan", "Plan (CEM)"), PLAN_SHOWN, lambda prev: [prev, "plan"], r"/workspaces/[^/]+/plan$", RESULTS),
 }
@@ -361,8 +363,10 @@ def run_page(server: Server, args, out: dict, loads: list):
             path = path_of_8(page, server, wid, args.step_timeout)
             out["settings"]["path"] = {"predictions": path["predictions"], "cost_s_estimate": path.get("cost_s")}
             for name in ACTIONS:
-                if name == "rollout_8_meter":   # the issue's figure: S = 4 (the calibrated S, 2, costs less)
+                if name == "rollout_8_meter":   # the box: the calibrated S
                     page.locator("#meter").check()
+                    out["settings"]["meter_samples"] = int(page.locator("#samples").input_value())
+                if name == "rollout_8_meter_s4":
                     page.locator("#samples").fill("4")
                     page.locator("#samples").dispatch_event("change")
                 if name == "rank_16":

@@ -10,7 +10,7 @@ untrained: false
 #   embedded: data/embedded
 #   mybot: {path: datasets/mybot, splits: data_splits/mybot, data_config: config/data_config.yaml, dataset: mybot}
 torch_threads: 1         # 1: two threads ran 11-50x slower on a busy 2-core CPU
-# compile_batches: [1, 16, 32]   # with --compile: graphs built after ready, in this order (default [1]; others run eager)
+# compile_batches: [1, 16, 32]   # with --compile: graphs built after ready, in this order (default [1, 2, 4]; others run eager)
 queue_size: 8            # waiting jobs; more -> 503 with Retry-After
 job_timeout_s: 300
 retry_after_s: 5

@@ -80,8 +80,9 @@ class Settings(BaseModel):
                           "ready, in the background (eager until then); `make serve` turns it on")
     precision: Literal[PRECISIONS] = Field("auto", description="auto: bf16 where it measured faster")
     compile_batches: list[Annotated[int, Field(ge=1, le=512)]] = Field(
-        default_factory=lambda: [1], max_length=8,
-        description="batch sizes compiled with compile on, in this order (batch 1: the drive and rollouts), "
+        default_factory=lambda: [1, 2, 4], max_length=8,
+        description="batch sizes compiled with compile on, in this order (batch 1: the drive and rollouts; 2 and 4: "
+                    "rollouts with the hallucination meter's samples), "
                     "after the server is ready, in the background; a size runs eager until its graph is built, "
                     "and any size not listed always (1.3x slower at 16-32 on a 2-core AVX2 CPU; "
                     "docs/performance.md)")

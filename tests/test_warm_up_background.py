@@ -189,7 +189,7 @@ def test_the_page_says_ready_while_speeding_up_and_then_ready(tmp_path, fake_com
             badge = "document.getElementById('ready-badge')"
             page.wait_for_function(f"{badge}.textContent === 'ready · speeding up'", timeout=30_000)
             title = page.locator("#ready-badge").get_attribute("title")
-            assert "compiling its graphs for batch 1 in the background" in title
+            assert "compiling its graphs for batch 1, 2, 4 in the background" in title   # the default sizes
             assert not page.locator(".drive-keys button").first.is_disabled()   # usable meanwhile
             rec.gate.set()
             page.wait_for_function(f"{badge}.textContent === 'ready'", timeout=30_000)
