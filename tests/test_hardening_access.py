@@ -25,7 +25,7 @@ from starlette.websockets import WebSocketDisconnect  # noqa: E402
 from polling import wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings, SettingsError  # noqa: E402
-from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
+from viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TOKEN = "hardening-token-0123456789"

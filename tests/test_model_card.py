@@ -148,7 +148,7 @@ def test_a_record_without_intervals_gives_binomial_ones_and_a_foreign_record_is_
 def test_the_scene_s_model_tab_shows_the_summary_and_headline_figures(client):
     from polling import wait_for
     from server.scene.tab_model import card_markdown
-    from server.viser_protocol import SUBPROTOCOL, ProtocolClient
+    from viser_protocol import SUBPROTOCOL, ProtocolClient
     card = client.post("/api/models/select", json={"name": "embedded-ti"}).json()   # hosted, or kept and hosted again
     text = card_markdown(card)
     assert card["summary"] in text and all(f["said"] in text for f in card["headline"])

@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient  # noqa: E402
 from polling import wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
-from server.viser_protocol import SUBPROTOCOL, ProtocolClient, gui_click_message  # noqa: E402
+from viser_protocol import SUBPROTOCOL, ProtocolClient, gui_click_message  # noqa: E402
 
 
 @pytest.fixture(scope="module")

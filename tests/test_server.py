@@ -484,7 +484,7 @@ def facing_a_wall(world):
 
 def test_drive_stops_at_a_wall_and_counts_the_bumps(client):
     from nwm.worlds import ROBOT_RADIUS, make_map
-    from server.viser_protocol import SUBPROTOCOL, ProtocolClient
+    from viser_protocol import SUBPROTOCOL, ProtocolClient
     from polling import wait_for
     world = make_map("rooms", 3)
     start, free_run = facing_a_wall(world)

@@ -119,7 +119,7 @@ def test_replay_recorded_trajectory_beside_real_frames(client):
 
 
 def test_workspace_dataset_start_scene_and_replay(client):
-    from server.viser_protocol import SUBPROTOCOL, ProtocolClient
+    from viser_protocol import SUBPROTOCOL, ProtocolClient
     ex, scene = client.app_state.explorer, client.app_state.scene
     wid = "tab-dataset"
     with client.websocket_connect(f"/viser/ws/{wid}", subprotocols=[SUBPROTOCOL]) as sock:

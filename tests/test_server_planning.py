@@ -16,7 +16,7 @@ from polling import wait_for  # noqa: E402
 from test_page_contract import ranking_table_reads  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings  # noqa: E402
-from server.viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
+from viser_protocol import SUBPROTOCOL, ProtocolClient  # noqa: E402
 
 FAST = {"sampler": "ddim", "steps": 2, "seed": 3}
 
@@ -306,7 +306,7 @@ def test_oracle_cem_plans_on_the_true_views(client, start):
 
 
 def test_page_and_scene_send_the_world_model_with_their_plans(client):
-    from server.viser_protocol import gui_click_message
+    from viser_protocol import gui_click_message
     from viser._messages import GuiUpdateMessage
     ex, scene, wid = client.app_state.explorer, client.app_state.scene, "plan-oracle"
     assert client.get("/api/options").json()["world_models"] == ["model", "oracle"]

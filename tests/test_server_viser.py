@@ -14,7 +14,7 @@ from starlette.websockets import WebSocketDisconnect  # noqa: E402
 from polling import serve_on_loopback, wait_for, wait_ready  # noqa: E402
 from server.app import create_app  # noqa: E402
 from server.settings import Settings, SettingsError  # noqa: E402
-from server.viser_protocol import SUBPROTOCOL, ProtocolClient, click_message, gui_click_message  # noqa: E402
+from viser_protocol import SUBPROTOCOL, ProtocolClient, click_message, gui_click_message  # noqa: E402
 
 TOKEN = "test-token-0123456789abcdef"
 

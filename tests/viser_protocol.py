@@ -1,4 +1,4 @@
-"""A small protocol-level viser 1.1.1 client (no browser) for tests and benchmarks.
+"""A small protocol-level viser 1.1.1 client (no browser) for the tests.
 
 Server -> client frames: [u64 inner_len][u64 zstd_len][zstd(msgpack {"messages": [...]})][pad][binary];
 client -> server: msgpack(Message.as_serializable_dict()). The client sends a ViewerCameraMessage first
