@@ -44,7 +44,6 @@ MAX_RESULTS = 32
 # Planning imagines the goal frame in one prediction: on the validation world the energies ranked NoMaD's samples
 # better so than through 8 imagined frames (docs/planning-validation.md, Which similarity), at an eighth of the cost.
 PLANNING_TIME_SKIP = 8
-SELECTED_COLOUR = (245, 158, 11)   # the page's highlight (web/style.css, #f59e0b)
 
 
 @dataclass
@@ -76,7 +75,7 @@ class PlanningHost:
     def __init__(self, explorer):
         self.explorer = explorer
         self._policy_source = None
-        self.results: BoundedCache[str, dict] = BoundedCache(MAX_RESULTS)
+        self.results: BoundedCache[str, PlanningResult] = BoundedCache(MAX_RESULTS)
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------------ data
@@ -348,71 +347,3 @@ class PlanningHost:
         """Tell the workspace's views which candidate the page's ranking table selected (the scene rings it)."""
         self._candidate(ws, index, plan_id)
         ws.emit("candidate_selected", plan_id=plan_id, index=index)
-
-    # ------------------------------------------------------------------ viser drawing
-    def draw(self, view, kind: str, data: dict) -> None:
-        from server.scene import plot_curve
-        from server.scene.draw import draw_fan
-        sc = view.client.scene
-        if kind == "plan_progress":
-            pop = np.asarray(data["population"])
-            i = data["iteration"]
-            elites = set(data["elites"])
-            segs, cols = [], []
-            for k, poses in enumerate(pop):
-                pts = np.concatenate([np.asarray(view.ws.start)[None, :2], poses[:, :2]], 0)
-                for a, b in zip(pts[:-1], pts[1:]):
-                    segs.append([[*a, 0.08 + 0.02 * i], [*b, 0.08 + 0.02 * i]])
-                    cols.append([[30, 120, 255]] * 2 if k in elites else [[170, 170, 170]] * 2)
-            if segs:
-                sc.add_line_segments(f"/plan/iter{i}", np.asarray(segs, np.float32), np.asarray(cols, np.uint8),
-                                     thickness=0.015)
-            view.md_plan.content = f"CEM iteration {i + 1}: best energy {data['best']:.4f} (elites blue)"
-            return
-        record = self.get(data.get("plan_id"))
-        if record is None:
-            return
-        res = record.json
-        if kind == "rank_done":
-            sc.remove_by_name("/fan")
-            sc.remove_by_name("/fan_ends")
-        else:
-            sc.remove_by_name("/plan/final")
-        root = "/fan" if kind == "rank_done" else "/plan/cands"
-        if kind == "plan_done":
-            sc.remove_by_name(root)
-        start = np.asarray(res["start"])
-        knobs = draw_fan(sc, root, start, res["candidates"], res["best"], knobs=kind == "rank_done")
-        for i, knob in knobs.items():   # click the end of a sample to see its rollout
-            view.clickable(knob, lambda i=i, ws=view.ws: self.rollout_candidate(ws, i))
-        if kind == "plan_done" and "plan" in res:
-            pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
-            sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),
-                                      thickness=0.07, color=(0, 200, 90), curve_type="catmullrom", tension=0.0)
-        es = [c["energy"] for c in res["candidates"]]
-        fin = [e for e in es if e is not None]
-        lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
-        order = sorted(range(len(es)), key=lambda i: np.inf if es[i] is None else es[i])
-        view.img_energy.image = plot_curve({"energy": ([es[i] if es[i] is not None else hi for i in order],
-                                                       (200, 60, 40), lo, hi)},
-                                           title="energy of each candidate, sorted (low = best)")
-        view.md_plan.content = (f"{res['message']}  \nbest #{res['best']} (gold), energy "
-                                f"{es[res['best']] if es[res['best']] is not None else 'inf'}; "
-                                f"green = low, red = high, grey = violates")
-
-    def draw_selected(self, view, data: dict) -> None:
-        """The candidate the page's ranking table selected: amber, over the fan, with a ring at its end (the
-        colour the page's table and minimap give it)."""
-        sc = view.client.scene
-        sc.remove_by_name("/fan_selected")
-        record = self.get(data["plan_id"])
-        if record is None:
-            return
-        res = record.json
-        poses = res["plan"]["poses"] if data["index"] == -1 else res["candidates"][data["index"]]["poses"]
-        pts = np.concatenate([np.asarray(res["start"])[None, :2], np.asarray(poses)[:, :2]], 0)
-        sc.add_spline_catmull_rom("/fan_selected/path", np.concatenate([pts, np.full((len(pts), 1), 0.14)], 1),
-                                  thickness=0.1, color=SELECTED_COLOUR, curve_type="catmullrom", tension=0.0)
-        sc.add_icosphere("/fan_selected/end", radius=0.11, color=SELECTED_COLOUR,
-                         position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.14))
-        view.md_plan.content = f"Selected candidate #{data['index']} (amber), from the page's ranking table."

@@ -1,6 +1,6 @@
 """The Plan tab: rank policy samples toward the goal, plan with CEM under a constraint preset, with the
-learned model or the oracle (the true views), clear the forbidden zones, roll out a candidate; the planner
-(``server.planning_host``) draws the fans and populations and fills this tab's energy plot and text."""
+learned model or the oracle (the true views), clear the forbidden zones, roll out a candidate; it draws the
+planner's (``server.planning_host``) fans and populations and fills its energy plot and text from them."""
 from __future__ import annotations
 
 from typing import get_args
@@ -15,6 +15,7 @@ from server.scene.base import ViewBase
 NO_PRESET = "none"
 PLAN_HINT = "Set a goal (Click adds: goal), then rank or plan."
 BLANK_ENERGIES = np.full((120, 300, 3), 255, np.uint8)
+SELECTED_COLOUR = (245, 158, 11)   # the page's highlight (web/style.css, #f59e0b)
 
 
 class PlanTab(ViewBase):
@@ -128,12 +129,79 @@ class PlanTab(ViewBase):
         if planner is None:
             return
         if kind == "candidate_selected":
-            planner.draw_selected(self, data)
+            self.draw_selected(data)
+        elif kind == "plan_progress":
+            self.draw_population(data)
         else:
             self.client.scene.remove_by_name("/fan_selected")   # a new result: nothing of it is selected yet
-            planner.draw(self, kind, data)
+            self.draw_result(kind, planner.get(data.get("plan_id")))
         self.planning_drawn = True
         draw.set_rollout_aside(self.client.scene, True)
         record = planner.get(data.get("plan_id"))   # none for a CEM iteration
         if record is not None:
             self.show_preset(record.json["preset"])
+
+    def draw_population(self, data: dict) -> None:
+        """A CEM iteration: its population, the elites blue, a little higher each iteration."""
+        pop, i, elites = np.asarray(data["population"]), data["iteration"], set(data["elites"])
+        segs, cols = [], []
+        for k, poses in enumerate(pop):
+            pts = np.concatenate([np.asarray(self.ws.start)[None, :2], poses[:, :2]], 0)
+            for a, b in zip(pts[:-1], pts[1:]):
+                segs.append([[*a, 0.08 + 0.02 * i], [*b, 0.08 + 0.02 * i]])
+                cols.append([[30, 120, 255]] * 2 if k in elites else [[170, 170, 170]] * 2)
+        if segs:
+            self.client.scene.add_line_segments(f"/plan/iter{i}", np.asarray(segs, np.float32),
+                                                np.asarray(cols, np.uint8), thickness=0.015)
+        self.md_plan.content = f"CEM iteration {i + 1}: best energy {data['best']:.4f} (elites blue)"
+
+    def draw_result(self, kind: str, record) -> None:
+        """A ranking's fan (its ends clickable: the candidate's rollout) or a plan's candidates and final path,
+        and the energies, sorted."""
+        if record is None:
+            return
+        sc, res = self.client.scene, record.json
+        if kind == "rank_done":
+            sc.remove_by_name("/fan")
+            sc.remove_by_name("/fan_ends")
+        else:
+            sc.remove_by_name("/plan/final")
+        root = "/fan" if kind == "rank_done" else "/plan/cands"
+        if kind == "plan_done":
+            sc.remove_by_name(root)
+        start = np.asarray(res["start"])
+        knobs = draw.draw_fan(sc, root, start, res["candidates"], res["best"], knobs=kind == "rank_done")
+        planner = self.explorer.planner
+        for i, knob in knobs.items():   # click the end of a sample to see its rollout
+            self.clickable(knob, lambda i=i, ws=self.ws: planner.rollout_candidate(ws, i))
+        if kind == "plan_done" and "plan" in res:
+            pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
+            sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),
+                                      thickness=0.07, color=(0, 200, 90), curve_type="catmullrom", tension=0.0)
+        es = [c["energy"] for c in res["candidates"]]
+        fin = [e for e in es if e is not None]
+        lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
+        order = sorted(range(len(es)), key=lambda i: np.inf if es[i] is None else es[i])
+        self.img_energy.image = draw.plot_curve({"energy": ([es[i] if es[i] is not None else hi for i in order],
+                                                            (200, 60, 40), lo, hi)},
+                                                title="energy of each candidate, sorted (low = best)")
+        self.md_plan.content = (f"{res['message']}  \nbest #{res['best']} (gold), energy "
+                                f"{es[res['best']] if es[res['best']] is not None else 'inf'}; "
+                                f"green = low, red = high, grey = violates")
+
+    def draw_selected(self, data: dict) -> None:
+        """The candidate the page's ranking table selected: amber, over the fan, with a ring at its end (the
+        colour the page's table and minimap give it)."""
+        sc = self.client.scene
+        sc.remove_by_name("/fan_selected")
+        record = self.explorer.planner.get(data["plan_id"])
+        if record is None:
+            return
+        res = record.json
+        poses = res["plan"]["poses"] if data["index"] == -1 else res["candidates"][data["index"]]["poses"]
+        pts = np.concatenate([np.asarray(res["start"])[None, :2], np.asarray(poses)[:, :2]], 0)
+        sc.add_spline_catmull_rom("/fan_selected/path", np.concatenate([pts, np.full((len(pts), 1), 0.14)], 1),
+                                  thickness=0.1, color=SELECTED_COLOUR, curve_type="catmullrom", tension=0.0)
+        sc.add_icosphere("/fan_selected/end", radius=0.11, color=SELECTED_COLOUR,
+                         position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.14))
+        self.md_plan.content = f"Selected candidate #{data['index']} (amber), from the page's ranking table."
