@@ -72,14 +72,16 @@ def report_lines(report) -> list[str]:
              f"trajectories:  {report.trajectories}, {report.frames} frames"
              + (" (per trajectory: min {}, median {}, max {})".format(*report.lengths) if report.lengths else ""),
              f"image sizes:   {', '.join(f'{size} ({n})' for size, n in report.image_sizes.items()) or 'none read'}"
-             f" (first frame of {sum(report.image_sizes.values())} trajectories)"]
+             f" (first frame of {sum(report.image_sizes.values())} trajectories), image_transform "
+             f"{report.image_transform or 'unknown'}"]
     if report.measured_spacing is not None:
         configured = f"{report.config_spacing:g}" if report.config_spacing is not None else "unknown"
-        lines.append(f"spacing:       {report.measured_spacing:.3g} m per frame measured (median step), "
-                     f"metric_waypoint_spacing {configured}")
+        lines.append(f"spacing:       {report.measured_spacing:.3g} m per frame measured (median moving step: "
+                     f"the rule for metric_waypoint_spacing), metric_waypoint_spacing {configured}")
     if report.heading_cos is not None:
         lines.append(f"heading:       median cos(travel, yaw) {report.heading_cos:+.2f} (+1 expected), "
-                     f"travel {report.heading_offset_deg:+.0f} degrees from yaw on average")
+                     f"travel {report.heading_offset_deg:+.0f} degrees from yaw on average; "
+                     f"{len(report.against_heading)} trajectories against their heading")
     lines.append(f"splits:        {source.splits}: "
                  + (", ".join(f"{s.name} {s.count}" + (f" ({len(s.missing)} missing on disk)" if s.missing else "")
                               for s in report.splits) or "none")
@@ -94,7 +96,10 @@ def run_data_splits(args) -> int:
     try:
         source = DataSource.from_options(args.data, args.splits)
         counts = source.write_splits(args.test_fraction, args.seed, overwrite=args.overwrite)
-    except (FileNotFoundError, FileExistsError, ValueError) as error:
+    except FileExistsError as kept:   # splits already made: kept as they are, which is what a rerun wants
+        print(f"kept: {kept}")
+        return 0
+    except (FileNotFoundError, ValueError) as error:
         print(f"error: {error}")
         return 1
     print(f"wrote {source.splits}/train ({counts['train']} trajectories) and {source.splits}/test "

@@ -191,6 +191,11 @@ def evaluate_one_shot(wm, split: TrajectorySplit, mean_img: torch.Tensor, settin
             "true_nearer_fraction": float(np.mean((true_err < shuf_err) + 0.5 * (true_err == shuf_err))),
             "error_ratio": float(shuf_err.mean() / max(true_err.mean(), 1e-12)),
         }
+    result["examples"] = {"requested": settings.n_one_shot, "scored": len(ds)}
+    if len(ds) < settings.n_one_shot:   # the split has fewer windows than asked for: say how many, and why
+        result["examples"]["why"] = (
+            f"the test split ({len(split.names)} trajectories) holds {len(ds)} windows of {ds.context_size} context "
+            f"and {int(max(settings.horizons))} future frames, one every 8 frames; all of them were scored")
     result["_examples"] = examples
     result["_books"] = books  # per-example scores, for differences against another model on the same examples
     return result

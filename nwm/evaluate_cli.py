@@ -155,6 +155,9 @@ def run_eval(args) -> int:
     results = evaluate(wm, data, train_data=train, image_size=wm.autoencoder.image_size, settings=settings,
                        out_dir=args.out, weights=weight_files(args))
     print(format_table(results))
+    examples = results["one_shot"]["examples"]
+    if examples["scored"] < examples["requested"]:
+        print(f"--n {examples['requested']}: scored {examples['scored']}, as {examples['why']}")
     print(f"wrote {Path(args.out) / 'eval.json'} and {Path(args.out) / 'rollouts.png'}")
     return 0
 

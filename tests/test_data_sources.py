@@ -141,27 +141,77 @@ def test_check_reports_the_project_layout(world, capsys):
     assert "trajectories:  4, 48 frames" in text and "16x16 (4)" in text and "train 2, test 2" in text
 
 
-def _copy_with_poses(official, tmp_path, change):
-    """A copy of the official dataset's data folder whose poses ``change`` rewrote."""
+def _copy_with_poses(official, tmp_path, change, only=None):
+    """A copy of the official dataset's data folder whose poses ``change`` rewrote (in the trajectories named in
+    ``only``; default every one)."""
     import shutil
     data = tmp_path / "data"
     shutil.copytree(official / "datasets" / NAME, data)
-    for folder in data.iterdir():
-        poses = change(arc(24, 0.0))
+    for folder in sorted(data.iterdir()):
+        poses = arc(24, 0.0)
+        poses = change(poses) if only is None or folder.name in only else poses
         (folder / "traj_data.pkl").write_bytes(pickle.dumps({"position": poses[:, :2], "yaw": poses[:, 2]}))
     return data
 
 
 @pytest.mark.parametrize("change, expected", [
-    (lambda p: np.c_[p[:, :2], p[:, 2] + math.pi], "moves against its heading"),
     (lambda p: np.c_[p[:, :2], p[:, 2] - math.pi / 2], "about 90 degrees away from its heading"),
     (lambda p: np.c_[p[:, :2], np.degrees(p[:, 2]) + 360], "beyond 2 pi: it may be in degrees"),
     (lambda p: np.c_[p[:, :2] * 3, p[:, 2]], "median 0.6 m per frame but metric_waypoint_spacing is 0.2"),
+    # 1.2x: what a generator's mean step (stops counted) against the median moving step came to
+    (lambda p: np.c_[p[:, :2] * 1.2, p[:, 2]], "(1.20x, more than 10% off): actions are divided by the spacing, so "
+                                               "set it to 0.24, the median moving step"),
 ])
 def test_check_warns_of_wrong_yaw_conventions_and_spacing(official, tmp_path, change, expected):
     report = check_data(DataSource.from_options(*options(official, data=_copy_with_poses(official, tmp_path, change))))
     assert report.ok and [p.level for p in report.problems] == ["warning"] * len(report.problems)
     assert any(expected in p.message for p in report.problems), report.problems
+
+
+FLIP = lambda p: np.c_[p[:, :2], p[:, 2] + math.pi]   # noqa: E731  (yaw off by 180 degrees)
+
+
+def test_check_names_the_trajectories_that_move_against_their_heading(official, tmp_path, capsys):
+    """A median over every step hides a few flipped trajectories (2 of 6 here, 5 of 120 in a user's data)."""
+    flipped = [f"{NAME}_run01", f"{NAME}_run04"]
+    data = _copy_with_poses(official, tmp_path, FLIP, only=flipped)
+    report = check_data(DataSource.from_options(*options(official, data=data)))
+    assert report.ok and report.heading_cos > 0.99 and report.against_heading == flipped
+    assert [p.message for p in report.problems if "against" in p.message] == [
+        f"2 of 6 trajectories move against their heading (yaw off by 180 degrees, or driven backwards): "
+        f"{', '.join(flipped)}; fix or leave them out of the splits"]
+
+
+def test_check_fails_when_most_steps_move_against_their_heading(official, tmp_path, capsys):
+    data = _copy_with_poses(official, tmp_path, FLIP)
+    assert main(check_args(official, data=data)) == 1
+    text = capsys.readouterr().out
+    assert "error: the robot moves against its heading in 100% of its moving steps" in text
+    assert "in 6 of 6 trajectories" in text and text.rstrip().endswith("1 error(s)")
+
+
+def test_check_warns_when_the_official_crop_would_cut_the_frames(official, tmp_path):
+    """Square frames under the official transform (no image_transform in the data config) lose a quarter to the
+    4:3 crop and are stretched; with image_transform: resize, or 4:3 frames, nothing is said."""
+    import shutil
+
+    import cv2
+    data = tmp_path / "data"
+    shutil.copytree(official / "datasets" / NAME, data)
+    for frame in data.glob("*/*.jpg"):
+        cv2.imwrite(str(frame), np.zeros((40, 40, 3), np.uint8))
+    square = check_data(DataSource.from_options(*options(official, data=data)))
+    assert square.image_transform == "official" and square.image_sizes == {"40x40": 6}
+    assert any(p.message.startswith("frames of 40x40 are not 4:3") and "cutting 25% of 40x40" in p.message
+               and "image_transform: resize" in p.message for p in square.problems), square.problems
+    config = yaml.safe_load((official / "config" / "data_config.yaml").read_text())
+    config[NAME]["image_transform"] = "resize"
+    resized = tmp_path / "data_config.yaml"
+    resized.write_text(yaml.safe_dump(config))
+    report = check_data(DataSource.from_options(*options(official, data=data, data_config=resized)))
+    assert report.image_transform == "resize" and not [p for p in report.problems if "4:3" in p.message]
+    four_three = check_data(DataSource.from_options(*options(official)))
+    assert not [p for p in four_three.problems if "4:3" in p.message]
 
 
 def test_check_finds_split_and_file_problems(official, tmp_path, capsys):
@@ -189,10 +239,11 @@ def test_splits_writes_a_seeded_random_split_and_keeps_existing_ones(official, t
     data = official / "datasets" / NAME
     out = tmp_path / "data_splits" / NAME
     assert main(["data", "splits", str(data), "--splits", str(out), "--test-fraction", "0.3", "--seed", "1"]) == 0
+    capsys.readouterr()
     train, test = read_traj_names(out / "train"), read_traj_names(out / "test")
     assert len(test) == 2 and sorted(train + test) == sorted(p.name for p in data.iterdir())
-    assert main(["data", "splits", str(data), "--splits", str(out)]) == 1
-    assert "exists; pass --overwrite" in capsys.readouterr().out
+    assert main(["data", "splits", str(data), "--splits", str(out)]) == 0   # kept: a rerun of the recipe is normal
+    assert capsys.readouterr().out.startswith("kept: ") and read_traj_names(out / "test") == test
     assert main(["data", "splits", str(data), "--splits", str(out), "--seed", "1", "--test-fraction", "0.3",
                  "--overwrite"]) == 0
     assert read_traj_names(out / "test") == test  # the seed decides

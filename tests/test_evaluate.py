@@ -287,9 +287,14 @@ def test_cli_eval_records_the_sha256_of_the_checkpoint_and_its_autoencoder(tiny_
     config["metric_waypoint_spacing"] = 0.25  # (the relative "ae.pt" lies beside the checkpoint)
     save_checkpoint(tmp_path / "wm.pt", model=cdit.state_dict(), ema=cdit.state_dict(), config=config)
     assert main(["eval", "--checkpoint", str(tmp_path / "wm.pt"), "--device", "cpu", "--sampler-steps", "2",
-                 "--data", str(tiny_world), "--out", str(tmp_path / "eval"), "--n", "2", "--n-rollouts", "1",
+                 "--data", str(tiny_world), "--out", str(tmp_path / "eval"), "--n", "500", "--n-rollouts", "1",
                  "--horizons", "1", "--rollout-steps", "2", "--feedback", "latent", "--official-sampler-n", "0"]) == 0
-    assert "the test maps (dataset seed 0)" in capsys.readouterr().out
-    weights = json.loads((tmp_path / "eval" / "eval.json").read_text())["provenance"]["weights"]
+    out = capsys.readouterr().out
+    assert "the test maps (dataset seed 0)" in out
+    # more asked for than the split holds (2 trajectories of 40 frames: a window every 8): said, and recorded
+    assert "--n 500: scored 10, as the test split (2 trajectories) holds 10 windows of 4 context and 1 future" in out
+    scored = json.loads((tmp_path / "eval" / "eval.json").read_text())
+    assert scored["one_shot"]["examples"]["requested"] == 500 and scored["one_shot"]["examples"]["scored"] == 10
+    weights = scored["provenance"]["weights"]
     for role, name in (("world_model", "wm.pt"), ("autoencoder", "ae.pt")):
         assert weights[role]["sha256"] == hashlib.sha256((tmp_path / name).read_bytes()).hexdigest()
