@@ -11,11 +11,13 @@ import sys
 from importlib.metadata import entry_points
 
 from nwm.checkpoints import CheckpointError
+from nwm.data.trajectory_folder import DataConfigError, MissingFrame
 from nwm.data_cli import add_data_commands
 from nwm.doctor_cli import add_doctor_command
 from nwm.evaluate_cli import add_eval_command, add_rollout_command
 from nwm.navigate_cli import add_navigate_command
 from nwm.planning_cli import add_plan_command, add_rank_command
+from nwm.train.config import ConfigError
 from nwm.train_cli import add_ship_command, add_ship_goal_distance_command, add_ship_policy_command, add_train_command
 from nwm.worlds_cli import add_world_commands
 
@@ -37,7 +39,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args) or 0
-    except CheckpointError as e:   # a file the user named cannot be used: its sentence, not a traceback
+    # a file or a config the user named cannot be used: its sentence, not a traceback
+    except (CheckpointError, ConfigError, DataConfigError, MissingFrame) as e:
         print(f"nwm {args.command}: {e}", file=sys.stderr)
         return 2
 

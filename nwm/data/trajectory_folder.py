@@ -82,12 +82,18 @@ def read_poses(folder) -> np.ndarray:
     return np.concatenate([position, yaw[:, None]], 1)
 
 
+class MissingFrame(FileNotFoundError):
+    """A frame a trajectory's poses need that is not there (or not an image), said as what to do."""
+
+
 def read_frame(folder, index: int) -> np.ndarray:
     """uint8 (H, W, 3) RGB frame ``index`` of a trajectory folder."""
     path = Path(folder) / f"{index}.jpg"
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR) if path.is_file() else None   # (no OpenCV warning when absent)
     if image is None:
-        raise FileNotFoundError(f"missing or unreadable frame {path}")
+        raise MissingFrame(f"missing or unreadable frame {path}: every pose of {Path(folder).name} needs its "
+                           f"<i>.jpg; `nwm data check {Path(folder).parent}` lists the incomplete trajectories "
+                           "(restore the frame, or leave the trajectory out of the splits)")
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
 

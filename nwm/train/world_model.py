@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from nwm.checkpoints import load_autoencoder, sha256
+from nwm.checkpoints import CheckpointError, load_autoencoder, sha256
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
@@ -280,8 +280,22 @@ class WorldModelTrainer(Trainer):
                          self.sampler, self.test_batch)
 
 
+def check_autoencoder(config: WorldModelConfig) -> None:
+    """Before a run starts: the autoencoder checkpoint the config names exists (its path holds the autoencoder
+    run's run_name, which a rename breaks); else a sentence naming the line and the runs that do exist."""
+    path = Path(config.autoencoder)
+    if path.is_file():
+        return
+    found = sorted(str(p) for p in Path(config.results_dir).glob("*/checkpoints/latest.pt"))
+    hint = (f"the runs under {config.results_dir}/ that have one: {', '.join(found)}" if found else
+            f"no run under {config.results_dir}/ has one yet: train the autoencoder first")
+    raise CheckpointError(f"{config.config_file or 'the config'}: `autoencoder: {config.autoencoder}` names no checkpoint (the path holds the "
+                          f"autoencoder run's run_name: renamed?); {hint}.")
+
+
 def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
     typed = parse_config(config, WorldModelConfig)
+    check_autoencoder(typed)
     run = start_run(typed, distributed=True)
     latest = train_loop(WorldModelTrainer(typed, config, run), run, typed.train, max_steps, progress)
     if run.dist.world_size > 1:
