@@ -476,3 +476,18 @@ def test_bf16_auto_trains_in_the_precision_nwm_precision_measures_faster(probe, 
     assert autocasts == [uses_bf16]  # one training step, in the measured precision
     record, = read_jsonl(tmp_path / "ae" / "log.jsonl")
     assert record["bf16"] is uses_bf16 and f"bf16 GEMM {probe[0]:.2f}x" in record["bf16_why"]
+
+
+def test_precision_auto_is_chosen_once_per_run_and_kept_across_resumes(tmp_path, monkeypatch):
+    """A probe near its threshold chose bf16 at one start of a run and fp32 at its resume: now the first start's
+    choice is kept in the run folder; asking for bf16 or fp32 outright is never overruled by it."""
+    from nwm import precision
+    from nwm.train.common import run_precision
+    cpu = torch.device("cpu")
+    answers = iter([(True, "bf16 measured 1.3x"), (False, "fp32 measured faster")])
+    monkeypatch.setattr(precision, "resolve_bf16", lambda asked, device: next(answers) if asked == "auto"
+                        else (asked is True, "asked"))
+    assert run_precision(tmp_path, "auto", cpu) == (True, "bf16 measured 1.3x")
+    assert run_precision(tmp_path, "auto", cpu) == (True, "kept from the run's first start (bf16 measured 1.3x)")
+    assert run_precision(tmp_path, False, cpu) == (False, "asked")
+    assert run_precision(tmp_path / "other-run", "auto", cpu) == (False, "fp32 measured faster")

@@ -83,10 +83,24 @@ def start_run(config: RunConfig, distributed: bool = False) -> Run:
     if distributed and device.type == "cuda":
         device = torch.device("cuda", info.local_rank)
         torch.cuda.set_device(device)
-    bf16, why = precision.resolve_bf16(config.train.bf16, device)
+    bf16, why = run_precision(config.run_dir, config.train.bf16, device, write=info.is_main)
     if info.is_main:
         print(f"training in {'bf16' if bf16 else 'fp32'}: {why}")
     return Run(config.run_dir, device, info, JsonlLog(config.run_dir / "log.jsonl", enabled=info.is_main), bf16, why)
+
+
+def run_precision(run_dir: Path, asked, device: torch.device, write: bool = True) -> tuple[bool, str]:
+    """bf16 or not for a run, and why: "auto" measures once, at the run's first start, and the choice is kept in
+    ``<run>/precision.json`` for every resume (a probe near its threshold flipped between resumes of one run)."""
+    kept = Path(run_dir) / "precision.json"
+    if asked == "auto" and kept.is_file():
+        chosen = json.loads(kept.read_text())
+        if chosen.get("device") == device.type:
+            return bool(chosen["bf16"]), f"kept from the run's first start ({chosen['why']})"
+    bf16, why = precision.resolve_bf16(asked, device)
+    if asked == "auto" and write:
+        atomic_write_bytes(kept, json.dumps({"bf16": bf16, "why": why, "device": device.type}).encode())
+    return bf16, why
 
 
 class Trainer:
