@@ -262,6 +262,7 @@ def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(ope
              15, "the selection sent to the scene")
     assert page.locator("#candidate-path").is_visible()
     assert text(page, "#candidate-path") == f"Use candidate #{picked} as the drawn path"
+    page.locator("#energy-bars").scroll_into_view_if_needed()   # below the call-outs, as a user would scroll
     bars = page.locator("#energy-bars").bounding_box()   # the first bar: the best candidate, rolled out
     rollout_before = ws.rollout_id
     page.mouse.click(bars["x"] + 14, bars["y"] + bars["height"] - 10)
