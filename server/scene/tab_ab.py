@@ -60,14 +60,16 @@ class ABTab(ViewBase):
         return [f"{HOSTED}: {hosted}" if hosted else HOSTED, *others]
 
     def sync_ab_models(self) -> None:
-        """After a switch of the hosted model: the menu names the new one; an arm on the hosted model stays on it."""
-        options = self.ab_model_options()
-        for dd in (self.dd_model_a, self.dd_model_b):
-            if tuple(dd.options) != tuple(options):
-                chosen = options[0] if dd.value.startswith(HOSTED) or dd.value not in options else dd.value
-                with self.synced():
-                    dd.options = options
-                    dd.value = chosen
+        """After a switch of the hosted model: the menu names the new one; an arm on the hosted model stays on it.
+        Under the view's lock: a "model" event's call and another must not interleave, the later one's menus last."""
+        with self.lock:
+            options = self.ab_model_options()
+            for dd in (self.dd_model_a, self.dd_model_b):
+                if tuple(dd.options) != tuple(options):
+                    chosen = options[0] if dd.value.startswith(HOSTED) or dd.value not in options else dd.value
+                    with self.synced():
+                        dd.options = options
+                        dd.value = chosen
 
     def on_ab_done(self, data: dict) -> None:
         self.ab_id = data["ab_id"]
