@@ -81,6 +81,10 @@ def test_the_shipped_card_says_what_the_model_is_its_lineage_figures_and_limits(
     meter = next(f for n, f in figs.items() if n.startswith("Hallucination meter on the validation world"))
     assert meter["baseline"] == {"name": "chance", "value": 0.5, "se": None} and meter["verdict"] == "better"
     assert meter["interval"]["lo"] < meter["value"] < meter["interval"]["hi"] and meter["unit"] == "AUROC"
+    meters = [n for n in figs if n.startswith("Hallucination meter on")]   # each world it was scored on, in order
+    assert [n.split(":")[0] for n in meters] == ["Hallucination meter on the validation world",
+                                                 "Hallucination meter on the test maps",
+                                                 "Hallucination meter on the bullet dataset"]
     far = figs["Frame PSNR 8 frames ahead (2 s)"]
     assert far["verdict"] == "worse"                      # the record shows the blur null winning there: it says so
     check_figures_come_from_their_records(card)

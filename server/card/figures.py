@@ -143,7 +143,7 @@ def meter_figures(meters: list[tuple[str, dict]]) -> list[dict]:
         if not all(finite(auc.get(k)) for k in ("value", "lo", "hi")):
             continue
         world = dig(rec, "world", "world") or Path(str(dig(rec, "world", "path") or "a dataset")).name
-        words = {"validation": "the validation world", "test": "the test maps"}.get(world, world)
+        words = {"validation": "the validation world", "test": "the test maps"}.get(world, f"the {world} dataset")
         out.append(figure(f"Hallucination meter on {words}: finds the worst quarter of frames "
                           f"({chosen.get('samples')} samples, rollouts of {dig(rec, 'settings', 'rollout_steps')})",
                           auc["value"], "AUROC", 2, n=scored.get("n"), source=f"{where}: scored.rollouts.calibration",

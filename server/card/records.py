@@ -107,13 +107,15 @@ def find_plan(manifest_path: Path, name: str, train_steps) -> Optional[Plan]:
 
 
 def find_meters(root: Path, name: str) -> list[tuple[str, dict]]:
-    """The hallucination meter's records of this model (docs/results/meter_*.json), its validation world first."""
+    """The hallucination meter's records of this model (docs/results/meter_*.json): its validation world first,
+    then the test maps, then other datasets."""
     found = []
     for path in sorted((root / "docs" / "results").glob("meter_*.json")):
         rec = read_json(root, str(path.relative_to(root)))
         if rec and rec.get("model") == name:
             found.append((str(path.relative_to(root)), rec))
-    return sorted(found, key=lambda r: dig(r[1], "world", "world") != "validation")
+    order = {"validation": 0, "test": 1}
+    return sorted(found, key=lambda r: order.get(dig(r[1], "world", "world"), 2))
 
 
 def names_model(said: str, name: str, train_steps) -> bool:
