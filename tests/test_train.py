@@ -62,6 +62,8 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     log = read_jsonl(tmp_path / "wm" / "log.jsonl")
     assert [r["step"] for r in log] == [1, 2, 3, 4]
     assert all("test_loss" in r and "test_loss_shuffled" in r for r in log if r["step"] % 2 == 0)
+    assert all(r["action_sensitivity"] == pytest.approx(r["test_loss_shuffled"] - r["test_loss"])
+               for r in log if "test_loss" in r)
     assert (tmp_path / "wm" / "samples" / "0000002.png").is_file()
 
     from nwm.world_model import WorldModel
@@ -491,3 +493,18 @@ def test_precision_auto_is_chosen_once_per_run_and_kept_across_resumes(tmp_path,
     assert run_precision(tmp_path, "auto", cpu) == (True, "kept from the run's first start (bf16 measured 1.3x)")
     assert run_precision(tmp_path, False, cpu) == (False, "asked")
     assert run_precision(tmp_path / "other-run", "auto", cpu) == (False, "fp32 measured faster")
+
+
+def test_training_says_while_the_world_model_ignores_its_actions():
+    """Every evaluation prints the action sensitivity and its trend; near zero (a user's 600-step run: the loss
+    with shuffled actions equal to four digits) it says in words that the model ignores its actions."""
+    from nwm.train.world_model import WorldModelTrainer
+    trainer = WorldModelTrainer.__new__(WorldModelTrainer)   # said() needs no model, data or run
+    trainer.last_sensitivity = None
+    ignoring = trainer.said({"step": 600, "test_loss": 0.2817, "test_loss_shuffled": 0.2818,
+                             "action_sensitivity": 0.0001})
+    assert ignoring.startswith("step 600: test loss 0.2817, with shuffled actions 0.2818: action sensitivity +0.0001")
+    assert "does not use its actions yet" in ignoring and "nwm data check" in ignoring
+    using = trainer.said({"step": 1000, "test_loss": 0.20, "test_loss_shuffled": 0.26, "action_sensitivity": 0.06})
+    assert using == "step 1000: test loss 0.2000, with shuffled actions 0.2600: action sensitivity +0.0600 (+30.0%, " \
+                    "up from +0.0001)"

@@ -144,6 +144,10 @@ class Trainer:
         """Metrics of the EMA weights on the test split, logged every ``train.val_every`` steps."""
         return {}
 
+    def said(self, record: dict) -> str | None:
+        """What a person watching should read of an evaluation's ``record``, in words (printed, not logged)."""
+        return None
+
     def checkpoint_config(self) -> dict:
         """The checkpoint's plain-dict ``config``, after any last touch the weights need before saving."""
         raise NotImplementedError
@@ -187,6 +191,9 @@ def train_loop(trainer: Trainer, run: Run, train: TrainConfig, max_steps: int | 
                 record["grad_norm"] = float(grad_norm)
             if step % train.val_every == 0 or step == stop:
                 record.update(trainer.evaluate())
+                words = trainer.said(record)
+                if words:
+                    bar.write(words)
             run.log.write(**record, **said)
             said = {}
             bar.set_postfix(loss=f"{record['loss']:.4f}")

@@ -203,6 +203,11 @@ def save_samples(path: Path, ema, autoencoder, sampler: Sampler, batch, n: int =
                                         cv2.COLOR_RGB2BGR))
 
 
+# An action sensitivity under this fraction of the test loss: the model predicts as well with another example's
+# actions as with its own, that is, it ignores them.
+IGNORES_ACTIONS = 0.02
+
+
 class WorldModelTrainer(Trainer):
     """The official objective on latent batches; the test split's fixed batch scores the EMA with true and
     with shuffled actions, and draws the sample PNGs."""
@@ -210,6 +215,7 @@ class WorldModelTrainer(Trainer):
 
     def __init__(self, config: WorldModelConfig, raw: dict, run: Run):
         self.config, self.run = config, run
+        self.last_sensitivity: float | None = None   # the action sensitivity at the last evaluation
         info, data = run.dist, config.data
         self.autoencoder, ae_config = load_autoencoder(config.autoencoder, run.device)
         train_split, test_split = open_split(data, "train"), open_split(data, "test")
@@ -269,7 +275,25 @@ class WorldModelTrainer(Trainer):
             return self.network(x, t, **kwargs).float()
 
     def evaluate(self) -> dict[str, float]:
-        return test_losses(self.ema, self.diffusion, self.test_batch)
+        losses = test_losses(self.ema, self.diffusion, self.test_batch)
+        return {**losses, "action_sensitivity": losses["test_loss_shuffled"] - losses["test_loss"]}
+
+    def said(self, record: dict) -> str:
+        """The action sensitivity (test loss with shuffled actions minus with the true ones) and its trend since
+        the last evaluation; while it is near zero, that the model ignores its actions, in plain words."""
+        gap, loss = record["action_sensitivity"], record["test_loss"]
+        trend = "" if self.last_sensitivity is None else \
+            f", {'up' if gap > self.last_sensitivity else 'down'} from {self.last_sensitivity:+.4f}"
+        self.last_sensitivity = gap
+        words = (f"step {record['step']}: test loss {loss:.4f}, with shuffled actions "
+                 f"{record['test_loss_shuffled']:.4f}: action sensitivity {gap:+.4f} ({gap / max(loss, 1e-12):+.1%}"
+                 f"{trend})")
+        if gap < IGNORES_ACTIONS * loss:
+            words += ("\n  the model does not use its actions yet: its loss with shuffled actions is as low as with "
+                      "the true ones, so it predicts the same frame whatever the action. Early in a run this is "
+                      "normal; if it lasts, train longer (or fine-tune from the shipped model), and check the "
+                      "spacing and yaw with `nwm data check`.")
+        return words
 
     def checkpoint_config(self) -> dict:
         return self.ckpt_config
