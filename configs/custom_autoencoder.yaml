@@ -4,8 +4,11 @@
 #   nwm train autoencoder configs/custom_autoencoder.yaml [--max-steps N]   (resumable)
 # 64x64 frames -> 4x16x16 latents; frames are centre-cropped to 4:3, then squashed to a square (the official
 # transform; a data config section with image_transform: resize only squashes).
+# A fine-tune of the shipped autoencoder (the Bullet proof's recipe, configs/bullet_autoencoder.yaml: 600 steps).
+# From scratch instead: drop from_checkpoint, lr 1.0e-3, warmup 100, total_steps 1500 (40-50 min here).
 run_name: mybot-ae
 results_dir: runs
+from_checkpoint: shipped:embedded-ti/autoencoder
 data:
   root: datasets/mybot                  # FILL IN: the folder of <traj>/0.jpg ... and <traj>/traj_data.pkl
   splits: data_splits/mybot             # FILL IN: the folder holding train/ and test/ traj_names.txt
@@ -17,15 +20,15 @@ model:
   latent_channels: 4
 train:
   batch_size: 32
-  lr: 1.0e-3
+  lr: 5.0e-4          # a fine-tune: half the from-scratch rate
   lr_schedule: cosine
-  warmup: 100
-  total_steps: 1500
+  warmup: 50
+  total_steps: 600
   ema_decay: 0.999
-  ema_warmup: true  # (1+s)/(10+s) ramp: a 1.5k-step run must not keep the random init in its average
+  ema_warmup: true  # (1+s)/(10+s) ramp: a short run must not keep its first weights in its average
   bf16: auto        # bf16 autocast only where this machine runs it faster than fp32 (nwm.precision)
   threads: 1
   log_every: 50
-  val_every: 250
-  ckpt_every: 250
+  val_every: 200
+  ckpt_every: 100
   seed: 0

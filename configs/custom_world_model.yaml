@@ -1,11 +1,14 @@
 # The CDiT world model for YOUR dataset, in the official repository's layout (docs/your-data.md), on the latents
 # of configs/custom_autoencoder.yaml. Fill in the four data lines as there, then:
 #   nwm train world-model configs/custom_world_model.yaml [--max-steps N]   (resumable)
-# The recipe is the embedded world's (configs/embedded_world_model.yaml), which fits a CPU; its departures from
-# the official one: predict_v, goals 1..8 frames ahead (official -64..64), lr 3e-4 cosine (official 8e-5).
+# A fine-tune of the shipped CDiT-Ti/2 (the Bullet proof's recipe, configs/bullet_world_model.yaml: lr 1e-4, 3,000
+# steps, about an hour here), whose recipe is the embedded world's (configs/embedded_world_model.yaml); its
+# departures from the official one: predict_v, goals 1..8 frames ahead (official -64..64), a cosine schedule.
+# From scratch instead: drop from_checkpoint, lr 3.0e-4, warmup 500, total_steps 16000 (8-9 h here).
 run_name: mybot-wm
 results_dir: runs
 autoencoder: runs/mybot-ae/checkpoints/latest.pt   # the autoencoder run's checkpoint (its run_name)
+from_checkpoint: shipped:embedded-ti/world_model
 data:
   root: datasets/mybot                  # FILL IN: the folder of <traj>/0.jpg ... and <traj>/traj_data.pkl
   splits: data_splits/mybot             # FILL IN: the folder holding train/ and test/ traj_names.txt
@@ -25,10 +28,10 @@ diffusion:
   predict_v: true
 train:
   batch_size: 8        # context windows per step; x goals_per_obs = 32 denoising examples
-  lr: 3.0e-4
+  lr: 1.0e-4
   lr_schedule: cosine
-  warmup: 500
-  total_steps: 16000
+  warmup: 200
+  total_steps: 3000
   ema_decay: 0.9995
   ema_warmup: true
   bf16: auto

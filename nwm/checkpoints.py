@@ -200,6 +200,23 @@ def default_shipped(manifest: Path = MANIFEST) -> str:
     return data["default"]
 
 
+SHIPPED_REF = "shipped:"   # a config's `from_checkpoint: shipped:embedded-ti/world_model`
+
+
+def weights_file(ref) -> Path:
+    """The checkpoint file a config names: a path, or ``shipped:NAME/COMPONENT``, a shipped model's component
+    wherever the project is installed (a user's configs live beside their data, not in this repository)."""
+    ref = str(ref)
+    if not ref.startswith(SHIPPED_REF):
+        return Path(ref)
+    name, _, component = ref[len(SHIPPED_REF):].partition("/")
+    components = resolve_shipped(name).get("components", {})
+    if component not in components:
+        raise CheckpointError(f"{ref}: the shipped model {name} has no component {component!r}; it has "
+                              f"{', '.join(sorted(components))}.")
+    return Path(components[component]["path"])
+
+
 def resolve_shipped(name: str, manifest: Path = MANIFEST) -> dict:
     """The manifest entry of a shipped model, with its component paths made absolute and checked."""
     validate_name(name)

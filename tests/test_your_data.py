@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+import torch
 
 from nwm.cli import main
 from nwm.train.common import load_config, open_split
@@ -15,10 +16,9 @@ from official_layout import NAME, SPACING, write_official_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 PAGE = REPO / "docs" / "your-data.md"
-# What the page's training commands get added here, so that they run in seconds.
-TINY = {"autoencoder": ["--set", "data.image_size=32", "--set", "model.channels=[8,16,32]"],
-        "world-model": ["--set", "data.image_size=32", "--set", "model.latent_size=8", "--set", "train.sample_every=2"],
-        "policy": []}
+# What the page's training commands get added here, so that they run in seconds. The autoencoder and the world
+# model keep their sizes: the page's main path fine-tunes the shipped ones, whose weights fix them.
+TINY = {"autoencoder": [], "world-model": ["--set", "train.sample_every=2"], "policy": []}
 EVAL_FAST = ["--n", "4", "--n-rollouts", "2", "--horizons", "1", "4", "--rollout-steps", "2", "--feedback", "latent"]
 STEPS = ["--max-steps", "2", "--set", "train.batch_size=2", "--set", "train.val_every=2", "--set",
          "train.ckpt_every=2", "--set", "train.log_every=1"]
@@ -90,6 +90,13 @@ def test_every_command_of_the_page_runs(workdir):
     assert ran == ["data splits", "data check", "train autoencoder", "train world-model", "train plot",
                    "train policy", "eval --checkpoint", "serve"]
     assert (workdir / "runs" / "mybot-wm" / "loss.png").is_file()
+    # the main path fine-tunes the shipped model: 2 steps in its warm-up leave its weights all but as shipped
+    from nwm.checkpoints import load_checkpoint, model_state_dict, weights_file
+    tuned = load_checkpoint(workdir / "runs" / "mybot-wm" / "checkpoints" / "latest.pt")
+    assert tuned["config"]["train_config"]["from_checkpoint"] == "shipped:embedded-ti/world_model"
+    shipped = model_state_dict(load_checkpoint(weights_file("shipped:embedded-ti/world_model")), use_ema=True)
+    for key in ("x_embedder.proj.weight", "final_layer.linear.weight"):
+        assert torch.allclose(tuned["ema"][key].float(), shipped[key].float(), atol=1e-3), key
     assert (workdir / "runs" / "mybot-nomad" / "checkpoints" / "latest.pt").is_file()
     scored = json.loads((workdir / "runs" / "mybot-eval" / "eval.json").read_text())
     assert scored["one_shot"]["k4"]["n"] > 0 and "copy_psnr" in scored["one_shot"]["k4"]
@@ -99,3 +106,12 @@ def test_every_command_of_the_page_runs(workdir):
                    for split in ("train", "test")}  # as step 1 drew them
         assert info["splits"] == written and min(written.values()) > 0
         assert info["metric_waypoint_spacing"] == SPACING
+
+
+def test_a_shipped_reference_names_what_is_shipped():
+    from nwm.checkpoints import CheckpointError, weights_file
+    assert weights_file("shipped:embedded-ti/autoencoder").is_file() and weights_file("runs/x.pt") == Path("runs/x.pt")
+    with pytest.raises(CheckpointError, match="has no component 'decoder'; it has autoencoder, world_model"):
+        weights_file("shipped:embedded-ti/decoder")
+    with pytest.raises(CheckpointError, match="No shipped model named 'nope'"):
+        weights_file("shipped:nope/world_model")

@@ -125,8 +125,8 @@ class Trainer:
     def start_from(self, path, what: str, keep_fresh: str | None = None) -> None:
         """A fine-tune's first weights: another run's (or a shipped file's) EMA, into the model and its EMA;
         parameters under the prefix ``keep_fresh`` that the checkpoint lacks keep their initialisation."""
-        from nwm.checkpoints import load_checkpoint, load_into, model_state_dict
-        state = model_state_dict(load_checkpoint(path), use_ema=True)
+        from nwm.checkpoints import load_checkpoint, load_into, model_state_dict, weights_file
+        state = model_state_dict(load_checkpoint(weights_file(path)), use_ema=True)
         if keep_fresh:
             fresh = {k: v for k, v in self.model.state_dict().items() if k.startswith(keep_fresh)}
             state = {**fresh, **state}

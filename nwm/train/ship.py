@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 
 from nwm.checkpoints import (MANIFEST, CheckpointError, load_checkpoint, model_state_dict, read_manifest,
-                             save_checkpoint, sha256, validate_name)
+                             save_checkpoint, sha256, validate_name, weights_file)
 from nwm.fileio import atomic_write_bytes
 
 
@@ -40,10 +40,10 @@ def steps_behind(train_config: dict) -> int | None:
     """Training steps behind a run's starting weights: 0 from scratch; for a fine-tune its ``from_checkpoint``'s
     steps and, recursively, that one's parents'; None when one of them is no longer on disk. A shipped file
     (no ``ema``: the EMA travels as ``model``) already counts its whole lineage in ``train_steps``."""
-    parent = train_config.get("from_checkpoint")
-    if not parent:
+    if not train_config.get("from_checkpoint"):
         return 0
-    if not Path(parent).is_file():
+    parent = weights_file(train_config["from_checkpoint"])
+    if not parent.is_file():
         return None
     ckpt = load_checkpoint(parent)
     if "ema" not in ckpt:
