@@ -20,6 +20,7 @@ from nwm.data import transforms as T
 from nwm.diffusion import DEFAULT_SAMPLER_KIND, DEFAULT_SAMPLER_STEPS
 from nwm.worlds import FPS
 from server import meter, paths
+from server import responses as R
 from server.cache import BoundedCache
 from server.errors import ExplorerError
 from server.model_host import WarmUpProgress
@@ -198,44 +199,46 @@ class RolloutResult:
     def frames_digest(self) -> str:
         return hashlib.sha256(np.ascontiguousarray(self.pred).tobytes()).hexdigest()
 
-    def to_json(self, base: str = "/api/rollouts", inline: bool = False) -> dict:
-        """The result with its frames as URLs of their PNGs; ``inline``: the first sample's frames (imagined,
-        context, spread, truth, difference) as PNG data URIs instead, so that a page gets them in this one
-        response (every other sample's stay URLs: there may be 64 of them)."""
-        spacing = 0.25
+    def to_response(self, base: str = "/api/rollouts", inline: bool = False) -> R.Rollout:
+        """The result as the API answers it, its frames as URLs of their PNGs; ``inline``: the first sample's
+        frames (imagined, context, spread, truth, difference) as PNG data URIs instead, so that a page gets them in
+        this one response (every other sample's stay URLs: there may be 64 of them)."""
         n, p = self.pred.shape[:2]
         url = lambda kind, i, s=0: f"{base}/{self.id}/images/{kind}/{i}.png" + (f"?sample={s}" if s else "")
         frame = (lambda kind, i: "data:image/png;base64," + base64.b64encode(self.image_png(kind, i)).decode()) \
             if inline else url
-        images = {"pred": [frame("pred", i) for i in range(p)],
-                  "context": [frame("context", i) for i in range(len(self.context))]}
+        images = R.RolloutImages(pred=[frame("pred", i) for i in range(p)],
+                                 context=[frame("context", i) for i in range(len(self.context))])
         if n > 1:
-            images["samples"] = [[url("pred", i, s) for i in range(p)] for s in range(n)]
-            images["spread"] = [frame("spread", i) for i in range(p)]
-            images["overlay"] = [frame("overlay", i) for i in range(p)]
+            images.samples = [[url("pred", i, s) for i in range(p)] for s in range(n)]
+            images.spread = [frame("spread", i) for i in range(p)]
+            images.overlay = [frame("overlay", i) for i in range(p)]
         if self.truth is not None:
-            images["truth"] = [frame("truth", i) for i in range(p)]
-            images["diff"] = [frame("diff", i) for i in range(p)]
-        spacing = self.timing.get("spacing", spacing)
-        return {
-            "id": self.id, "seed": self.spec.seed, "model": self.spec.model, "source": self.spec.source.to_json(),
-            "start": list(map(float, self.spec.start)), "n_steps": len(self.spec.steps), "n_predictions": p,
-            "samples": n, "time_skip": self.spec.time_skip,
-            "settings": {"sampler": self.spec.sampler, "steps": self.spec.sampler_steps,
-                         "timestep_spacing": self.timestep_spacing,
-                         "time_skip": self.spec.time_skip, "block": self.spec.block, "feedback": self.spec.feedback,
-                         "samples": self.spec.samples, "seed": self.spec.seed},
-            "poses": np.round(self.poses, 5).tolist(), "step_poses": np.round(self.step_poses, 5).tolist(),
-            "actions": [{"metric": np.round(d, 5).tolist(),
-                         "action": np.round(paths.model_actions(d, spacing), 5).tolist(),
-                         "dyaw_deg": round(float(np.degrees(d[2])), 3)} for d in self.pred_steps],
-            "step_actions": np.round(np.asarray(self.spec.steps), 5).tolist(),
-            "metrics": {"psnr": self.psnr, "ssim": self.ssim, "spread": self.spread},
-            "images": images, "timing": self.timing, "warning": self.warning,
-            "truth": self.truth_info or ({"kind": "oracle"} if self.truth is not None else {"kind": "none"}),
-            "meter": self.meter.to_json() if self.meter else None,
-            "frames_sha256": self.frames_digest(),
-        }
+            images.truth = [frame("truth", i) for i in range(p)]
+            images.diff = [frame("diff", i) for i in range(p)]
+        spacing = self.timing.get("spacing", 0.25)
+        spec = self.spec
+        truth = self.truth_info or {"kind": "oracle" if self.truth is not None else "none"}
+        return R.Rollout(
+            id=self.id, seed=spec.seed, model=spec.model, source=spec.source.to_json(),
+            start=list(map(float, spec.start)), n_steps=len(spec.steps), n_predictions=p, samples=n,
+            time_skip=spec.time_skip,
+            settings=SamplerSettings(sampler=spec.sampler, steps=spec.sampler_steps,
+                                     timestep_spacing=self.timestep_spacing, time_skip=spec.time_skip,
+                                     block=spec.block, feedback=spec.feedback, samples=spec.samples, seed=spec.seed),
+            poses=np.round(self.poses, 5).tolist(), step_poses=np.round(self.step_poses, 5).tolist(),
+            actions=[R.StepAction(metric=np.round(d, 5).tolist(),
+                                  action=np.round(paths.model_actions(d, spacing), 5).tolist(),
+                                  dyaw_deg=round(float(np.degrees(d[2])), 3)) for d in self.pred_steps],
+            step_actions=np.round(np.asarray(spec.steps), 5).tolist(),
+            metrics=R.RolloutMetrics(psnr=self.psnr, ssim=self.ssim, spread=self.spread),
+            images=images, timing=R.RolloutTiming(**self.timing), warning=self.warning,
+            truth=R.RolloutTruth(**truth), meter=self.meter.to_json() if self.meter else None,
+            frames_sha256=self.frames_digest())
+
+    def to_json(self, base: str = "/api/rollouts", inline: bool = False) -> dict:
+        """:meth:`to_response` as JSON, without the fields this rollout has no value for (as the API sends it)."""
+        return self.to_response(base, inline).model_dump(mode="json", exclude_unset=True)
 
 
 class Engine:

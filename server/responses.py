@@ -3,9 +3,9 @@ that another module owns the shape of (a model card, a map, a planning or A/B re
 beside the fields the page reads."""
 from __future__ import annotations
 
-from typing import Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from server.schemas import (MAX_LOOKS, MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id,
                             PlanningWorldModel, Pose, SamplerSettings, SessionDoc, WorldRef)
@@ -189,17 +189,86 @@ class Meter(Out):
     note: Optional[str] = Field(None, max_length=512, description="why there is no expected error, when there is none")
 
 
-class Rollout(Open):
-    """A rollout's result (``server.engine.RolloutResult.to_json``): poses, actions, metrics, image URLs (or data URIs)."""
+Triple = Annotated[list[Finite], Field(min_length=3, max_length=3)]
+FrameRef = Annotated[str, StringConstraints(max_length=4_000_000)]   # an image's URL, or its PNG as a data URI
+MAX_FRAMES = LIST   # a rollout's frames (a replay may be a long recorded trajectory)
+
+
+class StepAction(Out):
+    """One prediction's motion: metric (dx, dy [m], dyaw [rad]) from the previous pose, the model's action for it
+    (normalised by the spacing), and its turn in degrees."""
+    metric: Triple
+    action: Triple
+    dyaw_deg: Finite
+
+
+class RolloutMetrics(Out):
+    """Per frame, against the truth where there is one (else empty): PSNR [dB], SSIM; with samples >= 2 the
+    samples' mean pixel spread."""
+    psnr: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    ssim: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    spread: list[Finite] = Field(..., max_length=MAX_FRAMES)
+
+
+class RolloutImages(Out):
+    """Each frame's image, by kind: URLs (or, ``inline``, the first sample's as data URIs); samples, spread and
+    overlay with samples >= 2, truth and diff where there is a truth (absent otherwise)."""
+    pred: list[FrameRef] = Field(..., max_length=MAX_FRAMES)
+    context: list[FrameRef] = Field(..., max_length=64)
+    samples: Optional[list[list[FrameRef]]] = Field(None, max_length=MAX_SAMPLES)
+    spread: Optional[list[FrameRef]] = Field(None, max_length=MAX_FRAMES)
+    overlay: Optional[list[FrameRef]] = Field(None, max_length=MAX_FRAMES)
+    truth: Optional[list[FrameRef]] = Field(None, max_length=MAX_FRAMES)
+    diff: Optional[list[FrameRef]] = Field(None, max_length=MAX_FRAMES)
+
+
+class RolloutTiming(Out):
+    compute_ms: Finite = Field(..., ge=0)
+    per_prediction_ms: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    spacing: Finite = Field(..., gt=0)
+    forward_ms_batch1: Finite = Field(..., ge=0)
+    request_to_last_frame_ms: Optional[Finite] = Field(None, ge=0, description="a workspace's rollout: its request "
+                                                                              "to its last frame, queue included")
+
+
+class RolloutTruth(Out):
+    """What the frames are compared with: ``oracle`` (the map's render; ``map`` for a dataset's), ``recorded``
+    (a replay's frames), ``nearest_recorded`` (a mapless dataset: the nearest recorded frame, its distance and
+    the frames off the recording's support), or ``none``; a map start adds where the robot got to (``poses``)
+    and the predictions that met a wall (``walls``)."""
+    kind: Literal["oracle", "recorded", "nearest_recorded", "none"]
+    map: Optional[str] = Field(None, max_length=128)
+    indices: Optional[list[int]] = Field(None, max_length=MAX_FRAMES)
+    distance: Optional[list[Finite]] = Field(None, max_length=MAX_FRAMES)
+    support_radius_m: Optional[Finite] = None
+    off_support: Optional[list[int]] = Field(None, max_length=MAX_FRAMES)
+    poses: Optional[list[Triple]] = Field(None, max_length=MAX_FRAMES)
+    walls: Optional[list[int]] = Field(None, max_length=MAX_FRAMES)
+
+
+class Rollout(Out):
+    """A rollout's result (``server.engine.RolloutResult.to_response``): poses, actions, metrics, image URLs (or
+    data URIs), the settings it ran with (its seed resolved). Fields a rollout has no value for are left out."""
     id: str = Field(..., max_length=64)
     seed: int = Field(..., ge=0)
     model: str = Field(..., max_length=128)
-    source: dict[str, Any]
+    source: dict[str, Any] = Field(..., description="where its context came from: {world|dataset|upload: ...}")
+    start: Triple
+    n_steps: int = Field(..., ge=0)
     n_predictions: int = Field(..., ge=0)
     samples: int = Field(..., ge=1, le=MAX_SAMPLES)
-    settings: dict[str, Any]
-    images: dict[str, Any]
-    meter: Optional[Meter] = None
+    time_skip: int = Field(..., ge=1)
+    settings: SamplerSettings
+    poses: list[Triple] = Field(..., max_length=MAX_FRAMES, description="each prediction's pose, from the start")
+    step_poses: list[Triple] = Field(..., max_length=MAX_FRAMES, description="each drawn step's pose")
+    actions: list[StepAction] = Field(..., max_length=MAX_FRAMES)
+    step_actions: list[Triple] = Field(..., max_length=MAX_FRAMES, description="the drawn steps, as asked")
+    metrics: RolloutMetrics
+    images: RolloutImages
+    timing: RolloutTiming
+    warning: Optional[str] = Field(..., max_length=8192)
+    truth: RolloutTruth
+    meter: Optional[Meter]
     frames_sha256: str = Field(..., max_length=64)
 
 

@@ -31,13 +31,14 @@ async def create_rollout(response: Response, body: RolloutRequest, ex: ExplorerD
     return job_response(ex, job, response)
 
 
-@router.get("/rollouts/{rollout_id}", response_model=R.Rollout, summary="A rollout's result (poses, actions, metrics, image URLs)")
+@router.get("/rollouts/{rollout_id}", response_model=R.Rollout, response_model_exclude_unset=True,
+            summary="A rollout's result (poses, actions, metrics, image URLs)")
 def get_rollout(rollout_id: IdPath, ex: ExplorerDep, inline: bool = Query(
         False, description="the frames as PNG data URIs in this response instead of URLs (one request, not one a frame)")):
     result = ex.engine.results.get(rollout_id)
     if result is None:
         raise ExplorerError(404, f"No rollout {rollout_id!r} (the {ex.settings.result_cache} most recent are kept).")
-    return result.to_json(inline=inline)
+    return result.to_response(inline=inline)
 
 
 @router.get("/rollouts/{rollout_id}/images/{kind}/{index}.png", response_class=Response, responses={200: {"content": {"image/png": {}}}}, summary="One frame of a rollout as PNG")

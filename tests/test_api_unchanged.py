@@ -1,0 +1,89 @@
+"""The API holds still while the server's inside changes (issue 36): every route, method and the schema each status
+answers with (tests/golden/api_surface.json), and the shape of a rollout's JSON, every key path with its JSON type,
+for one and two samples, inline or not, and as a job's result (tests/golden/rollout_shape.json). Both goldens were
+taken before the rollout was typed end to end. A change to the API is made on purpose: rewrite them with
+`python tests/test_api_unchanged.py` and say why in the commit."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+
+
+def api_surface(app) -> dict:
+    surface = {}
+    for path, methods in sorted(app.openapi()["paths"].items()):
+        for method, op in sorted(methods.items()):
+            surface[f"{method.upper()} {path}"] = {
+                code: json.dumps(next((c.get("schema", {}) for c in r.get("content", {}).values()), {}), sort_keys=True)
+                for code, r in sorted(op.get("responses", {}).items())}
+    return surface
+
+
+def shape(value):
+    """A JSON value's shape: dicts by their keys, lists by their first item, the rest by type."""
+    if isinstance(value, dict):
+        return {k: shape(v) for k, v in sorted(value.items())}
+    if isinstance(value, list):
+        return [shape(value[0])] if value else []
+    return type(value).__name__
+
+
+def rollout_shapes(client) -> dict:
+    start = client.get("/api/worlds/rooms/3/start").json()
+    out = {}
+    for samples in (1, 2):
+        body = {"world": {"family": "rooms", "seed": 3}, "start": start, "actions": [[0.25, 0.0, 0.0]] * 3,
+                "settings": {"sampler": "ddim", "steps": 2, "seed": 1, "samples": samples}, "wait": True}
+        job = client.post("/api/rollouts", json=body).json()
+        for inline in (False, True):
+            got = client.get(f"/api/rollouts/{job['result']['id']}", params={"inline": inline})
+            assert got.status_code == 200, got.text
+            out[f"samples{samples}_inline{inline}"] = shape(got.json())
+        out[f"samples{samples}_job"] = shape(job["result"])
+    return out
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    from fastapi.testclient import TestClient
+
+    from polling import wait_for
+    from server.app import create_app
+    from server.settings import Settings
+    app = create_app(Settings(untrained=True, data_dir=str(tmp_path_factory.mktemp("api")), default_sampler_steps=2,
+                              viser=False))
+    with TestClient(app) as client:
+        wait_for(lambda: client.get("/api/ready").status_code == 200, 120)
+        yield app, client
+
+
+def test_every_route_answers_with_the_schemas_it_did(served):
+    app, _ = served
+    assert api_surface(app) == json.loads((GOLDEN / "api_surface.json").read_text())
+
+
+def test_a_rollouts_json_has_the_shape_it_had(served):
+    _, client = served
+    assert rollout_shapes(client) == json.loads((GOLDEN / "rollout_shape.json").read_text())
+
+
+if __name__ == "__main__":   # rewrite the goldens from the API as it is now
+    import tempfile
+
+    from fastapi.testclient import TestClient
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from polling import wait_for
+    from server.app import create_app
+    from server.settings import Settings
+    with tempfile.TemporaryDirectory() as tmp:
+        app = create_app(Settings(untrained=True, data_dir=tmp, default_sampler_steps=2, viser=False))
+        with TestClient(app) as client:
+            wait_for(lambda: client.get("/api/ready").status_code == 200, 120)
+            (GOLDEN / "api_surface.json").write_text(json.dumps(api_surface(app), indent=1, sort_keys=True) + "\n")
+            (GOLDEN / "rollout_shape.json").write_text(json.dumps(rollout_shapes(client), indent=1, sort_keys=True)
+                                                       + "\n")
