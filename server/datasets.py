@@ -18,6 +18,7 @@ import numpy as np
 
 from nwm.checkpoints import NAME_PATTERN
 from nwm.data import actions as A
+from server import responses as R
 from server.schemas import TRAJ_PATTERN, DatasetRef
 from server.errors import ExplorerError
 
@@ -115,44 +116,41 @@ class DatasetHost:
         return traj
 
     # ------------------------------------------------------------------ listings
-    def info(self, name: str) -> dict:
+    def info(self, name: str) -> R.DatasetInfo:
         ds = self.get(name)
-        return {"name": name, "splits": {s: len(v) for s, v in ds.splits.items()}, "trajectories": len(ds.names),
-                "metric_waypoint_spacing": ds.spacing, "image_transform": ds.transform, "has_maps": ds.has_maps,
-                "truth": "oracle render of the dataset's map" if ds.has_maps else "nearest recorded frame (by pose)"}
+        return R.DatasetInfo(name=name, splits={s: len(v) for s, v in ds.splits.items()}, trajectories=len(ds.names),
+                             metric_waypoint_spacing=ds.spacing, image_transform=ds.transform, has_maps=ds.has_maps,
+                             truth="oracle render of the dataset's map" if ds.has_maps else
+                             "nearest recorded frame (by pose)")
 
-    def listing(self) -> list[dict]:
+    def listing(self) -> list[R.DatasetInfo | R.DatasetUnavailable]:
         out = []
         for name in self.names():
             try:
                 out.append(self.info(name))
             except ExplorerError as e:
-                out.append({"name": name, "error": str(e)})
+                out.append(R.DatasetUnavailable(name=name, error=str(e)))
         return out
 
-    def trajectories(self, name: str, split: str | None, offset: int, limit: int, image_size: int) -> dict:
+    def trajectories(self, name: str, split: str | None, offset: int, limit: int, image_size: int) -> R.TrajectoryPage:
         ds = self.get(name)
         if split is not None and split not in ds.splits:
             raise ExplorerError(404, f"Dataset {name!r} has no split {split!r}; it has {sorted(ds.splits)}.")
         names = ds.splits[split] if split else ds.names
         sp = ds.split(image_size)
-        rows = []
-        for n in names[offset:offset + limit]:
-            m = ds.world_map(n)
-            rows.append({"name": n, "split": ds.split_of[n], "length": sp.length(n),
-                         "map": None if m is None else {"name": m.name, "family": m.family, "seed": int(m.seed)}})
-        return {"dataset": name, "split": split, "total": len(names), "offset": offset, "trajectories": rows}
+        rows = [R.TrajectoryRow(name=n, split=ds.split_of[n], length=sp.length(n), map=_map_ref(ds.world_map(n)))
+                for n in names[offset:offset + limit]]
+        return R.TrajectoryPage(dataset=name, split=split, total=len(names), offset=offset, trajectories=rows)
 
-    def trajectory(self, name: str, traj: str, image_size: int) -> dict:
+    def trajectory(self, name: str, traj: str, image_size: int) -> R.TrajectoryDetail:
         ds = self.get(name)
         self.check_traj(ds, traj)
         poses = ds.split(image_size).poses[traj]
         m = ds.world_map(traj)
-        return {"dataset": name, "name": traj, "split": ds.split_of[traj], "length": len(poses),
-                "poses": np.round(poses, 5).tolist(), "metric_waypoint_spacing": ds.spacing,
-                "map": None if m is None else {"name": m.name, "family": m.family, "seed": int(m.seed)},
-                "truth": "oracle" if m is not None else "nearest_recorded",
-                "frame_url": f"/api/datasets/{name}/trajectories/{traj}/frames/{{t}}.png"}
+        return R.TrajectoryDetail(dataset=name, name=traj, split=ds.split_of[traj], length=len(poses),
+                                  poses=np.round(poses, 5).tolist(), metric_waypoint_spacing=ds.spacing,
+                                  map=_map_ref(m), truth="oracle" if m is not None else "nearest_recorded",
+                                  frame_url=f"/api/datasets/{name}/trajectories/{traj}/frames/{{t}}.png")
 
     # ------------------------------------------------------------------ data
     def resolve(self, ref: DatasetRef, image_size: int):
@@ -222,3 +220,8 @@ class DatasetHost:
     def world_of(self, ref: DatasetRef):
         ds = self.get(ref.name)
         return ds.world_map(self.check_traj(ds, ref.traj))
+
+
+def _map_ref(world_map) -> R.MapRef | None:
+    return None if world_map is None else R.MapRef(name=world_map.name, family=world_map.family,
+                                                   seed=int(world_map.seed))

@@ -3,7 +3,7 @@ that another module owns the shape of (a model card, a map, a planning or A/B re
 beside the fields the page reads."""
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal, Optional
+from typing import Annotated, Any, Literal, Optional, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
@@ -465,12 +465,62 @@ class Frames(Out):
     size: int = Field(..., ge=16, le=256)
 
 
+class DatasetInfo(Out):
+    """A configured dataset (``server.datasets.DatasetHost.info``): its splits' sizes, spacing, transform and
+    what a rollout's truth is there."""
+    name: str = Field(..., max_length=64)
+    splits: dict[str, int] = Field(..., max_length=8)
+    trajectories: int = Field(..., ge=0)
+    metric_waypoint_spacing: Finite = Field(..., gt=0)
+    image_transform: str = Field(..., max_length=32)
+    has_maps: bool
+    truth: str = Field(..., max_length=128)
+
+
+class DatasetUnavailable(Out):
+    """A configured dataset that cannot be read, and why."""
+    name: str = Field(..., max_length=64)
+    error: str = Field(..., max_length=4096)
+
+
 class DatasetList(Out):
-    datasets: list[dict[str, Any]] = Field(..., max_length=32)
+    datasets: list[Union[DatasetInfo, DatasetUnavailable]] = Field(..., max_length=32)
 
 
-class DatasetPage(Open):
-    """A dataset, a page of its trajectories or one trajectory (``server.datasets.DatasetHost``)."""
+class MapRef(Out):
+    """The embedded-world map a recorded trajectory was driven on."""
+    name: str = Field(..., max_length=128)
+    family: str = Field(..., max_length=32)
+    seed: int = Field(..., ge=0)
+
+
+class TrajectoryRow(Out):
+    name: str = Field(..., max_length=128)
+    split: str = Field(..., max_length=64)
+    length: int = Field(..., ge=0)
+    map: Optional[MapRef]
+
+
+class TrajectoryPage(Out):
+    """A page of a dataset's trajectories (optionally of one split)."""
+    dataset: str = Field(..., max_length=64)
+    split: Optional[str] = Field(..., max_length=64)
+    total: int = Field(..., ge=0)
+    offset: int = Field(..., ge=0)
+    trajectories: list[TrajectoryRow] = Field(..., max_length=500)
+
+
+class TrajectoryDetail(Out):
+    """One recorded trajectory: its poses, its map (if any) and the URL pattern of its frames."""
+    dataset: str = Field(..., max_length=64)
+    name: str = Field(..., max_length=128)
+    split: str = Field(..., max_length=64)
+    length: int = Field(..., ge=0)
+    poses: list[Triple] = Field(..., max_length=LIST)
+    metric_waypoint_spacing: Finite = Field(..., gt=0)
+    map: Optional[MapRef]
+    truth: Literal["oracle", "nearest_recorded"]
+    frame_url: str = Field(..., max_length=512, description="with {t} for the frame index")
 
 
 class Presets(Out):

@@ -27,22 +27,22 @@ def _traj(traj: str) -> str:
 
 @router.get("/datasets", response_model=R.DatasetList, summary="The configured datasets (names, splits, spacing, what the truth is)")
 def list_datasets(ex: ExplorerDep):
-    return {"datasets": ex.engine.datasets.listing()}
+    return R.DatasetList(datasets=ex.engine.datasets.listing())
 
 
-@router.get("/datasets/{name}", response_model=R.DatasetPage, summary="One dataset")
+@router.get("/datasets/{name}", response_model=R.DatasetInfo, summary="One dataset")
 def dataset_info(ex: ExplorerDep, name: str = NamePath):
     return ex.engine.datasets.info(name)
 
 
-@router.get("/datasets/{name}/trajectories", response_model=R.DatasetPage, summary="A page of a dataset's trajectories (optionally one split)")
+@router.get("/datasets/{name}/trajectories", response_model=R.TrajectoryPage, summary="A page of a dataset's trajectories (optionally one split)")
 def trajectories(ex: ExplorerDep, name: str = NamePath,
                  split: str | None = Query(None, pattern=r"^[A-Za-z0-9_.-]{1,64}$"),
                  offset: int = Query(0, ge=0, le=1_000_000), limit: int = Query(50, ge=1, le=500)):
     return ex.engine.datasets.trajectories(name, split, offset, limit, ex.engine.image_size)
 
 
-@router.get("/datasets/{name}/trajectories/{traj}", response_model=R.DatasetPage, summary="A trajectory: its recorded poses and frame URLs")
+@router.get("/datasets/{name}/trajectories/{traj}", response_model=R.TrajectoryDetail, summary="A trajectory: its recorded poses and frame URLs")
 def trajectory(ex: ExplorerDep, name: str = NamePath, traj: str = TrajPath):
     return ex.engine.datasets.trajectory(name, _traj(traj), ex.engine.image_size)
 

@@ -68,7 +68,7 @@ class DatasetTab(ViewBase):
         if name not in ex.engine.datasets.names():
             return
         rows = ex.engine.datasets.trajectories(name, None, 0, 200, ex.engine.image_size)
-        opts = [r["name"] for r in rows["trajectories"]] or [NO_TRAJECTORY]
+        opts = [r.name for r in rows.trajectories] or [NO_TRAJECTORY]
         with self.synced():
             self.dd_traj.options = opts
             self.dd_traj.value = opts[0]
@@ -84,8 +84,8 @@ class DatasetTab(ViewBase):
         info = dh.trajectory(ref.name, ref.traj, ex.engine.image_size)
         t = ref.t
         frame = dh.frames(ref, [t], ex.engine.image_size)[0]
-        draw.draw_recorded(self.client.scene, np.asarray(info["poses"]), t, frame)
-        truth = "the oracle's render of its map" if info["map"] else "the nearest recorded frame"
-        self.md_dataset.content = (f"Start: `{ref.name}` / `{ref.traj}` frame **{t}** of {info['length']} "
-                                   f"({info['split']}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
+        draw.draw_recorded(self.client.scene, np.asarray(info.poses), t, frame)
+        truth = "the oracle's render of its map" if info.map else "the nearest recorded frame"
+        self.md_dataset.content = (f"Start: `{ref.name}` / `{ref.traj}` frame **{t}** of {info.length} "
+                                   f"({info.split}). Context = recorded frames {max(t - 3, 0)}..{t}; truth = "
                                    f"{truth} for a drawn path, the recorded frames for a replay.")

@@ -58,7 +58,7 @@ class WorldTab(ViewBase):
         """A dataset without a map: a grid around its recorded trajectory, no walls."""
         ws, ex = self.ws, self.explorer
         poses = np.asarray(ex.engine.datasets.trajectory(ws.dataset.name, ws.dataset.traj,
-                                                         ex.engine.image_size)["poses"])
+                                                         ex.engine.image_size).poses)
         c, size = draw.draw_grid_around(self.client.scene, poses)
         draw.look_down_at(self.client, float(c[0]), float(c[1]), float(size.max()))
         self.md_world.content = (f"Dataset `{ws.dataset.name}` has no map: the truth is the nearest recorded "
