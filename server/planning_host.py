@@ -22,6 +22,7 @@ from nwm.planning import (CEMConfig, Energy, ForwardFirst, LeftRightFirst, MaxSp
                           StraightThenForward, forbidden_zones, plan_cem, rank_policy_samples)
 from nwm.planning.oracle import OracleWorldModel
 from nwm.planning.problem import energy_colours
+from server import responses as R
 from server.cache import BoundedCache
 from server.sources import get_map, render_truth, truth_render_settings
 from server.errors import ExplorerError
@@ -54,7 +55,11 @@ class PlanningResult:
     settings: PlanningSettings
     candidate_steps: list[np.ndarray]
     plan_steps: Optional[np.ndarray]
-    json: dict
+    out: R.PlanningOut
+
+    def to_json(self) -> dict:
+        """The result as the API sends it: without the fields of the other kind (a ranking has no plan)."""
+        return self.out.model_dump(mode="json", exclude_unset=True)
 
 
 @dataclass
@@ -115,12 +120,12 @@ class PlanningHost:
                                      f"of at most that (got {body.horizon}), or plan with CEM.")
         ran = body.settings.model_copy(update={"seed": body.settings.seed if body.settings.seed is not None
                                                else fresh_seed()})
-        meta = {"kind": kind, "world": body.world.model_dump(), "start": body.start.as_list(),
-                "goal": body.goal.as_list(), "seed": ran.seed, "preset": body.preset, "forbidden": forbidden,
-                "forbidden_circles": circles, "n": body.n, "horizon": body.horizon, "world_model": body.world_model,
-                "look_around": body.look_around}
+        asked = R.PlanningAsked(kind=kind, world=body.world.model_dump(), start=body.start.as_list(), goal=body.goal.as_list(),
+                                seed=ran.seed, preset=body.preset, forbidden=forbidden, forbidden_circles=circles,
+                                n=body.n, horizon=body.horizon, world_model=body.world_model,
+                                look_around=body.look_around)
         if source is not None:
-            meta["policy"] = {"name": source.name, "uses_goal": source.uses_goal, "fallback": source.fallback}
+            asked.policy = R.PlanningPolicy(name=source.name, uses_goal=source.uses_goal, fallback=source.fallback)
 
         def fn(ctx):
             t0 = time.perf_counter()
@@ -137,16 +142,16 @@ class PlanningHost:
                                sampler=wm.sampler(ran.sampler, ran.steps, timestep_spacing=ran.timestep_spacing),
                                start=start, settings=ran)
             ran.timestep_spacing = problem.sampler.timestep_spacing  # as resolved by the model that ran
-            meta["settings"] = ran.model_dump()
+            asked.settings = PlanningSettings(**ran.model_dump())   # every field set: the results show them all
             if kind == "rank":
-                record = self._rank(ctx, problem, body, source, meta)
+                record = self._rank(ctx, problem, body, source, asked)
             else:
-                record = self._plan(ctx, problem, body, source, ws, meta)
-            record.json["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
+                record = self._plan(ctx, problem, body, source, ws, asked)
+            record.out.timing = R.PlanningTiming(compute_ms=round((time.perf_counter() - t0) * 1000, 1))
             if body.world_model == "oracle":
-                record.json["message"] += " (rolled out by the oracle: the true views)"
-            self.results.put(record.json["id"], record)
-            return record.json
+                record.out.message += " (rolled out by the oracle: the true views)"
+            self.results.put(record.out.id, record)
+            return record.to_json()
         # The learned model's cost for the oracle too: an upper bound (it renders and encodes instead of
         # sampling), kept because the renderer's speed is not measured at start-up as the model's is.
         predictions = body.horizon // ran.time_skip  # a candidate's imagined frames (the request checks it divides)
@@ -173,7 +178,7 @@ class PlanningHost:
             policy = lambda n, generator, full=policy: full(n, generator)[:, :horizon]
         return policy
 
-    def _rank(self, ctx, problem: _Problem, body: RankRequest, source, meta: dict) -> PlanningResult:
+    def _rank(self, ctx, problem: _Problem, body: RankRequest, source, asked: R.PlanningAsked) -> PlanningResult:
         horizon = body.horizon
         policy = self._policy(problem, source, horizon)
         res = rank_policy_samples(problem.wm, problem.latents, policy, problem.energy, n=body.n,
@@ -183,10 +188,10 @@ class PlanningHost:
                                       {"sample": 0, "rollout": d, "score": horizon}[stage], horizon + 1, stage))
         steps = [np.round(res.steps[i].numpy(), 6) for i in range(len(res.energies))]
         return PlanningResult(request=body, settings=problem.settings, candidate_steps=steps, plan_steps=None,
-                              json=self._rank_json(res, meta, steps))
+                              out=self._rank_out(res, asked, steps))
 
     def _plan(self, ctx, problem: _Problem, body: PlanRequest, source, ws: Optional[Workspace],
-              meta: dict) -> PlanningResult:
+              asked: R.PlanningAsked) -> PlanningResult:
         s = problem.settings
         cfg = CEMConfig(horizon=body.horizon, n_candidates=body.n, topk=min(body.topk, body.n),
                         iterations=body.iterations, repeats=body.repeats, time_skip=s.time_skip, feedback=s.feedback,
@@ -207,7 +212,7 @@ class PlanningHost:
         steps = [np.round(last.steps[i].numpy(), 6) for i in range(len(last.energies))]
         plan_steps = np.round(res.steps.numpy(), 6)
         return PlanningResult(request=body, settings=s, candidate_steps=steps, plan_steps=plan_steps,
-                              json=self._plan_json(res, meta, steps, plan_steps))
+                              out=self._plan_out(res, asked, steps, plan_steps))
 
     def policy_source(self):
         """The one policy source of every planner (nwm.planning.policy.load_policy): the shipped NoMaD,
@@ -236,22 +241,23 @@ class PlanningHost:
             return None
         return round(spearman([c["energy"] for c in finite], [c["goal_error_m"] for c in finite]), 4)
 
-    def _rank_json(self, res, meta: dict, steps: list[np.ndarray]) -> dict:
+    def _rank_out(self, res, asked: R.PlanningAsked, steps: list[np.ndarray]) -> R.PlanningOut:
         cands = []
         colours = energy_colours(res.energies.tolist(), res.feasible.tolist())
         for i in range(len(res.energies)):
             cands.append({"index": i, "energy": self._energy(res.energies[i]), "feasible": bool(res.feasible[i]),
                           "colour": colours[i], "violations": int(res.violations[i]), "rank": int(res.ranks[i]),
                           "poses": np.round(res.world_poses[i].numpy(), 5).tolist(), "steps": steps[i].tolist()})
-        note = f"policy: {meta['policy']['name']}"
-        if meta["policy"]["fallback"]:
+        note = f"policy: {asked.policy.name}"
+        if asked.policy.fallback:
             note += " (no NoMaD checkpoint is shipped: the samples never see the goal)"
-        return {"id": "p-" + secrets.token_hex(6), **meta, "candidates": cands, "best": int(res.best),
-                "energy_truth_spearman": self._against_the_truth(cands, meta["goal"]),
-                "order": res.order.tolist(), "all_rejected": bool(res.all_rejected),
-                "message": res.message or f"{len(cands)} samples ranked; best #{res.best}", "note": note}
+        spearman = self._against_the_truth(cands, asked.goal)
+        return R.PlanningOut(**asked.model_dump(exclude_unset=True), id="p-" + secrets.token_hex(6),
+                             candidates=cands, best=int(res.best), energy_truth_spearman=spearman,
+                             order=res.order.tolist(), all_rejected=bool(res.all_rejected),
+                             message=res.message or f"{len(cands)} samples ranked; best #{res.best}", note=note)
 
-    def _plan_json(self, res, meta: dict, steps: list[np.ndarray], plan_steps: np.ndarray) -> dict:
+    def _plan_out(self, res, asked: R.PlanningAsked, steps: list[np.ndarray], plan_steps: np.ndarray) -> R.PlanningOut:
         iters = []
         for it in res.iterations:
             iters.append({"index": it.index, "best_energy": self._energy(it.best_energy),
@@ -265,11 +271,13 @@ class PlanningHost:
                   "steps": steps[i].tolist()} for i in range(len(last.energies))]
         plan = {"energy": self._energy(res.energy), "feasible": bool(res.feasible), "source": res.source,
                 "poses": np.round(res.world_poses.numpy(), 5).tolist(), "steps": plan_steps.tolist()}
-        return {"id": "p-" + secrets.token_hex(6), **meta, "iterations": iters, "candidates": cands,
-                "energy_truth_spearman": self._against_the_truth(cands, meta["goal"]),
-                "best": int(last.elites[0]), "plan": plan, "energy_curve": [self._energy(e) for e in res.energy_curve],
-                "message": res.message or f"CEM: {len(iters)} iteration(s) x {len(cands)}; plan energy "
-                                          f"{res.energy:.4f} ({res.source})"}
+        spearman = self._against_the_truth(cands, asked.goal)
+        return R.PlanningOut(**asked.model_dump(exclude_unset=True), id="p-" + secrets.token_hex(6),
+                             iterations=iters, candidates=cands, energy_truth_spearman=spearman,
+                             best=int(last.elites[0]), plan=plan,
+                             energy_curve=[self._energy(e) for e in res.energy_curve],
+                             message=res.message or f"CEM: {len(iters)} iteration(s) x {len(cands)}; plan energy "
+                                                    f"{res.energy:.4f} ({res.source})")
 
     # ------------------------------------------------------------------ workspace glue
     def workspace_run(self, ws: Workspace, kind: str, n: int = 16, preset: Optional[str] = None,

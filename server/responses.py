@@ -8,7 +8,7 @@ from typing import Annotated, Any, Literal, Optional, Union
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints
 
 from server.schemas import (MAX_LOOKS, MAX_SAMPLES, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, Id,
-                            PlanningWorldModel, Pose, SamplerSettings, SessionDoc, WorldRef)
+                            PlanningSettings, PlanningWorldModel, Pose, SamplerSettings, SessionDoc, WorldRef)
 
 LIST = 100_000  # the largest list a response carries (poses, steps, frames of a long trajectory)
 
@@ -527,13 +527,86 @@ class Presets(Out):
     presets: list[dict[str, Any]] = Field(..., max_length=64)
 
 
-class PlanningOut(Open):
-    """A ranking or a CEM plan (``server.planning_host``): candidates, the best, energies."""
-    id: str = Field(..., max_length=64)
+class PlanningPolicy(Out):
+    """The policy whose samples a ranking scores (or CEM starts from): the shipped NoMaD, or the goal-blind
+    fallback when none is shipped."""
+    name: str = Field(..., max_length=128)
+    uses_goal: bool
+    fallback: bool
+
+
+class PlanningAsked(Out):
+    """What a ranking or plan was asked, as it ran (its seed resolved): the echo every result starts with."""
     kind: Literal["rank", "plan"]
+    world: WorldRef
+    start: Triple
+    goal: Triple
+    seed: int = Field(..., ge=0)
+    preset: Optional[str] = Field(..., max_length=64)
+    forbidden: list[Annotated[list[Finite], Field(min_length=4, max_length=4)]] = Field(..., max_length=MAX_ZONES)
+    forbidden_circles: list[Triple] = Field(..., max_length=MAX_ZONES)
+    n: int = Field(..., ge=1)
+    horizon: int = Field(..., ge=1)
     world_model: PlanningWorldModel = Field(..., description=f"the one that planned: {PLANNING_WORLD_MODEL_HELP}")
     look_around: list[Finite] = Field(..., max_length=MAX_LOOKS, description="the yaw offsets (rad) its energy "
                                                                              "looked around by, 0 first")
+    policy: Optional[PlanningPolicy] = Field(None, description="left out when no policy proposed (CEM from noise)")
+    settings: Optional[PlanningSettings] = Field(None, description="as the model ran them")
+
+
+class Candidate(Out):
+    """One candidate path: its energy (null: infinite, a hard constraint broken), the colour the page and the scene
+    give it, its poses and steps, and how far its end lies from the goal pose (the truth a map knows)."""
+    index: int = Field(..., ge=0)
+    energy: Optional[Finite]
+    feasible: bool
+    colour: list[int] = Field(..., min_length=3, max_length=3)
+    violations: int = Field(..., ge=0)
+    rank: Optional[int] = Field(None, ge=0, description="a ranking's: its place by energy")
+    poses: list[Triple] = Field(..., max_length=LIST)
+    steps: list[Triple] = Field(..., max_length=LIST)
+    goal_error_m: Finite = Field(..., ge=0)
+
+
+class CEMIteration(Out):
+    index: int = Field(..., ge=0)
+    best_energy: Optional[Finite]
+    energies: list[Optional[Finite]] = Field(..., max_length=LIST)
+    elites: list[int] = Field(..., max_length=LIST)
+    feasible: list[bool] = Field(..., max_length=LIST)
+    poses: list[list[Triple]] = Field(..., max_length=LIST)
+
+
+class PlanPath(Out):
+    """CEM's plan: its energy, whether it keeps the hard constraints, where it came from, its poses and steps."""
+    energy: Optional[Finite]
+    feasible: bool
+    source: str = Field(..., max_length=64)
+    poses: list[Triple] = Field(..., max_length=LIST)
+    steps: list[Triple] = Field(..., max_length=LIST)
+
+
+class PlanningTiming(Out):
+    compute_ms: Finite = Field(..., ge=0)
+
+
+class PlanningOut(PlanningAsked):
+    """A ranking (``kind`` rank: ``order``, ``all_rejected``, ``note``) or a CEM plan (``kind`` plan:
+    ``iterations``, ``plan``, ``energy_curve``) of ``server.planning_host``: the candidates, the best, energies.
+    Fields of the other kind are left out."""
+    id: str = Field(..., max_length=64)
+    candidates: list[Candidate] = Field(..., max_length=LIST)
+    best: int = Field(..., ge=0)
+    energy_truth_spearman: Optional[Finite] = Field(..., description="Spearman of energy with the distance to the "
+                                                                     "goal over the pool (null: under 3 finite)")
+    message: str = Field(..., max_length=4096)
+    timing: Optional[PlanningTiming] = None
+    order: Optional[list[int]] = Field(None, max_length=LIST)
+    all_rejected: Optional[bool] = None
+    note: Optional[str] = Field(None, max_length=1024)
+    iterations: Optional[list[CEMIteration]] = Field(None, max_length=64)
+    plan: Optional[PlanPath] = None
+    energy_curve: Optional[list[Optional[Finite]]] = Field(None, max_length=LIST)
 
 
 class ABOut(Open):

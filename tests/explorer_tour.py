@@ -213,7 +213,7 @@ def rank_samples(tour: Tour) -> None:
     tour.timings["rank16_s"] = round(time.time() - t2, 2)
     wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/15") is not None, 30, "fan in the scene")
     res = ex.planner.get(ws.rank_id)
-    assert len(res.json["candidates"]) == 16
+    assert len(res.out.candidates) == 16
     wait_for(lambda: view.client.scene.get_handle_by_name("/fan/lines") is not None, 10, "lines after the knobs")
     colours = {tuple(view.client.scene.get_handle_by_name(f"/fan_ends/{i}").color) for i in range(16)}
     assert (255, 215, 0) in colours and len(colours) > 3
@@ -226,8 +226,8 @@ def rank_samples(tour: Tour) -> None:
     rows = page.locator("#ranking-table tbody tr")
     page.wait_for_function("document.querySelectorAll('#ranking-table tbody tr').length === 16", timeout=10_000)
     shown = rows.evaluate_all("rs => rs.map(r => +r.dataset.index)")
-    energies = [res.json["candidates"][i]["energy"] for i in shown]
-    assert sorted(shown) == list(range(16)) and shown[0] == res.json["best"]
+    energies = [res.out.candidates[i].energy for i in shown]
+    assert sorted(shown) == list(range(16)) and shown[0] == res.out.best
     assert [e for e in energies if e is not None] == sorted(e for e in energies if e is not None)
     assert "Spearman" in page.locator("#ranking-table .rank-corr").text_content()
     amber = """() => { const d = document.getElementById('minimap-overlay').getContext('2d').getImageData(0, 0, 256, 256).data;

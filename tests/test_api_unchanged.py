@@ -1,7 +1,8 @@
 """The API holds still while the server's inside changes (issue 36): every route, method and the schema each status
 answers with (tests/golden/api_surface.json), and the shape of a rollout's JSON, every key path with its JSON type,
-for one and two samples, inline or not, and as a job's result (tests/golden/rollout_shape.json). Both goldens were
-taken before the rollout was typed end to end. A change to the API is made on purpose: rewrite them with
+for one and two samples, inline or not, and as a job's result (tests/golden/rollout_shape.json), and of a ranking's
+and a plan's, from the policy or from noise (tests/golden/planning_shape.json). Each golden was taken before what
+it covers was typed end to end. A change to the API is made on purpose: rewrite them with
 `python tests/test_api_unchanged.py` and say why in the commit."""
 from __future__ import annotations
 
@@ -48,6 +49,24 @@ def rollout_shapes(client) -> dict:
     return out
 
 
+def planning_shapes(client) -> dict:
+    start = client.get("/api/worlds/rooms/3/start").json()
+    goal = {"x": start["x"] + 1.0, "y": start["y"], "yaw": start["yaw"]}
+    zone = {"xmin": start["x"] + 0.3, "ymin": start["y"] - 0.2, "xmax": start["x"] + 0.5, "ymax": start["y"] + 0.2}
+    base = {"world": {"family": "rooms", "seed": 3}, "start": start, "goal": goal, "horizon": 8, "wait": True,
+            "settings": {"sampler": "ddim", "steps": 2, "seed": 4, "time_skip": 8}, "forbidden": [zone]}
+    out = {}
+    for kind, extra in (("rank", {"n": 4}), ("cem", {"n": 4, "topk": 2, "iterations": 2, "repeats": 1}),
+                        ("cem_gauss", {"n": 4, "topk": 2, "iterations": 1, "repeats": 1, "first": "gaussian",
+                                       "parameterisation": "per_step"})):
+        job = client.post(f"/api/planning/{kind.split('_')[0]}", json={**base, **extra})
+        assert job.status_code == 200, job.text
+        result = job.json()["result"]
+        out[kind + "_job"] = shape(result)
+        out[kind] = shape(client.get(f"/api/planning/results/{result['id']}").json())
+    return out
+
+
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     from fastapi.testclient import TestClient
@@ -72,6 +91,11 @@ def test_a_rollouts_json_has_the_shape_it_had(served):
     assert rollout_shapes(client) == json.loads((GOLDEN / "rollout_shape.json").read_text())
 
 
+def test_a_rankings_and_a_plans_json_have_the_shapes_they_had(served):
+    _, client = served
+    assert planning_shapes(client) == json.loads((GOLDEN / "planning_shape.json").read_text())
+
+
 if __name__ == "__main__":   # rewrite the goldens from the API as it is now
     import tempfile
 
@@ -85,5 +109,5 @@ if __name__ == "__main__":   # rewrite the goldens from the API as it is now
         with TestClient(app) as client:
             wait_for(lambda: client.get("/api/ready").status_code == 200, 120)
             (GOLDEN / "api_surface.json").write_text(json.dumps(api_surface(app), indent=1, sort_keys=True) + "\n")
-            (GOLDEN / "rollout_shape.json").write_text(json.dumps(rollout_shapes(client), indent=1, sort_keys=True)
-                                                       + "\n")
+            for name, shapes in (("rollout_shape", rollout_shapes), ("planning_shape", planning_shapes)):
+                (GOLDEN / f"{name}.json").write_text(json.dumps(shapes(client), indent=1, sort_keys=True) + "\n")

@@ -268,7 +268,7 @@ def test_a_ranked_candidate_is_picked_for_both_views_and_offered_as_the_path(ope
     page.mouse.click(bars["x"] + 14, bars["y"] + bars["height"] - 10)
     wait_for(lambda: ws.rollout_id != rollout_before, 120, "the candidate's rollout")
     assert [list(w) for w in ws.waypoints] == drawn and "drawn path stays" in text(page, "#plan-info")
-    best = ex.planner.get(ws.rank_id).json["best"]
+    best = ex.planner.get(ws.rank_id).out.best
     assert text(page, "#candidate-path") == f"Use candidate #{best} as the drawn path"
     page.locator("#candidate-path").click()
     page.wait_for_function(f"document.getElementById('plan-info').textContent.startsWith('candidate #{best} is now')")

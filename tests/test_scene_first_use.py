@@ -69,7 +69,7 @@ def test_the_plan_tab_shows_the_constraint_the_page_planned_with(client):
         first = ws.rank_id
         click_button(pc, "Rank samples toward goal")  # the scene's rank plans with the constraint it shows
         wait_for(lambda: ws.rank_id not in (None, first), 60)
-        assert ex.planner.get(ws.rank_id).json["preset"] == "forward_first"
+        assert ex.planner.get(ws.rank_id).out.preset == "forward_first"
         view.dd_preset.value = label["no_left_turns"]  # a choice in the scene becomes the workspace's
         assert ws.preset == "no_left_turns"
 

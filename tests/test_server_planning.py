@@ -183,7 +183,7 @@ def test_workspace_rank_draws_fan_and_candidate_rollout(client):
         # the lines node comes after the last knob (draw_fan): wait for both, not the knob alone
         wait_for(lambda: view.client.scene.get_handle_by_name("/fan_ends/7") is not None
                  and view.client.scene.get_handle_by_name("/fan/lines") is not None)
-        res = ex.planner.get(ws.rank_id).json
+        res = ex.planner.get(ws.rank_id).to_json()
         best = view.client.scene.get_handle_by_name("/fan/best")
         assert tuple(best.color) == (255, 215, 0)
         assert np.allclose(best.points[-1][:2], res["candidates"][res["best"]]["poses"][-1][:2], atol=1e-4)
@@ -325,7 +325,7 @@ def test_page_and_scene_send_the_world_model_with_their_plans(client):
         r = client.post(route, json={"n": 4, "horizon": 4, "world_model": "oracle"})
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rank_id is not None, 60)
-        assert ex.planner.get(ws.rank_id).json["world_model"] == "oracle"
+        assert ex.planner.get(ws.rank_id).out.world_model == "oracle"
         # the scene's Plan tab: choose the model in its dropdown, then plan with CEM
         labelled = lambda kind, label: lambda m: m.get("type") == kind and m["props"]["label"] == label
         pc.read_until(labelled("GuiButtonMessage", "Plan (CEM)"))
@@ -334,7 +334,7 @@ def test_page_and_scene_send_the_world_model_with_their_plans(client):
         pc.send(GuiUpdateMessage(uuid=dropdown["uuid"], updates={"value": "oracle"}))
         pc.send(gui_click_message(next(filter(labelled("GuiButtonMessage", "Plan (CEM)"), pc.messages))["uuid"]))
         wait_for(lambda: ws.plan_id is not None, 120)
-        assert ex.planner.get(ws.plan_id).json["world_model"] == "oracle"
+        assert ex.planner.get(ws.plan_id).out.world_model == "oracle"
         wait_for(lambda: "CEM:" in view.md_plan.content and "oracle" in view.md_plan.content)  # drawn, and says so
 
 
@@ -361,7 +361,7 @@ def test_a_candidate_rolls_out_beside_the_drawn_path_and_is_offered_as_one(clien
     ex = client.app_state.explorer
     with ranked(client, "cand-path") as (view, ws):
         drawn, pid = list(ws.waypoints), ws.rank_id
-        cands = ex.planner.get(pid).json["candidates"]
+        cands = ex.planner.get(pid).to_json()["candidates"]
         r = client.post(f"/api/planning/workspaces/cand-path/candidates/1/rollout?plan_id={pid}")
         assert r.status_code in (200, 202), r.text
         wait_for(lambda: ws.rollout_id is not None, 60)
@@ -380,7 +380,7 @@ def test_the_selected_candidate_is_ringed_in_the_scene_until_the_map_changes(cli
     ex = client.app_state.explorer
     with ranked(client, "cand-select") as (view, ws):
         pid = ws.rank_id
-        cands = ex.planner.get(pid).json["candidates"]
+        cands = ex.planner.get(pid).to_json()["candidates"]
         r = client.put("/api/planning/workspaces/cand-select/selected", json={"plan_id": pid, "index": 2})
         assert r.status_code == 200 and r.json() == {"plan_id": pid, "index": 2}
         ring = wait_for(lambda: view.client.scene.get_handle_by_name("/fan_selected/end"))

@@ -41,12 +41,13 @@ async def cem(response: Response, body: PlanRequest, ex: ExplorerDep, request: R
     return job_response(ex, job, response)
 
 
-@router.get("/results/{plan_id}", response_model=R.PlanningOut, summary="A ranking or plan result")
+@router.get("/results/{plan_id}", response_model=R.PlanningOut, response_model_exclude_unset=True,
+            summary="A ranking or plan result")
 def result(plan_id: IdPath, ex: ExplorerDep):
     record = _planner(ex).get(plan_id)
     if record is None:
         raise ExplorerError(404, f"No planning result {plan_id!r}.")
-    return record.json
+    return record.out
 
 
 # --- the same, on a workspace (what the page and the scene use) --------------------------------------------

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from nwm.worlds import ROBOT_RADIUS
+from server.responses import Candidate
 
 EYE = 0.5      # metres: the camera height the frames were rendered at
 WALL_H = 2.0
@@ -263,16 +264,16 @@ BEST_GOLD = (255, 215, 0)
 FAN_THICKNESS, BEST_THICKNESS = 0.06, 0.1
 
 
-def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
+def draw_fan(sc, root: str, start, candidates: list[Candidate], best: int, knobs: bool) -> dict:
     """A ranking's or a plan's candidates from ``start``: all but the best in one line-segments node, the best as a
     gold spline above them; with ``knobs``, a ball at each candidate's end, returned by index (to be made clickable).
     One node instead of a spline per candidate: the scene, redrawn in software WebGL, took 0.10-0.13 core at rest
     with a plan drawn instead of 0.19 (docs/performance.md)."""
     segs, cols, ends = [], [], {}
     for c in candidates:
-        pts = np.concatenate([np.asarray(start)[None, :2], np.asarray(c["poses"])[:, :2]], 0)
-        is_best = c["index"] == best
-        colour = BEST_GOLD if is_best else tuple(c["colour"])
+        pts = np.concatenate([np.asarray(start)[None, :2], np.asarray(c.poses)[:, :2]], 0)
+        is_best = c.index == best
+        colour = BEST_GOLD if is_best else tuple(c.colour)
         if is_best:
             sc.add_spline_catmull_rom(f"{root}/best", ground_points(pts, 0.1), thickness=BEST_THICKNESS,
                                       color=colour, curve_type="catmullrom", tension=0.0)
@@ -280,7 +281,7 @@ def draw_fan(sc, root: str, start, candidates, best: int, knobs: bool) -> dict:
             segs += [[[*a, 0.07], [*b, 0.07]] for a, b in zip(pts[:-1], pts[1:])]
             cols += [[colour, colour]] * (len(pts) - 1)
         if knobs:
-            ends[c["index"]] = sc.add_icosphere(f"/fan_ends/{c['index']}", radius=0.07 if is_best else 0.05,
+            ends[c.index] = sc.add_icosphere(f"/fan_ends/{c.index}", radius=0.07 if is_best else 0.05,
                                                 color=colour, position=(float(pts[-1, 0]), float(pts[-1, 1]), 0.1))
     if segs:
         sc.add_line_segments(f"{root}/lines", np.asarray(segs, np.float32), np.asarray(cols, np.uint8),

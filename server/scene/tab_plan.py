@@ -139,7 +139,7 @@ class PlanTab(ViewBase):
         draw.set_rollout_aside(self.client.scene, True)
         record = planner.get(data.get("plan_id"))   # none for a CEM iteration
         if record is not None:
-            self.show_preset(record.json["preset"])
+            self.show_preset(record.out.preset)
 
     def draw_population(self, data: dict) -> None:
         """A CEM iteration: its population, the elites blue, a little higher each iteration."""
@@ -160,7 +160,7 @@ class PlanTab(ViewBase):
         and the energies, sorted."""
         if record is None:
             return
-        sc, res = self.client.scene, record.json
+        sc, res = self.client.scene, record.out
         if kind == "rank_done":
             sc.remove_by_name("/fan")
             sc.remove_by_name("/fan_ends")
@@ -169,24 +169,24 @@ class PlanTab(ViewBase):
         root = "/fan" if kind == "rank_done" else "/plan/cands"
         if kind == "plan_done":
             sc.remove_by_name(root)
-        start = np.asarray(res["start"])
-        knobs = draw.draw_fan(sc, root, start, res["candidates"], res["best"], knobs=kind == "rank_done")
+        start = np.asarray(res.start)
+        knobs = draw.draw_fan(sc, root, start, res.candidates, res.best, knobs=kind == "rank_done")
         planner = self.explorer.planner
         for i, knob in knobs.items():   # click the end of a sample to see its rollout
             self.clickable(knob, lambda i=i, ws=self.ws: planner.rollout_candidate(ws, i))
-        if kind == "plan_done" and "plan" in res:
-            pts = np.concatenate([start[None, :2], np.asarray(res["plan"]["poses"])[:, :2]], 0)
+        if kind == "plan_done" and res.plan is not None:
+            pts = np.concatenate([start[None, :2], np.asarray(res.plan.poses)[:, :2]], 0)
             sc.add_spline_catmull_rom("/plan/final", np.concatenate([pts, np.full((len(pts), 1), 0.12)], 1),
                                       thickness=0.07, color=(0, 200, 90), curve_type="catmullrom", tension=0.0)
-        es = [c["energy"] for c in res["candidates"]]
+        es = [c.energy for c in res.candidates]
         fin = [e for e in es if e is not None]
         lo, hi = (min(fin), max(fin)) if fin else (0.0, 1.0)
         order = sorted(range(len(es)), key=lambda i: np.inf if es[i] is None else es[i])
         self.img_energy.image = draw.plot_curve({"energy": ([es[i] if es[i] is not None else hi for i in order],
                                                             (200, 60, 40), lo, hi)},
                                                 title="energy of each candidate, sorted (low = best)")
-        self.md_plan.content = (f"{res['message']}  \nbest #{res['best']} (gold), energy "
-                                f"{es[res['best']] if es[res['best']] is not None else 'inf'}; "
+        self.md_plan.content = (f"{res.message}  \nbest #{res.best} (gold), energy "
+                                f"{es[res.best] if es[res.best] is not None else 'inf'}; "
                                 f"green = low, red = high, grey = violates")
 
     def draw_selected(self, data: dict) -> None:
@@ -197,9 +197,9 @@ class PlanTab(ViewBase):
         record = self.explorer.planner.get(data["plan_id"])
         if record is None:
             return
-        res = record.json
-        poses = res["plan"]["poses"] if data["index"] == -1 else res["candidates"][data["index"]]["poses"]
-        pts = np.concatenate([np.asarray(res["start"])[None, :2], np.asarray(poses)[:, :2]], 0)
+        res = record.out
+        poses = res.plan.poses if data["index"] == -1 else res.candidates[data["index"]].poses
+        pts = np.concatenate([np.asarray(res.start)[None, :2], np.asarray(poses)[:, :2]], 0)
         sc.add_spline_catmull_rom("/fan_selected/path", np.concatenate([pts, np.full((len(pts), 1), 0.14)], 1),
                                   thickness=0.1, color=SELECTED_COLOUR, curve_type="catmullrom", tension=0.0)
         sc.add_icosphere("/fan_selected/end", radius=0.11, color=SELECTED_COLOUR,
