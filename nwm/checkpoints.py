@@ -15,6 +15,7 @@ import pickle
 import re
 import warnings
 import zipfile
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import torch
@@ -32,6 +33,35 @@ _NAME = re.compile(NAME_PATTERN)
 
 class CheckpointError(RuntimeError):
     """A checkpoint that cannot be used, with a sentence that says why and what to do."""
+
+
+@dataclass(frozen=True)
+class CheckpointConfig:
+    """The config a world-model checkpoint of ours carries (``config``): what rebuilds the model for inference.
+    ``nwm.train.world_model.checkpoint_config`` writes it; files from before a field existed lack it, and its
+    default is what those files meant."""
+    model: str = "CDiT-XL/2"
+    context_size: int = 4
+    latent_size: int = 28
+    latent_channels: int = 4
+    context_noise_embedding: bool = False
+    rollout_context_noise: float = 0.0
+    image_size: int | None = None
+    metric_waypoint_spacing: float | None = 0.25   # the training split's, set once the data is opened
+    diffusion: dict = field(default_factory=dict)   # create_diffusion's kwargs as trained (e.g. predict_v)
+    use_actions: bool = True
+    autoencoder: dict | None = None                 # the autoencoder's config and the path of its file
+    train_config: dict = field(default_factory=dict)   # the run's whole YAML
+
+    @classmethod
+    def read(cls, raw: dict) -> "CheckpointConfig":
+        """From a checkpoint's ``config`` mapping; keys this class does not know are left (older runs' extras)."""
+        return cls(**{f.name: raw[f.name] for f in fields(cls) if f.name in raw})
+
+    @property
+    def max_time_shift(self) -> int:
+        """The largest time shift (frames) it was trained on: its data's ``max_offset`` (64, the official)."""
+        return self.train_config.get("data", {}).get("max_offset", 64)
 
 
 def load_checkpoint(path, map_location="cpu", mmap: bool = False) -> dict:

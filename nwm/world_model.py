@@ -82,24 +82,23 @@ class WorldModel:
     @classmethod
     def from_checkpoint(cls, path, *, autoencoder=None, device=None, **kwargs) -> "WorldModel":
         """Load one of our checkpoints (config inside); an official one loads with ``nwm.official``."""
-        from nwm.checkpoints import CheckpointError, load_autoencoder, load_checkpoint, load_into, model_state_dict
+        from nwm.checkpoints import (CheckpointConfig, CheckpointError, load_autoencoder, load_checkpoint, load_into,
+                                     model_state_dict)
         from nwm.models.autoencoder import build_autoencoder
         from nwm.models.cdit import CDiT_models
         ckpt = load_checkpoint(path)
         if "config" not in ckpt and ("ema" in ckpt or "model" in ckpt):
             raise CheckpointError(f"{path} has no config of this project's: an official facebook/nwm checkpoint "
                                   "loads with --official PATH --sd-vae DIR [--official-model SIZE].")
-        config = dict(ckpt.get("config") or {})
-        model_name = config.get("model", "CDiT-XL/2")
-        if model_name not in CDiT_models:
-            raise CheckpointError(f"unknown model {model_name!r}; known: {sorted(CDiT_models)}")
-        cdit = CDiT_models[model_name](context_size=config.get("context_size", 4),
-                                       input_size=config.get("latent_size", 28),
-                                       in_channels=config.get("latent_channels", 4),
-                                       context_noise_embedding=config.get("context_noise_embedding", False))
+        config = CheckpointConfig.read(ckpt.get("config") or {})
+        if config.model not in CDiT_models:
+            raise CheckpointError(f"unknown model {config.model!r}; known: {sorted(CDiT_models)}")
+        cdit = CDiT_models[config.model](context_size=config.context_size, input_size=config.latent_size,
+                                         in_channels=config.latent_channels,
+                                         context_noise_embedding=config.context_noise_embedding)
         load_into(cdit, model_state_dict(ckpt, use_ema=True), "CDiT")
         if autoencoder is None:
-            ae_conf = config.get("autoencoder")
+            ae_conf = config.autoencoder
             if ae_conf is None:
                 raise CheckpointError(f"{path} names no autoencoder; pass one.")
             if ae_conf.get("kind", "tiny") != "tiny":
@@ -109,12 +108,10 @@ class WorldModel:
                 if not ae_path.is_absolute():  # shipped files name their autoencoder beside them
                     ae_path = Path(path).parent / ae_path
                 autoencoder, _ = load_autoencoder(ae_path)
-        return cls(cdit, autoencoder, metric_waypoint_spacing=config.get("metric_waypoint_spacing", 0.25),
-                   diffusion_kwargs=config.get("diffusion", {}), device=device,
-                   use_actions=config.get("use_actions", True),
-                   max_time_shift=config.get("train_config", {}).get("data", {}).get("max_offset", 64),
-                   rollout_context_noise=config.get("rollout_context_noise", 0.0),
-                   name=kwargs.pop("name", model_name), **kwargs)
+        return cls(cdit, autoencoder, metric_waypoint_spacing=config.metric_waypoint_spacing,
+                   diffusion_kwargs=config.diffusion, device=device, use_actions=config.use_actions,
+                   max_time_shift=config.max_time_shift, rollout_context_noise=config.rollout_context_noise,
+                   name=kwargs.pop("name", config.model), **kwargs)
 
     @classmethod
     def from_shipped(cls, name: str | None = None, *, device=None, manifest=None, **kwargs) -> "WorldModel":

@@ -12,13 +12,13 @@ which equals the official per-step encoding for a deterministic autoencoder.
 from __future__ import annotations
 
 import copy
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nwm.checkpoints import CheckpointError, load_autoencoder, sha256
+from nwm.checkpoints import CheckpointConfig, CheckpointError, load_autoencoder, sha256
 from nwm.data import actions as A
 from nwm.data.datasets import TrainingDataset, TrajectorySplit
 from nwm.data.transforms import images_to_tensor, tensor_to_images
@@ -163,13 +163,13 @@ def checkpoint_config(config: dict, ae_config: dict, ae_path: str) -> dict:
     """The plain-dict config stored in our checkpoints: enough to rebuild the model for inference. ``config``
     is the run's YAML dict, stored whole as ``train_config``."""
     model = parse_section(config["model"], CDiTConfig, "model.")
-    return {"model": model.name, "latent_size": model.latent_size, "latent_channels": model.latent_channels,
-            "context_noise_embedding": model.context_noise_embedding,
-            "rollout_context_noise": model.rollout_context_noise,
-            "context_size": config["data"]["context_size"], "image_size": config["data"]["image_size"],
-            "metric_waypoint_spacing": None, "diffusion": config.get("diffusion", {}),
-            "use_actions": config["train"].get("use_actions", WorldModelTrainConfig.use_actions),
-            "autoencoder": {**ae_config, "path": ae_path}, "train_config": config}
+    return asdict(CheckpointConfig(
+        model=model.name, latent_size=model.latent_size, latent_channels=model.latent_channels,
+        context_noise_embedding=model.context_noise_embedding, rollout_context_noise=model.rollout_context_noise,
+        context_size=config["data"]["context_size"], image_size=config["data"]["image_size"],
+        metric_waypoint_spacing=None, diffusion=config.get("diffusion", {}),
+        use_actions=config["train"].get("use_actions", WorldModelTrainConfig.use_actions),
+        autoencoder={**ae_config, "path": ae_path}, train_config=config))
 
 
 @torch.no_grad()
@@ -313,8 +313,8 @@ def check_autoencoder(config: WorldModelConfig) -> None:
     found = sorted(str(p) for p in Path(config.results_dir).glob("*/checkpoints/latest.pt"))
     hint = (f"the runs under {config.results_dir}/ that have one: {', '.join(found)}" if found else
             f"no run under {config.results_dir}/ has one yet: train the autoencoder first")
-    raise CheckpointError(f"{config.config_file or 'the config'}: `autoencoder: {config.autoencoder}` names no checkpoint (the path holds the "
-                          f"autoencoder run's run_name: renamed?); {hint}.")
+    raise CheckpointError(f"{config.config_file or 'the config'}: `autoencoder: {config.autoencoder}` names no "
+                          f"checkpoint (the path holds the autoencoder run's run_name: renamed?); {hint}.")
 
 
 def train(config: dict, max_steps: int | None = None, progress: bool = True) -> Path:
