@@ -73,3 +73,17 @@ def test_readme_is_an_entry():
     assert len(lines) <= MAX_README_LINES, f"README has {len(lines)} lines"
     assert not [i for i, line in enumerate(lines, 1) if len(line) > 200]
     assert "make serve" in (ROOT / "README.md").read_text() and "make test" in (ROOT / "README.md").read_text()
+
+
+def test_the_records_index_names_every_record_and_nothing_else():
+    """docs/results/README.md lists each record here under the page that cites it (or as a traced lever): a new
+    record goes into the index, a removed one out of it."""
+    import re
+    results = ROOT / "docs" / "results"
+    on_disk = {p.name for p in results.iterdir() if p.is_file() and p.name != "README.md"}
+    index = (results / "README.md").read_text()
+    current, archive = index.split("## archive/")
+    listed = set(re.findall(r"^- `([^`/]+)`", current, re.M))
+    assert listed == on_disk, (sorted(on_disk - listed), sorted(listed - on_disk))
+    archived = {p.name for p in (results / "archive").iterdir()}
+    assert archived == set(re.findall(r"^- `([^`]+)`: ", archive, re.M))
