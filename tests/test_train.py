@@ -508,3 +508,14 @@ def test_training_says_while_the_world_model_ignores_its_actions():
     using = trainer.said({"step": 1000, "test_loss": 0.20, "test_loss_shuffled": 0.26, "action_sensitivity": 0.06})
     assert using == "step 1000: test loss 0.2000, with shuffled actions 0.2600: action sensitivity +0.0600 (+30.0%, " \
                     "up from +0.0001)"
+
+
+def test_a_run_asking_for_threads_other_jobs_hold_is_warned():
+    """2 threads beside another job ran 4.7x slower per step than 1 on a 2-core machine: said before the run."""
+    from nwm.train.common import crowded_threads
+    words = crowded_threads(2, load=1.2, cores=2)
+    assert words.startswith("train.threads=2, but other jobs already load 1.2 of this machine's 2 cores")
+    assert "--set train.threads=1" in words
+    assert crowded_threads(2, load=0.1, cores=2) is None      # a free machine: two threads are welcome
+    assert crowded_threads(1, load=3.0, cores=2) is None      # one thread: nothing to give back
+    assert crowded_threads(4, load=2.0, cores=16) is None

@@ -77,6 +77,9 @@ def open_split(data: DataConfig, split: str, preload: bool = True) -> Trajectory
 def start_run(config: RunConfig, distributed: bool = False) -> Run:
     """Threads, device (one GPU per rank under torchrun when ``distributed``), log and precision of a run;
     ``train.bf16`` true | false | "auto" is resolved here, once, and said (printed and logged)."""
+    crowded = crowded_threads(config.train.threads or 1, os.getloadavg()[0], os.cpu_count() or 1)
+    if crowded:
+        print(f"warning: {crowded}")
     set_threads(config.train.threads)
     device = pick_device(config.train.device)
     info = init_distributed(device) if distributed else DistInfo()
@@ -407,3 +410,14 @@ def set_threads(num_threads: int | None) -> None:
     """Pin torch's intra-op threads; on a busy 2-core box one thread is the safe choice (docs/design.md, Threads)."""
     if num_threads:
         torch.set_num_threads(int(num_threads))
+
+
+def crowded_threads(threads: int, load: float, cores: int) -> str | None:
+    """What to say when a run asks for more threads than the cores other jobs leave it (``load``: the 1-minute
+    load average before it starts): a user's 2 threads beside another job ran 4.7x slower per step than 1."""
+    free = cores - load
+    if threads <= 1 or threads <= free + 0.5:
+        return None
+    return (f"train.threads={threads}, but other jobs already load {load:.1f} of this machine's {cores} cores: "
+            "threads that share a core with another job wait on each other (2 threads beside one ran 4.7x slower "
+            "per step than 1 here); --set train.threads=1 is likely faster until the machine is free")
