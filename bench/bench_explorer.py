@@ -144,7 +144,7 @@ def main(argv=None) -> int:
                         "http_wall_ms_median": round(statistics.median(lat), 1)}
         print("drive:", out["drive"], flush=True)
     out["browser_note"] = ("what a headless software-rendered browser shows adds ~110-180 ms per image update "
-                           "(docs/design.md, viser); not included here")
+                           "(docs/reference.md, viser); not included here")
     print(f"wrote {write_result(args.out, out)}")
     return 0
 

@@ -1,7 +1,7 @@
 # The embedded world's NoMaD policy: the `tiny` preset (four stride-2 conv blocks per encoder, d 128,
 # 2 transformer layers, 64x64 frames, context 3 + current, 8 waypoints, DDPM K = 10).
 # Train: nwm train policy configs/embedded_nomad.yaml [--max-steps N]  (resumable)
-# Departures from the official recipe (docs/design.md, NoMaD training), each a named option:
+# Departures from the official recipe (docs/reference.md, NoMaD training), each a named option:
 #   train.lr 3e-4, cosine schedule with 200 warm-up steps  (official: 1e-4, cosine per epoch, 4 warm-up epochs)
 #   train.batch_size 32                                    (official: 256)
 run_name: embedded-nomad

@@ -1,5 +1,5 @@
 """The NWM Explorer server: a FastAPI app (routers by concern), one model worker, the viser scene
-reverse-proxied under ``/viser/`` and the static page under ``/`` (docs/design.md, Explorer architecture).
+reverse-proxied under ``/viser/`` and the static page under ``/`` (docs/explorer.md, Explorer architecture).
 
     from server.app import create_app
     from server.settings import Settings

@@ -1,4 +1,4 @@
-"""Datasets as start points and replays (docs/design.md, What a person can do, item 1): NWM/NoMaD trajectory-folder datasets, named in
+"""Datasets as start points and replays (docs/explorer.md, What a person can do, item 1): NWM/NoMaD trajectory-folder datasets, named in
 the server settings (``datasets: {name: folder}``); requests name them by id, never by path.
 
 A dataset is opened once per image size as a :class:`nwm.data.datasets.TrajectorySplit` over all its

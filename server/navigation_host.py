@@ -1,4 +1,4 @@
-"""Closed-loop navigation in the explorer (docs/design.md, What a person can do, item 10) on top of
+"""Closed-loop navigation in the explorer (docs/explorer.md, What a person can do, item 10) on top of
 ``nwm.planning.navigate``: from the workspace's start to its goal anywhere reachable on its map, a route of goal
 images, then plan, execute in the world (walls stop the robot), observe and plan again, in the model's worker.
 Each plan step reaches the page and the scene as a workspace event (``navigate_step``: where it stood, what it

@@ -1,4 +1,4 @@
-"""A drawn polyline -> per-step metric actions (docs/design.md, Explorer details).
+"""A drawn polyline -> per-step metric actions (docs/explorer.md, Explorer details).
 
 The polyline (start position, then the waypoints) is resampled at one step length per frame
 (``metric_waypoint_spacing`` x ``speed``); each resampled pose heads along the polyline's tangent there.

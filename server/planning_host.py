@@ -1,4 +1,4 @@
-"""Planning in the explorer (docs/design.md, What a person can do, items 5-7) on top of ``nwm.planning``: rank policy samples toward
+"""Planning in the explorer (docs/explorer.md, What a person can do, items 5-7) on top of ``nwm.planning``: rank policy samples toward
 a goal (a fan coloured by energy, the best highlighted, click one to roll it out), plan with CEM (each
 iteration's population and elites, the energy curve), constraints (forbidden zones drawn on the map,
 action-rule presets). Either planner rolls out with the learned model or, on request, its oracle

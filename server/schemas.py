@@ -415,7 +415,7 @@ class PlanRequest(RankRequest):
         return self
 
 
-# --- datasets (item 1), A/B (docs/design.md, Also expected) --------------------------------------------
+# --- datasets (item 1), A/B (docs/explorer.md, Also expected) --------------------------------------------
 class DatasetReplay(Strict):
     """Replay the recorded motion of a trajectory from frame ``t`` through the model, beside its real frames."""
     t: int = Field(3, ge=0, le=1_000_000, description="the last context frame")

@@ -11,7 +11,7 @@ from nwm.planning.policy import (NoMaDSampler, deltas_to_waypoints, load_nomad, 
                                  waypoints_to_deltas)
 from nwm.train.policy import NoMaDDataset
 
-# docs/design.md, NoMaD noise schedule (diffusers squaredcos_cap_v2, K = 10)
+# docs/reference.md, NoMaD noise schedule (diffusers squaredcos_cap_v2, K = 10)
 REFERENCE_BETAS = [0.0279, 0.0755, 0.1244, 0.1772, 0.2373, 0.3099, 0.4040, 0.5370, 0.7438, 0.9990]
 
 
@@ -37,7 +37,7 @@ def test_official_layout_matches_the_reference_key_for_key(vectors_dir):
         model = NoMaD("official")
     ours = [(k, tuple(v.shape)) for k, v in model.state_dict().items()]
     assert ours == reference_keys(vectors_dir)  # same keys, shapes and order (645 entries)
-    assert sum(p.numel() for p in model.parameters()) == 19_049_675  # docs/design.md, NoMaD architecture
+    assert sum(p.numel() for p in model.parameters()) == 19_049_675  # docs/reference.md, NoMaD architecture
 
 
 def test_official_loads_strictly_also_with_module_prefix(official, synthetic):

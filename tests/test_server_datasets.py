@@ -1,4 +1,4 @@
-"""Dataset starts and replays (docs/design.md, What a person can do, item 1), A/B comparisons, the model card, over HTTP and in the
+"""Dataset starts and replays (docs/explorer.md, What a person can do, item 1), A/B comparisons, the model card, over HTTP and in the
 viser scene: a tiny world dataset (carries its maps: truth = oracle) and a map-less copy (truth = the
 nearest recorded frame)."""
 from __future__ import annotations

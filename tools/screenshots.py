@@ -1,4 +1,4 @@
-"""The docs' screenshots (docs/screenshots/*.png, shown by README.md, docs/design.md and docs/planning.md): the
+"""The docs' screenshots (docs/screenshots/*.png, shown by README.md, docs/explorer.md and docs/planning.md): the
 browser test's tour of the explorer (tests/explorer_tour.py, checks included) in headless Debian Chromium, on
 an untrained model, so the imagined frames are noise. The tests keep their screenshots in temporary folders:
 this is the one thing that writes these files.

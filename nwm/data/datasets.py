@@ -11,10 +11,10 @@ Items are dicts of tensors (images float32 in [-1, 1], actions float32, world po
 trajectory name and ``curr_time`` (the index of the last context frame), so they collate with the
 default ``DataLoader`` collate.
 
-The planning eval's examples (docs/design.md, CEM planning) start from :func:`build_eval_index` too, but the rule that picks
+The planning eval's examples (docs/reference.md, CEM planning) start from :func:`build_eval_index` too, but the rule that picks
 them scores trajectories, so they live above the metrics, in :mod:`nwm.planning.navigation_set`.
 
-Reference: docs/design.md, Training windows; Evaluation datasets and the delta quirk; Evaluation scripts.
+Reference: docs/reference.md, Training windows; Evaluation datasets and the delta quirk; Evaluation scripts.
 """
 from __future__ import annotations
 
@@ -223,7 +223,7 @@ class _WindowDataset(Dataset):
 
 
 class TrainingDataset(_WindowDataset):
-    """The official training windows (docs/design.md, Training windows): a context and ``goals_per_obs`` targets at random offsets.
+    """The official training windows (docs/reference.md, Training windows): a context and ``goals_per_obs`` targets at random offsets.
 
     Index: for each trajectory of length L, curr_time = context_size-1, ..., L-len_traj_pred-1 (every
     ``stride``-th). Each item draws ``goals_per_obs`` integer offsets uniformly, with replacement, in
@@ -340,7 +340,7 @@ class EvalDataset(_WindowDataset):
 
 
 class TimeEvalDataset(EvalDataset):
-    """One-shot prediction at several horizons (the paper's time eval; docs/design.md, Evaluation scripts).
+    """One-shot prediction at several horizons (the paper's time eval; docs/reference.md, Evaluation scripts).
 
     ``horizons`` are in frames: the official 1, 2, 4, 8, 16 s at 4 fps are k = 4, 8, 16, 32, 64 (the
     default); the embedded world uses k = 1, 2, 4, 8.
@@ -390,7 +390,7 @@ class RolloutEvalDataset(EvalDataset):
     stride), traj_name, curr_time.
 
     With ``official_deltas=True`` the item also has ``official_deltas`` (n, 3), the official code's
-    quirky deltas (docs/design.md, Evaluation datasets and the delta quirk): first differences of the normalised cumulative relative poses a_i (all in the
+    quirky deltas (docs/reference.md, Evaluation datasets and the delta quirk): first differences of the normalised cumulative relative poses a_i (all in the
     curr_time frame), with a zero prepended. Step 1 gets normalised(a_1); later steps get
     2(a_i - a_{i-1}) / (max - min), still in the start frame and without the affine offset (straight at
     1 spacing/step: 0.267 instead of -0.067). Use them only to match the official rollout numbers.

@@ -1,6 +1,6 @@
 """The NWM / NoMaD trajectory-folder format: read and write, safely.
 
-Layout (docs/design.md, Data files and splits)::
+Layout (docs/reference.md, Data files and splits)::
 
     <root>/<traj>/0.jpg, 1.jpg, ..., T-1.jpg
     <root>/<traj>/traj_data.pkl        {"position": (T, 2) float, "yaw": (T,) float}

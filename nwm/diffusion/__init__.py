@@ -1,4 +1,4 @@
-"""DiT-style Gaussian diffusion (docs/design.md, Diffusion) and a small sampler interface on top."""
+"""DiT-style Gaussian diffusion (docs/reference.md, Diffusion) and a small sampler interface on top."""
 from . import gaussian_diffusion as gd
 from .respace import SpacedDiffusion, space_timesteps
 from .sampler import SAMPLERS, TIMESTEP_SPACINGS, Sampler

@@ -1,7 +1,7 @@
 """Gaussian diffusion with the behaviour of DiT's ``diffusion`` package (used unchanged by NWM).
 
 Linear betas, epsilon prediction with a learned-range variance, loss = MSE + VLB with a frozen mean,
-ancestral DDPM and DDIM sampling (docs/design.md, Diffusion). Tables are float64 numpy, gathered per
+ancestral DDPM and DDIM sampling (docs/reference.md, Diffusion). Tables are float64 numpy, gathered per
 timestep into float32 tensors, as in the original. ``ModelMeanType.VELOCITY`` (v-prediction) is a
 named departure for small models, off by default.
 """

@@ -1,4 +1,4 @@
-"""Trajectory errors of the official planning evaluation (docs/design.md, Trajectory metrics): ATE, RPE, and
+"""Trajectory errors of the official planning evaluation (docs/reference.md, Trajectory metrics): ATE, RPE, and
 the final position / yaw errors to the goal.
 
 The official code scores each plan with the ``evo`` library: predicted and true trajectories of T poses

@@ -1,6 +1,6 @@
 """CDiT: the Conditional Diffusion Transformer of Navigation World Models (Bar et al., CVPR 2025).
 
-A re-implementation with the official state-dict layout (docs/design.md, CDiT layout), so that the
+A re-implementation with the official state-dict layout (docs/reference.md, CDiT layout), so that the
 released ``facebook/nwm`` checkpoints load unchanged and compute what the official code computes:
 
 - target tokens: patch-embedded noisy latent + pos_embed[context_size]

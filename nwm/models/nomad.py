@@ -1,6 +1,6 @@
 """NoMaD: a goal-masked diffusion policy (Sridhar et al., 2023), re-implemented with the official layout.
 
-Reference: docs/design.md, NoMaD architecture, NoMaD actions, NoMaD checkpoints, NoMaD quirks.
+Reference: docs/reference.md, NoMaD architecture, NoMaD actions, NoMaD checkpoints, NoMaD quirks.
 
     obs frames (B, C+1, 3, H, W) --obs_encoder (shared per frame)--> C+1 tokens  \
     [current obs | goal] (B, 6, H, W) --goal_encoder (early fusion)--> 1 token   -- + sinusoidal PE
@@ -301,7 +301,7 @@ class ConditionalUnet1D(nn.Module):
         self.diffusion_step_encoder = nn.Sequential(
             SinusoidalPosEmb(step_embed_dim), nn.Linear(step_embed_dim, step_embed_dim * 4), nn.Mish(),
             nn.Linear(step_embed_dim * 4, step_embed_dim))
-        # both up levels upsample: the library's is_last test never fires there (docs/design.md, NoMaD architecture)
+        # both up levels upsample: the library's is_last test never fires there (docs/reference.md, NoMaD architecture)
         self.up_modules = nn.ModuleList([
             nn.ModuleList([block(o * 2, i), block(i, i), Upsample1d(i)])
             for i, o in reversed(in_out[1:])])

@@ -1,4 +1,4 @@
-"""The Cross-Entropy Method planner (paper Eq. 4; docs/design.md, CEM planning).
+"""The Cross-Entropy Method planner (paper Eq. 4; docs/reference.md, CEM planning).
 
 Each iteration samples N candidates from a Gaussian, maps them to T metric per-step actions, projects
 them onto the hard action rules, rolls out all N x R (repeats) of them as ONE batch through

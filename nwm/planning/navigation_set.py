@@ -53,7 +53,7 @@ def least_forward_predictable(split: TrajectorySplit, entries: Sequence[EvalEntr
 
 
 class PlanningEvalDataset(EvalDataset):
-    """Goal-conditioned navigation examples (docs/design.md, CEM planning): reach the frame ``goal_offset`` frames ahead.
+    """Goal-conditioned navigation examples (docs/reference.md, CEM planning): reach the frame ``goal_offset`` frames ahead.
 
     Without a predefined index (the official navigation_eval.pkl), candidates come from
     :func:`~nwm.data.datasets.build_eval_index` (start 3, stride 8) and the paper's rule picks the ``n``

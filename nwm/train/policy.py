@@ -1,4 +1,4 @@
-"""Train a NoMaD policy (docs/design.md, NoMaD training): ``nwm train policy configs/embedded_nomad.yaml``.
+"""Train a NoMaD policy (docs/reference.md, NoMaD training): ``nwm train policy configs/embedded_nomad.yaml``.
 
 Per step: a batch of NoMaD samples (context C+1 frames, a goal 0..20 frames ahead or a random negative,
 the next T normalised per-step deltas); the goal is masked for a Bernoulli(goal_mask_prob) share; loss =
@@ -27,7 +27,7 @@ ACTION_MIN_DIST = 3    # action_mask: MIN < distance < MAX_DIST (official action
 
 
 class NoMaDDataset(torch.utils.data.Dataset):
-    """NoMaD training samples over a :class:`~nwm.data.datasets.TrajectorySplit` (docs/design.md, NoMaD training).
+    """NoMaD training samples over a :class:`~nwm.data.datasets.TrajectorySplit` (docs/reference.md, NoMaD training).
 
     For each trajectory, curr runs from C to len - end_slack - T (exclusive). A goal offset is drawn
     uniformly in [0, min(20, len - curr - 1)]; 0 gives a negative (a random frame of a random
@@ -78,7 +78,7 @@ class NoMaDDataset(torch.utils.data.Dataset):
 def nomad_loss(model: NoMaD, batch: dict, goal_mask_prob: float = 0.5, alpha: float = 1e-4, generator=None):
     """NoMaD's objective: alpha * distance MSE + (1 - alpha) * action-masked eps MSE, with the goal masked
     for a Bernoulli(goal_mask_prob) share of samples. The distance term is masked per sample to the
-    goal-conditioned ones (what the official code intends; its scalar mask is a no-op, docs/design.md, NoMaD training)."""
+    goal-conditioned ones (what the official code intends; its scalar mask is a no-op, docs/reference.md, NoMaD training)."""
     ctx, goal, actions = batch["context"], batch["goal"], batch["actions"]
     b = ctx.shape[0]
     goal_mask = (torch.rand(b, generator=generator) < goal_mask_prob).long()

@@ -1,4 +1,4 @@
-"""Datasets (docs/design.md, What a person can do, item 1): trajectory-folder datasets configured by name in the server settings.
+"""Datasets (docs/explorer.md, What a person can do, item 1): trajectory-folder datasets configured by name in the server settings.
 Pick a start frame (its recorded frames are the context), roll a drawn path out from it, or replay the
 recorded trajectory through the model next to its real frames. The truth of a dataset path is the
 oracle's render when the dataset carries its map, else the nearest recorded frame (by pose)."""
