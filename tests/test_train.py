@@ -99,8 +99,11 @@ def test_autoencoder_and_world_model_train_log_and_resume(tiny_world, tmp_path):
     assert entry["fine_tuned_from"] == {"checkpoint": str(shipped_file), "train_steps": 6, "fine_tune_steps": 2}
     assert entry["train_steps"] == 6 + 2
 
+    import cv2
+
     from nwm.train.plot import plot_log
-    assert plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png").stat().st_size > 1000
+    png = plot_log(tmp_path / "wm" / "log.jsonl", tmp_path / "loss.png")
+    assert cv2.imread(str(png)).shape == (420 + 280, 900, 3)   # the losses, then the action sensitivity below
 
 
 @pytest.mark.slow
@@ -519,3 +522,25 @@ def test_a_run_asking_for_threads_other_jobs_hold_is_warned():
     assert crowded_threads(2, load=0.1, cores=2) is None      # a free machine: two threads are welcome
     assert crowded_threads(1, load=3.0, cores=2) is None      # one thread: nothing to give back
     assert crowded_threads(4, load=2.0, cores=16) is None
+
+
+def test_the_plot_draws_the_action_sensitivity_with_its_zero_line(tmp_path):
+    import json
+
+    import cv2
+
+    from nwm.train.plot import plot_log
+    rows = [{"step": 50 * i, "loss": 0.5 / (i + 1), "test_loss": 0.3, "test_loss_shuffled": 0.3 + d,
+             "action_sensitivity": d} for i, d in enumerate([-0.01, 0.0, 0.02, 0.05])]
+    log = tmp_path / "log.jsonl"
+    log.write_text("\n".join(json.dumps(r) for r in rows))
+    img = cv2.imread(str(plot_log(log, tmp_path / "p.png")))
+    assert img.shape == (700, 900, 3)
+    below = img[420:]
+    grey = np.all(below == (160, 160, 160), axis=2).sum(1)   # the zero line: one row of grey across the panel
+    assert grey.max() > 600
+    drawn = np.any(below != 255, axis=2).sum()
+    assert drawn > 2000                                        # the curve, the frame, the labels
+    no_sensitivity = tmp_path / "ae.jsonl"
+    no_sensitivity.write_text("\n".join(json.dumps({"step": r["step"], "loss": r["loss"]}) for r in rows))
+    assert cv2.imread(str(plot_log(no_sensitivity, tmp_path / "ae.png"))).shape == (420, 900, 3)
