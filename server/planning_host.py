@@ -147,7 +147,7 @@ class PlanningHost:
                 record = self._rank(ctx, problem, body, source, asked)
             else:
                 record = self._plan(ctx, problem, body, source, ws, asked)
-            record.out.timing = R.PlanningTiming(compute_ms=round((time.perf_counter() - t0) * 1000, 1))
+            record.out.timing = R.JobTiming(compute_ms=round((time.perf_counter() - t0) * 1000, 1))
             if body.world_model == "oracle":
                 record.out.message += " (rolled out by the oracle: the true views)"
             self.results.put(record.out.id, record)

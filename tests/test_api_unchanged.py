@@ -1,8 +1,8 @@
 """The API holds still while the server's inside changes (issue 36): every route, method and the schema each status
 answers with (tests/golden/api_surface.json), and the shape of a rollout's JSON, every key path with its JSON type,
 for one and two samples, inline or not, and as a job's result (tests/golden/rollout_shape.json), and of a ranking's
-and a plan's, from the policy or from noise (tests/golden/planning_shape.json). Each golden was taken before what
-it covers was typed end to end. A change to the API is made on purpose: rewrite them with
+and a plan's, from the policy or from noise (tests/golden/planning_shape.json), and of an A/B comparison
+(tests/golden/ab_shape.json). Each golden was taken before what it covers was typed end to end. A change to the API is made on purpose: rewrite them with
 `python tests/test_api_unchanged.py` and say why in the commit."""
 from __future__ import annotations
 
@@ -67,6 +67,16 @@ def planning_shapes(client) -> dict:
     return out
 
 
+def ab_shapes(client) -> dict:
+    body = {"world": {"family": "rooms", "seed": 3}, "start": client.get("/api/worlds/rooms/3/start").json(),
+            "actions": [[0.25, 0.0, 0.0]] * 3, "a": {"settings": {"sampler": "ddim", "steps": 2, "seed": 1}},
+            "b": {"settings": {"sampler": "ddim", "steps": 2, "seed": 2, "samples": 2}, "label": "two"}, "wait": True}
+    job = client.post("/api/ab", json=body)
+    assert job.status_code == 200, job.text
+    result = job.json()["result"]
+    return {"world_job": shape(result), "world": shape(client.get(f"/api/ab/{result['id']}").json())}
+
+
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     from fastapi.testclient import TestClient
@@ -96,6 +106,11 @@ def test_a_rankings_and_a_plans_json_have_the_shapes_they_had(served):
     assert planning_shapes(client) == json.loads((GOLDEN / "planning_shape.json").read_text())
 
 
+def test_an_ab_comparisons_json_has_the_shape_it_had(served):
+    _, client = served
+    assert ab_shapes(client) == json.loads((GOLDEN / "ab_shape.json").read_text())
+
+
 if __name__ == "__main__":   # rewrite the goldens from the API as it is now
     import tempfile
 
@@ -109,5 +124,6 @@ if __name__ == "__main__":   # rewrite the goldens from the API as it is now
         with TestClient(app) as client:
             wait_for(lambda: client.get("/api/ready").status_code == 200, 120)
             (GOLDEN / "api_surface.json").write_text(json.dumps(api_surface(app), indent=1, sort_keys=True) + "\n")
-            for name, shapes in (("rollout_shape", rollout_shapes), ("planning_shape", planning_shapes)):
+            for name, shapes in (("rollout_shape", rollout_shapes), ("planning_shape", planning_shapes),
+                                 ("ab_shape", ab_shapes)):
                 (GOLDEN / f"{name}.json").write_text(json.dumps(shapes(client), indent=1, sort_keys=True) + "\n")

@@ -97,8 +97,8 @@ def test_scene_through_proxy_websocket(client):
         button = next(m for m in pc.of_type("GuiButtonMessage") if m["props"]["label"].startswith("Compare A/B"))
         pc.send(gui_click_message(button["uuid"]))
         res = wait_for(lambda: ex.ab_results.get(getattr(view, "ab_id", None) or ""), 60)
-        assert "2 steps" in res["a"]["label"] and "3 steps" in res["b"]["label"]
-        ra, rb = ex.engine.results.get(res["a"]["rollout_id"]), ex.engine.results.get(res["b"]["rollout_id"])
+        assert "2 steps" in res.a.label and "3 steps" in res.b.label
+        ra, rb = ex.engine.results.get(res.a.rollout_id), ex.engine.results.get(res.b.rollout_id)
         assert ra.spec.seed == rb.spec.seed
         h, w = ra.pred.shape[2:4]
         wait_for(lambda: view.img_ab.image.shape[:2] == (3 * h, 9 * w))   # A | B | truth, 3x

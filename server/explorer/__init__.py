@@ -6,6 +6,7 @@ from __future__ import annotations
 import secrets
 import time
 
+from server import responses as R
 from server.cache import BoundedCache
 from server.engine import Engine
 from server.explorer.ab import AB
@@ -37,7 +38,7 @@ class Explorer(Specs, WorkspaceEdits, Drive, AB, Sessions):
         self.scene = None            # server.scene.ExplorerScene when viser runs
         self.planner = None          # server.planning_host.PlanningHost when nwm.planning exists
         self.navigation = None       # server.navigation_host.NavigationHost, likewise
-        self.ab_results: BoundedCache[str, dict] = BoundedCache(MAX_AB_RESULTS)
+        self.ab_results: BoundedCache[str, R.ABOut] = BoundedCache(MAX_AB_RESULTS)
         self.started = time.time()
         self.instance = secrets.token_hex(6)   # a page that sees another one knows this process restarted
 

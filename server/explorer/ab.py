@@ -8,6 +8,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from server import responses as R
 from server.engine import RolloutResult, RolloutSpec, image_metrics
 from server.errors import ExplorerError
 from server.explorer.specs import PathSpec, fresh_seed
@@ -54,10 +55,10 @@ class AB:
                 sub = type("Ctx", (), {"progress": staticmethod(progress), "check": staticmethod(ctx.check)})()
                 results.append(self.engine.rollout(sub, spec))
             labels = [arm.label or self._arm_label(r) for arm, r in zip((a, b), results)]
-            out = self._ab_json(results, labels)
-            out["timing"] = {"compute_ms": round((time.perf_counter() - t0) * 1000, 1)}
-            self.ab_results.put(out["id"], out)
-            return out
+            out = self._ab_out(results, labels)
+            out.timing = R.JobTiming(compute_ms=round((time.perf_counter() - t0) * 1000, 1))
+            self.ab_results.put(out.id, out)
+            return out.model_dump(mode="json", exclude_unset=True)   # the job's result, as the API sends it
         return self.queue.submit("ab", fn, owner=owner, estimate_s=self.estimate(spec_a) + self.estimate(spec_b),
                                  on_done=on_done)
 
@@ -70,23 +71,22 @@ class AB:
                 f"skip {spec.time_skip}{block}")
 
     @staticmethod
-    def _ab_json(results: list[RolloutResult], labels: list[str]) -> dict:
+    def _ab_out(results: list[RolloutResult], labels: list[str]) -> R.ABOut:
         ra, rb = results
         m = min(ra.n_pred, rb.n_pred)
         psnr_ab = ssim_ab = []
         if m and ra.pred.shape[2:] == rb.pred.shape[2:]:
             psnr_ab, ssim_ab = image_metrics(ra.pred[0, :m], rb.pred[0, :m])
         mean = lambda v: round(float(np.mean(v)), 3) if len(v) else None
-        summary = {"mean_psnr_a": mean(ra.psnr), "mean_psnr_b": mean(rb.psnr), "mean_ssim_a": mean(ra.ssim),
-                   "mean_ssim_b": mean(rb.ssim), "mean_psnr_a_vs_b": mean(psnr_ab)}
+        summary = R.ABSummary(mean_psnr_a=mean(ra.psnr), mean_psnr_b=mean(rb.psnr), mean_ssim_a=mean(ra.ssim),
+                              mean_ssim_b=mean(rb.ssim), mean_psnr_a_vs_b=mean(psnr_ab))
         if ra.psnr and rb.psnr:
-            summary["closer_to_truth"] = "a" if np.mean(ra.psnr) > np.mean(rb.psnr) else "b"
-        return {"id": "ab-" + secrets.token_hex(6),
-                "a": {"label": labels[0], "model": ra.spec.model, "rollout_id": ra.id, "rollout": ra.to_json()},
-                "b": {"label": labels[1], "model": rb.spec.model, "rollout_id": rb.id, "rollout": rb.to_json()},
-                "curves": {"psnr_a": ra.psnr, "psnr_b": rb.psnr, "ssim_a": ra.ssim, "ssim_b": rb.ssim,
-                           "psnr_a_vs_b": psnr_ab, "ssim_a_vs_b": ssim_ab},
-                "truth": ra.truth_info or {"kind": "none"}, "summary": summary}
+            summary.closer_to_truth = "a" if np.mean(ra.psnr) > np.mean(rb.psnr) else "b"
+        arm = lambda r, label: R.ABArmOut(label=label, model=r.spec.model, rollout_id=r.id, rollout=r.to_response())
+        return R.ABOut(id="ab-" + secrets.token_hex(6), a=arm(ra, labels[0]), b=arm(rb, labels[1]),
+                       curves=R.ABCurves(psnr_a=ra.psnr, psnr_b=rb.psnr, ssim_a=ra.ssim, ssim_b=rb.ssim,
+                                         psnr_a_vs_b=psnr_ab, ssim_a_vs_b=ssim_ab),
+                       truth=R.RolloutTruth(**(ra.truth_info or {"kind": "none"})), summary=summary)
 
     def workspace_ab(self, ws: Workspace, a: ABArm, b: ABArm) -> Job:
         with ws.lock:

@@ -18,3 +18,8 @@ class Out(BaseModel):
 class Open(BaseModel):
     """A payload whose further fields another module owns."""
     model_config = ConfigDict(extra="allow")
+
+
+class JobTiming(Out):
+    """How long a planning or A/B job computed, queue wait excluded."""
+    compute_ms: Finite = Field(..., ge=0)

@@ -1,11 +1,11 @@
-"""Rankings and CEM plans (``server.planning_host``), A/B comparisons and closed-loop navigations."""
+"""Rankings and CEM plans (``server.planning_host``) and closed-loop navigations (``server.navigation_host``)."""
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Optional
 
 from pydantic import Field
 
-from server.responses.base import LIST, Open, Out, Triple
+from server.responses.base import LIST, JobTiming, Out, Triple
 from server.schemas import (MAX_LOOKS, MAX_ZONES, PLANNING_WORLD_MODEL_HELP, Finite, PlanningSettings,
                             PlanningWorldModel, WorldRef)
 
@@ -73,10 +73,6 @@ class PlanPath(Out):
     steps: list[Triple] = Field(..., max_length=LIST)
 
 
-class PlanningTiming(Out):
-    compute_ms: Finite = Field(..., ge=0)
-
-
 class PlanningOut(PlanningAsked):
     """A ranking (``kind`` rank: ``order``, ``all_rejected``, ``note``) or a CEM plan (``kind`` plan:
     ``iterations``, ``plan``, ``energy_curve``) of ``server.planning_host``: the candidates, the best, energies.
@@ -87,18 +83,13 @@ class PlanningOut(PlanningAsked):
     energy_truth_spearman: Optional[Finite] = Field(..., description="Spearman of energy with the distance to the "
                                                                      "goal over the pool (null: under 3 finite)")
     message: str = Field(..., max_length=4096)
-    timing: Optional[PlanningTiming] = None
+    timing: Optional[JobTiming] = None
     order: Optional[list[int]] = Field(None, max_length=LIST)
     all_rejected: Optional[bool] = None
     note: Optional[str] = Field(None, max_length=1024)
     iterations: Optional[list[CEMIteration]] = Field(None, max_length=64)
     plan: Optional[PlanPath] = None
     energy_curve: Optional[list[Optional[Finite]]] = Field(None, max_length=LIST)
-
-
-class ABOut(Open):
-    """An A/B comparison (``server.explorer.ab``): both rollouts, error curves and a summary."""
-    id: str = Field(..., max_length=64)
 
 
 class NavigationPlan(Out):

@@ -1,11 +1,12 @@
-"""What a rollout answers (``server.engine.RolloutResult.to_response``), its meter, uploads, live drive and export."""
+"""What a rollout answers (``server.engine.RolloutResult.to_response``), its meter, A/B comparisons of two
+rollouts, uploads, live drive and export."""
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal, Optional
 
 from pydantic import Field, StringConstraints
 
-from server.responses.base import LIST, Out, Triple
+from server.responses.base import LIST, JobTiming, Out, Triple
 from server.schemas import MAX_SAMPLES, Finite, Id, SamplerSettings
 
 
@@ -105,6 +106,45 @@ class Rollout(Out):
     truth: RolloutTruth
     meter: Optional[Meter]
     frames_sha256: str = Field(..., max_length=64)
+
+
+class ABArmOut(Out):
+    """One side of an A/B comparison: what it ran (its label), the model, and its rollout."""
+    label: str = Field(..., max_length=256)
+    model: str = Field(..., max_length=128)
+    rollout_id: str = Field(..., max_length=64)
+    rollout: Rollout
+
+
+class ABCurves(Out):
+    """Per frame: each arm's PSNR and SSIM to the truth (empty without one), and A against B."""
+    psnr_a: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    psnr_b: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    ssim_a: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    ssim_b: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    psnr_a_vs_b: list[Finite] = Field(..., max_length=MAX_FRAMES)
+    ssim_a_vs_b: list[Finite] = Field(..., max_length=MAX_FRAMES)
+
+
+class ABSummary(Out):
+    """The curves' means (null where a curve is empty), and which arm is nearer the truth where there is one."""
+    mean_psnr_a: Optional[Finite]
+    mean_psnr_b: Optional[Finite]
+    mean_ssim_a: Optional[Finite]
+    mean_ssim_b: Optional[Finite]
+    mean_psnr_a_vs_b: Optional[Finite]
+    closer_to_truth: Optional[Literal["a", "b"]] = Field(None, description="left out without a truth")
+
+
+class ABOut(Out):
+    """An A/B comparison (``server.explorer.ab``): both rollouts, error curves, a summary, and what the truth is."""
+    id: str = Field(..., max_length=64)
+    a: ABArmOut
+    b: ABArmOut
+    curves: ABCurves
+    truth: RolloutTruth
+    summary: ABSummary
+    timing: Optional[JobTiming] = None
 
 
 class Upload(Out):

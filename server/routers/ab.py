@@ -24,7 +24,7 @@ async def ab(response: Response, body: ABRequest, ex: ExplorerDep):
     return job_response(ex, job, response)
 
 
-@router.get("/ab/{ab_id}", response_model=R.ABOut, summary="An A/B result")
+@router.get("/ab/{ab_id}", response_model=R.ABOut, response_model_exclude_unset=True, summary="An A/B result")
 def ab_result(ab_id: IdPath, ex: ExplorerDep):
     out = ex.ab_results.get(ab_id)
     if out is None:

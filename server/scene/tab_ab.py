@@ -83,7 +83,7 @@ class ABTab(ViewBase):
         res = ex.ab_results.get(self.ab_id or "")
         if res is None:
             return None, None, None
-        return res, ex.engine.results.get(res["a"]["rollout_id"]), ex.engine.results.get(res["b"]["rollout_id"])
+        return res, ex.engine.results.get(res.a.rollout_id), ex.engine.results.get(res.b.rollout_id)
 
     def draw_ab(self) -> None:
         res, ra, rb = self._ab_rollouts()
@@ -94,16 +94,16 @@ class ABTab(ViewBase):
             self.sl_ab_frame.max = max(n - 1, 1)
             self.sl_ab_frame.value = 0
             self.sl_ab_frame.disabled = n < 2
-        curves = res["curves"]
-        if curves["psnr_a"] and curves["psnr_b"]:
-            self.img_ab_curve.image = draw.plot_curve({"A": (curves["psnr_a"], (220, 60, 40), 5.0, 35.0),
-                                                       "B": (curves["psnr_b"], (40, 90, 220), 5.0, 35.0)},
+        curves = res.curves
+        if curves.psnr_a and curves.psnr_b:
+            self.img_ab_curve.image = draw.plot_curve({"A": (curves.psnr_a, (220, 60, 40), 5.0, 35.0),
+                                                       "B": (curves.psnr_b, (40, 90, 220), 5.0, 35.0)},
                                                       title="PSNR to truth per step: A red, B blue (5-35 dB)")
-        sm = res["summary"]
+        sm = res.summary
         fmt = lambda v: "-" if v is None else f"{v:.2f}"
-        self.md_ab.content = (f"**A** {res['a']['label']}  \n**B** {res['b']['label']}  \n"
-                              f"mean PSNR to truth A {fmt(sm.get('mean_psnr_a'))} / B {fmt(sm.get('mean_psnr_b'))} dB; "
-                              f"A vs B {fmt(sm.get('mean_psnr_a_vs_b'))} dB")
+        self.md_ab.content = (f"**A** {res.a.label}  \n**B** {res.b.label}  \n"
+                              f"mean PSNR to truth A {fmt(sm.mean_psnr_a)} / B {fmt(sm.mean_psnr_b)} dB; "
+                              f"A vs B {fmt(sm.mean_psnr_a_vs_b)} dB")
         self.show_ab_frame()
 
     def show_ab_frame(self, event=None) -> None:
