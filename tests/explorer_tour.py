@@ -161,6 +161,9 @@ def roll_out(tour: Tour) -> None:
     tour.timings["click_to_film_strip_s"] = round(time.time() - t1, 2)
     result = ex.engine.results.get(ws.rollout_id)
     n = result.n_pred
+    # the strip's line names this rollout once the page has taken it in (its id, then its settings)
+    page.wait_for_function(f"document.getElementById('strip-info').textContent.includes({result.id!r})",
+                           timeout=30_000)
     assert result.spec.block == 2 and n % 2 == 0 and "2 per hop" in page.locator("#strip-info").text_content()
     assert page.locator("#strip-pred img").count() == n == page.locator("#strip-truth img").count()
     assert page.locator("#strip-diff img").count() == n

@@ -103,8 +103,10 @@ def test_a_goal_too_near_for_any_sample_to_improve_on_is_called_out(opened):
     ex.set_forbidden(ws, [], [])
     ex.set_goal(ws, ws.start + np.array([0.05, 0.0, 0.0]))   # a step would drive past it
     page.locator("#rank-n").fill("4")
+    page.evaluate("document.getElementById('plan-info').textContent = ''")   # not the last test's ranking's words
     page.locator("#rank").click()
-    page.wait_for_function("document.getElementById('plan-info').textContent.includes('no candidate ends closer')")
+    page.wait_for_function("document.getElementById('plan-info').textContent.includes('no candidate ends closer') "
+                           "&& !document.getElementById('rank').disabled")
     assert "none improves on standing still" in text(page, "#plan-info")
     assert "Navigate drives there" not in text(page, "#plan-info")   # not a goal beyond reach
 
